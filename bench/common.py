@@ -1,0 +1,37 @@
+"""Side-by-side timing: ours and a named peer on identical inputs, alternating, median of repeats."""
+from __future__ import annotations
+
+import statistics
+import time
+from collections.abc import Callable
+from typing import Any
+
+
+def side_by_side(
+    name: str,
+    ours: Callable[[], Any],
+    peer: Callable[[], Any],
+    *,
+    target: str,
+    params: dict[str, Any],
+    repeats: int = 5,
+    peer_name: str = "",
+) -> dict[str, Any]:
+    """Time `ours` and `peer` alternately `repeats` times; ratio = median(ours) / median(peer)."""
+    ours(), peer()  # warm caches, imports and JIT-like first-call costs out of the measurement
+    t_ours, t_peer = [], []
+    for _ in range(repeats):
+        for fn, acc in ((ours, t_ours), (peer, t_peer)):
+            t0 = time.perf_counter()
+            fn()
+            acc.append(time.perf_counter() - t0)
+    ours_s, peer_s = statistics.median(t_ours), statistics.median(t_peer)
+    return {
+        "name": name,
+        "ours_s": ours_s,
+        "peer_s": peer_s,
+        "ratio": ours_s / peer_s,
+        "target": target,
+        "peer": peer_name,
+        "params": params,
+    }

@@ -1,0 +1,57 @@
+"""`make bench`: run every bench/bench_*.py module's `run(quick)` and print one table.
+
+Writes bench/results.json: name -> {ours_s, peer_s, ratio, target, peer, params}.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import platform
+import sys
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+from agbr_rerun.atomic import atomic_open  # noqa: E402
+
+
+def _load(path: Path):
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--quick", action="store_true", help="smaller inputs, for a smoke run")
+    parser.add_argument("--only", nargs="*", default=None, help="module names to run (e.g. bench_convert)")
+    args = parser.parse_args(argv)
+    rows: list[dict] = []
+    for path in sorted(HERE.glob("bench_*.py")):
+        if args.only and path.stem not in args.only:
+            continue
+        print(f"running {path.stem} ...", flush=True)
+        rows.extend(_load(path).run(quick=args.quick))
+    table = Table(title=f"agbr-rerun benchmarks ({platform.processor() or platform.machine()})")
+    for col in ("benchmark", "ours (s)", "peer (s)", "ratio", "target", "peer"):
+        table.add_column(col)
+    for r in rows:
+        peer_s = "" if r.get("peer_s") is None else f"{r['peer_s']:.4g}"
+        ratio = "" if r.get("ratio") is None else f"{r['ratio']:.3g}"
+        table.add_row(r["name"], f"{r['ours_s']:.4g}", peer_s, ratio, str(r["target"]), r.get("peer", ""))
+    Console().print(table)
+    out = HERE / ("results.quick.json" if args.quick else "results.json")
+    with atomic_open(out, "w") as fh:
+        json.dump({r["name"]: {k: v for k, v in r.items() if k != "name"} for r in rows}, fh, indent=2)
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
