@@ -1,0 +1,254 @@
+"""Kinematics of one trial: body frame, planar pose, body velocity v_b in se(2), shape r and ṙ.
+
+Marker convention (docs/architecture.md): markers whose name starts with ``body`` are rigid with the
+body; every other marker is shape. A 6D body in the trial, when present, defines the body frame.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import savgol_filter
+from sklearn.decomposition import PCA
+
+from .errors import ModelError, MocapFormatError
+from .trial import Trial
+
+
+@dataclass
+class Kinematics:
+    """Per-frame kinematic quantities of one trial (T frames, NaN where unknown).
+
+    pose (T, 3): planar body pose (x m, y m, θ rad, θ unwrapped) in the world.
+    v_body (T, 3): body velocity (v_x, v_y m/s, ω rad/s) in the body frame.
+    shape (T, D), shape_vel (T, D): shape markers in the body frame (m, m/s), flattened marker-major.
+    valid (T,): frames inside a segment; segments: list of (start, stop) frame ranges, never bridged.
+    """
+
+    times: np.ndarray
+    rate: float
+    pose: np.ndarray
+    v_body: np.ndarray
+    shape: np.ndarray
+    shape_vel: np.ndarray
+    valid: np.ndarray
+    segments: list[tuple[int, int]]
+    shape_names: list[str]
+
+
+def savgol_window(rate: float, seconds: float, polyorder: int) -> int:
+    """Odd Savitzky–Golay window (frames) closest to `seconds`, at least polyorder + 2."""
+    w = max(int(round(seconds * rate)) | 1, (polyorder + 2) | 1)
+    return w
+
+
+def fill_gaps(a: np.ndarray, max_gap: int) -> np.ndarray:
+    """Linearly interpolate NaN runs of at most `max_gap` frames in each column of `a` (T, D).
+
+    Runs touching either end and longer runs stay NaN.
+    """
+    a = np.array(a, dtype=float, copy=True)
+    flat = a.reshape(a.shape[0], -1)
+    t = np.arange(flat.shape[0])
+    for j in range(flat.shape[1]):  # columns, not samples: each column is one vectorised interp
+        col = flat[:, j]
+        bad = ~np.isfinite(col)
+        if not bad.any() or bad.all():
+            continue
+        run_id = np.cumsum(np.r_[True, bad[1:] != bad[:-1]])
+        lengths = np.bincount(run_id)[run_id]
+        inner = (t >= np.argmax(~bad)) & (t <= len(col) - 1 - np.argmax(~bad[::-1]))
+        fill = bad & inner & (lengths <= max_gap)
+        if fill.any():
+            col[fill] = np.interp(t[fill], t[~bad], col[~bad])
+    return a
+
+
+def runs(mask: np.ndarray, min_length: int = 1) -> list[tuple[int, int]]:
+    """(start, stop) ranges of consecutive True values in `mask` at least `min_length` long."""
+    m = np.r_[False, np.asarray(mask, bool), False]
+    edges = np.flatnonzero(m[1:] != m[:-1])
+    return [(int(s), int(e)) for s, e in zip(edges[::2], edges[1::2]) if e - s >= min_length]
+
+
+def kabsch(points: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Rigid poses (T, 4, 4) that best map `reference` (B, 3) onto `points` (T, B, 3) (NaN = missing).
+
+    Least squares over the markers present in each frame; NaN poses where fewer than 3 are present.
+    """
+    w = np.isfinite(points).all(axis=2).astype(float)  # (T, B)
+    n = w.sum(axis=1)
+    p = np.where(w[..., None] > 0, points, 0.0)
+    safe_n = np.maximum(n, 1)[:, None]
+    cp = p.sum(axis=1) / safe_n  # (T, 3)
+    cq = (w @ reference) / safe_n
+    P = (p - cp[:, None]) * w[..., None]
+    Q = (reference[None] - cq[:, None]) * w[..., None]
+    H = np.einsum("tbi,tbj->tij", Q, P)  # reference → points
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(np.einsum("tij,tjk->tik", U, Vt)))
+    D = np.zeros((len(d), 3, 3))
+    D[:, 0, 0] = 1
+    D[:, 1, 1] = 1
+    D[:, 2, 2] = np.where(d == 0, 1, d)
+    R = np.einsum("tji,tjk,tlk->til", Vt, D, U)  # V D Uᵀ
+    g = np.zeros((len(n), 4, 4))
+    g[:, :3, :3] = R
+    g[:, :3, 3] = cp - np.einsum("tij,tj->ti", R, cq)
+    g[:, 3, 3] = 1
+    g[n < 3] = np.nan
+    return g
+
+
+def _reference_config(points: np.ndarray, path) -> np.ndarray:
+    """Mean body-marker configuration (B, 3) in a body frame: origin at the centroid, z up, x the
+    configuration's longest horizontal axis."""
+    complete = np.flatnonzero(np.isfinite(points).all(axis=(1, 2)))
+    if len(complete) == 0:
+        raise MocapFormatError(path, "no frame shows every body marker; cannot build a body frame")
+    ref = points[complete[len(complete) // 2]]
+    ref = ref - ref.mean(axis=0)
+    g = kabsch(points[complete], ref)
+    inv = np.linalg.inv(g)
+    aligned = np.einsum("tij,tbj->tbi", inv[:, :3, :3], points[complete] - g[:, None, :3, 3])
+    mean = aligned.mean(axis=0)
+    mean -= mean.mean(axis=0)
+    # horizontal principal axis (world z stays z: the reference frame was a world-aligned snapshot)
+    xy = mean[:, :2]
+    evals, evecs = np.linalg.eigh(xy.T @ xy)
+    ax = evecs[:, -1]
+    rot = np.array([[ax[0], ax[1], 0], [-ax[1], ax[0], 0], [0, 0, 1]])
+    return mean @ rot.T
+
+
+def body_poses(trial: Trial, body: str | None = None, body_markers: list[str] | None = None) -> np.ndarray:
+    """Body poses (T, 4, 4) in the world: the named (or only) 6D body, else a Kabsch fit of the body
+    markers (names starting with ``body`` by default) to their mean configuration."""
+    if body is None and len(trial.bodies) == 1 and body_markers is None:
+        body = next(iter(trial.bodies))
+    if body is not None:
+        if body not in trial.bodies:
+            raise MocapFormatError(trial.path, f"no 6D body {body!r} (have {sorted(trial.bodies)})")
+        return trial.bodies[body]
+    names = body_markers or [n for n in trial.marker_names if n.lower().startswith("body")]
+    if len(names) < 3:
+        raise MocapFormatError(trial.path, f"need >= 3 body markers for a rigid fit, found {names}")
+    idx = [trial.marker_names.index(n) for n in names]
+    pts = trial.markers[:, idx]
+    g = kabsch(pts, _reference_config(pts, trial.path))
+    # heading sign: robots walk forward; flip x (and y) when the body mostly moves along −x
+    vel = np.nan_to_num(np.diff(g[:, :3, 3], axis=0))
+    if np.einsum("ti,ti->", vel, np.nan_to_num(g[:-1, :3, 0])) < 0:
+        g[:, :3, :2] *= -1
+    return g
+
+
+def planar_pose(g: np.ndarray) -> np.ndarray:
+    """SE(2) projection (T, 3) = (x, y, θ) of poses (T, 4, 4); θ from the body x axis, unwrapped over
+    the finite frames."""
+    theta = np.arctan2(g[:, 1, 0], g[:, 0, 0])
+    ok = np.isfinite(theta)
+    theta[ok] = np.unwrap(theta[ok])
+    return np.column_stack([g[:, 0, 3], g[:, 1, 3], theta])
+
+
+def compute_kinematics(
+    trial: Trial,
+    *,
+    body: str | None = None,
+    body_markers: list[str] | None = None,
+    max_gap: int = 12,
+    smooth_s: float = 0.1,
+    polyorder: int = 3,
+) -> Kinematics:
+    """Body frame, planar pose, v_b, shape and ṙ of one trial.
+
+    Gaps of at most `max_gap` frames are interpolated; longer gaps split segments. Derivatives come from
+    a Savitzky–Golay filter of window ≈ `smooth_s` seconds, applied per segment.
+    """
+    names = body_markers or [n for n in trial.marker_names if n.lower().startswith("body")]
+    shape_idx = [i for i, n in enumerate(trial.marker_names) if n not in names]
+    if not shape_idx:
+        raise MocapFormatError(trial.path, "no shape markers (every marker is a body marker)")
+    g = body_poses(trial, body, body_markers)
+    pose = fill_gaps(planar_pose(g), max_gap)
+    # shape uses the full 3D pose, so body roll/pitch does not leak into r
+    gi = np.linalg.inv(np.where(np.isfinite(g), g, np.eye(4)))
+    gi[~np.isfinite(g).all(axis=(1, 2))] = np.nan
+    local = np.einsum("tij,tmj->tmi", gi[:, :3, :3], trial.markers[:, shape_idx]) + gi[:, None, :3, 3]
+    # interpolate in the body frame, where shape changes slowly; a lost body pose is filled the same way
+    shape = fill_gaps(local.reshape(len(local), -1), max_gap)
+    valid0 = np.isfinite(pose).all(axis=1) & np.isfinite(shape).all(axis=1)
+    window = savgol_window(trial.rate, smooth_s, polyorder)
+    segments = runs(valid0, window)
+    dt = 1.0 / trial.rate
+    T = trial.n_frames
+    v = np.full((T, 3), np.nan)
+    r = np.full_like(shape, np.nan)
+    rd = np.full_like(shape, np.nan)
+    valid = np.zeros(T, bool)
+    for s, e in segments:  # segments, not samples
+        d = savgol_filter(pose[s:e], window, polyorder, deriv=1, delta=dt, axis=0)
+        th = pose[s:e, 2]
+        c, sn = np.cos(th), np.sin(th)
+        v[s:e] = np.column_stack([c * d[:, 0] + sn * d[:, 1], -sn * d[:, 0] + c * d[:, 1], d[:, 2]])
+        r[s:e] = savgol_filter(shape[s:e], window, polyorder, axis=0)
+        rd[s:e] = savgol_filter(shape[s:e], window, polyorder, deriv=1, delta=dt, axis=0)
+        valid[s:e] = True
+    pose[~valid] = np.nan
+    shape_names = [f"{trial.marker_names[i]}.{a}" for i in shape_idx for a in "xyz"]
+    return Kinematics(trial.times, trial.rate, pose, v, r, rd, valid, segments, shape_names)
+
+
+class ShapeReducer:
+    """PCA of the shape coordinates to their intrinsic dimension (scikit-learn PCA, fitted on training
+    frames): the smallest number of components explaining `variance` of the variance, at most
+    `max_components`. ṙ maps through the same basis without centring."""
+
+    def __init__(self, variance: float = 0.99, max_components: int | None = 8):
+        self.variance = variance
+        self.max_components = max_components
+
+    def fit(self, shape: np.ndarray) -> "ShapeReducer":
+        """shape (N, D) of finite training frames."""
+        shape = np.asarray(shape, float)
+        if shape.ndim != 2 or not np.isfinite(shape).all():
+            raise ModelError(f"shape must be a finite (N, D) array, got {shape.shape}")
+        if shape.shape[0] < 2:
+            raise ModelError(f"need at least 2 frames to fit a shape basis, got {shape.shape[0]}")
+        pca = PCA(n_components=self.variance if self.variance < 1 else None).fit(shape)
+        k = pca.n_components_ if self.max_components is None else min(pca.n_components_, self.max_components)
+        self.mean_ = pca.mean_
+        self.components_ = pca.components_[:k]
+        self.explained_variance_ratio_ = pca.explained_variance_ratio_[:k]
+        self.n_components_ = int(k)
+        return self
+
+    def transform(self, shape: np.ndarray) -> np.ndarray:
+        """(N, D) shape → (N, k) reduced shape r."""
+        return self._check(shape) @ self.components_.T - self.mean_ @ self.components_.T
+
+    def transform_velocity(self, shape_vel: np.ndarray) -> np.ndarray:
+        """(N, D) shape velocity → (N, k) ṙ."""
+        return self._check(shape_vel) @ self.components_.T
+
+    def _check(self, a: np.ndarray) -> np.ndarray:
+        if not hasattr(self, "components_"):
+            raise ModelError("ShapeReducer is not fitted")
+        if a.shape[-1] != self.components_.shape[1]:
+            raise ModelError(f"shape has {a.shape[-1]} coordinates, the basis expects {self.components_.shape[1]}")
+        return a
+
+    def get_state(self):
+        return (
+            {"mean": self.mean_, "components": self.components_, "evr": self.explained_variance_ratio_},
+            {"variance": self.variance, "max_components": self.max_components},
+        )
+
+    @classmethod
+    def from_state(cls, arrays, meta) -> "ShapeReducer":
+        self = cls(meta["variance"], meta["max_components"])
+        self.mean_, self.components_ = arrays["mean"], arrays["components"]
+        self.explained_variance_ratio_ = arrays["evr"]
+        self.n_components_ = int(self.components_.shape[0])
+        return self

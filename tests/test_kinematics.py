@@ -1,0 +1,86 @@
+"""Kinematics against a body on a known SE(2) path (and, when shipped, the hexapod recordings)."""
+import numpy as np
+import pytest
+
+from _kin_helpers import rigid_walker
+from agbr_rerun.errors import ModelError, MocapFormatError
+from agbr_rerun.kinematics import ShapeReducer, compute_kinematics, fill_gaps, kabsch, runs
+
+
+def _corr(a, b):
+    ok = np.isfinite(a) & np.isfinite(b)
+    return np.corrcoef(a[ok], b[ok])[0, 1]
+
+
+@pytest.mark.parametrize("six_d", [False, True])
+def test_body_velocity_matches_known_path(six_d):
+    trial, truth = rigid_walker(six_d=six_d)
+    k = compute_kinematics(trial)
+    inner = slice(20, -20)
+    err = k.v_body[inner] - truth["v_body"][inner]
+    # 0.3 mm marker noise, 0.1 s Savitzky–Golay window: RMS velocity error < 10 % of the signal's std
+    rms = np.sqrt(np.nanmean(err**2, axis=0))
+    assert (rms < 0.1 * truth["v_body"].std(axis=0)).all(), rms
+    for c in range(3):
+        assert _corr(k.v_body[inner, c], truth["v_body"][inner, c]) > 0.99
+    # heading matches up to the constant offset of the marker-derived frame (none for this body)
+    dth = k.pose[inner, 2] - truth["pose"][inner, 2]
+    assert np.nanstd(dth) < 0.01
+
+
+def test_shape_is_in_body_frame_and_reduces_to_intrinsic_dimension():
+    trial, truth = rigid_walker()
+    k = compute_kinematics(trial)
+    assert k.shape.shape[1] == 9 and k.valid.all()
+    # leg 0 in the body frame: base (0.15, 0.15) + 0.06 cos ψ along x
+    psi = np.unwrap(truth["phase"])
+    assert np.abs(k.shape[20:-20, 0] - (0.15 + 0.06 * np.cos(psi[20:-20]))).max() < 0.003
+    red = ShapeReducer(variance=0.99).fit(k.shape)
+    # legs are driven by one phase: the orbit lives in a low-dimensional subspace (cos, sin, harmonics)
+    assert 2 <= red.n_components_ <= 5
+    r = red.transform(k.shape)
+    rd = red.transform_velocity(k.shape_vel)
+    # ṙ is the time derivative of r
+    fd = np.gradient(r, 1 / trial.rate, axis=0)
+    assert _corr(rd[20:-20, 0], fd[20:-20, 0]) > 0.99
+    back = ShapeReducer.from_state(*red.get_state())
+    np.testing.assert_array_equal(back.transform(k.shape), r)
+    with pytest.raises(ModelError):
+        red.transform(k.shape[:, :5])
+    with pytest.raises(ModelError):
+        ShapeReducer().fit(np.full((10, 3), np.nan))
+
+
+def test_short_gap_interpolated_long_gap_splits():
+    trial, truth = rigid_walker(seconds=6)
+    trial.markers[100:105, 4] = np.nan  # 5 frames of one leg: interpolated
+    trial.markers[300:400, 0:2] = np.nan  # two body markers lost for 100 frames: no rigid fit -> split
+    k = compute_kinematics(trial, max_gap=10)
+    assert k.valid[100:105].all()
+    assert not k.valid[300:400].any() and np.isnan(k.v_body[300:400]).all()
+    assert len(k.segments) == 2 and k.segments[0][1] <= 300 and k.segments[1][0] >= 400
+    # a segment's derivatives never use frames from the other side of the gap
+    ok = slice(420, -20)
+    assert _corr(k.v_body[ok, 0], truth["v_body"][ok, 0]) > 0.99
+
+
+def test_helpers():
+    a = np.array([1.0, np.nan, 3.0, np.nan, np.nan, np.nan, 7.0, np.nan])
+    f = fill_gaps(a[:, None], 2)[:, 0]
+    assert f[1] == 2.0 and np.isnan(f[3:6]).all() and np.isnan(f[7])
+    assert runs(np.array([1, 1, 0, 1, 1, 1, 0], bool), 2) == [(0, 2), (3, 6)]
+    ref = np.random.default_rng(1).normal(size=(5, 3))
+    ang = 0.7
+    R = np.array([[np.cos(ang), -np.sin(ang), 0], [np.sin(ang), np.cos(ang), 0], [0, 0, 1]])
+    pts = (ref @ R.T + [1, 2, 3])[None]
+    g = kabsch(pts, ref)
+    np.testing.assert_allclose(g[0, :3, :3], R, atol=1e-12)
+    np.testing.assert_allclose(g[0, :3, 3], [1, 2, 3], atol=1e-12)
+
+
+def test_bad_inputs_are_typed_errors():
+    trial, _ = rigid_walker(seconds=2)
+    with pytest.raises(MocapFormatError, match="body markers"):
+        compute_kinematics(trial, body_markers=["leg 0", "leg 1"])
+    with pytest.raises(MocapFormatError, match="6D body"):
+        compute_kinematics(trial, body="nope")
