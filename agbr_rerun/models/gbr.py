@@ -1,0 +1,430 @@
+"""Gaussian Branching Regression (GBR) and the augmented A-GBR of Hu & Revzen (Methods).
+
+Joint coordinates z = (y, x): the first `n_outputs` columns are the outputs (v_b), the rest the inputs
+X = (r, ṙ). All mixture quantities (`means_`, `covariances_`, `slopes_`) live in scaled coordinates
+z_s = (z - center_) / scale_; inputs and outputs of the public methods are in data units.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import solve_triangular
+from scipy.special import logsumexp
+from scipy.stats import chi2
+from sklearn.mixture import GaussianMixture
+
+from ..errors import ModelError
+from ._common import ModelBase, as_matrix
+from .store import register_persistable
+
+_LOG_2PI = math.log(2.0 * math.pi)
+_CHUNK_FLOATS = 4_000_000  # rows per chunk so that (rows, K, D) temporaries stay ~32 MB
+
+
+@dataclass
+class RolloutResult:
+    """Free-running rollout of S strides of L steps: predictions and the weights that made them."""
+
+    y: np.ndarray  # (S, L, n_out) predicted outputs, data units
+    weights: np.ndarray  # (S, L, K) branch weights (rows sum to 1)
+    guard_fired: np.ndarray  # (S, L) bool: the rollout guard replaced the weights by classic ones
+
+    @property
+    def guard_rate(self) -> float:
+        """Fraction of steps at which the guard fired."""
+        return float(self.guard_fired.mean()) if self.guard_fired.size else 0.0
+
+
+def noise_scale(Z: np.ndarray) -> np.ndarray:
+    """Per-column noise std (D,) of time-ordered samples Z (N, D), from second differences.
+
+    For white noise of std σ on a smooth signal, z[t+1] - 2 z[t] + z[t-1] has std √6 σ; the median
+    absolute deviation keeps the few jumps where separate recordings were concatenated from mattering.
+    Floored at 1e-3 of the column's std (noise-free columns) and 1 for constant columns.
+    """
+    d2 = Z[2:] - 2.0 * Z[1:-1] + Z[:-2]
+    mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
+    sigma = 1.4826 * mad / math.sqrt(6.0)
+    spread = Z.std(axis=0)
+    return np.where(spread > 0, np.maximum(sigma, 1e-3 * spread), 1.0)
+
+
+def _chol_prec(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For covariances (K, D, D): P (K, D, D) with (z-μ)ᵀS⁻¹(z-μ) = |(z-μ)ᵀP|², and ½log|S⁻¹| (K,)."""
+    try:
+        L = np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError as exc:
+        raise ModelError(f"GBR: a component covariance is not positive definite ({exc})") from exc
+    eye = np.eye(cov.shape[-1])
+    P = np.stack([solve_triangular(Lk, eye, lower=True).T for Lk in L])
+    return P, -np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1)
+
+
+def _maha_logpdf(Z, means, P, half_logdet) -> tuple[np.ndarray, np.ndarray]:
+    """Squared Mahalanobis distances (N, K) and log densities (N, K) of rows Z (N, D)."""
+    sol = np.einsum("nkd,kde->nke", Z[:, None, :] - means[None], P)
+    maha = np.einsum("nke,nke->nk", sol, sol)
+    return maha, half_logdet[None] - 0.5 * (Z.shape[1] * _LOG_2PI + maha)
+
+
+def tls_slopes(cov: np.ndarray, n_out: int, *, rank_floor: float | None = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """Per-component TLS slopes A (K, n_out, n_in) of y on x from joint covariances (K, D, D) ordered (y, x).
+
+    `rank_floor=None`: the paper's eq. (TLS), A = -U_yy⁻¹ U_yx from the eigenvectors of the n_out
+    smallest eigenvalues. Otherwise rank-aware: only input directions whose S_xx eigenvalue is at least
+    `rank_floor` × the largest one enter the TLS; the slope is zero along the others. Components where
+    U_yy is singular fall back to the conditional slope. Returns (A, fell_back (K,) bool).
+    """
+    K, D, _ = cov.shape
+    A = np.zeros((K, n_out, D - n_out))
+    fell_back = np.zeros(K, dtype=bool)
+    for k in range(K):
+        S = cov[k]
+        if rank_floor is None:
+            Q = np.eye(D - n_out)
+        else:
+            lam, vec = np.linalg.eigh(S[n_out:, n_out:])
+            Q = vec[:, lam >= rank_floor * lam[-1]]
+        T = np.zeros((D, n_out + Q.shape[1]))
+        T[:n_out, :n_out] = np.eye(n_out)
+        T[n_out:, n_out:] = Q
+        _, U = np.linalg.eigh(T.T @ S @ T)  # ascending eigenvalues
+        V = U[:, :n_out]
+        Uyy, Uyx = V[:n_out].T, V[n_out:].T
+        if np.linalg.cond(Uyy) > 1e10:
+            fell_back[k] = True
+            A[k] = np.linalg.solve(S[n_out:, n_out:], S[n_out:, :n_out]).T
+        else:
+            A[k] = -np.linalg.solve(Uyy, Uyx) @ Q.T
+    return A, fell_back
+
+
+def conditional_slopes(cov: np.ndarray, n_out: int) -> np.ndarray:
+    """Classic GMR slopes S_yx S_xx⁻¹ (K, n_out, n_in) from joint covariances (K, D, D) ordered (y, x)."""
+    return np.swapaxes(np.linalg.solve(cov[:, n_out:, n_out:], cov[:, n_out:, :n_out]), 1, 2)
+
+
+@register_persistable
+class GBR(ModelBase):
+    """Gaussian Branching Regression of y = v_b (N, n_out) on X = (r, ṙ) (N, n_in).
+
+    n_components: K, mixture components (sklearn `GaussianMixture`, full covariances).
+    slope:        "tls" (the paper) or "conditional" (S_yx S_xx⁻¹, classic GMR).
+    branching:    weights from (y_prev, x) (the paper); False: classic GMR weights from x alone.
+    tls:          "rank" (rank-aware TLS, input directions with S_xx eigenvalue >= tls_floor × largest)
+                  or "plain" (the paper's eq. TLS over all directions).
+    scale:        "noise" (per-column noise std from second differences; rows must be in time order),
+                  "std", "none", or an array (D,) for the columns (y, X).
+    gamma:        weight tempering, log c = log c(x) + γ (log c(y_p, x) - log c(x)); 1 = the paper.
+    guard:        None (the paper) or a probability q: when y_prev is atypical (conditional Mahalanobis²
+                  given x above the χ²(n_out) q-quantile) for every component that explains x
+                  (classic responsibility >= 1e-3), that step uses the classic weights from x.
+    The paper's exact recipe: slope="tls", tls="plain", scale="std", gamma=1, guard=None.
+    """
+
+    def __init__(self, n_components: int = 60, slope: str = "tls", branching: bool = True, *,
+                 tls: str = "rank", tls_floor: float = 1e-3, scale="noise", gamma: float = 1.0,
+                 guard: float | None = None, reg_covar: float = 1e-6, n_init: int = 1,
+                 max_iter: int = 200, tol: float = 1e-3, random_state: int | None = 0):
+        self.n_components = n_components
+        self.slope = slope
+        self.branching = branching
+        self.tls = tls
+        self.tls_floor = tls_floor
+        self.scale = scale
+        self.gamma = gamma
+        self.guard = guard
+        self.reg_covar = reg_covar
+        self.n_init = n_init
+        self.max_iter = max_iter
+        self.tol = tol
+        self.random_state = random_state
+
+    # ---- fitting ------------------------------------------------------------------------------
+    def _check_params(self) -> None:
+        name = type(self).__name__
+        if self.slope not in ("tls", "conditional"):
+            raise ModelError(f"{name}: slope must be 'tls' or 'conditional', got {self.slope!r}")
+        if self.tls not in ("rank", "plain"):
+            raise ModelError(f"{name}: tls must be 'rank' or 'plain', got {self.tls!r}")
+        if not (isinstance(self.n_components, (int, np.integer)) and self.n_components >= 1):
+            raise ModelError(f"{name}: n_components must be a positive integer")
+        if self.guard is not None and not 0.0 < self.guard < 1.0:
+            raise ModelError(f"{name}: guard must be None or a probability in (0, 1)")
+
+    def _prepare(self, X, y) -> np.ndarray:
+        """Check inputs, set layout and scaling; return scaled joint samples (N, D)."""
+        self._check_params()
+        X, y = self._check_fit_xy(X, y)
+        Z = np.hstack([y, X])
+        N, D = Z.shape
+        need = self.n_components * (D + 1)
+        if N < need:
+            raise ModelError(f"{type(self).__name__}.fit: {N} samples are too few for {self.n_components} "
+                             f"full-covariance components in {D} dimensions (need at least {need})")
+        if isinstance(self.scale, str):
+            if self.scale == "noise":
+                scale = noise_scale(Z)
+            elif self.scale == "std":
+                sd = Z.std(axis=0)
+                scale = np.where(sd > 0, sd, 1.0)
+            elif self.scale == "none":
+                scale = np.ones(D)
+            else:
+                raise ModelError(f"{type(self).__name__}: scale must be 'noise', 'std', 'none' or an array")
+            center = Z.mean(axis=0) if self.scale != "none" else np.zeros(D)
+        else:
+            scale = as_matrix(self.scale, "scale", type(self).__name__, ndim=1)
+            if scale.shape != (D,) or (scale <= 0).any():
+                raise ModelError(f"{type(self).__name__}: scale array must be ({D},) positive")
+            center = Z.mean(axis=0)
+        self.n_outputs_, self.n_features_in_ = y.shape[1], X.shape[1]
+        self.center_, self.scale_ = center, scale
+        return (Z - center) / scale
+
+    def _fit_mixture(self, Zs: np.ndarray, **init) -> None:
+        gm = GaussianMixture(self.n_components, covariance_type="full", reg_covar=self.reg_covar,
+                             n_init=self.n_init, max_iter=self.max_iter, tol=self.tol,
+                             random_state=self.random_state, **init)
+        gm.fit(Zs)
+        self.converged_, self.n_iter_ = bool(gm.converged_), int(gm.n_iter_)
+        self._set_mixture(gm.weights_, gm.means_, gm.covariances_)
+
+    def _set_mixture(self, weights, means, covariances) -> None:
+        """Store the mixture (scaled coordinates) and precompute slopes and Cholesky factors."""
+        n = self.n_outputs_
+        self.weights_ = np.asarray(weights, dtype=np.float64)
+        self.means_ = np.asarray(means, dtype=np.float64)
+        self.covariances_ = np.asarray(covariances, dtype=np.float64)
+        self._check_params()
+        if self.slope == "tls":
+            floor = self.tls_floor if self.tls == "rank" else None
+            self.slopes_, fb = tls_slopes(self.covariances_, n, rank_floor=floor)
+            self.n_slope_fallbacks_ = int(fb.sum())
+        else:
+            self.slopes_, self.n_slope_fallbacks_ = conditional_slopes(self.covariances_, n), 0
+        self._log_w = np.log(self.weights_)
+        self._P, self._hld = _chol_prec(self.covariances_)
+        self._Px, self._hldx = _chol_prec(self.covariances_[:, n:, n:])
+
+    def fit(self, X, y, phase=None):
+        """Fit the mixture to (y, X); X (N, n_in), y (N, n_out). `phase` is ignored. Returns self."""
+        self._fit_mixture(self._prepare(X, y))
+        return self
+
+    @classmethod
+    def from_gmm(cls, weights, means, covariances, n_outputs: int, **params) -> "GBR":
+        """A GBR from a given mixture (K,), (K, D), (K, D, D) whose first `n_outputs` coordinates are
+        the outputs, in data units (no scaling)."""
+        w = as_matrix(weights, "weights", f"{cls.__name__}.from_gmm", ndim=1)
+        mu = as_matrix(means, "means", f"{cls.__name__}.from_gmm")
+        S = as_matrix(covariances, "covariances", f"{cls.__name__}.from_gmm", ndim=3)
+        K, D = mu.shape
+        if w.shape != (K,) or S.shape != (K, D, D) or not 0 < n_outputs < D or (w <= 0).any():
+            raise ModelError(f"{cls.__name__}.from_gmm: need positive weights (K,), means (K, D), "
+                             f"covariances (K, D, D) and 0 < n_outputs < D; got {w.shape}, {mu.shape}, "
+                             f"{S.shape}, n_outputs={n_outputs}")
+        model = cls(n_components=K, **params)
+        model.n_outputs_, model.n_features_in_ = n_outputs, D - n_outputs
+        model.center_, model.scale_ = np.zeros(D), np.ones(D)
+        model.converged_, model.n_iter_ = True, 0
+        model._set_mixture(w / w.sum(), mu, S)
+        return model
+
+    # ---- prediction ---------------------------------------------------------------------------
+    def _step(self, xs: np.ndarray, ys_prev: np.ndarray | None):
+        """Scaled inputs (N, n_in) [and previous outputs (N, n_out)] → scaled predictions (N, n_out),
+        weights (N, K), guard flags (N,)."""
+        n = self.n_outputs_
+        mu_x = self.means_[:, n:]
+        maha_x, lx = _maha_logpdf(xs, mu_x, self._Px, self._hldx)
+        lx += self._log_w
+        fired = np.zeros(len(xs), dtype=bool)
+        if ys_prev is None or not self.branching:
+            logc = lx
+        else:
+            maha_j, lj = _maha_logpdf(np.hstack([ys_prev, xs]), self.means_, self._P, self._hld)
+            lj += self._log_w
+            logc = lx + self.gamma * (lj - lx)
+            if self.guard is not None:
+                resp_x = np.exp(lx - logsumexp(lx, axis=1, keepdims=True))
+                typical = (maha_j - maha_x <= chi2.ppf(self.guard, n)) & (resp_x >= 1e-3)
+                fired = ~typical.any(axis=1)
+                logc = np.where(fired[:, None], lx, logc)
+        resp = np.exp(logc - logsumexp(logc, axis=1, keepdims=True))
+        local = self.means_[None, :, :n] + np.einsum("kij,nkj->nki", self.slopes_, xs[:, None, :] - mu_x[None])
+        return np.einsum("nk,nki->ni", resp, local), resp, fired
+
+    def _scaled(self, X, y_prev, method: str, ndim: int = 2):
+        X = self._check_X(X, method, ndim)
+        xs = (X - self.center_[self.n_outputs_:]) / self.scale_[self.n_outputs_:]
+        if y_prev is None:
+            return xs, None
+        yp = as_matrix(y_prev, "y_prev", f"{type(self).__name__}.{method}", cols=self.n_outputs_,
+                       ndim=ndim if method != "rollout" else 2)
+        if method != "rollout" and yp.shape[0] != X.shape[0]:
+            raise ModelError(f"{type(self).__name__}.{method}: y_prev has {yp.shape[0]} rows, X has {X.shape[0]}")
+        return xs, (yp - self.center_[: self.n_outputs_]) / self.scale_[: self.n_outputs_]
+
+    def _predict_all(self, X, y_prev, method):
+        xs, yps = self._scaled(X, y_prev, method)
+        rows = max(1, _CHUNK_FLOATS // (self.n_components * self.means_.shape[1]))
+        parts = [self._step(xs[i:i + rows], None if yps is None else yps[i:i + rows])
+                 for i in range(0, len(xs), rows)]
+        if not parts:
+            K = self.n_components
+            return np.empty((0, self.n_outputs_)), np.empty((0, K)), np.empty(0, dtype=bool)
+        ys, resp, fired = (np.concatenate(p) for p in zip(*parts))
+        return ys * self.scale_[: self.n_outputs_] + self.center_[: self.n_outputs_], resp, fired
+
+    def predict(self, X, y_prev=None, phase=None) -> np.ndarray:
+        """One-step prediction (N, n_out) from X (N, n_in) and the previous output y_prev (N, n_out).
+
+        y_prev=None (or branching=False) gives classic GMR with weights from X alone."""
+        return self._predict_all(X, y_prev, "predict")[0]
+
+    def responsibilities(self, X, y_prev=None) -> np.ndarray:
+        """Branch weights c_k / Σ c_k (N, K) used by `predict`."""
+        return self._predict_all(X, y_prev, "responsibilities")[1]
+
+    def rollout(self, X, y0, phase=None, return_weights: bool = False):
+        """Free-running prediction of S strides at once: X (S, L, n_in), y0 (S, n_out) the observed
+        output before each stride; step t uses the model's own prediction at t-1 as y_prev.
+        Returns (S, L, n_out), or a `RolloutResult` with weights and guard flags."""
+        X = self._check_X(X, "rollout", ndim=3)
+        S, L, _ = X.shape
+        y0 = as_matrix(y0, "y0", f"{type(self).__name__}.rollout", cols=self.n_outputs_)
+        if y0.shape[0] != S:
+            raise ModelError(f"{type(self).__name__}.rollout: y0 has {y0.shape[0]} rows for {S} strides")
+        n, K = self.n_outputs_, self.n_components
+        if not self.branching:  # no dependence on y_prev: all steps at once
+            y, w, g = self._predict_all(X.reshape(S * L, -1), None, "predict")
+            y, w, g = y.reshape(S, L, n), w.reshape(S, L, K), g.reshape(S, L)
+        else:
+            xs, yp = self._scaled(X, y0, "rollout", ndim=3)
+            ys, w, g = np.empty((S, L, n)), np.empty((S, L, K)), np.zeros((S, L), dtype=bool)
+            for t in range(L):  # sequential in time by definition; vectorised over strides
+                ys[:, t], w[:, t], g[:, t] = self._step(xs[:, t], yp)
+                yp = ys[:, t]
+            y = ys * self.scale_[:n] + self.center_[:n]
+        return RolloutResult(y, w, g) if return_weights else y
+
+    def score_samples(self, X, y) -> np.ndarray:
+        """Log density (N,) of the joint samples (y, X) under the mixture, in scaled coordinates."""
+        xs, ys = self._scaled(X, y, "score_samples")
+        _, lj = _maha_logpdf(np.hstack([ys, xs]), self.means_, self._P, self._hld)
+        return logsumexp(lj + self._log_w, axis=1)
+
+    # ---- persistence --------------------------------------------------------------------------
+    def get_state(self):
+        self._check_fitted()
+        arrays = {"weights": self.weights_, "means": self.means_, "covariances": self.covariances_,
+                  "center": self.center_, "scale": self.scale_}
+        meta = {"params": self._json_params(), "n_outputs": self.n_outputs_,
+                "n_features_in": self.n_features_in_, "converged": self.converged_, "n_iter": self.n_iter_,
+                "layout": "z = (y, X) scaled as (z - center) / scale; X = (r, r_dot)"}
+        return arrays, meta
+
+    @classmethod
+    def from_state(cls, arrays, meta):
+        model = cls(**meta["params"])
+        model.n_outputs_, model.n_features_in_ = int(meta["n_outputs"]), int(meta["n_features_in"])
+        model.converged_, model.n_iter_ = bool(meta["converged"]), int(meta["n_iter"])
+        model.center_, model.scale_ = np.asarray(arrays["center"]), np.asarray(arrays["scale"])
+        model._set_mixture(arrays["weights"], arrays["means"], arrays["covariances"])
+        return model
+
+
+@register_persistable
+class AGBR(GBR):
+    """Augmented GBR: fit a GBR, add the paper's augmenting set (steps 1–5), refit.
+
+    alpha, beta, c:    the paper's meta-parameters (⌈αN_k⌉ points per component from c members,
+                       v_b and ṙ extrapolated by β, r not); components with N_k < c add nothing.
+    velocity_columns:  indices into X of the ṙ columns (default: the second half of X).
+    warm_start:        start the refit from the first mixture (sklearn means/weights/precisions_init).
+    Other parameters as in `GBR`. Learned: `n_augmented_`, `augmented_per_component_` (K,).
+    """
+
+    def __init__(self, n_components: int = 60, slope: str = "tls", branching: bool = True, *,
+                 alpha: float = 1.0, beta: float = 1.2, c: int = 5, velocity_columns=None,
+                 warm_start: bool = True, tls: str = "rank", tls_floor: float = 1e-3, scale="noise",
+                 gamma: float = 1.0, guard: float | None = None, reg_covar: float = 1e-6, n_init: int = 1,
+                 max_iter: int = 200, tol: float = 1e-3, random_state: int | None = 0):
+        super().__init__(n_components, slope, branching, tls=tls, tls_floor=tls_floor, scale=scale,
+                         gamma=gamma, guard=guard, reg_covar=reg_covar, n_init=n_init, max_iter=max_iter,
+                         tol=tol, random_state=random_state)
+        self.alpha = alpha
+        self.beta = beta
+        self.c = c
+        self.velocity_columns = velocity_columns
+        self.warm_start = warm_start
+
+    def _extrapolated_columns(self) -> np.ndarray:
+        n, d = self.n_outputs_, self.n_features_in_
+        if self.velocity_columns is None:
+            if d % 2:
+                raise ModelError(f"AGBR: X has {d} columns; X = (r, ṙ) needs an even count "
+                                 "or explicit velocity_columns")
+            vel = np.arange(d // 2, d)
+        else:
+            vel = np.asarray(self.velocity_columns, dtype=int).ravel()
+            if vel.size and (vel.min() < 0 or vel.max() >= d):
+                raise ModelError(f"AGBR: velocity_columns {vel.tolist()} out of range for {d} inputs")
+        return np.concatenate([np.arange(n), n + vel])
+
+    def augment(self, Zs: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """The paper's steps 3–4 on scaled joint samples Zs (N, D) with the current mixture:
+        returns the augmenting set (M, D) and the count added per component (K,)."""
+        K, D = self.means_.shape
+        factor = np.ones(D)
+        factor[self._extrapolated_columns()] = self.beta
+        rows = max(1, _CHUNK_FLOATS // (K * D))
+        member = np.concatenate([_maha_logpdf(Zs[i:i + rows], self.means_, self._P, self._hld)[0] / D <= 1.0
+                                 for i in range(0, len(Zs), rows)])
+        out, counts = [], np.zeros(K, dtype=int)
+        for k in range(K):  # per component, vectorised over its new points
+            idx = np.flatnonzero(member[:, k])
+            if len(idx) < self.c:
+                continue
+            m = math.ceil(self.alpha * len(idx))
+            pick = idx[rng.integers(len(idx), size=(m, self.c))]
+            b = rng.standard_normal((m, self.c))
+            b /= np.linalg.norm(b, axis=1, keepdims=True)
+            dev = np.einsum("mc,mcd->md", b, Zs[pick] - self.means_[k])
+            out.append(self.means_[k] + factor * dev)
+            counts[k] = m
+        return (np.concatenate(out) if out else np.empty((0, D))), counts
+
+    def fit(self, X, y, phase=None):
+        """Fit GBR on (y, X), augment (paper steps 1–5) and refit on original + augmenting set."""
+        if not (self.alpha > 0 and self.beta > 0 and int(self.c) == self.c and self.c > 0):
+            raise ModelError("AGBR: need alpha > 0, beta > 0 and a positive integer c")
+        Zs = self._prepare(X, y)
+        self._extrapolated_columns()
+        self._fit_mixture(Zs)
+        aug, self.augmented_per_component_ = self.augment(Zs, np.random.default_rng(self.random_state))
+        self.n_augmented_ = len(aug)
+        init = {}
+        if self.warm_start:
+            init = dict(weights_init=self.weights_, means_init=self.means_,
+                        precisions_init=np.linalg.inv(self.covariances_))
+        self._fit_mixture(np.vstack([Zs, aug]), **init)
+        return self
+
+    def get_state(self):
+        arrays, meta = super().get_state()
+        meta["n_augmented"] = int(getattr(self, "n_augmented_", 0))
+        if hasattr(self, "augmented_per_component_"):
+            arrays["augmented_per_component"] = self.augmented_per_component_
+        return arrays, meta
+
+    @classmethod
+    def from_state(cls, arrays, meta):
+        model = super().from_state(arrays, meta)
+        model.n_augmented_ = int(meta.get("n_augmented", 0))
+        if "augmented_per_component" in arrays:
+            model.augmented_per_component_ = np.asarray(arrays["augmented_per_component"])
+        return model
