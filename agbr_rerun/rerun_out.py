@@ -1,0 +1,319 @@
+"""Trial + per-frame / per-stride arrays → one Rerun recording (layout in docs/viewer.md), with blueprint.
+
+Everything is logged columnar (`send_columns`), `log_time` is off and the recording id is derived from the
+trial's content, so the same inputs give the same data. Entity paths are relative to an optional prefix
+(the importer's `--entity-path-prefix`).
+"""
+from __future__ import annotations
+
+import hashlib
+import uuid
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+from scipy.stats import entropy
+
+from .atomic import atomic_path
+from .errors import AgbrError
+from .trial import Trial
+
+if TYPE_CHECKING:
+    from .pipeline import TrialPrediction
+
+APP_ID = "agbr_rerun"
+COORDS_V = ("vx", "vy", "omega")
+COORDS_D = ("x", "y", "theta")
+_NS = uuid.UUID("5b0f7e2c-3d8e-4d43-9a51-7f6c2b1a0e42")
+
+
+def recording_id_for(trial: Trial, salt: str = "") -> str:
+    """Stable recording id (UUID string) from the trial's file name, shape and marker values."""
+    h = hashlib.sha256()
+    h.update(Path(str(trial.path or "")).name.encode())
+    h.update(np.ascontiguousarray(trial.times).tobytes())
+    h.update(np.ascontiguousarray(trial.markers).tobytes())
+    h.update(salt.encode())
+    return str(uuid.uuid5(_NS, h.hexdigest()))
+
+
+def new_recording(
+    trial: Trial, *, application_id: str = APP_ID, recording_id: str | None = None
+) -> rr.RecordingStream:
+    """A RecordingStream with a fixed id and `log_time` disabled. Raises AgbrError when RERUN=off."""
+    # send_properties=False: the automatic properties carry the wall-clock start time
+    rec = rr.RecordingStream(
+        application_id, recording_id=recording_id or recording_id_for(trial), send_properties=False
+    )
+    if not rec.is_enabled():
+        raise AgbrError("Rerun logging is disabled (environment variable RERUN=off); unset it to write .rrd files")
+    rec.set_log_time_enabled(False)
+    rec.send_recording_name(Path(str(trial.path or "trial")).name)
+    return rec
+
+
+def _p(prefix: str, path: str) -> str:
+    return (prefix.rstrip("/") + path) if prefix else path
+
+
+def log_mocap(rec: rr.RecordingStream, trial: Trial, *, prefix: str = "") -> None:
+    """Markers (Points3D per frame, class ids = marker index, labels via an AnnotationContext) and every
+    6D body (Transform3D per frame at /world/bodies/<name>, lost frames skipped)."""
+    T, M, _ = trial.markers.shape
+    path = _p(prefix, "/world/markers")
+    ok = np.isfinite(trial.markers).all(axis=2)
+    rec.log(
+        path,
+        rr.AnnotationContext([rr.ClassDescription(info=rr.AnnotationInfo(id=i, label=n)) for i, n in enumerate(trial.marker_names)]),
+        static=True,
+    )
+    cols = rr.Points3D.columns(
+        positions=trial.markers[ok], class_ids=np.broadcast_to(np.arange(M, dtype=np.uint16), (T, M))[ok]
+    )
+    rec.send_columns(path, indexes=_index(trial.times, np.arange(T)), columns=cols.partition(ok.sum(axis=1)))
+    for name, g in trial.bodies.items():
+        _log_transforms(rec, _p(prefix, f"/world/bodies/{name}"), trial.times, g[:, :3, 3], g[:, :3, :3])
+
+
+def _log_transforms(rec, path: str, times: np.ndarray, t: np.ndarray, R: np.ndarray, axis_length: float = 0.1):
+    ok = np.flatnonzero(np.isfinite(t).all(axis=1) & np.isfinite(R).all(axis=(1, 2)))
+    rec.log(path, rr.TransformAxes3D(axis_length), static=True)
+    if ok.size:
+        rec.send_columns(
+            path,
+            indexes=_index(times, ok),
+            columns=rr.Transform3D.columns(translation=t[ok], mat3x3=R[ok]),
+        )
+
+
+def log_body_pose(rec: rr.RecordingStream, times: np.ndarray, pose: np.ndarray, *, height: float = 0.0, prefix: str = "") -> None:
+    """Planar body pose (T, 3) = (x, y, θ) as a Transform3D per frame at /world/body (z = `height` m)."""
+    th = pose[:, 2]
+    c, s, z, o = np.cos(th), np.sin(th), np.zeros_like(th), np.ones_like(th)
+    R = np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+    t = np.column_stack([pose[:, 0], pose[:, 1], np.full_like(th, height)])
+    _log_transforms(rec, _p(prefix, "/world/body"), times, t, R)
+
+
+def _index(times: np.ndarray, frames: np.ndarray, strides: np.ndarray | None = None) -> list[rr.TimeColumn]:
+    cols = [rr.TimeColumn("frame", sequence=frames), rr.TimeColumn("time", duration=times[frames])]
+    return cols if strides is None else [rr.TimeColumn("stride", sequence=strides), *cols]
+
+
+def log_scalars(
+    rec: rr.RecordingStream, path: str, times: np.ndarray, frames: np.ndarray, values: np.ndarray,
+    names: Sequence[str], strides: np.ndarray | None = None,
+) -> None:
+    """One entity per column: `<path>/<names[j]>` gets values[:, j] at `frames` (and `strides`) (N,);
+    rows with NaN are skipped."""
+    values = np.asarray(values, float)
+    for j, n in enumerate(names):
+        ok = np.isfinite(values[:, j])
+        if ok.any():
+            idx = _index(times, frames[ok], None if strides is None else strides[ok])
+            rec.send_columns(f"{path}/{n}", indexes=idx, columns=rr.Scalars.columns(scalars=values[ok, j]))
+
+
+def log_velocity(rec: rr.RecordingStream, source: str, times: np.ndarray, v: np.ndarray, *, prefix: str = "") -> None:
+    """Per-frame body velocity (T, 3) at /velocity/<source>/{vx,vy,omega} (m/s, m/s, rad/s)."""
+    log_scalars(rec, _p(prefix, f"/velocity/{source}"), times, np.arange(len(times)), v, COORDS_V)
+
+
+def log_stride_values(rec, path: str, times: np.ndarray, stride_starts: np.ndarray, values: np.ndarray) -> None:
+    """Per-stride (S, 3) values at `<path>/{x,y,theta}`, indexed by stride and by each stride's start
+    frame/time (so in a frame view the plot shows the current stride's value)."""
+    s = np.asarray(stride_starts[:-1], np.int64)
+    log_scalars(rec, path, times, s, values, COORDS_D, strides=np.arange(len(s)))
+
+
+def compose(start: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """World poses (..., L, 3) of poses `local` (..., L, 3) given in the frames of `start` (..., 3)."""
+    c, s = np.cos(start[..., None, 2]), np.sin(start[..., None, 2])
+    x, y = local[..., 0], local[..., 1]
+    return np.stack([start[..., None, 0] + c * x - s * y, start[..., None, 1] + s * x + c * y,
+                     start[..., None, 2] + local[..., 2]], axis=-1)
+
+
+def predicted_paths(pose: np.ndarray, v: np.ndarray, stride_starts: np.ndarray, dt: float) -> list[np.ndarray]:
+    """Per stride the planar path (L_i + 1, 3) obtained by integrating v (T, 3) over the stride from the
+    true stride-start pose. Strides are padded to one batch (zero velocity adds nothing), then cut."""
+    from .evaluate import integrate_body_velocity
+
+    s = np.asarray(stride_starts, np.int64)
+    lengths = np.diff(s)
+    if lengths.size == 0:
+        return []
+    L = int(lengths.max())
+    k = s[:-1, None] + np.arange(L)[None]
+    inside = np.arange(L)[None] < lengths[:, None]
+    batch = np.where(inside[..., None], v[np.minimum(k, len(v) - 1)], 0.0)
+    local = integrate_body_velocity(batch, dt)
+    world = compose(pose[s[:-1]], local)
+    return [world[i, : lengths[i] + 1] for i in range(len(lengths))]
+
+
+def true_paths(pose: np.ndarray, stride_starts: np.ndarray) -> list[np.ndarray]:
+    """Per stride the measured planar pose over frames [start, next start] (inclusive when present)."""
+    s = np.asarray(stride_starts, np.int64)
+    return [pose[a : min(b + 1, len(pose))] for a, b in zip(s[:-1], s[1:])]
+
+
+def log_paths(rec, path: str, times: np.ndarray, stride_starts: np.ndarray, paths: Sequence[np.ndarray], *, height: float = 0.0) -> None:
+    """One LineStrips3D row per stride (planar paths drawn at z = `height`), non-finite points dropped."""
+    if not len(paths):
+        return
+    flat = np.concatenate(paths)
+    sid = np.repeat(np.arange(len(paths)), [len(p) for p in paths])
+    ok = np.isfinite(flat[:, :2]).all(axis=1)
+    lengths = np.bincount(sid[ok], minlength=len(paths))
+    pts = np.column_stack([flat[ok, :2], np.full(ok.sum(), height)])
+    strips = np.split(pts, np.cumsum(lengths)[:-1])
+    rec.send_columns(
+        path,
+        indexes=_index(times, np.asarray(stride_starts[:-1], np.int64), np.arange(len(strips))),
+        columns=rr.LineStrips3D.columns(strips=strips).partition(np.ones(len(strips), np.int64)),
+    )
+
+
+def log_weights(rec, path: str, times: np.ndarray, weights: np.ndarray, stride_starts: np.ndarray | None = None) -> None:
+    """Branch weights (T, K) at `<path>/weights` (one named series per component, rows with NaN skipped),
+    the dominant component at `<path>/dominant`, the weight entropy (nats) at `<path>/entropy`, and per
+    stride the mean weights at `<path>/stride_mean`."""
+    W = np.asarray(weights, float)
+    K = W.shape[1]
+    names = [f"k{k:02d}" for k in range(K)]
+    ok = np.flatnonzero(np.isfinite(W).all(axis=1))
+    rec.log(f"{path}/weights", rr.SeriesLines(names=names), static=True)
+    rec.log(f"{path}/stride_mean", rr.SeriesLines(names=names), static=True)
+    if ok.size == 0:
+        return
+    idx = _index(times, ok)
+    rec.send_columns(f"{path}/weights", indexes=idx, columns=rr.Scalars.columns(scalars=W[ok]))
+    rec.send_columns(f"{path}/dominant", indexes=idx, columns=rr.Scalars.columns(scalars=W[ok].argmax(1).astype(float)))
+    rec.send_columns(f"{path}/entropy", indexes=idx, columns=rr.Scalars.columns(scalars=entropy(W[ok], axis=1)))
+    if stride_starts is not None and len(stride_starts) > 1:
+        mean = stride_mean(W, stride_starts)
+        good = np.isfinite(mean).all(axis=1)
+        if good.any():
+            sidx = _index(times, np.asarray(stride_starts[:-1], np.int64)[good], np.flatnonzero(good))
+            rec.send_columns(f"{path}/stride_mean", indexes=sidx, columns=rr.Scalars.columns(scalars=mean[good]))
+
+
+def stride_mean(values: np.ndarray, stride_starts: np.ndarray) -> np.ndarray:
+    """(S, K) mean of per-frame rows (T, K) over each stride's frames, ignoring NaN rows."""
+    s = np.asarray(stride_starts, np.int64)
+    ok = np.isfinite(values).all(axis=1)
+    sums = np.add.reduceat(np.where(ok[:, None], values, 0.0), s[:-1], axis=0)
+    cnt = np.add.reduceat(ok.astype(float), s[:-1])
+    sums[np.diff(s) == 0] = 0.0  # reduceat returns the element itself for empty ranges
+    cnt[np.diff(s) == 0] = 0.0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return sums / cnt[:, None]
+
+
+def log_summary(rec, markdown: str, *, prefix: str = "") -> None:
+    """Static markdown TextDocument at /summary."""
+    rec.log(_p(prefix, "/summary"), rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN), static=True)
+
+
+def blueprint(model_names: Sequence[str] = (), weight_models: Sequence[str] = (), *, prefix: str = "") -> rrb.Blueprint:
+    """3D view (markers, body, current stride's paths), all strides' paths, velocity / per-stride /
+    residual plots, branch weights per model, and the summary."""
+    P = lambda s: _p(prefix, s)  # noqa: E731
+    all_time = [rrb.VisibleTimeRange(t, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())
+                for t in ("stride", "frame", "time")]
+    plots = [rrb.TimeSeriesView(origin=P(f"/velocity"), contents=f"$origin/**/{c}", name=f"velocity {c}") for c in COORDS_V]
+    strides = [rrb.TimeSeriesView(origin=P("/stride"), contents=f"$origin/**/{c}", name=f"stride {c}") for c in COORDS_D]
+    resid = [rrb.TimeSeriesView(origin=P("/residual"), contents=f"$origin/**/{c}", name=f"residual {c}") for c in COORDS_D]
+    branch = [rrb.Vertical(rrb.TimeSeriesView(origin=P(f"/branch/{m}/weights"), name=f"{m} weights"),
+                           rrb.TimeSeriesView(origin=P(f"/branch/{m}"), contents=["$origin/dominant", "$origin/entropy"],
+                                              name=f"{m} dominant / entropy"),
+                           name=f"{m} branches")
+              for m in weight_models]
+    spatial = rrb.Vertical(
+        rrb.Spatial3DView(origin=P("/world"), name="3D (current stride)"),
+        rrb.Spatial3DView(origin=P("/world"), contents=["$origin/path/**", "$origin/body/**"], name="paths (all strides)", time_ranges=all_time),
+    )
+    right = rrb.Tabs(
+        rrb.Vertical(*plots, name="velocity"),
+        *([rrb.Vertical(*resid, name="residuals")] if model_names else []),
+        rrb.Vertical(*strides, name="strides"),
+        *branch,
+        rrb.TextDocumentView(origin=P("/summary"), name="summary"),
+    )
+    return rrb.Blueprint(rrb.Horizontal(spatial, right, column_shares=[1, 1]), collapse_panels=False)
+
+
+def log_annotated_trial(
+    rec: rr.RecordingStream,
+    trial: Trial,
+    predictions: Sequence["TrialPrediction"] | Mapping[str, "TrialPrediction"] = (),
+    *,
+    summary: str | None = None,
+    pose: np.ndarray | None = None,
+    v_body: np.ndarray | None = None,
+    prefix: str = "",
+) -> None:
+    """Log a whole annotated trial: mocap, body pose and measured velocity (from the first prediction, or
+    the `pose` / `v_body` arrays), then per model its rollout velocity, per-stride paths, displacements,
+    residuals and branch weights, and the summary. `predictions` maps model name → TrialPrediction (a
+    sequence uses each `model_name`)."""
+    preds = dict(predictions) if isinstance(predictions, Mapping) else {p.model_name: p for p in predictions}
+    log_mocap(rec, trial, prefix=prefix)
+    first = next(iter(preds.values()), None)
+    if first is not None:
+        pose, v_body = first.pose, first.v_body
+    times = trial.times
+    height = _body_height(trial)
+    if pose is not None:
+        log_body_pose(rec, times, pose, height=height, prefix=prefix)
+    if v_body is not None:
+        log_velocity(rec, "truth", times, v_body, prefix=prefix)
+    truth_starts = None
+    for name, p in preds.items():
+        starts = np.asarray(p.stride_starts, np.int64)
+        log_velocity(rec, name, times, p.v_rollout, prefix=prefix)
+        if truth_starts is None or not np.array_equal(starts, truth_starts):
+            # another segmentation than the first model's: its truth gets its own entity
+            tname = "truth" if truth_starts is None else f"truth_{name}"
+            truth_starts = starts if truth_starts is None else truth_starts
+            log_stride_values(rec, _p(prefix, f"/stride/{tname}"), times, starts, p.disp_true)
+            log_paths(rec, _p(prefix, f"/world/path/{tname}"), times, starts, true_paths(p.pose, starts))
+        log_stride_values(rec, _p(prefix, f"/stride/{name}"), times, starts, p.disp_pred)
+        log_stride_values(rec, _p(prefix, f"/residual/{name}"), times, starts, np.asarray(p.disp_pred) - np.asarray(p.disp_true))
+        log_paths(rec, _p(prefix, f"/world/path/{name}"), times, starts, predicted_paths(p.pose, p.v_rollout, starts, 1.0 / trial.rate))
+        if p.weights is not None:
+            log_weights(rec, _p(prefix, f"/branch/{name}"), times, p.weights, starts)
+    if summary is not None:
+        log_summary(rec, summary, prefix=prefix)
+
+
+def _body_height(trial: Trial) -> float:
+    """Median height (m) of the body markers (or of all markers), where the planar body frame is drawn."""
+    idx = [i for i, n in enumerate(trial.marker_names) if n.lower().startswith("body")] or slice(None)
+    z = trial.markers[:, idx, 2]
+    return float(np.nanmedian(z)) if np.isfinite(z).any() else 0.0
+
+
+def write_rrd(
+    path: str | Path,
+    trial: Trial,
+    predictions: Sequence["TrialPrediction"] | Mapping[str, "TrialPrediction"] = (),
+    *,
+    summary: str | None = None,
+    pose: np.ndarray | None = None,
+    v_body: np.ndarray | None = None,
+) -> Path:
+    """Write one trial's annotated recording to `path` (atomically) with the embedded blueprint."""
+    preds = dict(predictions) if isinstance(predictions, Mapping) else {p.model_name: p for p in predictions}
+    bp = blueprint(list(preds), [n for n, p in preds.items() if p.weights is not None])
+    rec = new_recording(trial)
+    with atomic_path(path) as tmp:
+        rec.save(str(tmp), default_blueprint=bp)
+        log_annotated_trial(rec, trial, preds, summary=summary, pose=pose, v_body=v_body)
+        rec.flush()
+        rec.disconnect()
+    return Path(path)
