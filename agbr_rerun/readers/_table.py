@@ -1,0 +1,153 @@
+"""Text-table machinery shared by the readers: header lines in Python, the data block in polars.
+
+Cells are counted per line with NumPy (one pass over the bytes), so a row with too few or too many cells
+is named by its line number without a Python loop; a cell polars cannot parse is located only after the
+fast parse has failed.
+"""
+from __future__ import annotations
+
+import gzip
+import io
+import zlib
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+from polars.exceptions import PanicException, PolarsError
+
+from ..errors import MocapFormatError
+
+GZIP_MAGIC = b"\x1f\x8b"
+NULL_VALUES = ("null", "NULL", "NaN", "nan", "")
+
+
+def read_bytes(path: str | Path) -> bytes:
+    """The file's bytes, gunzipped when it is gzip; OS and gzip failures become `MocapFormatError`."""
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as exc:
+        raise MocapFormatError(path, f"cannot read file: {exc.strerror or exc}") from exc
+    if raw[:2] == GZIP_MAGIC:
+        try:
+            raw = gzip.decompress(raw)
+        except (EOFError, OSError, zlib.error) as exc:
+            raise MocapFormatError(path, f"gzip stream cut short or corrupt ({exc})") from exc
+    if not raw.strip():
+        raise MocapFormatError(path, "empty file", line=1)
+    if b"\x00" in raw[:65536]:
+        raise MocapFormatError(path, "binary content (NUL bytes), not a text mocap file", line=1)
+    return raw
+
+
+def header_lines(
+    raw: bytes, path, is_header, *, sep: str = "\t", max_lines: int = 100_000
+) -> tuple[list[list[str]], int]:
+    """Split leading lines while `is_header(cells, text)` holds: ([cells per line], byte offset after)."""
+    out: list[list[str]] = []
+    pos = 0
+    while pos < len(raw) and len(out) < max_lines:
+        end = raw.find(b"\n", pos)
+        end = len(raw) if end < 0 else end
+        try:
+            text = raw[pos:end].rstrip(b"\r").decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise MocapFormatError(path, f"not UTF-8 text ({exc.reason})", line=len(out) + 1) from exc
+        cells = text.split(sep)
+        if not is_header(cells, text):
+            break
+        out.append(cells)
+        pos = end + 1
+    return out, pos
+
+
+def strip_trailing_empty(cells: list[str]) -> list[str]:
+    while cells and cells[-1].strip() == "":
+        cells = cells[:-1]
+    return cells
+
+
+def parse_block(
+    raw: bytes,
+    offset: int,
+    first_line: int,
+    n_cols: int,
+    path,
+    *,
+    sep: str = "\t",
+    allow_truncated: bool = False,
+) -> np.ndarray:
+    """Parse `raw[offset:]` as rows of exactly `n_cols` numeric cells → (R, n_cols) float64, NaN for nulls.
+
+    One trailing separator at the end of a row is accepted (Qualisys writes one). `first_line` is the
+    1-based line number of the first row, used in errors. With `allow_truncated`, a short last row (an
+    export cut mid-row) is dropped instead of raising.
+    """
+    end = len(raw)
+    while end > offset and raw[end - 1] in b"\r\n":
+        end -= 1
+    if end <= offset:
+        return np.empty((0, n_cols))
+    buf = np.frombuffer(raw, np.uint8, count=end - offset, offset=offset)
+    nl = np.flatnonzero(buf == 10)
+    ends = np.append(nl, buf.size)
+    starts = np.concatenate(([0], nl + 1))
+    eff = ends - (buf[np.maximum(ends - 1, 0)] == 13) * (ends > starts)
+    length = eff - starts
+    seps = np.flatnonzero(buf == ord(sep))
+    n_sep = np.diff(np.searchsorted(seps, ends), prepend=0)
+    # one extra cell is fine when it is empty: the trailing separator Qualisys writes
+    trailing = (length > 0) & (buf[np.maximum(eff - 1, 0)] == ord(sep)) & (n_sep == n_cols)
+    cells = np.where(length > 0, n_sep + 1 - trailing, 0)
+    bad = np.flatnonzero(cells != n_cols)
+    if bad.size and allow_truncated and bad[0] == cells.size - 1 and cells[-1] < n_cols:
+        end = offset + int(starts[-1])
+        cells, trailing, bad = cells[:-1], trailing[:-1], bad[:0]
+        if end <= offset:
+            return np.empty((0, n_cols))
+    if bad.size:
+        i = int(bad[0])
+        what = "an empty line" if cells[i] == 0 else f"{cells[i]} cells"
+        hint = " (truncated export?)" if i == cells.size - 1 and cells[i] < n_cols else ""
+        raise MocapFormatError(path, f"row has {what}, expected {n_cols}{hint}", line=first_line + i)
+    n_schema = n_cols + int(trailing.any())
+    schema = {f"c{j}": pl.Float64 for j in range(n_schema)}
+    data = raw[offset:end]
+    try:
+        df = pl.read_csv(
+            io.BytesIO(data), has_header=False, separator=sep, schema=schema, quote_char=None,
+            null_values=list(NULL_VALUES), eol_char="\n",
+        )
+    except (PolarsError, PanicException) as exc:
+        raise _locate_bad_cell(data, n_schema, first_line, path, sep, exc) from exc
+    if df.height != cells.size:
+        raise MocapFormatError(path, f"parsed {df.height} rows from {cells.size} lines", line=first_line)
+    return df.select(schema_cols(n_cols)).to_numpy().astype(np.float64, copy=False)
+
+
+def schema_cols(n: int) -> list[str]:
+    return [f"c{j}" for j in range(n)]
+
+
+def _locate_bad_cell(data: bytes, n_schema: int, first_line: int, path, sep: str, exc) -> MocapFormatError:
+    """Find the first cell that is not a number (slow path, only after the fast parse failed)."""
+    try:
+        df = pl.read_csv(
+            io.BytesIO(data), has_header=False, separator=sep, quote_char=None, eol_char="\n",
+            schema={f"c{j}": pl.String for j in range(n_schema)},
+        )
+        best = None
+        for j, name in enumerate(df.columns):
+            s = df[name].str.strip_chars("\r")
+            bad = s.is_not_null() & ~s.is_in(list(NULL_VALUES)) & s.cast(pl.Float64, strict=False).is_null()
+            idx = bad.arg_true()
+            if idx.len() and (best is None or idx[0] < best[0]):
+                best = (int(idx[0]), j, s[int(idx[0])])
+    except (PolarsError, PanicException):
+        best = None
+    if best is None:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        return MocapFormatError(path, f"unparseable data ({first})", line=first_line)
+    row, col, text = best
+    return MocapFormatError(
+        path, f"non-numeric cell {text[:40]!r} in column {col + 1}", line=first_line + row
+    )

@@ -1,0 +1,96 @@
+"""Generic CSV and Multipod csv.gz: round trips, name-encoded gait parameters, byte-determinism."""
+from __future__ import annotations
+
+import gzip
+import math
+
+import numpy as np
+import pytest
+
+from _mocap_fixtures import make_trial
+from agbr_rerun import read_trial
+from agbr_rerun.errors import MocapFormatError
+from agbr_rerun.readers import read_csv, write_csv, write_multipod_csv_gz
+from agbr_rerun.readers.csv import conditions_from_name
+
+
+def test_generic_csv_round_trip_is_bit_exact(tmp_path):
+    trial = make_trial(gaps=True)
+    trial.markers[7, 2] += 1e-13  # off the µm grid: full float precision must survive
+    path = write_csv(trial, tmp_path / "a.csv")
+    back = read_trial(path)
+    assert np.array_equal(back.markers, trial.markers, equal_nan=True)
+    assert back.marker_names == trial.marker_names and back.rate == trial.rate
+    assert back.conditions == trial.conditions
+    assert np.array_equal(back.times, trial.times)
+    assert write_csv(back, tmp_path / "b.csv").read_bytes() == path.read_bytes()
+
+
+def test_generic_csv_space_axis_names_units_and_rate(tmp_path):
+    path = tmp_path / "lab.csv"
+    path.write_text("Frame,hip X,hip Y,hip Z,toe X,toe Y,toe Z\n1,1,2,3,4,5,6\n2,10,20,30,,,\n3,1.5,2.5,3.5,null,null,null\n")
+    with pytest.raises(MocapFormatError, match="units not declared"):
+        read_csv(path, rate=50)
+    with pytest.raises(MocapFormatError, match="no time column and no rate"):
+        read_csv(path, units="mm")
+    trial = read_trial(path, rate=50, units="mm")
+    assert trial.marker_names == ["hip", "toe"] and trial.rate == 50.0
+    assert np.array_equal(trial.times, [0, 0.02, 0.04])
+    assert np.array_equal(trial.markers, np.array([[[1, 2, 3], [4, 5, 6]], [[10, 20, 30], [np.nan] * 3],
+                                                   [[1.5, 2.5, 3.5], [np.nan] * 3]]) / 1000, equal_nan=True)
+    cm = read_csv(path, rate=50, units="cm")
+    assert cm.markers[0, 0, 0] == pytest.approx(0.01)
+
+
+def test_generic_csv_time_column_gives_rate(tmp_path):
+    path = tmp_path / "t.csv"
+    path.write_text("# units: m\ntime,a_x,a_y,a_z\n10.0,1,2,3\n10.004,1,2,3\n10.008,1,2,3\n")
+    trial = read_trial(path)
+    assert trial.rate == pytest.approx(250.0) and np.allclose(trial.times, [0, 0.004, 0.008])
+
+
+def test_generic_csv_bad_columns(tmp_path):
+    path = tmp_path / "bad.csv"
+    path.write_text("# units: m\ntime,a_x,a_y\n0,1,2\n")
+    with pytest.raises(MocapFormatError, match="missing \\['a_z'\\]") as err:
+        read_trial(path)
+    assert err.value.line == 2
+
+
+@pytest.mark.parametrize("name,want", [
+    ("Multipod_Phase_Difference_110_PI_Trial_3.csv.gz", {"phase_offset": 1.1 * math.pi, "trial": 3}),
+    ("6_Segments/Freq_0p5_Hz/Phase_Difference_025_PI/run.csv.gz", {"n_segments": 6, "frequency": 0.5,
+                                                                   "phase_offset": 0.25 * math.pi}),
+])
+def test_conditions_from_folder_and_file_names(name, want):
+    assert conditions_from_name(name) == want
+
+
+def test_multipod_round_trip_and_deterministic_gzip(tmp_path):
+    trial = make_trial(bodies=False)
+    trial.conditions = {"robot": "multipod", "phase_offset": 1.234 * math.pi, "seed": 7}
+    folder = tmp_path / "Multipod_8_Segments_Phase_Difference_120_PI"
+    a = write_multipod_csv_gz(trial, folder / "Trial_2.csv.gz")
+    b = write_multipod_csv_gz(trial, tmp_path / "elsewhere" / "Trial_2.csv.gz")
+    raw = a.read_bytes()
+    assert raw[3] & 0x08 == 0 and raw[4:8] == b"\0\0\0\0"  # no FNAME, mtime 0
+    assert b.read_bytes() == raw  # byte-identical regardless of where and when it is written
+    text = gzip.decompress(raw).decode().split("\n")
+    assert text[0] == "MULTIPOD_CSV,1" and text[10].startswith("body front_x,") and len(text[11].split(",")) == 12
+    back = read_trial(a)
+    assert np.nanmax(np.abs(back.markers - trial.markers)) < 5e-10
+    assert np.array_equal(np.isnan(back.markers), np.isnan(trial.markers))
+    # the file's own record wins over the rounded name; names fill in what it lacks
+    assert back.conditions == {"robot": "multipod", "phase_offset": 1.234 * math.pi, "seed": 7,
+                               "n_segments": 8, "trial": 2}
+    again = write_multipod_csv_gz(back, tmp_path / "again" / "Trial_2.csv.gz")
+    back2 = read_trial(again)
+    assert np.array_equal(back2.markers, back.markers, equal_nan=True)
+    assert write_multipod_csv_gz(back2, tmp_path / "again2" / "Trial_2.csv.gz").read_bytes() == again.read_bytes()
+
+
+def test_multipod_name_only_conditions(tmp_path):
+    trial = make_trial(bodies=False)
+    trial.conditions = {}
+    path = write_multipod_csv_gz(trial, tmp_path / "Phase_Difference_110_PI" / "t.csv.gz")
+    assert read_trial(path).conditions == {"robot": "multipod", "phase_offset": 1.1 * math.pi}
