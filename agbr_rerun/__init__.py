@@ -11,7 +11,7 @@ try:
 except PackageNotFoundError:  # running from a source tree without installation
     __version__ = "0.0.0+unknown"
 
-__all__ = ["AgbrError", "ModelError", "MocapFormatError", "Trial", "__version__", "read_trial"]
+__all__ = ["AgbrError", "ModelError", "MocapFormatError", "Trial", "__version__", "annotate", "load_model", "read_trial"]
 
 
 def read_trial(path, **options) -> Trial:
@@ -19,3 +19,17 @@ def read_trial(path, **options) -> Trial:
     from .readers import read_trial as _read
 
     return _read(path, **options)
+
+
+def annotate(trial: Trial, models):
+    """Annotate a trial with fitted models → `annotation.Annotation` (polars tables, weights, .rrd)."""
+    from .annotation import annotate as _annotate
+
+    return _annotate(trial, models)
+
+
+def load_model(path):
+    """Load a saved `MotilityPipeline` (.npz written by `agbr fit` or `MotilityPipeline.save`)."""
+    from .pipeline import load_model as _load
+
+    return _load(path)

@@ -1,0 +1,204 @@
+"""Annotate a trial with fitted models: per-frame and per-stride polars tables, branch weights, a markdown
+summary, and the Rerun recording of it all (`Annotation.save_rrd` / `Annotation.log_to`)."""
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import polars as pl
+import polars.selectors as cs
+from scipy.stats import entropy
+
+from . import rerun_out as ro
+from .errors import ModelError
+from .evaluate import COORDS, loss_table
+from .trial import Trial
+
+if TYPE_CHECKING:
+    import rerun as rr
+
+    from .pipeline import MotilityPipeline, TrialPrediction
+
+
+@dataclass
+class Annotation:
+    """One trial annotated by one or more models.
+
+    frames:  one row per frame: frame, time (s), measured pose x, y (m), theta (rad), measured v_b
+             vx, vy (m/s), omega (rad/s), phase (rad), stride (index or null); per model `<m>_vx`, ...
+             (free-running rollout), `<m>_onestep_vx`, ..., and for branching models `<m>_dominant`,
+             `<m>_entropy` (nats), `<m>_guard`.
+    strides: one row per stride and model: model, stride, start_frame, end_frame (exclusive), t_start,
+             t_end (s), true_{x,y,theta}, pred_{x,y,theta}, res_{x,y,theta} (prediction − truth) in the
+             stride-start frame (m, rad), null for a stride that spans a gap; valid (bool).
+    weights: model name → (T, K) branch weights (rows sum to 1, NaN outside strides).
+    losses:  one dict per model: model, loss, rms_x, rms_y, rms_theta, n_strides.
+    """
+
+    trial: Trial
+    predictions: dict[str, "TrialPrediction"]
+    frames: pl.DataFrame
+    strides: pl.DataFrame
+    weights: dict[str, np.ndarray]
+    losses: list[dict[str, Any]]
+    summary: str
+    model_params: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def blueprint(self, prefix: str = ""):
+        """The recording's default layout (rerun.blueprint.Blueprint)."""
+        return ro.blueprint(list(self.predictions), list(self.weights), prefix=prefix)
+
+    def save_rrd(self, path: str | os.PathLike[str]) -> Path:
+        """Write the annotated trial as one .rrd (atomic, deterministic, blueprint embedded)."""
+        return ro.write_rrd(path, self.trial, self.predictions, summary=self.summary)
+
+    def log_to(self, rec: "rr.RecordingStream", *, prefix: str = "", send_blueprint: bool = True) -> None:
+        """Log everything into an open recording (e.g. one connected to a live viewer)."""
+        if send_blueprint:
+            rec.send_blueprint(self.blueprint(prefix))
+        ro.log_annotated_trial(rec, self.trial, self.predictions, summary=self.summary, prefix=prefix)
+
+
+def annotate(
+    trial: Trial,
+    models: Sequence["MotilityPipeline | TrialPrediction | str | os.PathLike[str]"] | Mapping[str, Any],
+) -> Annotation:
+    """Predict `trial` with each model (fitted pipelines, saved model paths, or ready TrialPredictions)
+    and tabulate the results. A mapping gives the models' display names; otherwise each prediction's
+    `model_name` is used (repeated names get a `_2`, `_3`, ... suffix)."""
+    items = list(models.items()) if isinstance(models, Mapping) else [(None, m) for m in models]
+    if not items:
+        raise ModelError("annotate needs at least one model")
+    preds: dict[str, TrialPrediction] = {}
+    params: dict[str, dict[str, Any]] = {}
+    for name, m in items:
+        if isinstance(m, (str, os.PathLike)):
+            from .pipeline import load_model
+
+            m = load_model(m)
+        p = m.predict_trial(trial) if hasattr(m, "predict_trial") else m
+        name = _unique(name or p.model_name, preds)
+        preds[name] = p
+        params[name] = _params(m)
+    strides = _strides_table(preds, 1.0 / trial.rate)
+    losses = _losses(preds)
+    weights = {n: np.asarray(p.weights) for n, p in preds.items() if p.weights is not None}
+    return Annotation(trial, preds, _frames_table(preds), strides, weights, losses,
+                      summary_markdown(trial, losses, params), params)
+
+
+def _unique(name: str, taken: Mapping[str, Any]) -> str:
+    out, i = name, 1
+    while out in taken:
+        i += 1
+        out = f"{name}_{i}"
+    return out
+
+
+def _params(model: Any) -> dict[str, Any]:
+    """JSON-able constructor parameters of a pipeline (and of its model), when it exposes them."""
+    out: dict[str, Any] = {}
+    for obj, key in ((model, ""), (getattr(model, "model", None), "model.")):
+        get = getattr(obj, "get_params", None)
+        if callable(get):
+            out.update({key + k: v for k, v in get(deep=False).items()
+                        if isinstance(v, (str, int, float, bool, type(None)))})
+    return out
+
+
+def _frame_strides(starts: np.ndarray, T: int) -> np.ndarray:
+    """(T,) stride index of every frame, -1 outside strides."""
+    idx = np.searchsorted(starts, np.arange(T), side="right") - 1
+    idx[(np.arange(T) < starts[0]) | (np.arange(T) >= starts[-1])] = -1
+    return idx
+
+
+def _frames_table(preds: Mapping[str, "TrialPrediction"]) -> pl.DataFrame:
+    first = next(iter(preds.values()))
+    T = len(first.times)
+    starts = np.asarray(first.stride_starts, np.int64)
+    stride = _frame_strides(starts, T) if len(starts) > 1 else np.full(T, -1)
+    cols: dict[str, Any] = {"frame": np.arange(T), "time": first.times,
+                            **{c: first.pose[:, j] for j, c in enumerate(COORDS)},
+                            **{c: first.v_body[:, j] for j, c in enumerate(ro.COORDS_V)},
+                            "phase": first.phase,
+                            "stride": pl.Series(stride).set(pl.Series(stride < 0), None)}
+    for n, p in preds.items():
+        for j, c in enumerate(ro.COORDS_V):
+            cols[f"{n}_{c}"] = p.v_rollout[:, j]
+            cols[f"{n}_onestep_{c}"] = p.v_onestep[:, j]
+        if p.weights is not None:
+            W = np.asarray(p.weights)
+            ok = np.isfinite(W).all(axis=1)
+            cols[f"{n}_dominant"] = pl.Series(np.where(ok, np.nan_to_num(W).argmax(1), -1)).set(pl.Series(~ok), None)
+            ent = np.full(T, np.nan)
+            ent[ok] = entropy(W[ok], axis=1)
+            cols[f"{n}_entropy"] = ent
+        if p.guard_fired is not None:
+            cols[f"{n}_guard"] = np.asarray(p.guard_fired, bool)
+    return pl.DataFrame(cols).with_columns(cs.float().fill_nan(None))
+
+
+def _strides_table(preds: Mapping[str, "TrialPrediction"], dt: float) -> pl.DataFrame:
+    parts = []
+    for n, p in preds.items():
+        s = np.asarray(p.stride_starts, np.int64)
+        true, pred = np.asarray(p.disp_true, float), np.asarray(p.disp_pred, float)
+        if len(s) < 2:
+            continue
+        if true.shape != (len(s) - 1, 3) or pred.shape != true.shape:
+            raise ModelError(f"{n}: {len(s) - 1} strides but displacements {true.shape} / {pred.shape}")
+        times = np.asarray(p.times)
+        end_t = np.append(times, times[-1] + dt)  # a stride may end at the last frame (exclusive)
+        parts.append(pl.DataFrame({
+            "model": [n] * (len(s) - 1), "stride": np.arange(len(s) - 1), "start_frame": s[:-1],
+            "end_frame": s[1:], "t_start": times[s[:-1]], "t_end": end_t[s[1:]],
+            **{f"true_{c}": true[:, j] for j, c in enumerate(COORDS)},
+            **{f"pred_{c}": pred[:, j] for j, c in enumerate(COORDS)},
+            **{f"res_{c}": pred[:, j] - true[:, j] for j, c in enumerate(COORDS)},
+            "valid": np.ones(len(s) - 1, bool) if getattr(p, "stride_valid", None) is None else np.asarray(p.stride_valid, bool),
+        }).with_columns(cs.float().fill_nan(None)))
+    schema_cols = ["model", "stride", "start_frame", "end_frame", "t_start", "t_end",
+                   *(f"{k}_{c}" for k in ("true", "pred", "res") for c in COORDS), "valid"]
+    return pl.concat(parts) if parts else pl.DataFrame({c: [] for c in schema_cols})
+
+
+def _losses(preds: Mapping[str, "TrialPrediction"]) -> list[dict[str, Any]]:
+    rows = loss_table({("trial", n): (np.asarray(p.disp_pred, float).reshape(-1, 3),
+                                      np.asarray(p.disp_true, float).reshape(-1, 3)) for n, p in preds.items()})
+    return [{k: v for k, v in r.items() if k != "set"} for r in rows]
+
+
+def _fmt(v: Any) -> str:
+    return f"{v:.3f}" if isinstance(v, float) else str(v)
+
+
+def summary_markdown(trial: Trial, losses: Sequence[Mapping[str, Any]], params: Mapping[str, Mapping[str, Any]]) -> str:
+    """Markdown: per-model loss table, model parameters and the trial's provenance."""
+    from . import __version__
+
+    src = trial.source or {}
+    lines = [f"# {Path(str(trial.path or 'trial')).name}", "",
+             "## Loss per model (this trial)", "",
+             "Loss = Σ_c RMS(residual_c) / (√2 · std(truth_c)); 0 perfect, ≈ 2.12 predicting the mean, → 3 random.", "",
+             "| model | loss | RMS x (m) | RMS y (m) | RMS θ (rad) | strides |", "|---|---|---|---|---|---|"]
+    lines += [f"| {r['model']} | {_fmt(r['loss'])} | {_fmt(r['rms_x'])} | {_fmt(r['rms_y'])} | {_fmt(r['rms_theta'])} | {r['n_strides']} |"
+              for r in losses]
+    lines += ["", "## Models", ""]
+    for name, p in params.items():
+        lines.append(f"- **{name}**: " + (", ".join(f"`{k}={v}`" for k, v in p.items()) or "(no parameters exposed)"))
+    header = src.get("header") or {}
+    lines += ["", "## Data", "",
+              f"- source: `{src.get('path', '?')}` ({src.get('format', '?')})",
+              f"- {trial.n_frames} frames at {trial.rate:g} Hz, {len(trial.marker_names)} markers, "
+              f"bodies: {', '.join(trial.bodies) or 'none'}",
+              f"- conditions: `{json.dumps(trial.conditions, sort_keys=True)}`"]
+    if header:
+        lines.append("- header: " + ", ".join(f"`{k}`: {str(v)[:80]}" for k, v in list(header.items())[:12]))
+    lines.append(f"- written by agbr-rerun {__version__}")
+    return "\n".join(lines) + "\n"
