@@ -158,7 +158,7 @@ def compute_kinematics(
     body: str | None = None,
     body_markers: list[str] | None = None,
     max_gap: int = 12,
-    smooth_s: float = 0.1,
+    smooth_s: float = 0.15,
     polyorder: int = 3,
 ) -> Kinematics:
     """Body frame, planar pose, v_b, shape and ṙ of one trial.

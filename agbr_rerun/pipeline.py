@@ -1,0 +1,206 @@
+"""From trials to model features and back: `MotilityPipeline` (kinematics options, shape reducer, phase
+estimator, one model) and the per-trial prediction record `TrialPrediction`."""
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ModelError
+from .evaluate import stride_displacements
+from .kinematics import Kinematics, ShapeReducer, compute_kinematics
+from .models import MODELS, RolloutResult, load_objects, register_persistable, save_objects
+from .phase import PhaseEstimator, stride_starts
+from .trial import Trial
+
+register_persistable(ShapeReducer)
+register_persistable(PhaseEstimator)
+
+
+@dataclass
+class TrialPrediction:
+    """A model applied to one trial (contract in docs/architecture.md). T frames, S strides, K components.
+
+    stride_valid (S,) is an addition: False for a stride that spans a gap (its displacements are NaN).
+    """
+
+    model_name: str
+    times: np.ndarray
+    pose: np.ndarray
+    v_body: np.ndarray
+    phase: np.ndarray
+    v_onestep: np.ndarray
+    stride_starts: np.ndarray
+    v_rollout: np.ndarray
+    disp_true: np.ndarray
+    disp_pred: np.ndarray
+    weights: np.ndarray | None = None
+    guard_fired: np.ndarray | None = None
+    stride_valid: np.ndarray | None = None
+
+
+@dataclass
+class TrialFeatures:
+    """Model inputs of one trial: X (T, 2k) = (r, ṙ), phase (T,), strides; NaN rows outside segments."""
+
+    kin: Kinematics
+    X: np.ndarray
+    phase: np.ndarray
+    stride_starts: np.ndarray
+    stride_valid: np.ndarray
+
+
+@register_persistable
+class MotilityPipeline:
+    """Kinematics → shape reduction → phase → one motility-map model.
+
+    model: a fitted-or-not model object, or a name in `models.MODELS` ("phase", "geometric", "gbr",
+    "agbr") built with `model_params`. Kinematics options: `body` (6D body name), `body_markers`
+    (default: names starting with ``body``), `max_gap` (frames interpolated), `smooth_s` (Savitzky–Golay
+    window, s), `polyorder`. Shape: PCA keeping `shape_variance` of the variance, at most `shape_dims`
+    components. Phase: `phase_signals` leading shape signals, Fourier `phase_order`.
+    """
+
+    def __init__(self, model="agbr", *, model_params: dict | None = None, name: str | None = None,
+                 body: str | None = None, body_markers: Sequence[str] | None = None, max_gap: int = 12,
+                 smooth_s: float = 0.15, polyorder: int = 3, shape_variance: float = 0.99,
+                 shape_dims: int | None = 4, phase_signals: int | None = 4, phase_order: int = 8):
+        if isinstance(model, str):
+            if model not in MODELS:
+                raise ModelError(f"unknown model {model!r}; choose from {sorted(MODELS)}")
+            name = name or model
+            model = MODELS[model](**(model_params or {}))
+        self.model = model
+        self.name = name or type(model).__name__.lower()
+        self.body = body
+        self.body_markers = list(body_markers) if body_markers else None
+        self.max_gap = max_gap
+        self.smooth_s = smooth_s
+        self.polyorder = polyorder
+        self.shape_variance = shape_variance
+        self.shape_dims = shape_dims
+        self.phase_signals = phase_signals
+        self.phase_order = phase_order
+
+    def kinematics(self, trial: Trial) -> Kinematics:
+        return compute_kinematics(trial, body=self.body, body_markers=self.body_markers,
+                                  max_gap=self.max_gap, smooth_s=self.smooth_s, polyorder=self.polyorder)
+
+    def fit_frontend(self, kins: Sequence[Kinematics]) -> "MotilityPipeline":
+        """Fit the shape reducer and phase estimator on training kinematics."""
+        if not kins:
+            raise ModelError("MotilityPipeline.fit needs at least one training trial")
+        self.rate_ = kins[0].rate
+        shapes = np.concatenate([k.shape[k.valid] for k in kins])
+        self.reducer_ = ShapeReducer(self.shape_variance, self.shape_dims).fit(shapes)
+        segs = [self.reducer_.transform(k.shape[s:e]) for k in kins for s, e in k.segments]
+        self.phase_ = PhaseEstimator(self.phase_signals, self.phase_order).fit(segs, self.rate_)
+        return self
+
+    def fit(self, trials: Sequence[Trial], kins: Sequence[Kinematics] | None = None) -> "MotilityPipeline":
+        """Fit reducer, phase estimator and model on training trials (optionally their precomputed
+        kinematics). Returns self."""
+        kins = list(kins) if kins is not None else [self.kinematics(t) for t in trials]
+        self.fit_frontend(kins)
+        feats = [self.features_from(k) for k in kins]
+        X, y, ph = self.training_arrays(feats)
+        self.model.fit(X, y, phase=ph)
+        return self
+
+    @staticmethod
+    def training_arrays(feats: Sequence[TrialFeatures]):
+        """(X, y, phase) stacked over the valid frames of every trial, in time order."""
+        ok = [f.kin.valid & np.isfinite(f.phase) for f in feats]
+        X = np.concatenate([f.X[m] for f, m in zip(feats, ok)])
+        y = np.concatenate([f.kin.v_body[m] for f, m in zip(feats, ok)])
+        ph = np.concatenate([f.phase[m] for f, m in zip(feats, ok)])
+        return X, y, ph
+
+    def features(self, trial: Trial) -> TrialFeatures:
+        """Kinematics, reduced shape X = (r, ṙ), phase and strides of one trial."""
+        return self.features_from(self.kinematics(trial))
+
+    def features_from(self, kin: Kinematics) -> TrialFeatures:
+        if not hasattr(self, "reducer_"):
+            raise ModelError("MotilityPipeline is not fitted")
+        X = np.full((len(kin.times), 2 * self.reducer_.n_components_), np.nan)
+        v = kin.valid
+        X[v] = np.hstack([self.reducer_.transform(kin.shape[v]), self.reducer_.transform_velocity(kin.shape_vel[v])])
+        phase = self.phase_.transform(X[:, : self.reducer_.n_components_], kin.segments)
+        starts, valid = stride_starts(phase, kin.segments)
+        return TrialFeatures(kin, X, phase, starts, valid)
+
+    def predict_trial(self, trial: Trial | None = None, feats: TrialFeatures | None = None) -> TrialPrediction:
+        """One-step and per-stride free-running predictions of one trial (see `TrialPrediction`)."""
+        f = feats if feats is not None else self.features(trial)
+        k, T = f.kin, len(f.kin.times)
+        dt = 1.0 / k.rate
+        # one step: observed inputs and the observed previous v_b; a segment's first frame has no previous
+        prev_ok = np.r_[False, k.valid[1:] & k.valid[:-1]]
+        idx = np.flatnonzero(prev_ok)
+        v1 = np.full((T, 3), np.nan)
+        if len(idx):
+            v1[idx] = self.model.predict(f.X[idx], y_prev=k.v_body[idx - 1], phase=f.phase[idx])
+        starts, valid = f.stride_starts, f.stride_valid
+        S = max(len(starts) - 1, 0)
+        vr = np.full((T, 3), np.nan)
+        weights = fired = None
+        good = np.flatnonzero(valid) if S else np.zeros(0, int)
+        if len(good):
+            lengths = np.diff(starts)[good]
+            L = int(lengths.max())
+            rows = starts[good, None] + np.minimum(np.arange(L)[None], lengths[:, None] - 1)
+            res = self.model.rollout(f.X[rows], k.v_body[starts[good] - 1], phase=f.phase[rows],
+                                     return_weights=True)
+            y = res.y if isinstance(res, RolloutResult) else res
+            inside = np.arange(L)[None] < lengths[:, None]
+            vr[rows[inside]] = y[inside]
+            if isinstance(res, RolloutResult):
+                weights = np.full((T, res.weights.shape[-1]), np.nan)
+                weights[rows[inside]] = res.weights[inside]
+                fired = np.zeros(T, bool)
+                fired[rows[inside]] = res.guard_fired[inside]
+        disp_true = stride_displacements(k.v_body, starts, dt)
+        disp_pred = stride_displacements(vr, starts, dt)
+        disp_true[~valid] = np.nan
+        disp_pred[~valid] = np.nan
+        return TrialPrediction(self.name, k.times, k.pose, k.v_body, f.phase, v1, starts, vr, disp_true,
+                               disp_pred, weights, fired, valid)
+
+    # -- persistence ----------------------------------------------------------------------------
+    def get_state(self):
+        if not hasattr(self, "reducer_"):
+            raise ModelError("MotilityPipeline is not fitted")
+        meta = {"name": self.name, "body": self.body, "body_markers": self.body_markers, "max_gap": self.max_gap,
+                "smooth_s": self.smooth_s, "polyorder": self.polyorder, "shape_variance": self.shape_variance,
+                "shape_dims": self.shape_dims, "phase_signals": self.phase_signals,
+                "phase_order": self.phase_order, "rate": self.rate_}
+        return {}, meta
+
+    @classmethod
+    def from_state(cls, arrays, meta) -> "MotilityPipeline":
+        meta = dict(meta)
+        rate = meta.pop("rate")
+        self = cls.__new__(cls)  # the model, basis and phase estimator are attached by load_model
+        for key, value in meta.items():
+            setattr(self, key, value)
+        self.rate_ = rate
+        return self
+
+    def save(self, path: str | os.PathLike[str]):
+        """Save pipeline options, shape basis, phase estimator and model to one `.npz` (no pickle)."""
+        return save_objects(path, {"pipeline": self, "model": self.model, "shape": self.reducer_,
+                                   "phase": self.phase_}, {"kind": "MotilityPipeline", "model": self.name})
+
+
+def load_model(path: str | os.PathLike[str]) -> MotilityPipeline:
+    """Load a pipeline saved with `MotilityPipeline.save`; `ModelError` for any other or tampered file."""
+    objs = load_objects(path)
+    missing = {"pipeline", "model", "shape", "phase"} - set(objs)
+    if missing or not isinstance(objs["pipeline"], MotilityPipeline):
+        raise ModelError(f"{path}: not a saved MotilityPipeline (missing {sorted(missing)})")
+    p = objs["pipeline"]
+    p.model, p.reducer_, p.phase_ = objs["model"], objs["shape"], objs["phase"]
+    return p
