@@ -18,9 +18,8 @@ VX, OMEGA = 0.3, 0.5  # constant twist: the body drives a circle of radius VX / 
 
 
 def _prediction(name, trial, pose, v_true, v_pred, starts, weights):
-    from dataclasses import make_dataclass  # TEMP until pipeline.TrialPrediction lands
+    from agbr_rerun.pipeline import TrialPrediction
 
-    TrialPrediction = make_dataclass("TrialPrediction", ["model_name", "times", "pose", "v_body", "phase", "v_onestep", "stride_starts", "v_rollout", "disp_true", "disp_pred", "weights", "guard_fired"])
     dt = 1 / RATE
     return TrialPrediction(
         model_name=name, times=trial.times, pose=pose, v_body=v_true, phase=np.zeros(len(pose)),
