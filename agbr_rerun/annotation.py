@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -202,3 +202,44 @@ def summary_markdown(trial: Trial, losses: Sequence[Mapping[str, Any]], params: 
         lines.append("- header: " + ", ".join(f"`{k}`: {str(v)[:80]}" for k, v in list(header.items())[:12]))
     lines.append(f"- written by agbr-rerun {__version__}")
     return "\n".join(lines) + "\n"
+
+
+def rrd_name(path: str | os.PathLike[str]) -> str:
+    """`walk.tsv`, `walk.csv.gz`, `walk.mcap` → `walk.rrd`."""
+    name = Path(path).name
+    for suffix in (".csv.gz", ".tsv", ".csv", ".mcap", ".gz"):
+        if name.lower().endswith(suffix):
+            return name[: -len(suffix)] + ".rrd"
+    return Path(name).stem + ".rrd"
+
+
+def annotate_files(
+    paths: Sequence[str | os.PathLike[str]],
+    models: Sequence[Any] | Mapping[str, Any],
+    out_dir: str | os.PathLike[str],
+    *,
+    live: "Callable[[Trial], rr.RecordingStream] | None" = None,
+    on_done: "Callable[[Path, Path, Annotation], None] | None" = None,
+) -> list[tuple[Path, Path, Annotation]]:
+    """Annotate each recording file and write `<out_dir>/<name>.rrd`; file names that repeat get their
+    parent folder's name prefixed. `live(trial)` may return a connected stream to also log into; `on_done`
+    is called after each file (for progress). Returns (input, rrd, annotation) per file."""
+    from .readers import read_trial
+
+    out = Path(out_dir)
+    names = [rrd_name(p) for p in paths]
+    dup = {n for n in names if names.count(n) > 1}
+    results = []
+    for p, n in zip(paths, names):
+        p = Path(p)
+        trial = read_trial(p)
+        ann = annotate(trial, models)
+        rrd = ann.save_rrd(out / (f"{p.parent.name}_{n}" if n in dup else n))
+        if live is not None:
+            rec = live(trial)
+            ann.log_to(rec)
+            rec.flush()
+        results.append((p, rrd, ann))
+        if on_done is not None:
+            on_done(p, rrd, ann)
+    return results

@@ -29,5 +29,145 @@ def main(argv: Sequence[str] | None = None) -> int:
 # --- subcommands: one block each, in pipeline order -------------------------------------------
 
 
+# --- fit / annotate / demo (issue 5) ------------------------------------------------------------
+
+
+def _progress():
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                    console=Console(stderr=True), transient=True)
+
+
+def _fail(cmd: str, exc: Exception) -> int:
+    print(f"agbr {cmd}: error: {exc}", file=sys.stderr)
+    return 1
+
+
+def _json_value(text: str):
+    import json
+
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text  # a bare word such as tls
+
+
+@command
+def _add_fit(sub) -> None:
+    p = sub.add_parser("fit", help="fit one motility-map model on training trials and save it (.npz)")
+    p.add_argument("train", nargs="+", help="training recordings (Qualisys TSV, CSV, csv.gz, MCAP)")
+    p.add_argument("--model", required=True, choices=["agbr", "gbr", "geometric", "phase"])
+    p.add_argument("-o", "--output", required=True, help="model file to write (.npz)")
+    p.add_argument("-K", "--components", type=int, help="GBR/A-GBR mixture components (default 60)")
+    p.add_argument("--slope", choices=["tls", "conditional"], help="GBR/A-GBR slope estimate")
+    p.add_argument("--alpha", type=float, help="A-GBR augmentation ratio α")
+    p.add_argument("--beta", type=float, help="A-GBR extrapolation factor β")
+    p.add_argument("-c", type=float, dest="c", help="A-GBR minimum component size c")
+    p.add_argument("--gamma", type=float, help="branch-weight tempering γ (0 classic GMR, 1 the paper)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="any other model parameter (JSON value), repeatable")
+    p.add_argument("--shape-dims", type=int, help="shape PCA components kept (pipeline option)")
+    p.add_argument("--body", help="name of the 6D body defining the body frame")
+    p.set_defaults(func=_run_fit)
+
+
+def _run_fit(args) -> int:
+    from . import read_trial
+    from .errors import AgbrError, ModelError
+    from .pipeline import MotilityPipeline
+
+    params = {k: v for k, v in (("n_components", args.components), ("slope", args.slope), ("alpha", args.alpha),
+                                ("beta", args.beta), ("c", args.c), ("gamma", args.gamma)) if v is not None}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            return _fail("fit", ValueError(f"--set expects KEY=VALUE, got {item!r}"))
+        params[key] = _json_value(value)
+    opts = {k: v for k, v in (("shape_dims", args.shape_dims), ("body", args.body)) if v is not None}
+    try:
+        with _progress() as bar:
+            task = bar.add_task("reading", total=len(args.train))
+            trials = []
+            for path in args.train:
+                trials.append(read_trial(path))
+                bar.advance(task)
+            bar.add_task(f"fitting {args.model}", total=None)
+            try:
+                pipe = MotilityPipeline(args.model, model_params=params, **opts)
+            except TypeError as exc:  # a parameter the chosen model does not take
+                raise ModelError(f"model {args.model!r}: {exc}") from None
+            pipe.fit(trials)
+            pipe.save(args.output)
+    except AgbrError as exc:
+        return _fail("fit", exc)
+    print(f"wrote {args.output} ({args.model}, {len(trials)} training trials)")
+    return 0
+
+
+@command
+def _add_annotate(sub) -> None:
+    p = sub.add_parser("annotate", help="annotate trials with fitted models and write one .rrd per trial")
+    p.add_argument("trials", nargs="+", help="recordings to annotate")
+    p.add_argument("--model", nargs="+", required=True, help="model files written by `agbr fit`")
+    p.add_argument("-o", "--output", required=True, help="folder for the .rrd files")
+    live = p.add_mutually_exclusive_group()
+    live.add_argument("--spawn", action="store_true", help="also stream to a newly spawned viewer")
+    live.add_argument("--connect", metavar="URL", help="also stream to a running viewer (gRPC URL)")
+    p.set_defaults(func=_run_annotate)
+
+
+def _live_stream(args):
+    if not (args.spawn or args.connect):
+        return None
+    from . import rerun_out as ro
+
+    def open_stream(trial):
+        rec = ro.new_recording(trial)
+        rec.spawn() if args.spawn else rec.connect_grpc(args.connect)
+        return rec
+
+    return open_stream
+
+
+def _print_losses(rows, title: str) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title)
+    cols = [k for k in rows[0] if k not in ("rms_x", "rms_y", "rms_theta")] + ["rms_x", "rms_y", "rms_theta"] if rows else []
+    for c in cols:
+        table.add_column(c, justify="left" if isinstance(rows[0][c], str) else "right")
+    for r in rows:
+        table.add_row(*(f"{r[c]:.3f}" if isinstance(r[c], float) else str(r[c]) for c in cols))
+    Console().print(table)
+
+
+def _run_annotate(args) -> int:
+    from . import load_model
+    from .annotation import annotate_files
+    from .errors import AgbrError
+
+    try:
+        models = [load_model(m) for m in args.model]
+        with _progress() as bar:
+            task = bar.add_task("annotating", total=len(args.trials))
+            results = annotate_files(args.trials, models, args.output, live=_live_stream(args),
+                                     on_done=lambda *_: bar.advance(task))
+    except AgbrError as exc:
+        return _fail("annotate", exc)
+    rows = [{"trial": str(p), **r} for p, _, ann in results for r in ann.losses]
+    _print_losses(rows, "per-stride loss")
+    print("open them with:\n  rerun " + " ".join(_quote(r) for _, r, _ in results))
+    return 0
+
+
+def _quote(path) -> str:
+    import shlex
+
+    return shlex.quote(str(path))
+
+
 if __name__ == "__main__":
     sys.exit(main())
