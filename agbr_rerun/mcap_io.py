@@ -1,0 +1,236 @@
+"""Trial ⇄ MCAP, the canonical store (layout in docs/formats.md).
+
+`/mocap/markers`: one `foxglove.PointCloud` per frame (FLOAT64 x, y, z; NaN for a gap), so Rerun and
+Foxglove show the markers as points. `/mocap/bodies/<name>`: one `foxglove.FrameTransform` per tracked
+frame of a 6D body. Metadata record `agbr.trial`: names, rate, units, conditions, source header (JSON).
+Attachments carry the exact float64 times and body poses, which nanosecond timestamps and quaternions
+cannot hold bit for bit.
+
+Messages are serialised with NumPy in one block (field order is free in protobuf, so a constant prefix
+from the official serializer, then the data, then the timestamp); only `add_message` runs per frame.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
+from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+from mcap_protobuf.schema import build_file_descriptor_set
+from scipy.spatial.transform import Rotation
+
+from .atomic import atomic_open
+from .errors import MocapFormatError
+from .trial import Trial
+
+MARKERS_TOPIC = "/mocap/markers"
+BODY_TOPIC = "/mocap/bodies/"
+METADATA_NAME = "agbr.trial"
+LAYOUT_VERSION = "1"
+WORLD = "world"
+_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+
+
+def _varints(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Protobuf varints of non-negative ints → (T, 10) uint8 bytes and (T,) lengths."""
+    v = values.astype(np.uint64)
+    out = np.zeros((v.size, 10), np.uint8)
+    length = np.ones(v.size, np.int64)
+    for k in range(10):
+        rest = v >> np.uint64(7)
+        out[:, k] = (v & np.uint64(0x7F)).astype(np.uint8) | np.where(rest > 0, 0x80, 0).astype(np.uint8)
+        length += (rest > 0)
+        v = rest
+    return out, length
+
+
+def _varint(n: int) -> bytes:
+    return bytes(_varints(np.array([n]))[0][0, : _varints(np.array([n]))[1][0]])
+
+
+def _timestamp_tails(ns: np.ndarray) -> list[bytes]:
+    """Serialized `timestamp` field (1: google.protobuf.Timestamp) per frame."""
+    sec, sec_len = _varints(ns // 1_000_000_000)
+    nano, nano_len = _varints(ns % 1_000_000_000)
+    body_len = 2 + sec_len + nano_len  # always < 128: one length byte
+    width = 24
+    buf = np.zeros((ns.size, width), np.uint8)
+    buf[:, 0], buf[:, 1], buf[:, 2] = 0x0A, body_len, 0x08
+    cols = np.arange(10)
+    rows = np.arange(ns.size)[:, None]
+    sec_mask = cols < sec_len[:, None]
+    buf[rows.repeat(10, 1)[sec_mask], (3 + cols[None, :].repeat(ns.size, 0))[sec_mask]] = sec[sec_mask]
+    tag_at = 3 + sec_len
+    buf[np.arange(ns.size), tag_at] = 0x10
+    nano_mask = cols < nano_len[:, None]
+    buf[rows.repeat(10, 1)[nano_mask], (tag_at[:, None] + 1 + cols[None, :])[nano_mask]] = nano[nano_mask]
+    total = 2 + body_len
+    return [row[:n].tobytes() for row, n in zip(buf, total)]
+
+
+def _time_ns(times: np.ndarray) -> np.ndarray:
+    return np.round(times * 1e9).astype(np.int64)
+
+
+def _pointcloud_messages(markers: np.ndarray, ns: np.ndarray) -> list[bytes]:
+    template = PointCloud(frame_id=WORLD, point_stride=24, fields=[
+        PackedElementField(name=a, offset=8 * i, type=PackedElementField.FLOAT64) for i, a in enumerate("xyz")
+    ])
+    template.pose.orientation.w = 1.0
+    n, m = markers.shape[:2]
+    head = template.SerializeToString() + b"\x32" + _varint(24 * m)  # field 6: data
+    block = np.empty((n, len(head) + 24 * m), np.uint8)
+    block[:, : len(head)] = np.frombuffer(head, np.uint8)
+    block[:, len(head):] = np.ascontiguousarray(markers, "<f8").reshape(n, 3 * m).view(np.uint8)
+    tails = _timestamp_tails(ns)
+    return [row.tobytes() + tail for row, tail in zip(block, tails)]
+
+
+def _transform_messages(name: str, pose: np.ndarray, ns: np.ndarray) -> tuple[np.ndarray, list[bytes]]:
+    ok = np.all(np.isfinite(pose), axis=(1, 2))
+    idx = np.flatnonzero(ok)
+    head = FrameTransform(parent_frame_id=WORLD, child_frame_id=name).SerializeToString()
+    rec = np.dtype([("h", np.uint8, len(head)), ("tt", np.uint8, 2), ("t", [("k", "u1"), ("v", "<f8")], 3),
+                    ("rt", np.uint8, 2), ("r", [("k", "u1"), ("v", "<f8")], 4)])
+    block = np.zeros(idx.size, rec)
+    block["h"] = np.frombuffer(head, np.uint8)
+    block["tt"], block["rt"] = (0x22, 27), (0x2A, 36)  # fields 4 (Vector3) and 5 (Quaternion)
+    block["t"]["k"], block["r"]["k"] = (0x09, 0x11, 0x19), (0x09, 0x11, 0x19, 0x21)
+    block["t"]["v"] = pose[idx, :3, 3]
+    if idx.size:
+        block["r"]["v"] = Rotation.from_matrix(pose[idx, :3, :3]).as_quat()  # x, y, z, w as Foxglove
+    tails = _timestamp_tails(ns[idx])
+    return idx, [row.tobytes() + tail for row, tail in zip(block, tails)]
+
+
+def _jsonable(value: Any) -> str:
+    return value if isinstance(value, str) else json.dumps(value, sort_keys=True)
+
+
+def write_mcap(
+    trial: Trial, path: str | Path, extra_metadata: dict[str, Any] | None = None, *, compression: str = "zstd"
+) -> Path:
+    """Write `trial` as MCAP (atomically). `extra_metadata` values (JSON-able) join the `agbr.trial` record."""
+    ns = _time_ns(trial.times)
+    meta = {
+        "layout_version": LAYOUT_VERSION, "units": "m", "rate": repr(trial.rate), "n_frames": str(trial.n_frames),
+        "marker_names": json.dumps(trial.marker_names), "bodies": json.dumps(list(trial.bodies)),
+        "conditions": json.dumps(trial.conditions, sort_keys=True),
+        "source": json.dumps(trial.source, sort_keys=True, default=str),
+    }
+    meta |= {str(k): _jsonable(v) for k, v in (extra_metadata or {}).items()}
+    with atomic_open(path, "wb") as fh:
+        writer = Writer(fh, compression=_COMPRESSION[compression], chunk_size=4 * 1024 * 1024)
+        writer.start(profile="", library="agbr-rerun")
+        schema = writer.register_schema("foxglove.PointCloud", "protobuf",
+                                        build_file_descriptor_set(PointCloud).SerializeToString())
+        channel = writer.register_channel(MARKERS_TOPIC, "protobuf", schema)
+        for i, (t, msg) in enumerate(zip(ns.tolist(), _pointcloud_messages(trial.markers, ns))):
+            writer.add_message(channel, t, msg, t, i)
+        if trial.bodies:
+            schema = writer.register_schema("foxglove.FrameTransform", "protobuf",
+                                            build_file_descriptor_set(FrameTransform).SerializeToString())
+            for name, pose in trial.bodies.items():
+                channel = writer.register_channel(BODY_TOPIC + name, "protobuf", schema)
+                idx, msgs = _transform_messages(name, pose, ns)
+                for i, t, msg in zip(idx.tolist(), ns[idx].tolist(), msgs):
+                    writer.add_message(channel, t, msg, t, i)
+        writer.add_metadata(METADATA_NAME, meta)
+        writer.add_attachment(0, 0, "agbr/times.f64", "application/octet-stream", trial.times.astype("<f8").tobytes())
+        for name, pose in trial.bodies.items():
+            writer.add_attachment(0, 0, f"agbr/bodies/{name}.f64", "application/octet-stream", pose.astype("<f8").tobytes())
+        writer.finish()
+    return Path(path)
+
+
+def read_mcap_metadata(path: str | Path) -> dict[str, str]:
+    """The `agbr.trial` metadata record only (cheap: read from the summary section when indexed)."""
+    try:
+        with open(path, "rb") as fh:
+            for record in make_reader(fh).iter_metadata():
+                if record.name == METADATA_NAME:
+                    return dict(record.metadata)
+    except OSError as exc:
+        raise MocapFormatError(path, f"cannot read file: {exc.strerror or exc}") from exc
+    except (McapError, EOFError, ValueError, KeyError, IndexError, UnicodeDecodeError) as exc:
+        raise MocapFormatError(path, f"not a readable MCAP ({type(exc).__name__}: {exc})") from exc
+    raise MocapFormatError(path, f"no {METADATA_NAME} metadata record: not written by agbr-rerun")
+
+
+def _points(msg: PointCloud, n_markers: int, path, frame: int) -> bytes:
+    fields = {f.name: (f.offset, f.type) for f in msg.fields}
+    if msg.point_stride == 24 and all(fields.get(a) == (8 * i, PackedElementField.FLOAT64) for i, a in enumerate("xyz")):
+        data = msg.data
+    else:
+        if not all(fields.get(a, (0, 0))[1] == PackedElementField.FLOAT64 for a in "xyz") or msg.point_stride <= 0:
+            raise MocapFormatError(path, "PointCloud without FLOAT64 x, y, z fields", frame=frame)
+        dt = np.dtype({"names": list("xyz"), "formats": ["<f8"] * 3,
+                       "offsets": [fields[a][0] for a in "xyz"], "itemsize": msg.point_stride})
+        pts = np.frombuffer(msg.data, dt)
+        data = np.stack([pts[a] for a in "xyz"], axis=1).tobytes()
+    if len(data) != 24 * n_markers:
+        raise MocapFormatError(path, f"{len(data) // 24} points, expected {n_markers} markers", frame=frame)
+    return data
+
+
+def read_mcap(path: str | Path) -> Trial:
+    """Read an MCAP written by `write_mcap` → the same `Trial` (bit-exact values, names, rate, conditions)."""
+    meta = read_mcap_metadata(path)
+    try:
+        names = json.loads(meta["marker_names"])
+        body_names = json.loads(meta.get("bodies", "[]"))
+        rate, n = float(meta["rate"]), int(meta["n_frames"])
+        conditions, source = json.loads(meta.get("conditions", "{}")), json.loads(meta.get("source", "{}"))
+    except (KeyError, ValueError) as exc:
+        raise MocapFormatError(path, f"bad {METADATA_NAME} metadata ({type(exc).__name__}: {exc})") from exc
+    frames: list[bytes | None] = [None] * n
+    log_ns = np.zeros(n, np.int64)
+    poses = {b: np.full((n, 4, 4), np.nan) for b in body_names}
+    attachments: dict[str, bytes] = {}
+    try:
+        with open(path, "rb") as fh:
+            reader = make_reader(fh)
+            for _schema, channel, message in reader.iter_messages(log_time_order=False):
+                i = message.sequence
+                if not 0 <= i < n:
+                    raise MocapFormatError(path, f"message sequence {i} outside 0..{n - 1}", frame=i)
+                if channel.topic == MARKERS_TOPIC:
+                    frames[i] = _points(PointCloud.FromString(message.data), len(names), path, i)
+                    log_ns[i] = message.log_time
+                elif channel.topic.startswith(BODY_TOPIC) and channel.topic[len(BODY_TOPIC):] in poses:
+                    tf = FrameTransform.FromString(message.data)
+                    p = poses[channel.topic[len(BODY_TOPIC):]][i]
+                    p[:] = 0.0
+                    p[3, 3] = 1.0
+                    p[:3, 3] = (tf.translation.x, tf.translation.y, tf.translation.z)
+                    q = tf.rotation
+                    p[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+            fh.seek(0)
+            for att in make_reader(fh).iter_attachments():
+                attachments[att.name] = att.data
+    except OSError as exc:
+        raise MocapFormatError(path, f"cannot read file: {exc.strerror or exc}") from exc
+    except (McapError, EOFError, ValueError, KeyError, IndexError, UnicodeDecodeError) as exc:
+        if isinstance(exc, MocapFormatError):
+            raise
+        raise MocapFormatError(path, f"corrupt MCAP ({type(exc).__name__}: {exc})") from exc
+    missing = [i for i in (0, n - 1) if n and frames[i] is None] or [i for i, f in enumerate(frames) if f is None][:1]
+    if missing:
+        raise MocapFormatError(path, f"no {MARKERS_TOPIC} message for frame {missing[0]}", frame=missing[0])
+    markers = np.frombuffer(b"".join(frames), "<f8").reshape(n, len(names), 3).astype(np.float64)
+    times = _exact(attachments.get("agbr/times.f64"), (n,), (log_ns - (log_ns[0] if n else 0)) / 1e9)
+    bodies = {b: _exact(attachments.get(f"agbr/bodies/{b}.f64"), (n, 4, 4), poses[b]) for b in body_names}
+    source = {**source, "mcap": str(path)}
+    return Trial(times, markers, names, rate, bodies=bodies, conditions=conditions, source=source)
+
+
+def _exact(blob: bytes | None, shape: tuple[int, ...], fallback: np.ndarray) -> np.ndarray:
+    if blob is None or len(blob) != 8 * int(np.prod(shape)):
+        return fallback
+    return np.frombuffer(blob, "<f8").reshape(shape).astype(np.float64)
