@@ -1,0 +1,109 @@
+"""Write simulated trials in real file formats, and (re)build the shipped `recordings/` with its manifest."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from ..atomic import atomic_open
+from ..readers import write_multipod_csv_gz, write_qualisys_3d, write_qualisys_6d
+from .bigant import simulate_bigant
+from .multipod import simulate_multipod
+from .truth import Simulation
+
+BIGANT_STEERS = {0.25: "lower", 0.5: None, 0.75: "higher"}
+BIGANT_SECONDS = 33.0  # ≥ 30 whole strides at 1 Hz ± 10 % (checked when built)
+MULTIPOD_OFFSETS = (0.85, 0.9, 0.95, 0.97, 1.0, 1.05, 1.1, 1.15, 1.2, 1.25, 1.3, 1.35, 1.4)  # × π
+MULTIPOD_TRAIN = (1.05, 1.1, 1.15)
+MULTIPOD_SECONDS = 24.0  # ≥ 20 whole strides at 1 Hz ± 10 % (checked when built)
+
+
+def truth_path(recording: str | Path) -> Path:
+    """`<recording>.truth.npz` beside a recording (`x.tsv`, `x.csv.gz` → `x.truth.npz`)."""
+    p = Path(recording)
+    stem = p.name.removesuffix(".gz").removesuffix(".csv").removesuffix(".tsv")
+    return p.with_name(stem + ".truth.npz")
+
+
+def bigant_name(steer: float, seed: int) -> str:
+    return f"bigant/bigant_steer_{round(steer * 100):03d}_seed_{seed}.tsv"
+
+
+def multipod_name(ratio: float, seed: int, freq: float = 1.0) -> str:
+    """Multipod dataset style: gait parameters in folder and file names (`..._Phase_Difference_110_PI_...`)."""
+    code = f"{round(ratio * 100):03d}"
+    f = f"{freq:g}".replace(".", "p")
+    return (f"multipod/3_Segments_Phase_Difference_{code}_PI/"
+            f"Multipod_3_Segments_Phase_Difference_{code}_PI_Freq_{f}_Hz_Trial_{seed}.csv.gz")
+
+
+def write_simulation(sim: Simulation, path: str | Path) -> list[Path]:
+    """Write `sim` to `path` by suffix (`.tsv`: Qualisys 3D, plus `<stem>_6D.tsv` when it has bodies;
+    `.csv.gz`: Multipod layout) and its truth beside it. Returns the written paths."""
+    path = Path(path)
+    written = []
+    if path.name.endswith(".csv.gz"):
+        written.append(write_multipod_csv_gz(sim.trial, path))
+    elif path.suffix == ".tsv":
+        written.append(write_qualisys_3d(sim.trial, path))
+        if sim.trial.bodies:
+            written.append(write_qualisys_6d(sim.trial, path.with_name(path.stem + "_6D.tsv")))
+    else:
+        raise ValueError(f"{path}: write .tsv (Qualisys) or .csv.gz (Multipod), not {path.suffix!r}")
+    sim.truth.save(truth_path(path))
+    written.append(truth_path(path))
+    return written
+
+
+def simulate_command(robot: str, condition: float, seed: int, seconds: float) -> str:
+    flag = "--steer" if robot == "bigant" else "--phase-offset"
+    return f"agbr simulate {robot} --out recordings {flag} {condition:g} --seconds {seconds:g} --seed {seed}"
+
+
+def recording_plan() -> list[dict[str, Any]]:
+    """The shipped set: BigANT-like s ∈ {0.25, 0.5, 0.75} × 2 trials, Multipod-like 13 Δφ × 1 trial."""
+    plan = []
+    for steer, test_set in BIGANT_STEERS.items():
+        for trial in (1, 2):
+            seed = round(steer * 10000) + trial
+            plan.append({"robot": "bigant", "condition": steer, "seed": seed, "seconds": BIGANT_SECONDS,
+                         "file": bigant_name(steer, seed), "split": "test" if test_set else "train",
+                         "experiment": "bigant", "test_set": test_set})
+    for ratio in MULTIPOD_OFFSETS:
+        seed = 100 + round(ratio * 100)
+        test_set = None if ratio in MULTIPOD_TRAIN else ("lower" if ratio < min(MULTIPOD_TRAIN) else "higher")
+        plan.append({"robot": "multipod", "condition": ratio, "seed": seed, "seconds": MULTIPOD_SECONDS,
+                     "file": multipod_name(ratio, seed), "split": "test" if test_set else "train",
+                     "experiment": "multipod", "test_set": test_set})
+    return plan
+
+
+def simulate_entry(robot: str, condition: float, seed: int, seconds: float) -> Simulation:
+    """One plan entry's simulation (BigANT: condition = steer; Multipod: condition = Δφ/π)."""
+    import math
+
+    if robot == "bigant":
+        return simulate_bigant(steer=condition, seconds=seconds, seed=seed)
+    if robot == "multipod":
+        return simulate_multipod(phase_offset=condition * math.pi, seconds=seconds, seed=seed)
+    raise ValueError(f"unknown robot {robot!r} (bigant or multipod)")
+
+
+def build_recordings(out_dir: str | Path, plan: list[dict[str, Any]] | None = None) -> list[dict[str, Any]]:
+    """Simulate and write every plan entry under `out_dir`, then `out_dir/manifest.json`; returns entries."""
+    out_dir = Path(out_dir)
+    manifest = []
+    for item in plan if plan is not None else recording_plan():
+        sim = simulate_entry(item["robot"], item["condition"], item["seed"], item["seconds"])
+        files = write_simulation(sim, out_dir / item["file"])
+        entry = {"file": item["file"], "truth": str(truth_path(Path(item["file"]))), "robot": item["robot"],
+                 "conditions": sim.trial.conditions, "split": item["split"], "experiment": item["experiment"],
+                 "test_set": item["test_set"], "seed": item["seed"],
+                 "command": simulate_command(item["robot"], item["condition"], item["seed"], item["seconds"]),
+                 "n_strides": sim.truth.n_strides, "n_frames": sim.trial.n_frames, "rate": sim.trial.rate}
+        if len(files) == 3:
+            entry["bodies_file"] = str(Path(item["file"]).with_name(Path(item["file"]).stem + "_6D.tsv"))
+        manifest.append(entry)
+    with atomic_open(out_dir / "manifest.json", "w", encoding="utf-8", newline="\n") as fh:
+        fh.write(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    return manifest
