@@ -29,6 +29,48 @@ def main(argv: Sequence[str] | None = None) -> int:
 # --- subcommands: one block each, in pipeline order -------------------------------------------
 
 
+# --- simulate (issue 3) ---------------------------------------------------------------------------
+
+
+@command
+def _add_simulate(sub) -> None:
+    p = sub.add_parser("simulate", help="simulate synthetic robots into real-format recordings + ground truth; "
+                                        "`simulate recordings` regenerates the shipped set and its manifest")
+    p.add_argument("robot", choices=["bigant", "multipod", "recordings"])
+    p.add_argument("--out", required=True, help="output folder (files go to <out>/<robot>/...)")
+    p.add_argument("--steer", type=float, nargs="+", default=[0.5], help="BigANT steering s in [0, 1]")
+    p.add_argument("--phase-offset", type=float, nargs="+", default=[1.1],
+                   help="Multipod phase offset between segments, in units of π")
+    p.add_argument("--seconds", type=float, help="trial length, s (default 33 BigANT, 24 Multipod)")
+    p.add_argument("--trials", type=int, default=1, help="trials per condition (seeds seed, seed+1, ...)")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_run_simulate)
+
+
+def _run_simulate(args) -> int:
+    from pathlib import Path
+
+    from .errors import AgbrError
+    from .synth import recordings as rec
+
+    try:
+        if args.robot == "recordings":
+            entries = rec.build_recordings(args.out)
+            print(f"wrote {len(entries)} recordings and {Path(args.out) / 'manifest.json'}")
+            return 0
+        conds = args.steer if args.robot == "bigant" else args.phase_offset
+        seconds = args.seconds or (rec.BIGANT_SECONDS if args.robot == "bigant" else rec.MULTIPOD_SECONDS)
+        for cond in conds:
+            for seed in range(args.seed, args.seed + args.trials):
+                sim = rec.simulate_entry(args.robot, cond, seed, seconds)
+                name = rec.bigant_name(cond, seed) if args.robot == "bigant" else rec.multipod_name(cond, seed)
+                files = rec.write_simulation(sim, Path(args.out) / name)
+                print(f"wrote {files[0]} ({sim.truth.n_strides} strides)")
+    except (AgbrError, ValueError) as exc:
+        return _fail("simulate", exc)
+    return 0
+
+
 # --- fit / annotate / demo (issue 5) ------------------------------------------------------------
 
 
