@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
+from scipy.spatial.transform import Rotation
 from scipy.stats import entropy
 
 from .atomic import atomic_path
@@ -82,20 +83,20 @@ def _log_transforms(rec, path: str, times: np.ndarray, t: np.ndarray, R: np.ndar
     ok = np.flatnonzero(np.isfinite(t).all(axis=1) & np.isfinite(R).all(axis=(1, 2)))
     rec.log(path, rr.TransformAxes3D(axis_length), static=True)
     if ok.size:
-        rec.send_columns(
-            path,
-            indexes=_index(times, ok),
-            columns=rr.Transform3D.columns(translation=t[ok], mat3x3=R[ok]),
-        )
+        # quaternions: Rerun converts mat3x3 row by row in Python (~100x slower); scipy gives x, y, z, w
+        q = Rotation.from_matrix(R[ok]).as_quat()
+        rec.send_columns(path, indexes=_index(times, ok), columns=rr.Transform3D.columns(translation=t[ok], quaternion=q))
 
 
 def log_body_pose(rec: rr.RecordingStream, times: np.ndarray, pose: np.ndarray, *, height: float = 0.0, prefix: str = "") -> None:
     """Planar body pose (T, 3) = (x, y, θ) as a Transform3D per frame at /world/body (z = `height` m)."""
-    th = pose[:, 2]
-    c, s, z, o = np.cos(th), np.sin(th), np.zeros_like(th), np.ones_like(th)
-    R = np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
-    t = np.column_stack([pose[:, 0], pose[:, 1], np.full_like(th, height)])
-    _log_transforms(rec, _p(prefix, "/world/body"), times, t, R)
+    path = _p(prefix, "/world/body")
+    rec.log(path, rr.TransformAxes3D(0.1), static=True)
+    ok = np.flatnonzero(np.isfinite(pose).all(axis=1))
+    if ok.size:
+        q = Rotation.from_euler("z", pose[ok, 2:3]).as_quat()
+        t = np.column_stack([pose[ok, :2], np.full(ok.size, height)])
+        rec.send_columns(path, indexes=_index(times, ok), columns=rr.Transform3D.columns(translation=t, quaternion=q))
 
 
 def _index(times: np.ndarray, frames: np.ndarray, strides: np.ndarray | None = None) -> list[rr.TimeColumn]:
