@@ -23,6 +23,10 @@ _LOG_2PI = math.log(2.0 * math.pi)
 _CHUNK_FLOATS = 4_000_000  # rows per chunk so that (rows, K, D) temporaries stay ~32 MB
 
 
+PAPER_RECIPE = {"slope": "tls", "tls": "plain", "scale": "std", "gamma": 1.0, "guard": None,
+                "evidence": "current"}
+
+
 @dataclass
 class RolloutResult:
     """Free-running rollout of S strides of L steps: predictions and the weights that made them."""
@@ -121,13 +125,18 @@ class GBR(ModelBase):
     guard:        None (the paper) or a probability q: when y_prev is atypical (conditional Mahalanobis²
                   given x above the χ²(n_out) q-quantile) for every component that explains x
                   (classic responsibility >= 1e-3), that step uses the classic weights from x.
-    The paper's exact recipe: slope="tls", tls="plain", scale="std", gamma=1, guard=None.
+    evidence:     where y_prev is compared with each component: "current" (the paper,
+                  N((y_p, x_t))) or "previous" (N(y_p | x_{t-1}) × N(x_t): y_p is judged against
+                  the inputs it belongs to, so fast-changing outputs do not bias the weights).
+    `GBR(**PAPER_RECIPE)` is the paper's method exactly; the defaults add the remedies of
+    docs/models.md (rank-aware TLS, noise scaling, rollout guard); evidence="previous" (with X_prev /
+    x0) is the further remedy for fast-changing outputs.
     """
 
     def __init__(self, n_components: int = 60, slope: str = "tls", branching: bool = True, *,
                  tls: str = "rank", tls_floor: float = 1e-3, scale="noise", gamma: float = 1.0,
-                 guard: float | None = None, reg_covar: float = 1e-6, n_init: int = 1,
-                 max_iter: int = 200, tol: float = 1e-3, random_state: int | None = 0):
+                 guard: float | None = 0.999, evidence: str = "current", reg_covar: float = 1e-6,
+                 n_init: int = 1, max_iter: int = 200, tol: float = 1e-3, random_state: int | None = 0):
         self.n_components = n_components
         self.slope = slope
         self.branching = branching
@@ -136,6 +145,7 @@ class GBR(ModelBase):
         self.scale = scale
         self.gamma = gamma
         self.guard = guard
+        self.evidence = evidence
         self.reg_covar = reg_covar
         self.n_init = n_init
         self.max_iter = max_iter
@@ -151,6 +161,8 @@ class GBR(ModelBase):
             raise ModelError(f"{name}: tls must be 'rank' or 'plain', got {self.tls!r}")
         if not (isinstance(self.n_components, (int, np.integer)) and self.n_components >= 1):
             raise ModelError(f"{name}: n_components must be a positive integer")
+        if self.evidence not in ("current", "previous"):
+            raise ModelError(f"{name}: evidence must be 'current' or 'previous', got {self.evidence!r}")
         if self.guard is not None and not 0.0 < self.guard < 1.0:
             raise ModelError(f"{name}: guard must be None or a probability in (0, 1)")
 
@@ -234,9 +246,9 @@ class GBR(ModelBase):
         return model
 
     # ---- prediction ---------------------------------------------------------------------------
-    def _step(self, xs: np.ndarray, ys_prev: np.ndarray | None):
-        """Scaled inputs (N, n_in) [and previous outputs (N, n_out)] → scaled predictions (N, n_out),
-        weights (N, K), guard flags (N,)."""
+    def _step(self, xs: np.ndarray, ys_prev: np.ndarray | None, xs_prev: np.ndarray | None = None):
+        """Scaled inputs (N, n_in) [and previous outputs (N, n_out), previous inputs (N, n_in)] →
+        scaled predictions (N, n_out), weights (N, K), guard flags (N,)."""
         n = self.n_outputs_
         mu_x = self.means_[:, n:]
         maha_x, lx = _maha_logpdf(xs, mu_x, self._Px, self._hldx)
@@ -245,75 +257,97 @@ class GBR(ModelBase):
         if ys_prev is None or not self.branching:
             logc = lx
         else:
-            maha_j, lj = _maha_logpdf(np.hstack([ys_prev, xs]), self.means_, self._P, self._hld)
+            # branch evidence log N_k(y_p | x_e): x_e = x (the paper) or the previous input
+            if xs_prev is None:
+                xe, maha_xe, lxe = xs, maha_x, lx
+            else:
+                xe = xs_prev
+                maha_xe, lxe = _maha_logpdf(xe, mu_x, self._Px, self._hldx)
+                lxe += self._log_w
+            maha_j, lj = _maha_logpdf(np.hstack([ys_prev, xe]), self.means_, self._P, self._hld)
             lj += self._log_w
-            logc = lx + self.gamma * (lj - lx)
+            logc = lx + self.gamma * (lj - lxe)
             if self.guard is not None:
-                resp_x = np.exp(lx - logsumexp(lx, axis=1, keepdims=True))
-                typical = (maha_j - maha_x <= chi2.ppf(self.guard, n)) & (resp_x >= 1e-3)
+                resp_x = np.exp(lxe - logsumexp(lxe, axis=1, keepdims=True))
+                typical = (maha_j - maha_xe <= chi2.ppf(self.guard, n)) & (resp_x >= 1e-3)
                 fired = ~typical.any(axis=1)
                 logc = np.where(fired[:, None], lx, logc)
         resp = np.exp(logc - logsumexp(logc, axis=1, keepdims=True))
         local = self.means_[None, :, :n] + np.einsum("kij,nkj->nki", self.slopes_, xs[:, None, :] - mu_x[None])
         return np.einsum("nk,nki->ni", resp, local), resp, fired
 
-    def _scaled(self, X, y_prev, method: str, ndim: int = 2):
+    def _scaled_x(self, X, method: str, ndim: int = 2) -> np.ndarray:
         X = self._check_X(X, method, ndim)
-        xs = (X - self.center_[self.n_outputs_:]) / self.scale_[self.n_outputs_:]
-        if y_prev is None:
-            return xs, None
-        yp = as_matrix(y_prev, "y_prev", f"{type(self).__name__}.{method}", cols=self.n_outputs_,
-                       ndim=ndim if method != "rollout" else 2)
-        if method != "rollout" and yp.shape[0] != X.shape[0]:
-            raise ModelError(f"{type(self).__name__}.{method}: y_prev has {yp.shape[0]} rows, X has {X.shape[0]}")
-        return xs, (yp - self.center_[: self.n_outputs_]) / self.scale_[: self.n_outputs_]
+        return (X - self.center_[self.n_outputs_:]) / self.scale_[self.n_outputs_:]
 
-    def _predict_all(self, X, y_prev, method):
-        xs, yps = self._scaled(X, y_prev, method)
+    def _scaled_y(self, y, name: str, method: str, rows: int) -> np.ndarray:
+        y = as_matrix(y, name, f"{type(self).__name__}.{method}", cols=self.n_outputs_)
+        if y.shape[0] != rows:
+            raise ModelError(f"{type(self).__name__}.{method}: {name} has {y.shape[0]} rows, expected {rows}")
+        return (y - self.center_[: self.n_outputs_]) / self.scale_[: self.n_outputs_]
+
+    def _predict_all(self, X, y_prev, X_prev, method):
+        xs = self._scaled_x(X, method)
+        yps = None if y_prev is None else self._scaled_y(y_prev, "y_prev", method, len(xs))
+        xps = None
+        if yps is not None and self.evidence == "previous":
+            if X_prev is None:
+                raise ModelError(f"{type(self).__name__}.{method}: evidence='previous' needs X_prev "
+                                 "(the inputs at the time of y_prev)")
+            xps = self._scaled_x(X_prev, method)
+            if xps.shape != xs.shape:
+                raise ModelError(f"{type(self).__name__}.{method}: X_prev has shape {xps.shape}, X {xs.shape}")
         rows = max(1, _CHUNK_FLOATS // (self.n_components * self.means_.shape[1]))
-        parts = [self._step(xs[i:i + rows], None if yps is None else yps[i:i + rows])
-                 for i in range(0, len(xs), rows)]
+        cut = lambda a, i: None if a is None else a[i:i + rows]  # noqa: E731
+        parts = [self._step(xs[i:i + rows], cut(yps, i), cut(xps, i)) for i in range(0, len(xs), rows)]
         if not parts:
             K = self.n_components
             return np.empty((0, self.n_outputs_)), np.empty((0, K)), np.empty(0, dtype=bool)
         ys, resp, fired = (np.concatenate(p) for p in zip(*parts))
         return ys * self.scale_[: self.n_outputs_] + self.center_[: self.n_outputs_], resp, fired
 
-    def predict(self, X, y_prev=None, phase=None) -> np.ndarray:
+    def predict(self, X, y_prev=None, phase=None, X_prev=None) -> np.ndarray:
         """One-step prediction (N, n_out) from X (N, n_in) and the previous output y_prev (N, n_out).
 
-        y_prev=None (or branching=False) gives classic GMR with weights from X alone."""
-        return self._predict_all(X, y_prev, "predict")[0]
+        y_prev=None (or branching=False) gives classic GMR with weights from X alone. With
+        evidence="previous", X_prev (N, n_in) are the inputs at the time of y_prev."""
+        return self._predict_all(X, y_prev, X_prev, "predict")[0]
 
-    def responsibilities(self, X, y_prev=None) -> np.ndarray:
+    def responsibilities(self, X, y_prev=None, X_prev=None) -> np.ndarray:
         """Branch weights c_k / Σ c_k (N, K) used by `predict`."""
-        return self._predict_all(X, y_prev, "responsibilities")[1]
+        return self._predict_all(X, y_prev, X_prev, "responsibilities")[1]
 
-    def rollout(self, X, y0, phase=None, return_weights: bool = False):
+    def rollout(self, X, y0, phase=None, return_weights: bool = False, x0=None):
         """Free-running prediction of S strides at once: X (S, L, n_in), y0 (S, n_out) the observed
         output before each stride; step t uses the model's own prediction at t-1 as y_prev.
+        x0 (S, n_in): inputs at the time of y0 (evidence="previous"; default X[:, 0]).
         Returns (S, L, n_out), or a `RolloutResult` with weights and guard flags."""
-        X = self._check_X(X, "rollout", ndim=3)
-        S, L, _ = X.shape
-        y0 = as_matrix(y0, "y0", f"{type(self).__name__}.rollout", cols=self.n_outputs_)
-        if y0.shape[0] != S:
-            raise ModelError(f"{type(self).__name__}.rollout: y0 has {y0.shape[0]} rows for {S} strides")
+        xs = self._scaled_x(X, "rollout", ndim=3)
+        S, L, _ = xs.shape
+        yp = self._scaled_y(y0, "y0", "rollout", S)
         n, K = self.n_outputs_, self.n_components
         if not self.branching:  # no dependence on y_prev: all steps at once
-            y, w, g = self._predict_all(X.reshape(S * L, -1), None, "predict")
+            y, w, g = self._predict_all(np.reshape(X, (S * L, -1)), None, None, "predict")
             y, w, g = y.reshape(S, L, n), w.reshape(S, L, K), g.reshape(S, L)
         else:
-            xs, yp = self._scaled(X, y0, "rollout", ndim=3)
+            xp = None
+            if self.evidence == "previous":
+                xp = xs[:, 0] if x0 is None else self._scaled_x(x0, "rollout")
+                if xp.shape != xs[:, 0].shape:
+                    raise ModelError(f"{type(self).__name__}.rollout: x0 has shape {xp.shape}, "
+                                     f"expected {xs[:, 0].shape}")
             ys, w, g = np.empty((S, L, n)), np.empty((S, L, K)), np.zeros((S, L), dtype=bool)
             for t in range(L):  # sequential in time by definition; vectorised over strides
-                ys[:, t], w[:, t], g[:, t] = self._step(xs[:, t], yp)
+                ys[:, t], w[:, t], g[:, t] = self._step(xs[:, t], yp, xp)
                 yp = ys[:, t]
+                xp = None if xp is None else xs[:, t]
             y = ys * self.scale_[:n] + self.center_[:n]
         return RolloutResult(y, w, g) if return_weights else y
 
     def score_samples(self, X, y) -> np.ndarray:
         """Log density (N,) of the joint samples (y, X) under the mixture, in scaled coordinates."""
-        xs, ys = self._scaled(X, y, "score_samples")
+        xs = self._scaled_x(X, "score_samples")
+        ys = self._scaled_y(y, "y", "score_samples", len(xs))
         _, lj = _maha_logpdf(np.hstack([ys, xs]), self.means_, self._P, self._hld)
         return logsumexp(lj + self._log_w, axis=1)
 
@@ -351,11 +385,12 @@ class AGBR(GBR):
     def __init__(self, n_components: int = 60, slope: str = "tls", branching: bool = True, *,
                  alpha: float = 1.0, beta: float = 1.2, c: int = 5, velocity_columns=None,
                  warm_start: bool = True, tls: str = "rank", tls_floor: float = 1e-3, scale="noise",
-                 gamma: float = 1.0, guard: float | None = None, reg_covar: float = 1e-6, n_init: int = 1,
-                 max_iter: int = 200, tol: float = 1e-3, random_state: int | None = 0):
+                 gamma: float = 1.0, guard: float | None = 0.999, evidence: str = "current",
+                 reg_covar: float = 1e-6, n_init: int = 1, max_iter: int = 200, tol: float = 1e-3,
+                 random_state: int | None = 0):
         super().__init__(n_components, slope, branching, tls=tls, tls_floor=tls_floor, scale=scale,
-                         gamma=gamma, guard=guard, reg_covar=reg_covar, n_init=n_init, max_iter=max_iter,
-                         tol=tol, random_state=random_state)
+                         gamma=gamma, guard=guard, evidence=evidence, reg_covar=reg_covar, n_init=n_init,
+                         max_iter=max_iter, tol=tol, random_state=random_state)
         self.alpha = alpha
         self.beta = beta
         self.c = c

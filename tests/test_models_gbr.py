@@ -1,0 +1,293 @@
+"""GBR / A-GBR against constructed ground truth and against the independent `gmr` package."""
+from __future__ import annotations
+
+import math
+
+import gmr
+import numpy as np
+import pytest
+
+from agbr_rerun.errors import ModelError
+from agbr_rerun.models import AGBR, GBR, conditional_slopes, noise_scale, tls_slopes
+
+
+def random_mixture(rng, K=4, D=5, spread=2.0):
+    means = spread * rng.normal(size=(K, D))
+    B = rng.normal(size=(K, D, D))
+    covs = B @ np.swapaxes(B, 1, 2) + 0.2 * np.eye(D)
+    return rng.dirichlet(np.ones(K)), means, covs
+
+
+# ---- peer check against gmr ------------------------------------------------------------------
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_classic_prediction_equals_gmr(seed):
+    rng = np.random.default_rng(seed)
+    w, mu, S = random_mixture(rng)
+    n_out = 2
+    X = rng.normal(size=(200, 3)) * 3  # includes points far from every component
+    theirs = gmr.GMM(n_components=4, priors=w, means=mu, covariances=S).predict(np.arange(n_out, 5), X)
+    ours = GBR.from_gmm(w, mu, S, n_out, slope="conditional", branching=False).predict(X)
+    np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-8)
+    # branching model without y_prev is the same classic GMR
+    ours2 = GBR.from_gmm(w, mu, S, n_out, slope="conditional").predict(X)
+    np.testing.assert_allclose(ours2, theirs, rtol=0, atol=1e-8)
+
+
+def test_far_inputs_stay_finite_in_log_domain():
+    rng = np.random.default_rng(3)
+    w, mu, S = random_mixture(rng, K=3, D=3)
+    m = GBR.from_gmm(w, mu, S, 1, slope="conditional", evidence="current", guard=None)
+    X = np.array([[1e3, -1e3], [50.0, 50.0]])  # densities underflow to exactly 0 without log-sum-exp
+    y = m.predict(X, y_prev=np.array([[1e3], [-40.0]]))
+    assert np.isfinite(y).all()
+    R = m.responsibilities(X, y_prev=np.array([[1e3], [-40.0]]))
+    np.testing.assert_allclose(R.sum(axis=1), 1.0, atol=1e-12)
+
+
+def test_branch_weights_follow_y_prev():
+    # two components with the same x distribution and outputs ±1: only y_prev can tell them apart
+    mu = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    S = np.array([[[0.01, 0.0], [0.0, 1.0]]] * 2)
+    m = GBR.from_gmm([0.5, 0.5], mu, S, 1, evidence="current")
+    x = np.zeros((2, 1))
+    R = m.responsibilities(x, y_prev=np.array([[0.9], [-0.9]]))
+    assert R[0, 0] > 0.999 and R[1, 1] > 0.999
+    # judged at the previous inputs instead: same here, since x did not move
+    mp = GBR.from_gmm([0.5, 0.5], mu, S, 1, evidence="previous")
+    np.testing.assert_allclose(mp.responsibilities(x, np.array([[0.9], [-0.9]]), X_prev=x), R, atol=1e-12)
+    with pytest.raises(ModelError, match="X_prev"):
+        mp.predict(x, y_prev=np.array([[0.9], [-0.9]]))
+    np.testing.assert_allclose(m.predict(x, y_prev=np.array([[0.9], [-0.9]]))[:, 0], [1, -1], atol=1e-3)
+    np.testing.assert_allclose(m.predict(x)[:, 0], 0.0, atol=1e-12)  # classic GMR averages branches
+    # gamma tempers between the two: gamma = 0 is classic
+    m0 = GBR.from_gmm([0.5, 0.5], mu, S, 1, gamma=0.0, evidence="current")
+    np.testing.assert_allclose(m0.predict(x, y_prev=np.array([[0.9], [-0.9]])), 0.0, atol=1e-12)
+
+
+# ---- slopes ----------------------------------------------------------------------------------
+def population_cov(A, Sigma_x, noise):
+    n, d = A.shape
+    S = np.zeros((n + d, n + d))
+    S[:n, :n] = A @ Sigma_x @ A.T
+    S[:n, n:] = A @ Sigma_x
+    S[n:, :n] = S[:n, n:].T
+    S[n:, n:] = Sigma_x
+    return S + noise * np.eye(n + d)
+
+
+def test_tls_recovers_slope_from_isotropic_noise_covariance():
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(3, 4))
+    B = rng.normal(size=(4, 4))
+    S = population_cov(A, B @ B.T + np.eye(4), 0.05)
+    for floor in (None, 1e-3):
+        got, fb = tls_slopes(S[None], 3, rank_floor=floor)
+        np.testing.assert_allclose(got[0], A, atol=1e-9)
+        assert not fb.any()
+    # the conditional slope is biased towards zero by input noise (attenuation), TLS is not
+    cond = conditional_slopes(S[None], 3)[0]
+    assert np.abs(cond - A).max() > 1e-3
+
+
+def test_rank_aware_tls_when_inputs_span_a_subspace():
+    # gait-like: inside a component the inputs vary along 2 of 4 directions; the other two carry less
+    # variance than the output noise, so plain TLS takes them for the "noise" directions
+    rng = np.random.default_rng(1)
+    A = rng.normal(size=(3, 4))
+    Q = np.linalg.qr(rng.normal(size=(4, 4)))[0]
+    S = population_cov(A, Q @ np.diag([4.0, 2.0, 1e-5, 1e-5]) @ Q.T, 0.0)
+    S += np.diag([1e-4] * 3 + [1e-6] * 4)
+    P = Q[:, :2] @ Q[:, :2].T  # projector on the spanned directions
+    offset = 1e-2  # test inputs sit slightly off the spanned plane, as noisy samples do
+    x = Q[:, :2] @ rng.normal(size=(2, 50)) + offset * Q[:, 2:] @ rng.normal(size=(2, 50))
+    rank, _ = tls_slopes(S[None], 3, rank_floor=1e-2)
+    np.testing.assert_allclose(rank[0] @ P, A @ P, atol=1e-4)
+    err_rank = np.abs(rank[0] @ x - A @ x).max()
+    assert err_rank < 4 * offset * np.abs(A).sum(axis=1).max()  # only the ignored off-plane part
+    plain, _ = tls_slopes(S[None], 3, rank_floor=None)
+    assert np.abs(plain[0]).max() > 10 * np.abs(A).max()  # exploding slopes
+    assert np.abs(plain[0] @ x - A @ x).max() > 10 * err_rank
+
+
+def test_noise_scale_estimates_white_noise_on_smooth_signal():
+    rng = np.random.default_rng(2)
+    t = np.linspace(0, 20, 4000)
+    sig = np.c_[np.sin(2 * np.pi * 0.5 * t), 10 * np.cos(2 * np.pi * 0.3 * t), np.ones_like(t)]
+    sd = np.array([0.01, 0.5, 0.0])
+    est = noise_scale(sig + rng.normal(size=sig.shape) * sd)
+    np.testing.assert_allclose(est[:2], sd[:2], rtol=0.1)
+    assert est[2] == 1.0  # constant column
+
+
+# ---- a known motility map ----------------------------------------------------------------------
+def motility(r):
+    r1, r2 = r[..., 0], r[..., 1]
+    A = np.empty(r.shape[:-1] + (3, 2))
+    A[..., 0, 0], A[..., 0, 1] = 1 + 0.5 * r1, 0.3
+    A[..., 1, 0], A[..., 1, 1] = 0.2 * r2, 0.8
+    A[..., 2, 0], A[..., 2, 1] = 0.4, -0.6 + 0.3 * r1
+    return A
+
+
+NOISE = 0.01  # marker-like noise on r; 6x that on ṙ and v (derivatives are noisier)
+
+
+def gait(n_strides, freq=1.0, rate=100.0, seed=0):
+    """Shape on a noisy limit cycle with stride-to-stride amplitude/asymmetry/frequency jitter.
+    Returns X = (r, ṙ) measured, y = v measured, v true, all in time order."""
+    rng = np.random.default_rng(seed)
+    knots = np.arange(n_strides + 1)
+    amp, asym = 1 + 0.15 * rng.standard_normal(n_strides + 1), 0.2 * rng.standard_normal(n_strides + 1)
+    f = freq * (1 + 0.1 * rng.standard_normal(n_strides + 1))
+    s = np.arange(int(n_strides / freq * rate)) / rate * freq
+    a, b, ff = (np.interp(s, knots, k) for k in (amp, asym, f))
+    phi = 2 * np.pi * np.cumsum(ff) / rate
+    r = np.c_[a * np.cos(phi), a * np.sin(phi) + b * np.sin(2 * phi)]
+    rd = np.gradient(r, 1 / rate, axis=0)
+    v = np.einsum("tij,tj->ti", motility(r), rd)
+    X = np.hstack([r, rd]) + NOISE * rng.standard_normal((len(r), 4)) * np.r_[1, 1, 6, 6]
+    return X, v + 6 * NOISE * rng.standard_normal(v.shape), v
+
+
+def previous(y):
+    return np.vstack([y[:1], y[:-1]])
+
+
+def rms(a, b):
+    return float(np.sqrt(np.mean((a - b) ** 2)))
+
+
+@pytest.fixture(scope="module")
+def gait_data():
+    return gait(40, seed=1), gait(10, seed=2)
+
+
+@pytest.mark.parametrize("slope", ["tls", "conditional"])
+def test_gbr_recovers_known_motility_map_on_held_out_strides(gait_data, slope):
+    (Xtr, ytr, _), (Xte, yte, vte) = gait_data
+    m = GBR(n_components=30, slope=slope).fit(Xtr, ytr)
+    # output noise is 0.06; the inputs' noise propagated through |A| ≈ 1 adds about as much again,
+    # so 3 × the output noise is the tolerance; the signal std is 3.4–4.8.
+    for y_prev in (None, previous(yte)):
+        assert rms(m.predict(Xte, y_prev), vte) < 3 * 6 * NOISE
+    assert m.n_slope_fallbacks_ == 0
+
+
+def test_rollout_batched_equals_one_stride_at_a_time(gait_data):
+    (Xtr, ytr, _), (Xte, yte, vte) = gait_data
+    m = GBR(n_components=20, guard=0.999).fit(Xtr, ytr)
+    L = 100
+    Xs = Xte[: 3 * L].reshape(3, L, 4)
+    y0 = yte[[0, L, 2 * L]]
+    res = m.rollout(Xs, y0, return_weights=True)
+    assert res.y.shape == (3, L, 3) and res.weights.shape == (3, L, 20)
+    np.testing.assert_allclose(res.weights.sum(axis=-1), 1.0, atol=1e-12)
+    for s in range(3):
+        one = m.rollout(Xs[s:s + 1], y0[s:s + 1])[0]
+        np.testing.assert_allclose(one, res.y[s], atol=1e-10)
+        seq, yp = [], y0[s:s + 1]  # the definition: feed each prediction back as y_prev
+        for t in range(L):
+            yp = m.predict(Xs[s, t:t + 1], yp)
+            seq.append(yp[0])
+        np.testing.assert_allclose(np.array(seq), res.y[s], atol=1e-10)
+    assert rms(res.y.reshape(-1, 3), vte[: 3 * L]) < 3 * 6 * NOISE
+
+
+def test_guard_fires_on_absurd_start_and_recovers(gait_data):
+    (Xtr, ytr, _), (Xte, _, vte) = gait_data
+    Xs, v = Xte[:100][None], vte[:100]
+    y0 = v[:1] + 200.0  # far from every component's conditional
+    guarded = GBR(n_components=20, guard=0.999, evidence="previous").fit(Xtr, ytr).rollout(
+        Xs, y0, return_weights=True)
+    assert guarded.guard_fired[0, 0] and 0 < guarded.guard_rate < 0.2
+    assert rms(guarded.y[0, 5:], v[5:]) < 3 * 6 * NOISE
+    plain = GBR(n_components=20, guard=None, evidence="previous").fit(Xtr, ytr).rollout(
+        Xs, y0, return_weights=True)
+    assert not plain.guard_fired.any()
+
+
+def test_free_running_rollouts_of_held_out_strides(gait_data):
+    """Ten held-out strides run free from the observed v before each. The defaults (evidence at the
+    previous inputs + guard) stay at the one-step accuracy; the paper's weights are reported too."""
+    (Xtr, ytr, _), (Xte, yte, vte) = gait_data
+    S, L = 10, 100
+    Xs, v = Xte[: S * L].reshape(S, L, 4), vte[: S * L]
+    y0, x0 = yte[: S * L : L], Xte[: S * L : L]  # stand-ins for the samples just before each stride
+    m = GBR(n_components=30, evidence="previous").fit(Xtr, ytr)
+    res = m.rollout(Xs, y0, x0=x0, return_weights=True)
+    assert rms(res.y.reshape(-1, 3), v) < 3 * 6 * NOISE
+    assert res.guard_rate < 0.1
+    # the paper's branch evidence (y_prev against the current inputs) with no guard drifts away
+    paper = GBR(n_components=30, evidence="current", guard=None).fit(Xtr, ytr)
+    assert rms(paper.rollout(Xs, y0).reshape(-1, 3), v) > 5 * rms(res.y.reshape(-1, 3), v)
+
+
+def test_agbr_augmentation_follows_paper_steps():
+    rng = np.random.default_rng(4)
+    N = 4000
+    r = rng.normal(size=(N, 1))
+    rd = rng.normal(size=(N, 1))
+    v = 2 * rd + 0.1 * rng.normal(size=(N, 1))
+    X = np.hstack([r, rd])
+    m = AGBR(n_components=1, beta=1.5, c=5, alpha=1.0, scale="none").fit(X, v)
+    # refit on data + augmenting set: one component, so the augmenting set is ⌈N_1⌉ points with
+    # N_1 = #{m_1 ≤ 1}; for a 3-D Gaussian, P(χ²₃/3 ≤ 1) = 0.608
+    frac = m.n_augmented_ / N
+    assert abs(frac - 0.6084) < 0.03
+    gb = GBR(n_components=1, scale="none").fit(X, v)
+    Z = np.hstack([v, X])
+    first = AGBR.from_gmm(gb.weights_, gb.means_, gb.covariances_, 1, beta=1.5, c=5)
+    aug, counts = first.augment(Z, np.random.default_rng(0))
+    # The unit-sphere weights keep each member's covariance; v and ṙ deviations are scaled by β,
+    # r not. Members (m ≤ 1) are a truncated Gaussian: compare with the members' own spread.
+    members = Z[np.einsum("nd,de,ne->n", Z - gb.means_[0], np.linalg.inv(gb.covariances_[0]),
+                          Z - gb.means_[0]) / 3 <= 1]
+    ratio = aug.std(axis=0) / members.std(axis=0)
+    np.testing.assert_allclose(ratio, [1.5, 1.0, 1.5], rtol=0.06)
+    assert counts.sum() == len(aug)
+
+
+def test_agbr_extrapolates_to_faster_strides_better_than_gbr():
+    """Trained at stride frequency 1, tested at 1.4 (ṙ and v 40 % larger, r the same): the augmented
+    model's error is lower on average over datasets, for classic and for branching weights."""
+    errs = {}
+    for seed in range(3):
+        Xtr, ytr, _ = gait(40, seed=10 + seed)
+        Xhi, yhi, vhi = gait(10, freq=1.4, seed=20 + seed)
+        for name, cls in (("gbr", GBR), ("agbr", AGBR)):
+            m = cls(n_components=30, evidence="previous", random_state=seed).fit(Xtr, ytr)
+            errs.setdefault((name, "classic"), []).append(rms(m.predict(Xhi), vhi))
+            errs.setdefault((name, "branching"), []).append(
+                rms(m.predict(Xhi, previous(yhi), X_prev=previous(Xhi)), vhi))
+    for weights in ("classic", "branching"):
+        assert np.mean(errs["agbr", weights]) < np.mean(errs["gbr", weights])
+        assert np.mean(errs["agbr", weights]) < 5 * 6 * NOISE  # still a usable model out of range
+
+
+# ---- bad inputs ------------------------------------------------------------------------------
+def test_bad_inputs_raise_model_errors(gait_data):
+    (Xtr, ytr, _), _ = gait_data
+    m = GBR(n_components=5)
+    with pytest.raises(ModelError, match="not fitted"):
+        m.predict(Xtr)
+    bad = Xtr.copy()
+    bad[17, 2] = np.nan
+    with pytest.raises(ModelError, match=r"NaN.*\(17, 2\)"):
+        m.fit(bad, ytr)
+    with pytest.raises(ModelError, match="rows"):
+        m.fit(Xtr, ytr[:-1])
+    with pytest.raises(ModelError, match="too few"):
+        GBR(n_components=60).fit(Xtr[:400], ytr[:400])
+    m.fit(Xtr, ytr)
+    with pytest.raises(ModelError, match="3 columns, expected 4"):
+        m.predict(Xtr[:, :3])
+    with pytest.raises(ModelError, match="y_prev"):
+        m.predict(Xtr, ytr[:, :2])
+    with pytest.raises(ModelError, match="NaN"):
+        m.predict(np.full((2, 4), np.inf))
+    with pytest.raises(ModelError, match="slope"):
+        GBR(slope="ols").fit(Xtr, ytr)
+    with pytest.raises(ModelError, match="even"):
+        AGBR(n_components=5).fit(Xtr[:, :3], ytr)
+    with pytest.raises(ModelError, match="positive definite"):
+        GBR.from_gmm([1.0], [[0.0, 0.0]], [[[1.0, 2.0], [2.0, 1.0]]], 1)
