@@ -25,7 +25,7 @@ class BigAnt(PlanarRobot):
 
     def __init__(self, *, hip_x: float = 0.2, foot_y: float = 0.2, crank_length: float = 0.1, lift: float = 0.06,
                  body_length: float = 0.5, body_width: float = 0.3, body_height: float = 0.08, mu: float = 0.6,
-                 eps: float = 0.002, contact_height: float = 0.003, contact_width: float = 0.001,
+                 eps: float = 0.0005, contact_height: float = 0.003, contact_width: float = 0.001,
                  contact_floor: float = 1e-4) -> None:
         super().__init__(eps=eps, mu=mu, contact_height=contact_height, contact_width=contact_width,
                          contact_floor=contact_floor, body_height=body_height)

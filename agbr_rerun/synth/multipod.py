@@ -24,7 +24,7 @@ class Multipod(PlanarRobot):
     shape_names = ["yaw_0", "yaw_1", "roll_0", "roll_1", "roll_2"]
 
     def __init__(self, *, spacing: float = 0.16, half_span: float = 0.12, lift_smoothing: float = 0.02,
-                 body_height: float = 0.06, mu: float = 0.6, eps: float = 0.002, contact_height: float = 0.003,
+                 body_height: float = 0.06, mu: float = 0.6, eps: float = 0.0005, contact_height: float = 0.003,
                  contact_width: float = 0.001, contact_floor: float = 1e-4) -> None:
         super().__init__(eps=eps, mu=mu, contact_height=contact_height, contact_width=contact_width,
                          contact_floor=contact_floor, body_height=body_height)
@@ -93,7 +93,7 @@ def simulate_multipod(phase_offset: float = 1.1 * np.pi, seconds: float = 24.0, 
                       rate: float = 120.0, stride_freq: float = 1.0, yaw_amplitude: float = 0.35,
                       roll_amplitude: float = 0.25, yaw_roll_lag: float = -np.pi / 2,
                       freq_jitter: float = 0.10, amplitude_jitter: float = 0.15, phase_jitter: float = 0.15,
-                      friction_jitter: float = 0.05, noise: float = 0.3e-3, gaps_per_minute: float = 2.0,
+                      friction_jitter: float = 0.002, noise: float = 0.3e-3, gaps_per_minute: float = 2.0,
                       gap_mean_frames: float = 8.0, gap_max_frames: int = 40, oversample: int = 4,
                       **robot_params) -> Simulation:
     """Simulate a Multipod-like trial with traveling waves of phase offset Δφ = `phase_offset` rad.

@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Any
 
 from ..atomic import atomic_open
+from ..errors import AgbrError
 from ..readers import write_multipod_csv_gz, write_qualisys_3d, write_qualisys_6d
 from .bigant import simulate_bigant
 from .multipod import simulate_multipod
@@ -16,6 +17,7 @@ BIGANT_SECONDS = 33.0  # ≥ 30 whole strides at 1 Hz ± 10 % (checked when buil
 MULTIPOD_OFFSETS = (0.85, 0.9, 0.95, 0.97, 1.0, 1.05, 1.1, 1.15, 1.2, 1.25, 1.3, 1.35, 1.4)  # × π
 MULTIPOD_TRAIN = (1.05, 1.1, 1.15)
 MULTIPOD_SECONDS = 24.0  # ≥ 20 whole strides at 1 Hz ± 10 % (checked when built)
+MIN_STRIDES = {"bigant": 30, "multipod": 20}
 
 
 def truth_path(recording: str | Path) -> Path:
@@ -95,6 +97,9 @@ def build_recordings(out_dir: str | Path, plan: list[dict[str, Any]] | None = No
     manifest = []
     for item in plan if plan is not None else recording_plan():
         sim = simulate_entry(item["robot"], item["condition"], item["seed"], item["seconds"])
+        if sim.truth.n_strides < MIN_STRIDES[item["robot"]]:
+            raise AgbrError(f"{item['file']}: {sim.truth.n_strides} strides, the shipped set needs "
+                            f"{MIN_STRIDES[item['robot']]}; lengthen its seconds")
         files = write_simulation(sim, out_dir / item["file"])
         entry = {"file": item["file"], "truth": str(truth_path(Path(item["file"]))), "robot": item["robot"],
                  "conditions": sim.trial.conditions, "split": item["split"], "experiment": item["experiment"],
