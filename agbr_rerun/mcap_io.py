@@ -12,6 +12,7 @@ from the official serializer, then the data, then the timestamp); only `add_mess
 from __future__ import annotations
 
 import json
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -19,11 +20,13 @@ import numpy as np
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
 from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+from google.protobuf.message import DecodeError
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 from scipy.spatial.transform import Rotation
+from zstandard import ZstdError
 
 from .atomic import atomic_open
 from .errors import MocapFormatError
@@ -34,6 +37,10 @@ BODY_TOPIC = "/mocap/bodies/"
 METADATA_NAME = "agbr.trial"
 LAYOUT_VERSION = "1"
 WORLD = "world"
+# what the mcap reader, protobuf and the decompressors raise on a damaged file (lz4 raises RuntimeError)
+# (a damaged length field makes the reader ask for an absurd size: OverflowError / MemoryError)
+_READ_ERRORS = (McapError, EOFError, ValueError, KeyError, IndexError, UnicodeDecodeError, struct.error,
+                DecodeError, ZstdError, RuntimeError, OverflowError, MemoryError)
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 
 
@@ -114,9 +121,14 @@ def _jsonable(value: Any) -> str:
 
 
 def write_mcap(
-    trial: Trial, path: str | Path, extra_metadata: dict[str, Any] | None = None, *, compression: str = "zstd"
+    trial: Trial, path: str | Path, extra_metadata: dict[str, Any] | None = None, *, compression: str = "zstd",
+    exact_copies: bool = True,
 ) -> Path:
-    """Write `trial` as MCAP (atomically). `extra_metadata` values (JSON-able) join the `agbr.trial` record."""
+    """Write `trial` as MCAP (atomically). `extra_metadata` values (JSON-able) join the `agbr.trial` record.
+
+    compression: "zstd", "lz4" or "none". exact_copies: attach the float64 times and body poses so the
+    round trip is bit-exact (without them times come from nanosecond log times, poses from quaternions).
+    """
     ns = _time_ns(trial.times)
     meta = {
         "layout_version": LAYOUT_VERSION, "units": "m", "rate": repr(trial.rate), "n_frames": str(trial.n_frames),
@@ -142,8 +154,9 @@ def write_mcap(
                 for i, t, msg in zip(idx.tolist(), ns[idx].tolist(), msgs):
                     writer.add_message(channel, t, msg, t, i)
         writer.add_metadata(METADATA_NAME, meta)
-        writer.add_attachment(0, 0, "agbr/times.f64", "application/octet-stream", trial.times.astype("<f8").tobytes())
-        for name, pose in trial.bodies.items():
+        if exact_copies:
+            writer.add_attachment(0, 0, "agbr/times.f64", "application/octet-stream", trial.times.astype("<f8").tobytes())
+        for name, pose in trial.bodies.items() if exact_copies else ():
             writer.add_attachment(0, 0, f"agbr/bodies/{name}.f64", "application/octet-stream", pose.astype("<f8").tobytes())
         writer.finish()
     return Path(path)
@@ -158,7 +171,7 @@ def read_mcap_metadata(path: str | Path) -> dict[str, str]:
                     return dict(record.metadata)
     except OSError as exc:
         raise MocapFormatError(path, f"cannot read file: {exc.strerror or exc}") from exc
-    except (McapError, EOFError, ValueError, KeyError, IndexError, UnicodeDecodeError) as exc:
+    except _READ_ERRORS as exc:
         raise MocapFormatError(path, f"not a readable MCAP ({type(exc).__name__}: {exc})") from exc
     raise MocapFormatError(path, f"no {METADATA_NAME} metadata record: not written by agbr-rerun")
 
@@ -187,50 +200,59 @@ def read_mcap(path: str | Path) -> Trial:
         body_names = json.loads(meta.get("bodies", "[]"))
         rate, n = float(meta["rate"]), int(meta["n_frames"])
         conditions, source = json.loads(meta.get("conditions", "{}")), json.loads(meta.get("source", "{}"))
+        if not (isinstance(names, list) and isinstance(body_names, list) and isinstance(conditions, dict)
+                and isinstance(source, dict) and all(isinstance(b, str) for b in body_names) and n >= 0):
+            raise ValueError("fields of the wrong type")
     except (KeyError, ValueError) as exc:
         raise MocapFormatError(path, f"bad {METADATA_NAME} metadata ({type(exc).__name__}: {exc})") from exc
-    frames: list[bytes | None] = [None] * n
-    log_ns = np.zeros(n, np.int64)
-    poses = {b: np.full((n, 4, 4), np.nan) for b in body_names}
+    frames: dict[int, bytes] = {}
+    log_ns: dict[int, int] = {}
+    tracked: dict[str, dict[int, tuple[float, ...]]] = {b: {} for b in body_names}
     attachments: dict[str, bytes] = {}
     try:
         with open(path, "rb") as fh:
-            reader = make_reader(fh)
-            for _schema, channel, message in reader.iter_messages(log_time_order=False):
+            for _schema, channel, message in make_reader(fh).iter_messages(log_time_order=False):
                 i = message.sequence
-                if not 0 <= i < n:
-                    raise MocapFormatError(path, f"message sequence {i} outside 0..{n - 1}", frame=i)
                 if channel.topic == MARKERS_TOPIC:
                     frames[i] = _points(PointCloud.FromString(message.data), len(names), path, i)
                     log_ns[i] = message.log_time
-                elif channel.topic.startswith(BODY_TOPIC) and channel.topic[len(BODY_TOPIC):] in poses:
+                elif channel.topic.startswith(BODY_TOPIC) and channel.topic[len(BODY_TOPIC):] in tracked:
                     tf = FrameTransform.FromString(message.data)
-                    p = poses[channel.topic[len(BODY_TOPIC):]][i]
-                    p[:] = 0.0
-                    p[3, 3] = 1.0
-                    p[:3, 3] = (tf.translation.x, tf.translation.y, tf.translation.z)
-                    q = tf.rotation
-                    p[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+                    t, q = tf.translation, tf.rotation
+                    tracked[channel.topic[len(BODY_TOPIC):]][i] = (t.x, t.y, t.z, q.x, q.y, q.z, q.w)
             fh.seek(0)
             for att in make_reader(fh).iter_attachments():
                 attachments[att.name] = att.data
     except OSError as exc:
         raise MocapFormatError(path, f"cannot read file: {exc.strerror or exc}") from exc
-    except (McapError, EOFError, ValueError, KeyError, IndexError, UnicodeDecodeError) as exc:
+    except _READ_ERRORS as exc:
         if isinstance(exc, MocapFormatError):
             raise
         raise MocapFormatError(path, f"corrupt MCAP ({type(exc).__name__}: {exc})") from exc
-    missing = [i for i in (0, n - 1) if n and frames[i] is None] or [i for i, f in enumerate(frames) if f is None][:1]
-    if missing:
-        raise MocapFormatError(path, f"no {MARKERS_TOPIC} message for frame {missing[0]}", frame=missing[0])
-    markers = np.frombuffer(b"".join(frames), "<f8").reshape(n, len(names), 3).astype(np.float64)
-    times = _exact(attachments.get("agbr/times.f64"), (n,), (log_ns - (log_ns[0] if n else 0)) / 1e9)
-    bodies = {b: _exact(attachments.get(f"agbr/bodies/{b}.f64"), (n, 4, 4), poses[b]) for b in body_names}
+    if sorted(frames) != list(range(n)):
+        missing = sorted(set(range(min(n, len(frames) + 1))) - set(frames))
+        raise MocapFormatError(path, f"{len(frames)} {MARKERS_TOPIC} messages for {n} frames",
+                               frame=missing[0] if missing else None)
+    markers = np.frombuffer(b"".join(frames[i] for i in range(n)), "<f8").reshape(n, len(names), 3).copy()
+    ns = np.array([log_ns[i] for i in range(n)], np.int64)
+    times = _exact(attachments.get("agbr/times.f64"), (n,), (ns - (ns[0] if n else 0)) / 1e9)
+    bodies = {}
+    for b, seen in tracked.items():
+        if any(not 0 <= i < n for i in seen):
+            raise MocapFormatError(path, f"body {b!r} message outside frames 0..{n - 1}")
+        bodies[b] = _exact(attachments.get(f"agbr/bodies/{b}.f64"), (n, 4, 4), None)
+        if bodies[b] is None:  # no exact copy (another writer): rebuild from the transforms
+            bodies[b] = np.full((n, 4, 4), np.nan)
+            if seen:
+                v = np.array(list(seen.values()))
+                pose = np.zeros((len(v), 4, 4))
+                pose[:, :3, :3], pose[:, :3, 3], pose[:, 3, 3] = Rotation.from_quat(v[:, 3:]).as_matrix(), v[:, :3], 1.0
+                bodies[b][list(seen)] = pose
     source = {**source, "mcap": str(path)}
     return Trial(times, markers, names, rate, bodies=bodies, conditions=conditions, source=source)
 
 
-def _exact(blob: bytes | None, shape: tuple[int, ...], fallback: np.ndarray) -> np.ndarray:
+def _exact(blob: bytes | None, shape: tuple[int, ...], fallback: np.ndarray | None) -> np.ndarray | None:
     if blob is None or len(blob) != 8 * int(np.prod(shape)):
         return fallback
     return np.frombuffer(blob, "<f8").reshape(shape).astype(np.float64)

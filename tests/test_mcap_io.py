@@ -112,3 +112,12 @@ def test_trial_without_bodies_and_empty_trial(tmp_path):
     assert back.bodies == {} and np.array_equal(back.markers, trial.markers, equal_nan=True)
     empty = make_trial(bodies=False, gaps=False, n_frames=0)
     assert read_mcap(write_mcap(empty, tmp_path / "e.mcap")).n_frames == 0
+
+
+def test_without_exact_copies_times_and_poses_come_from_messages(tmp_path, tsv_trial):
+    back = read_mcap(write_mcap(tsv_trial, tmp_path / "m.mcap", exact_copies=False))
+    assert np.max(np.abs(back.times - tsv_trial.times)) < 1e-9
+    pose, got = tsv_trial.bodies["robot"], back.bodies["robot"]
+    assert np.array_equal(np.isnan(got), np.isnan(pose))
+    assert np.nanmax(np.abs(got - pose)) < 2e-6  # Rot[] from the TSV is rounded to 6 decimals
+    assert np.array_equal(back.markers, tsv_trial.markers, equal_nan=True)

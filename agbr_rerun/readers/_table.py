@@ -7,7 +7,6 @@ fast parse has failed.
 from __future__ import annotations
 
 import gzip
-import io
 import zlib
 from pathlib import Path
 
@@ -32,7 +31,7 @@ def read_bytes(path: str | Path) -> bytes:
             raw = gzip.decompress(raw)
         except (EOFError, OSError, zlib.error) as exc:
             raise MocapFormatError(path, f"gzip stream cut short or corrupt ({exc})") from exc
-    if not raw.strip():
+    if not raw or raw.isspace():
         raise MocapFormatError(path, "empty file", line=1)
     if b"\x00" in raw[:65536]:
         raise MocapFormatError(path, "binary content (NUL bytes), not a text mocap file", line=1)
@@ -85,43 +84,71 @@ def parse_block(
     end = len(raw)
     while end > offset and raw[end - 1] in b"\r\n":
         end -= 1
-    if end <= offset:
+    data = raw[offset:end]
+    if not data:
         return np.empty((0, n_cols))
-    buf = np.frombuffer(raw, np.uint8, count=end - offset, offset=offset)
+    # Fast path: separator and line totals fit "every row n_cols cells" (± one trailing separator each).
+    # That is exact: any row with more cells than the schema makes polars fail, so no short row can hide.
+    buf = np.frombuffer(data, np.uint8)
+    n_lines, n_sep = np.count_nonzero(buf == 10) + 1, np.count_nonzero(buf == ord(sep))
+    if n_sep == n_lines * (n_cols - 1):
+        n_schema = n_cols
+    elif n_sep == n_lines * n_cols:
+        n_schema = n_cols + 1
+    else:
+        data, n_lines, n_schema = _check_cells(data, first_line, n_cols, path, sep, allow_truncated)
+        if not data:
+            return np.empty((0, n_cols))
+    schema = {f"c{j}": pl.Float64 for j in range(n_schema)}
+    try:
+        df = pl.read_csv(data, has_header=False, separator=sep, schema=schema, quote_char=None,
+                         null_values=list(NULL_VALUES), eol_char="\n")
+    except (PolarsError, PanicException) as exc:
+        _check_cells(data, first_line, n_cols, path, sep, False)
+        raise _locate_bad_cell(data, n_schema, first_line, path, sep, exc) from exc
+    if df.height != n_lines or (n_schema > n_cols and df[f"c{n_cols}"].null_count() != df.height):
+        _check_cells(data, first_line, n_cols, path, sep, False)
+        raise MocapFormatError(path, f"parsed {df.height} rows from {n_lines} lines", line=first_line)
+    return df.select(schema_cols(n_cols)).to_numpy().astype(np.float64, copy=False)
+
+
+def _check_cells(data: bytes, first_line: int, n_cols: int, path, sep: str, allow_truncated: bool):
+    """Count cells per line (NumPy); raise at the first bad row → (data, n_lines, n_schema) otherwise."""
+    buf = np.frombuffer(data, np.uint8)
     nl = np.flatnonzero(buf == 10)
     ends = np.append(nl, buf.size)
     starts = np.concatenate(([0], nl + 1))
     eff = ends - (buf[np.maximum(ends - 1, 0)] == 13) * (ends > starts)
     length = eff - starts
-    seps = np.flatnonzero(buf == ord(sep))
-    n_sep = np.diff(np.searchsorted(seps, ends), prepend=0)
+    n_sep = np.diff(np.searchsorted(np.flatnonzero(buf == ord(sep)), ends), prepend=0)
     # one extra cell is fine when it is empty: the trailing separator Qualisys writes
     trailing = (length > 0) & (buf[np.maximum(eff - 1, 0)] == ord(sep)) & (n_sep == n_cols)
     cells = np.where(length > 0, n_sep + 1 - trailing, 0)
     bad = np.flatnonzero(cells != n_cols)
     if bad.size and allow_truncated and bad[0] == cells.size - 1 and cells[-1] < n_cols:
-        end = offset + int(starts[-1])
-        cells, trailing, bad = cells[:-1], trailing[:-1], bad[:0]
-        if end <= offset:
-            return np.empty((0, n_cols))
+        cut = int(starts[-1])
+        while cut > 0 and data[cut - 1] in b"\r\n":
+            cut -= 1
+        data, cells, trailing, bad = data[:cut], cells[:-1], trailing[:-1], bad[:0]
     if bad.size:
         i = int(bad[0])
         what = "an empty line" if cells[i] == 0 else f"{cells[i]} cells"
         hint = " (truncated export?)" if i == cells.size - 1 and cells[i] < n_cols else ""
         raise MocapFormatError(path, f"row has {what}, expected {n_cols}{hint}", line=first_line + i)
-    n_schema = n_cols + int(trailing.any())
-    schema = {f"c{j}": pl.Float64 for j in range(n_schema)}
-    data = raw[offset:end]
-    try:
-        df = pl.read_csv(
-            io.BytesIO(data), has_header=False, separator=sep, schema=schema, quote_char=None,
-            null_values=list(NULL_VALUES), eol_char="\n",
-        )
-    except (PolarsError, PanicException) as exc:
-        raise _locate_bad_cell(data, n_schema, first_line, path, sep, exc) from exc
-    if df.height != cells.size:
-        raise MocapFormatError(path, f"parsed {df.height} rows from {cells.size} lines", line=first_line)
-    return df.select(schema_cols(n_cols)).to_numpy().astype(np.float64, copy=False)
+    return data, cells.size, n_cols + int(trailing.any())
+
+
+def triplets(flat: np.ndarray, scale: float, zero_is_gap: bool) -> np.ndarray:
+    """(T, 3M) x,y,z cells → (T, M, 3) divided by `scale`; a triplet with any NaN (or all zeros) → NaN."""
+    shape = (flat.shape[0], flat.shape[1] // 3, 3)
+    nan = np.isnan(flat).reshape(shape)
+    gap = nan[..., 0] | nan[..., 1] | nan[..., 2]
+    if zero_is_gap:
+        zero = (flat == 0.0).reshape(shape)
+        gap |= zero[..., 0] & zero[..., 1] & zero[..., 2]
+    out = (flat / scale).reshape(shape)
+    out[gap] = np.nan
+    return out
 
 
 def schema_cols(n: int) -> list[str]:
@@ -132,7 +159,7 @@ def _locate_bad_cell(data: bytes, n_schema: int, first_line: int, path, sep: str
     """Find the first cell that is not a number (slow path, only after the fast parse failed)."""
     try:
         df = pl.read_csv(
-            io.BytesIO(data), has_header=False, separator=sep, quote_char=None, eol_char="\n",
+            data, has_header=False, separator=sep, quote_char=None, eol_char="\n",
             schema={f"c{j}": pl.String for j in range(n_schema)},
         )
         best = None

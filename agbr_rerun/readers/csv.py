@@ -24,7 +24,7 @@ import polars as pl
 from ..atomic import atomic_open
 from ..errors import MocapFormatError
 from ..trial import Trial
-from ._table import header_lines, parse_block, read_bytes, strip_trailing_empty
+from ._table import header_lines, parse_block, read_bytes, strip_trailing_empty, triplets
 
 UNITS = {"m": 1.0, "cm": 100.0, "mm": 1000.0}
 MULTIPOD_TAG = "MULTIPOD_CSV"
@@ -124,8 +124,7 @@ def read_csv(
         times = np.arange(n) / rate
     if not (np.isfinite(rate) and rate > 0):
         raise MocapFormatError(path, f"rate must be positive, got {rate}")
-    markers = block[:, idx].reshape(n, len(names), 3) / scale
-    markers[np.any(np.isnan(markers), axis=2)] = np.nan
+    markers = triplets(block[:, idx], scale, zero_is_gap=False)
     try:
         conditions = json.loads(meta["conditions"]) if "conditions" in meta else {}
     except json.JSONDecodeError as exc:
@@ -199,8 +198,7 @@ def read_multipod_csv_gz(path: str | Path, *, allow_truncated: bool = False) -> 
     n = block.shape[0]
     if n != n_frames and not (allow_truncated and n < n_frames):
         raise MocapFormatError(path, f"n_frames says {n_frames} but the file has {n} data rows", line=4)
-    markers = block.reshape(n, n_markers, 3) / scale
-    markers[np.any(np.isnan(markers), axis=2)] = np.nan
+    markers = triplets(block, scale, zero_is_gap=False)
     conditions = {"robot": "multipod", **conditions_from_name(path), **conditions}
     header = {k: ",".join(v) for k, v in meta.items()}
     return Trial(np.arange(n) / rate, markers, names, rate, conditions=conditions,

@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 from ..atomic import atomic_open
 from ..errors import MocapFormatError
 from ..trial import Trial
-from ._table import header_lines, parse_block, read_bytes, strip_trailing_empty
+from ._table import header_lines, parse_block, read_bytes, strip_trailing_empty, triplets
 
 _KEY = re.compile(r"[A-Z][A-Z0-9_]*\Z")
 _LIST_KEYS = {"MARKER_NAMES", "TRAJECTORY_TYPES", "BODY_NAMES"}
@@ -142,7 +142,7 @@ def read_qualisys(path: str | Path, *, allow_truncated: bool = False, merge_6d: 
     if kind not in ("3D", "6D"):
         raise MocapFormatError(path, f"DATA_INCLUDED {kind!r} is not supported (3D or 6D)", line=where.get("DATA_INCLUDED"))
     key, count_key, per = ("MARKER_NAMES", "NO_OF_MARKERS", 3) if kind == "3D" else ("BODY_NAMES", "NO_OF_BODIES", 16)
-    names = _names(header, where, key, count_key, path, line0)
+    names = _names(header, where, key, count_key, path, max(where.values(), default=0) + 1)
     lead = _lead_columns(raw, offset, column_row, per * len(names), line0, path)
     block = parse_block(raw, offset, line0, len(lead) + per * len(names), path, allow_truncated=allow_truncated)
     n = block.shape[0]
@@ -151,9 +151,7 @@ def read_qualisys(path: str | Path, *, allow_truncated: bool = False, merge_6d: 
     data = block[:, len(lead):]
     source = {"path": str(path), "format": f"qualisys-{kind.lower()}", "header": header}
     if kind == "3D":
-        xyz = data.reshape(n, len(names), 3)
-        gap = np.all(xyz == 0.0, axis=2) | np.any(np.isnan(xyz), axis=2)
-        markers = np.where(gap[..., None], np.nan, xyz / 1000.0)
+        markers = triplets(data, 1000.0, zero_is_gap=True)
         bodies = {}
         sibling = Path(path).with_name(Path(path).stem + "_6D.tsv")
         if merge_6d and sibling.is_file():

@@ -1,0 +1,190 @@
+"""Bad inputs: each gives `MocapFormatError` naming the file, the line and the problem; fuzzing never
+gets anything else out of the readers."""
+from __future__ import annotations
+
+import gzip
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from _mocap_fixtures import make_trial
+from agbr_rerun import read_trial
+from agbr_rerun.errors import MocapFormatError
+from agbr_rerun.mcap_io import write_mcap
+from agbr_rerun.readers import write_csv, write_multipod_csv_gz, write_qualisys_3d, write_qualisys_6d
+
+HEADER_LINES = 12  # FILE_VERSION .. TRAJECTORY_TYPES; the column row is line 13
+
+
+@pytest.fixture(scope="module")
+def good(tmp_path_factory):
+    d = tmp_path_factory.mktemp("good")
+    trial = make_trial(n_frames=8, n_markers=3)
+    return {
+        "tsv": write_qualisys_3d(trial, d / "g.tsv").read_bytes(),
+        "6d": write_qualisys_6d(trial, d / "g_6D.tsv").read_bytes(),
+        "csv": write_csv(trial, d / "g.csv").read_bytes(),
+        "gz": write_multipod_csv_gz(trial, d / "g.csv.gz").read_bytes(),
+        "mcap": write_mcap(trial, d / "g.mcap").read_bytes(),
+    }
+
+
+def _lines(raw: bytes) -> list[bytes]:
+    return raw.split(b"\r\n")
+
+
+def _err(tmp_path, data: bytes, name="bad.tsv", **options) -> MocapFormatError:
+    path = tmp_path / name
+    path.write_bytes(data)
+    with pytest.raises(MocapFormatError) as info:
+        read_trial(path, **options)
+    assert name in str(info.value)
+    return info.value
+
+
+def test_empty_file(tmp_path):
+    e = _err(tmp_path, b"")
+    assert e.line == 1 and "empty" in e.problem
+    assert "empty" in _err(tmp_path, b"\r\n\r\n  ").problem
+
+
+def test_binary_garbage(tmp_path):
+    rng = np.random.default_rng(3)
+    e = _err(tmp_path, rng.integers(0, 256, 4096, dtype=np.uint8).tobytes() + b"\x00")
+    assert e.line == 1 and ("binary" in e.problem or "unknown format" in e.problem)
+    assert "unknown format" in _err(tmp_path, b"hello world\nthis is text\n", name="notes.tsv").problem
+
+
+def test_truncated_last_row(tmp_path, good):
+    raw = good["tsv"].rstrip(b"\r\n")
+    cut = raw[: raw.rindex(b"\t") - 2]  # the last row ends mid-cell
+    e = _err(tmp_path, cut)
+    n_lines = cut.count(b"\n") + 1
+    assert e.line == n_lines and "truncated" in e.problem and "expected 11" in e.problem
+    trial = read_trial(tmp_path / "bad.tsv", allow_truncated=True)
+    assert trial.n_frames == 7  # the partial row is dropped
+
+
+def test_rows_cut_at_a_line_boundary_disagree_with_no_of_frames(tmp_path, good):
+    lines = _lines(good["tsv"])
+    e = _err(tmp_path, b"\r\n".join(lines[:-3]) + b"\r\n")
+    assert "NO_OF_FRAMES says 8" in e.problem and "6 data rows" in e.problem and e.line == 2
+    assert read_trial(tmp_path / "bad.tsv", allow_truncated=True).n_frames == 6
+
+
+@pytest.mark.parametrize("change,problem", [
+    (lambda row: row.rsplit(b"\t", 1)[0], "10 cells, expected 11"),
+    (lambda row: row + b"\t1.000", "12 cells, expected 11"),
+    (lambda row: row + b"\t1.000\t2.000", "13 cells, expected 11"),
+    (lambda row: b"", "an empty line"),
+])
+def test_row_with_wrong_cell_count(tmp_path, good, change, problem):
+    lines = _lines(good["tsv"])
+    lines[HEADER_LINES + 4] = change(lines[HEADER_LINES + 4])  # data row of frame 4
+    e = _err(tmp_path, b"\r\n".join(lines))
+    assert e.line == HEADER_LINES + 5 and problem in e.problem
+
+
+def test_non_numeric_cell(tmp_path, good):
+    lines = _lines(good["tsv"])
+    cells = lines[HEADER_LINES + 6].split(b"\t")
+    cells[5] = b"12.3abc"
+    lines[HEADER_LINES + 6] = b"\t".join(cells)
+    e = _err(tmp_path, b"\r\n".join(lines))
+    assert e.line == HEADER_LINES + 7 and "'12.3abc'" in e.problem and "column 6" in e.problem
+
+
+def test_missing_marker_names(tmp_path, good):
+    lines = [ln for ln in _lines(good["tsv"]) if not ln.startswith(b"MARKER_NAMES")]
+    e = _err(tmp_path, b"\r\n".join(lines))
+    assert "missing MARKER_NAMES" in e.problem and e.line == HEADER_LINES
+
+
+def test_duplicate_marker_names(tmp_path, good):
+    lines = _lines(good["tsv"])
+    i = next(k for k, ln in enumerate(lines) if ln.startswith(b"MARKER_NAMES"))
+    lines[i] = b"MARKER_NAMES\tA\tB\tA"
+    e = _err(tmp_path, b"\r\n".join(lines))
+    assert "duplicate" in e.problem and "'A'" in e.problem and e.line == i + 1
+
+
+def test_no_of_markers_disagrees_with_marker_names(tmp_path, good):
+    raw = good["tsv"].replace(b"NO_OF_MARKERS\t3", b"NO_OF_MARKERS\t4")
+    e = _err(tmp_path, raw)
+    assert "NO_OF_MARKERS says 4 but MARKER_NAMES lists 3" in e.problem and e.line == 4
+
+
+def test_6d_bad_rot_cell(tmp_path, good):
+    lines = _lines(good["6d"])
+    start = next(k for k, ln in enumerate(lines) if ln.startswith(b"Frame")) + 1
+    cells = lines[start + 2].split(b"\t")
+    cells[12] = b"x"
+    lines[start + 2] = b"\t".join(cells)
+    e = _err(tmp_path, b"\r\n".join(lines), name="bad_6D.tsv")
+    assert e.line == start + 3 and "'x'" in e.problem
+
+
+def test_gzip_cut_short(tmp_path, good):
+    e = _err(tmp_path, good["gz"][: len(good["gz"]) // 2], name="bad.csv.gz")
+    assert "gzip" in e.problem
+
+
+def test_multipod_bad_header(tmp_path, good):
+    text = gzip.decompress(good["gz"]).replace(b"n_markers,3", b"n_markers,5")
+    e = _err(tmp_path, gzip.compress(text), name="bad.csv.gz")
+    assert e.line == 5 and "n_markers says 5" in e.problem
+
+
+def _mutate(data: bytes, ops) -> bytes:
+    buf = bytearray(data)
+    for kind, pos, value in ops:
+        if not buf:
+            break
+        pos %= len(buf)
+        if kind == 0:
+            buf[pos] = value
+        elif kind == 1:
+            buf.insert(pos, value)
+        elif kind == 2:
+            del buf[pos]
+        else:
+            del buf[pos:]
+    return bytes(buf)
+
+
+_OPS = st.lists(st.tuples(st.integers(0, 3), st.integers(0, 10**6), st.sampled_from(
+    [0, 9, 10, 13, 32, 44, 45, 46, 48, 49, 65, 110, 255])), min_size=1, max_size=6)
+_FUZZ = settings(max_examples=60, deadline=3000, suppress_health_check=[HealthCheck.function_scoped_fixture],
+                 derandomize=True)
+
+
+def _only_typed_errors(tmp_path, data: bytes, name: str) -> None:
+    path = tmp_path / name
+    path.write_bytes(data)
+    try:
+        trial = read_trial(path)
+    except MocapFormatError as exc:
+        assert str(path) in str(exc)
+    else:
+        assert trial.markers.shape[0] == trial.times.shape[0]
+
+
+@pytest.mark.parametrize("kind,name", [("tsv", "f.tsv"), ("6d", "f_6D.tsv"), ("csv", "f.csv"),
+                                       ("gz", "f.csv.gz"), ("mcap", "f.mcap")])
+@_FUZZ
+@given(ops=_OPS)
+def test_fuzz_mutated_files_raise_only_typed_errors(tmp_path, good, kind, name, ops):
+    data = good[kind]
+    if kind == "gz":  # mutate the text inside too, not only the compressed bytes
+        data = gzip.compress(_mutate(gzip.decompress(data), ops), mtime=0) if ops[0][0] % 2 else _mutate(data, ops)
+    else:
+        data = _mutate(data, ops)
+    _only_typed_errors(tmp_path, data, name)
+
+
+@_FUZZ
+@given(data=st.binary(max_size=2000))
+def test_fuzz_random_bytes_raise_only_typed_errors(tmp_path, data):
+    _only_typed_errors(tmp_path, data, "r.tsv")
