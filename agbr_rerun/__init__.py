@@ -21,11 +21,11 @@ def read_trial(path, **options) -> Trial:
     return _read(path, **options)
 
 
-def annotate(trial: Trial, models):
+def annotate(trial: Trial, models, **options):
     """Annotate a trial with fitted models → `annotation.Annotation` (polars tables, weights, .rrd)."""
     from .annotation import annotate as _annotate
 
-    return _annotate(trial, models)
+    return _annotate(trial, models, **options)
 
 
 def load_model(path):

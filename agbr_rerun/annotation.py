@@ -67,10 +67,13 @@ class Annotation:
 def annotate(
     trial: Trial,
     models: Sequence["MotilityPipeline | TrialPrediction | str | os.PathLike[str]"] | Mapping[str, Any],
+    *,
+    model_params: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> Annotation:
     """Predict `trial` with each model (fitted pipelines, saved model paths, or ready TrialPredictions)
     and tabulate the results. A mapping gives the models' display names; otherwise each prediction's
-    `model_name` is used (repeated names get a `_2`, `_3`, ... suffix)."""
+    `model_name` is used (repeated names get a `_2`, `_3`, ... suffix). `model_params` (name → dict)
+    replaces the parameters shown in the summary (e.g. for ready predictions)."""
     items = list(models.items()) if isinstance(models, Mapping) else [(None, m) for m in models]
     if not items:
         raise ModelError("annotate needs at least one model")
@@ -84,7 +87,7 @@ def annotate(
         p = m.predict_trial(trial) if hasattr(m, "predict_trial") else m
         name = _unique(name or p.model_name, preds)
         preds[name] = p
-        params[name] = _params(m)
+        params[name] = dict((model_params or {}).get(name) or _params(m))
     strides = _strides_table(preds, 1.0 / trial.rate)
     losses = _losses(preds)
     weights = {n: np.asarray(p.weights) for n, p in preds.items() if p.weights is not None}

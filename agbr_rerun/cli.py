@@ -211,5 +211,50 @@ def _quote(path) -> str:
     return shlex.quote(str(path))
 
 
+@command
+def _add_demo(sub) -> None:
+    p = sub.add_parser("demo", help="the shipped recordings end to end: MCAP, four models, annotated .rrd, summary.json")
+    p.add_argument("--out", default="out", help="output folder (default: out)")
+    p.add_argument("--recordings", default=None, help="recordings folder with manifest.json (default: the shipped one)")
+    p.add_argument("--quick", action="store_true", help="smaller mixtures and fewer EM iterations (for tests)")
+    p.add_argument("--no-mcap", dest="mcap", action="store_false", help="skip the MCAP conversion")
+    p.set_defaults(func=_run_demo)
+
+
+def _default_recordings():
+    from pathlib import Path
+
+    for base in (Path.cwd(), Path(__file__).resolve().parent.parent):
+        if (base / "recordings" / "manifest.json").is_file():
+            return base / "recordings"
+    return Path("recordings")
+
+
+def _run_demo(args) -> int:
+    from rich.console import Console
+
+    from .demo import run_demo
+    from .errors import AgbrError
+    from .experiments import rich_table
+
+    err = Console(stderr=True)
+    recordings = args.recordings or _default_recordings()
+    try:
+        with err.status("agbr demo") as status:
+            def say(msg: str) -> None:
+                status.update(msg)
+                err.log(msg)
+
+            summary = run_demo(recordings, args.out, quick=args.quick, convert=args.mcap, say=say)
+    except AgbrError as exc:
+        return _fail("demo", exc)
+    Console().print(rich_table(summary["details"]))
+    paths = summary["paths"]
+    print(f"wrote {len(paths['mcap'])} MCAP files, {len(paths['models'])} models, {len(paths['rrd'])} recordings, "
+          f"{paths['summary']} in {summary['seconds']:.1f} s")
+    print("open the annotated test trials with:\n  rerun " + " ".join(_quote(p) for p in paths["rrd"]))
+    return 0
+
+
 if __name__ == "__main__":
     sys.exit(main())
