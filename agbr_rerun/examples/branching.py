@@ -16,7 +16,7 @@ X_START, X_END, N_STEPS = -0.8, 0.8, 161  # the path tested: x from -0.8 to 0.8 
 
 
 def branch_values(x: np.ndarray) -> np.ndarray:
-    """The two branches ±(x−1)(x+1) at x (N,) → (2, N): row 0 the upper (+(x²−1)), row 1 the lower."""
+    """The two branches ±(x−1)(x+1) at x (N,) → (2, N): row 0 the plus (+(x²−1)), row 1 the minus."""
     x = np.asarray(x, dtype=np.float64)
     y = (x - 1.0) * (x + 1.0)
     return np.stack([y, -y])
@@ -49,13 +49,13 @@ def classic(model: GBR, x_path: np.ndarray) -> np.ndarray:
 
 
 def branch_errors(model: GBR, x_path: np.ndarray | None = None) -> dict[str, float]:
-    """Largest |prediction − branch| along the path for GBR started on each branch (`gbr_upper`,
-    `gbr_lower`) and for classic GMR against each branch (`classic_upper`, `classic_lower`)."""
+    """Largest |prediction − branch| along the path for GBR started on each branch (`gbr_plus`,
+    `gbr_minus`) and for classic GMR against each branch (`classic_plus`, `classic_minus`)."""
     x_path = np.linspace(X_START, X_END, N_STEPS) if x_path is None else np.asarray(x_path)
     truth = branch_values(x_path)
     plain = classic(model, x_path)
     out = {}
-    for name, row in (("upper", truth[0]), ("lower", truth[1])):
+    for name, row in (("plus", truth[0]), ("minus", truth[1])):
         out[f"gbr_{name}"] = float(np.abs(follow(model, x_path, row[0]) - row).max())
         out[f"classic_{name}"] = float(np.abs(plain - row).max())
     return out
@@ -82,10 +82,10 @@ def main(argv=None) -> int:
     p.add_argument("--gamma", type=float, default=1.0)
     a = p.parse_args(argv)
     rows = measure(a.sigma, range(a.seeds), a.n, a.components, slope=a.slope, gamma=a.gamma)
-    print("sigma seed  gbr_upper gbr_lower  classic_upper classic_lower")
+    print("sigma seed  gbr_plus gbr_minus  classic_plus classic_minus")
     for r in rows:
-        print(f"{r['sigma']:5.2f} {r['seed']:4d}  {r['gbr_upper']:9.3f} {r['gbr_lower']:9.3f}  "
-              f"{r['classic_upper']:13.3f} {r['classic_lower']:13.3f}")
+        print(f"{r['sigma']:5.2f} {r['seed']:4d}  {r['gbr_plus']:9.3f} {r['gbr_minus']:9.3f}  "
+              f"{r['classic_plus']:13.3f} {r['classic_minus']:13.3f}")
     return 0
 
 
