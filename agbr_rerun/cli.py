@@ -29,6 +29,41 @@ def main(argv: Sequence[str] | None = None) -> int:
 # --- subcommands: one block each, in pipeline order -------------------------------------------
 
 
+# --- convert (issue 2) ----------------------------------------------------------------------------
+
+
+@command
+def _add_convert(sub) -> None:
+    p = sub.add_parser("convert", help="convert mocap files and folders (Qualisys TSV, CSV, csv.gz) to MCAP")
+    p.add_argument("inputs", nargs="+", metavar="INPUT", help="files or folders (searched recursively)")
+    p.add_argument("-o", "--out", required=True, metavar="OUTDIR", help="output folder; mirrors the inputs")
+    p.add_argument("--workers", type=int, default=1, help="processes converting in parallel")
+    p.add_argument("--force", action="store_true", help="convert even when the output is up to date")
+    p.set_defaults(func=_run_convert)
+
+
+def _run_convert(args) -> int:
+    from pathlib import Path
+
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from .convert import convert_files, report_table
+
+    console = Console(stderr=True)
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=console, transient=False) as bar:
+        task = bar.add_task("converting", total=None)
+
+        def progress(done, total, result):
+            bar.update(task, completed=done, total=total,
+                       description=f"converting {Path(result.source).name}" if result else "converting")
+
+        report = convert_files(args.inputs, args.out, workers=args.workers, force=args.force, progress=progress)
+    Console().print(report_table(report))
+    return 0 if report.ok else 1
+
+
 # --- simulate (issue 3) ---------------------------------------------------------------------------
 
 

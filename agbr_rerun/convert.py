@@ -1,0 +1,186 @@
+"""Batch conversion of mocap recordings to MCAP: folders recursively, output tree mirrors the input,
+up-to-date outputs skipped (source size + SHA-256 recorded in the MCAP metadata), atomic writes,
+optional process pool. A bad file is reported and never stops the batch.
+"""
+from __future__ import annotations
+
+import hashlib
+import multiprocessing
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import AgbrError
+
+#: file names a folder scan picks up (explicitly named files are always tried: content decides)
+MOCAP_SUFFIXES = (".tsv", ".csv", ".csv.gz", ".tsv.gz")
+
+
+@dataclass(frozen=True)
+class FileResult:
+    """Outcome for one input: status is "converted", "skipped" (output up to date) or "failed"."""
+
+    source: str
+    output: str
+    status: str
+    reason: str = ""
+    seconds: float = 0.0
+
+
+@dataclass
+class ConversionReport:
+    results: list[FileResult] = field(default_factory=list)
+
+    def by_status(self, status: str) -> list[FileResult]:
+        return [r for r in self.results if r.status == status]
+
+    @property
+    def converted(self) -> list[FileResult]:
+        return self.by_status("converted")
+
+    @property
+    def skipped(self) -> list[FileResult]:
+        return self.by_status("skipped")
+
+    @property
+    def failed(self) -> list[FileResult]:
+        return self.by_status("failed")
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed
+
+
+def _stem(name: str) -> str:
+    for suffix in sorted(MOCAP_SUFFIXES + (".gz", ".txt"), key=len, reverse=True):
+        if name.lower().endswith(suffix):
+            return name[: -len(suffix)]
+    return name
+
+
+def plan(inputs: Iterable[str | Path], out_dir: str | Path) -> list[tuple[Path, Path]]:
+    """(source, output) pairs. A folder contributes its mocap files recursively under `out_dir/<folder
+    name>/...`; a file goes to `out_dir/<stem>.mcap`. In a folder, `X_6D.tsv` beside `X.tsv` is not
+    converted on its own: the 3D reader attaches its bodies to `X.mcap`."""
+    out_dir = Path(out_dir)
+    pairs: list[tuple[Path, Path]] = []
+    for item in map(Path, inputs):
+        if item.is_dir():
+            for src in sorted(p for p in item.rglob("*") if p.is_file()):
+                rel = src.relative_to(item)
+                if any(part.startswith(".") for part in rel.parts) or not src.name.lower().endswith(MOCAP_SUFFIXES):
+                    continue
+                if src.name.endswith("_6D.tsv") and src.with_name(src.name[: -len("_6D.tsv")] + ".tsv").is_file():
+                    continue
+                pairs.append((src, out_dir / item.resolve().name / rel.parent / (_stem(src.name) + ".mcap")))
+        else:
+            pairs.append((item, out_dir / (_stem(item.name) + ".mcap")))
+    return pairs
+
+
+def _sha256(path: Path) -> str:
+    with open(path, "rb") as fh:
+        return hashlib.file_digest(fh, "sha256").hexdigest()
+
+
+def source_fingerprint(path: str | Path) -> dict[str, str]:
+    """{"source_size", "source_sha256"} of a file (streamed), plus "sibling_6d_sha256" when a Qualisys
+    `X.tsv` has an `X_6D.tsv` whose bodies the reader attaches."""
+    path = Path(path)
+    out = {"source_size": str(path.stat().st_size), "source_sha256": _sha256(path)}
+    sibling = path.with_name(path.stem + "_6D.tsv")
+    if path.suffix == ".tsv" and sibling.is_file():
+        out["sibling_6d_sha256"] = _sha256(sibling)
+    return out
+
+
+def is_up_to_date(source: str | Path, output: str | Path, fingerprint: dict[str, str] | None = None) -> bool:
+    """True when `output` is a complete MCAP recording this exact source (size and hashes) and layout."""
+    from .mcap_io import LAYOUT_VERSION, read_mcap_metadata
+
+    if not Path(output).is_file():
+        return False
+    try:
+        meta = read_mcap_metadata(output)
+    except AgbrError:
+        return False  # damaged or foreign: convert again
+    if meta.get("source_size") != str(Path(source).stat().st_size) or meta.get("layout_version") != LAYOUT_VERSION:
+        return False
+    fingerprint = fingerprint or source_fingerprint(source)
+    return all(meta.get(k) == v for k, v in fingerprint.items()) and (
+        "sibling_6d_sha256" in fingerprint or "sibling_6d_sha256" not in meta)
+
+
+def convert_one(source: str | Path, output: str | Path, force: bool = False) -> FileResult:
+    """Convert one file (in this process). Reader and file-system errors become a "failed" result."""
+    from . import __version__
+    from .mcap_io import write_mcap
+    from .readers import read_trial
+
+    t0 = time.perf_counter()
+    try:
+        fingerprint = source_fingerprint(source)
+        if not force and is_up_to_date(source, output, fingerprint):
+            return FileResult(str(source), str(output), "skipped", "up to date", time.perf_counter() - t0)
+        trial = read_trial(source)
+        write_mcap(trial, output, {**fingerprint, "source_path": str(source), "converter": f"agbr-rerun {__version__}"})
+    except AgbrError as exc:
+        return FileResult(str(source), str(output), "failed", str(exc), time.perf_counter() - t0)
+    except OSError as exc:
+        return FileResult(str(source), str(output), "failed", f"{source}: {exc.strerror or exc}", time.perf_counter() - t0)
+    return FileResult(str(source), str(output), "converted", "", time.perf_counter() - t0)
+
+
+def convert_files(
+    inputs: Iterable[str | Path],
+    out_dir: str | Path,
+    workers: int = 1,
+    force: bool = False,
+    progress: Callable[[int, int, FileResult | None], None] | None = None,
+) -> ConversionReport:
+    """Convert files and folders to MCAP under `out_dir`; `progress(done, total, result)` after each file
+    (first called with result None once the plan is known). Outputs are written atomically."""
+    pairs = plan(inputs, out_dir)
+    report = ConversionReport()
+    seen: dict[Path, Path] = {}
+    jobs = []
+    for src, out in pairs:
+        if out in seen:
+            report.results.append(FileResult(str(src), str(out), "failed", f"output name collides with {seen[out]}"))
+        else:
+            seen[out] = src
+            jobs.append((src, out))
+    total = len(pairs)
+    notify = progress or (lambda *_: None)
+    notify(len(report.results), total, None)
+    if workers <= 1 or len(jobs) <= 1:
+        for src, out in jobs:
+            report.results.append(convert_one(src, out, force))
+            notify(len(report.results), total, report.results[-1])
+    else:
+        # spawn, not fork: polars' thread pool does not survive a fork
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = [pool.submit(convert_one, src, out, force) for src, out in jobs]
+            for fut in as_completed(futures):
+                report.results.append(fut.result())
+                notify(len(report.results), total, report.results[-1])
+    order = {str(src): i for i, (src, _out) in enumerate(pairs)}
+    report.results.sort(key=lambda r: order.get(r.source, len(order)))
+    return report
+
+
+def report_table(report: ConversionReport):
+    """A rich Table: one row per failed file (with the reason), then the counts."""
+    from rich.table import Table
+
+    table = Table(title="agbr convert", show_lines=False)
+    for col in ("status", "file", "output / reason"):
+        table.add_column(col, overflow="fold")
+    style = {"converted": "green", "skipped": "cyan", "failed": "red"}
+    for r in report.results:
+        table.add_row(f"[{style[r.status]}]{r.status}[/]", r.source, r.reason if r.status == "failed" else r.output)
+    table.caption = (f"{len(report.converted)} converted, {len(report.skipped)} skipped, "
+                     f"{len(report.failed)} failed")
+    return table
