@@ -272,7 +272,7 @@ def _run_demo(args) -> int:
     from .errors import AgbrError
     from .experiments import rich_table
 
-    err = Console(stderr=True)
+    err = Console(stderr=True, log_path=False)
     recordings = args.recordings or _default_recordings()
     try:
         with err.status("agbr demo") as status:

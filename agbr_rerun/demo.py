@@ -16,8 +16,8 @@ SUMMARY_KEYS = ("loss", "rms_x", "rms_y", "rms_theta", "n_strides", "map_error",
 
 
 def _manifest_files(root: Path, entries: list[dict]) -> list[Path]:
-    files = [root / e["file"] for e in entries] + [root / e["bodies_file"] for e in entries if e.get("bodies_file")]
-    return sorted(dict.fromkeys(files))
+    # only the 3D exports: the Qualisys reader attaches the `_6D.tsv` sibling's bodies itself
+    return sorted(dict.fromkeys(root / e["file"] for e in entries))
 
 
 def _read_test_trial(root: Path, entry: dict):
@@ -35,10 +35,11 @@ def run_demo(
     *,
     quick: bool = False,
     convert: bool = True,
+    workers: int = 2,
     say: Callable[[str], None] | None = None,
     **experiment_options: Any,
 ) -> dict[str, Any]:
-    """Convert `recordings_dir` to `out_dir/mcap`, run `experiments.run_experiments`, save each fitted
+    """Convert `recordings_dir` to `out_dir/mcap` (`workers` processes; up-to-date files are skipped), run `experiments.run_experiments`, save each fitted
     pipeline to `out_dir/models/<experiment>_<model>.npz`, annotate every test trial to
     `out_dir/rrd/<name>.rrd`, and write `out_dir/summary.json`. Returns that summary (dict):
     `experiments` {experiment: {test set: {model: {loss, rms_x, rms_y, rms_theta, n_strides, ...}}}},
@@ -54,11 +55,11 @@ def run_demo(
         from .convert import convert_files
 
         say(f"converting {len(entries)} recordings to MCAP")
-        report = convert_files(_manifest_files(root, entries), out / "mcap", root=root)
-        mcaps = sorted(str(p) for p in sorted((out / "mcap").rglob("*.mcap")))
-        failed = [r for r in getattr(report, "failed", []) or []]
-        if failed:
-            raise AgbrError(f"MCAP conversion failed for {len(failed)} file(s): {failed[:3]}")
+        report = convert_files(_manifest_files(root, entries), out / "mcap", workers=workers,
+                               progress=lambda done, total, r: r and say(f"MCAP {done}/{total}: {r.output} ({r.status})"))
+        if report.failed:
+            raise AgbrError("MCAP conversion failed: " + "; ".join(f"{r.source}: {r.reason}" for r in report.failed[:3]))
+        mcaps = sorted(r.output for r in report.results)
     say("fitting and evaluating the models")
     result = run_experiments(root, quick=quick, progress=say, **experiment_options)
     models = []
