@@ -39,6 +39,8 @@ def _add_convert(sub) -> None:
     p.add_argument("-o", "--out", required=True, metavar="OUTDIR", help="output folder; mirrors the inputs")
     p.add_argument("--workers", type=int, default=1, help="processes converting in parallel")
     p.add_argument("--force", action="store_true", help="convert even when the output is up to date")
+    p.add_argument("--compression", choices=["zstd", "lz4", "none"], default="zstd",
+                   help="MCAP chunk compression (none: fastest, zstd: smallest; default zstd)")
     p.set_defaults(func=_run_convert)
 
 
@@ -59,7 +61,8 @@ def _run_convert(args) -> int:
             bar.update(task, completed=done, total=total,
                        description=f"converting {Path(result.source).name}" if result else "converting")
 
-        report = convert_files(args.inputs, args.out, workers=args.workers, force=args.force, progress=progress)
+        report = convert_files(args.inputs, args.out, workers=args.workers, force=args.force, progress=progress,
+                               compression=args.compression)
     Console().print(report_table(report))
     return 0 if report.ok else 1
 
@@ -283,11 +286,17 @@ def _run_demo(args) -> int:
             summary = run_demo(recordings, args.out, quick=args.quick, convert=args.mcap, say=say)
     except AgbrError as exc:
         return _fail("demo", exc)
-    Console().print(rich_table(summary["details"]))
+    out = Console()
+    out.width = max(out.width, 110)  # a pipe gets 80 columns, which truncates the model names
+    out.print(rich_table(summary["details"]))
     paths = summary["paths"]
     print(f"wrote {len(paths['mcap'])} MCAP files, {len(paths['models'])} models, {len(paths['rrd'])} recordings, "
           f"{paths['summary']} in {summary['seconds']:.1f} s")
     print("open the annotated test trials with:\n  rerun " + " ".join(_quote(p) for p in paths["rrd"]))
+    if paths["rrd"]:
+        from pathlib import Path
+
+        print(f"  (or: rerun {_quote(Path(paths['rrd'][0]).parent)}/*.rrd)")
     return 0
 
 
