@@ -5,10 +5,11 @@ body; every other marker is shape. A 6D body in the trial, when present, defines
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import savgol_filter
+from scipy.signal import savgol_coeffs, savgol_filter
 from sklearn.decomposition import PCA
 
 from .errors import ModelError, MocapFormatError
@@ -23,6 +24,8 @@ class Kinematics:
     v_body (T, 3): body velocity (v_x, v_y m/s, ω rad/s) in the body frame.
     shape (T, D), shape_vel (T, D): shape markers in the body frame (m, m/s), flattened marker-major.
     valid (T,): frames inside a segment; segments: list of (start, stop) frame ranges, never bridged.
+    noise: measurement-noise std left in the smoothed outputs, estimated from the raw-minus-smoothed
+      residual and the filter gains: "v_body" (3,), "shape" (D,), "shape_vel" (D,).
     """
 
     times: np.ndarray
@@ -34,6 +37,8 @@ class Kinematics:
     valid: np.ndarray
     segments: list[tuple[int, int]]
     shape_names: list[str]
+    noise: dict[str, np.ndarray] | None = None
+    layout: np.ndarray | None = None  # body-marker layout of the rigid fit (None with a 6D body)
 
 
 def savgol_window(rate: float, seconds: float, polyorder: int) -> int:
@@ -101,8 +106,8 @@ def kabsch(points: np.ndarray, reference: np.ndarray) -> np.ndarray:
 
 
 def _reference_config(points: np.ndarray, path) -> np.ndarray:
-    """Mean body-marker configuration (B, 3) in a body frame: origin at the centroid, z up, x the
-    configuration's longest horizontal axis."""
+    """Mean body-marker configuration (B, 3) in a body frame: origin at the centroid, z up (the frame of
+    a world-aligned snapshot), x along the mean horizontal direction the body moves in."""
     complete = np.flatnonzero(np.isfinite(points).all(axis=(1, 2)))
     if len(complete) == 0:
         raise MocapFormatError(path, "no frame shows every body marker; cannot build a body frame")
@@ -113,34 +118,58 @@ def _reference_config(points: np.ndarray, path) -> np.ndarray:
     aligned = np.einsum("tij,tbj->tbi", inv[:, :3, :3], points[complete] - g[:, None, :3, 3])
     mean = aligned.mean(axis=0)
     mean -= mean.mean(axis=0)
-    # horizontal principal axis (world z stays z: the reference frame was a world-aligned snapshot)
-    xy = mean[:, :2]
-    evals, evecs = np.linalg.eigh(xy.T @ xy)
-    ax = evecs[:, -1]
+    # a marker layout has no intrinsic forward axis; the direction of travel is the one every trial of a
+    # walking robot shares (principal axes of a few markers are arbitrary: they tilt with the layout)
+    vel = np.einsum("tji,tj->ti", g[1:, :3, :3], np.diff(g[:, :3, 3], axis=0))[np.diff(complete) == 1]
+    ax = vel[:, :2].mean(axis=0)
+    if not np.linalg.norm(ax) > 0:
+        raise MocapFormatError(path, "the body does not move; cannot orient a marker-based body frame")
+    ax = ax / np.linalg.norm(ax)
     rot = np.array([[ax[0], ax[1], 0], [-ax[1], ax[0], 0], [0, 0, 1]])
     return mean @ rot.T
 
 
-def body_poses(trial: Trial, body: str | None = None, body_markers: list[str] | None = None) -> np.ndarray:
+def body_layout(trials: Sequence[Trial], body_markers: list[str] | None = None) -> np.ndarray:
+    """Body-marker layout (B, 3), m, in a body frame shared by all `trials` (x = their mean direction of
+    travel): fit once on training trials and pass as `compute_kinematics(..., layout=...)` to every trial,
+    so all trials use the same body frame."""
+    refs = []
+    for t in trials:
+        names = body_markers or [n for n in t.marker_names if n.lower().startswith("body")]
+        pts = t.markers[:, [t.marker_names.index(n) for n in names]]
+        refs.append(_reference_config(pts, t.path))
+    ref = refs[0]
+    # align each trial's layout to the first (rotation about z only keeps z up), then average
+    for i in range(1, len(refs)):
+        g = kabsch(refs[i][None], ref)[0]
+        refs[i] = (refs[i] - g[:3, 3]) @ g[:3, :3]
+    return np.mean(refs, axis=0) if len(refs) > 1 else ref
+
+
+def body_poses(trial: Trial, body: str | None = None, body_markers: list[str] | None = None,
+               layout: np.ndarray | None = None) -> np.ndarray:
     """Body poses (T, 4, 4) in the world: the named (or only) 6D body, else a Kabsch fit of the body
-    markers (names starting with ``body`` by default) to their mean configuration."""
+    markers (names starting with ``body`` by default) to `layout` (B, 3) or, without one, to the trial's
+    own mean configuration (see `body_layout`)."""
+    return _poses(trial, body, body_markers, layout)[0]
+
+
+def _poses(trial, body, body_markers, layout) -> tuple[np.ndarray, np.ndarray | None]:
     if body is None and len(trial.bodies) == 1 and body_markers is None:
         body = next(iter(trial.bodies))
     if body is not None:
         if body not in trial.bodies:
             raise MocapFormatError(trial.path, f"no 6D body {body!r} (have {sorted(trial.bodies)})")
-        return trial.bodies[body]
+        return trial.bodies[body], None
     names = body_markers or [n for n in trial.marker_names if n.lower().startswith("body")]
     if len(names) < 3:
         raise MocapFormatError(trial.path, f"need >= 3 body markers for a rigid fit, found {names}")
     idx = [trial.marker_names.index(n) for n in names]
     pts = trial.markers[:, idx]
-    g = kabsch(pts, _reference_config(pts, trial.path))
-    # heading sign: robots walk forward; flip x (and y) when the body mostly moves along −x
-    vel = np.nan_to_num(np.diff(g[:, :3, 3], axis=0))
-    if np.einsum("ti,ti->", vel, np.nan_to_num(g[:-1, :3, 0])) < 0:
-        g[:, :3, :2] *= -1
-    return g
+    if layout is not None and np.shape(layout) != (len(idx), 3):
+        raise MocapFormatError(trial.path, f"body layout has shape {np.shape(layout)}, expected ({len(idx)}, 3)")
+    layout = _reference_config(pts, trial.path) if layout is None else np.asarray(layout, float)
+    return kabsch(pts, layout), layout
 
 
 def planar_pose(g: np.ndarray) -> np.ndarray:
@@ -157,12 +186,14 @@ def compute_kinematics(
     *,
     body: str | None = None,
     body_markers: list[str] | None = None,
+    layout: np.ndarray | None = None,
     max_gap: int = 12,
-    smooth_s: float = 0.15,
+    smooth_s: float = 0.12,
     polyorder: int = 3,
 ) -> Kinematics:
     """Body frame, planar pose, v_b, shape and ṙ of one trial.
 
+    `layout`: body-marker layout for the rigid fit (see `body_layout`); ignored with a 6D body.
     Gaps of at most `max_gap` frames are interpolated; longer gaps split segments. Derivatives come from
     a Savitzky–Golay filter of window ≈ `smooth_s` seconds, applied per segment.
     """
@@ -170,7 +201,7 @@ def compute_kinematics(
     shape_idx = [i for i, n in enumerate(trial.marker_names) if n not in names]
     if not shape_idx:
         raise MocapFormatError(trial.path, "no shape markers (every marker is a body marker)")
-    g = body_poses(trial, body, body_markers)
+    g, layout = _poses(trial, body, body_markers, layout)
     pose = fill_gaps(planar_pose(g), max_gap)
     # shape uses the full 3D pose, so body roll/pitch does not leak into r
     gi = np.linalg.inv(np.where(np.isfinite(g), g, np.eye(4)))
@@ -187,17 +218,30 @@ def compute_kinematics(
     r = np.full_like(shape, np.nan)
     rd = np.full_like(shape, np.nan)
     valid = np.zeros(T, bool)
+    res_pose, res_shape = [], []
     for s, e in segments:  # segments, not samples
         d = savgol_filter(pose[s:e], window, polyorder, deriv=1, delta=dt, axis=0)
+        res_pose.append(pose[s:e] - savgol_filter(pose[s:e], window, polyorder, axis=0))
         th = pose[s:e, 2]
         c, sn = np.cos(th), np.sin(th)
         v[s:e] = np.column_stack([c * d[:, 0] + sn * d[:, 1], -sn * d[:, 0] + c * d[:, 1], d[:, 2]])
         r[s:e] = savgol_filter(shape[s:e], window, polyorder, axis=0)
+        res_shape.append(shape[s:e] - r[s:e])
         rd[s:e] = savgol_filter(shape[s:e], window, polyorder, deriv=1, delta=dt, axis=0)
         valid[s:e] = True
     pose[~valid] = np.nan
     shape_names = [f"{trial.marker_names[i]}.{a}" for i in shape_idx for a in "xyz"]
-    return Kinematics(trial.times, trial.rate, pose, v, r, rd, valid, segments, shape_names)
+    noise = None
+    if segments:
+        # white noise σ through a least-squares filter: residual var = σ²(1 − h₀[c]), output var = σ²‖h‖²
+        h0 = savgol_coeffs(window, polyorder)
+        g0, g1 = np.linalg.norm(h0), np.linalg.norm(savgol_coeffs(window, polyorder, deriv=1, delta=dt))
+        robust = lambda a: 1.4826 * np.median(np.abs(a - np.median(a, axis=0)), axis=0)  # noqa: E731
+        sp = robust(np.concatenate(res_pose)) / np.sqrt(1 - h0[window // 2])
+        ss = robust(np.concatenate(res_shape)) / np.sqrt(1 - h0[window // 2])
+        noise = {"v_body": np.r_[np.hypot(sp[0], sp[1]) / np.sqrt(2), np.hypot(sp[0], sp[1]) / np.sqrt(2), sp[2]] * g1,
+                 "shape": ss * g0, "shape_vel": ss * g1}
+    return Kinematics(trial.times, trial.rate, pose, v, r, rd, valid, segments, shape_names, noise, layout)
 
 
 class ShapeReducer:

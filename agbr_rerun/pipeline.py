@@ -10,8 +10,8 @@ import numpy as np
 
 from .errors import ModelError
 from .evaluate import stride_displacements
-from .kinematics import Kinematics, ShapeReducer, compute_kinematics
-from .models import MODELS, RolloutResult, load_objects, register_persistable, save_objects
+from .kinematics import Kinematics, ShapeReducer, body_layout, compute_kinematics
+from .models import GBR, MODELS, RolloutResult, load_objects, register_persistable, save_objects
 from .phase import PhaseEstimator, stride_starts
 from .trial import Trial
 
@@ -61,12 +61,18 @@ class MotilityPipeline:
     (default: names starting with ``body``), `max_gap` (frames interpolated), `smooth_s` (Savitzky–Golay
     window, s), `polyorder`. Shape: PCA keeping `shape_variance` of the variance, at most `shape_dims`
     components. Phase: `phase_signals` leading shape signals, Fourier `phase_order`.
+    Model fit: every `train_every`-th valid frame (120 Hz frames are strongly correlated);
+    `feature_scale` = "model" (the model's own `scale` option) or "eiv" (errors-in-variables scaling for
+    mixture models: inputs by their measurement noise, propagated from the marker residuals through the
+    Savitzky–Golay filter and the PCA basis; outputs by the residual of a classic GMR fit, since what
+    v_b does not follow from the shape is mostly unmodelled variation, not measurement noise).
     """
 
     def __init__(self, model="agbr", *, model_params: dict | None = None, name: str | None = None,
                  body: str | None = None, body_markers: Sequence[str] | None = None, max_gap: int = 12,
-                 smooth_s: float = 0.15, polyorder: int = 3, shape_variance: float = 0.99,
-                 shape_dims: int | None = 4, phase_signals: int | None = 4, phase_order: int = 8):
+                 smooth_s: float = 0.12, polyorder: int = 3, shape_variance: float = 0.99,
+                 shape_dims: int | None = 4, phase_signals: int | None = 4, phase_order: int = 8,
+                 train_every: int = 3, feature_scale: str = "model"):
         if isinstance(model, str):
             if model not in MODELS:
                 raise ModelError(f"unknown model {model!r}; choose from {sorted(MODELS)}")
@@ -83,10 +89,23 @@ class MotilityPipeline:
         self.shape_dims = shape_dims
         self.phase_signals = phase_signals
         self.phase_order = phase_order
+        self.train_every = train_every
+        self.feature_scale = feature_scale
+        if feature_scale not in ("model", "eiv"):
+            raise ModelError(f"feature_scale must be 'model' or 'eiv', got {feature_scale!r}")
 
     def kinematics(self, trial: Trial) -> Kinematics:
+        """Kinematics of a trial with this pipeline's options (and the body layout fitted on training)."""
         return compute_kinematics(trial, body=self.body, body_markers=self.body_markers,
-                                  max_gap=self.max_gap, smooth_s=self.smooth_s, polyorder=self.polyorder)
+                                  layout=getattr(self, "body_layout_", None), max_gap=self.max_gap,
+                                  smooth_s=self.smooth_s, polyorder=self.polyorder)
+
+    def fit_layout(self, trials: Sequence[Trial]) -> "MotilityPipeline":
+        """Fix the body-marker layout (shared body frame) from training trials without a 6D body."""
+        self.body_layout_ = None
+        if self.body is None and not all(len(t.bodies) == 1 for t in trials):
+            self.body_layout_ = body_layout(trials, self.body_markers)
+        return self
 
     def fit_frontend(self, kins: Sequence[Kinematics]) -> "MotilityPipeline":
         """Fit the shape reducer and phase estimator on training kinematics."""
@@ -101,13 +120,31 @@ class MotilityPipeline:
 
     def fit(self, trials: Sequence[Trial], kins: Sequence[Kinematics] | None = None) -> "MotilityPipeline":
         """Fit reducer, phase estimator and model on training trials (optionally their precomputed
-        kinematics). Returns self."""
-        kins = list(kins) if kins is not None else [self.kinematics(t) for t in trials]
+        kinematics, computed with one shared body layout). Returns self."""
+        if kins is None:
+            self.fit_layout(trials)
+            kins = [self.kinematics(t) for t in trials]
+        else:
+            kins = list(kins)
+            self.body_layout_ = kins[0].layout
         self.fit_frontend(kins)
         feats = [self.features_from(k) for k in kins]
         X, y, ph = self.training_arrays(feats)
+        X, y, ph = X[:: self.train_every], y[:: self.train_every], ph[:: self.train_every]
+        if self.feature_scale == "eiv" and isinstance(self.model, GBR):
+            self.model.set_params(scale=self.eiv_scale(kins, X, y))
         self.model.fit(X, y, phase=ph)
         return self
+
+    def eiv_scale(self, kins: Sequence[Kinematics], X: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Per-column scale (3 + 2k,) for (v_b, r, ṙ): see `feature_scale="eiv"`."""
+        rms = lambda a: np.sqrt(np.mean(np.square(a), axis=0))  # noqa: E731
+        C2 = self.reducer_.components_ ** 2
+        noise = {key: rms(np.stack([k.noise[key] for k in kins])) for key in ("v_body", "shape", "shape_vel")}
+        sx = np.r_[np.sqrt(C2 @ noise["shape"] ** 2), np.sqrt(C2 @ noise["shape_vel"] ** 2)]
+        K = min(20, max(1, len(X) // (4 * (X.shape[1] + 4))))
+        ref = GBR(n_components=K, slope="conditional", scale=np.r_[noise["v_body"], sx]).fit(X, y)
+        return np.r_[np.maximum(rms(ref.predict(X) - y), noise["v_body"]), sx]
 
     @staticmethod
     def training_arrays(feats: Sequence[TrialFeatures]):
@@ -176,8 +213,10 @@ class MotilityPipeline:
         meta = {"name": self.name, "body": self.body, "body_markers": self.body_markers, "max_gap": self.max_gap,
                 "smooth_s": self.smooth_s, "polyorder": self.polyorder, "shape_variance": self.shape_variance,
                 "shape_dims": self.shape_dims, "phase_signals": self.phase_signals,
-                "phase_order": self.phase_order, "rate": self.rate_}
-        return {}, meta
+                "phase_order": self.phase_order, "train_every": self.train_every,
+                "feature_scale": self.feature_scale, "rate": self.rate_}
+        arrays = {} if self.body_layout_ is None else {"body_layout": self.body_layout_}
+        return arrays, meta
 
     @classmethod
     def from_state(cls, arrays, meta) -> "MotilityPipeline":
@@ -187,6 +226,7 @@ class MotilityPipeline:
         for key, value in meta.items():
             setattr(self, key, value)
         self.rate_ = rate
+        self.body_layout_ = arrays.get("body_layout")
         return self
 
     def save(self, path: str | os.PathLike[str]):

@@ -1,0 +1,290 @@
+"""The paper's two extrapolation experiments on `recordings/` (manifest-driven), with reference rows.
+
+For each experiment (BigANT-like: train s = 0.5, test 0.25 / 0.75; Multipod-like: train Δφ ∈
+{1.05, 1.1, 1.15}π, test the lower and higher groups) every model is fitted on the training trials and
+evaluated per stride on each test set (loss, residual RMS per coordinate, stride count) and per frame
+(motility-map error: one-step v_b from observed inputs vs the true v_b of the `.truth.npz`). Reference
+rows: `mean` (each test stride predicted as the test set's mean displacement, loss 3/√2) and `oracle` (the
+true v_b integrated over each stride vs the measured displacement: the measurement-noise floor).
+
+Meta-parameters: `select=True` fits each candidate variant on a validation split of the *training*
+conditions only (BigANT: one training trial predicts the other, both ways; Multipod: train on two
+training conditions, validate on the third outer one, both ways) and keeps the variant with the lowest
+validation loss. Test trials are never looked at before the final fit.
+"""
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import MocapFormatError, ModelError
+from .evaluate import COORDS, residual_rms, stride_displacements, stride_loss
+from .kinematics import Kinematics
+from .pipeline import MotilityPipeline, TrialPrediction
+
+MODEL_NAMES = ("phase", "geometric", "gbr", "agbr")
+
+# Candidate variants per model: (label, pipeline options, model parameters). The first one is the default
+# when `select=False`; "paper" is the paper's exact recipe (TLS over all directions, std scaling, no guard).
+VARIANTS: dict[str, list[tuple[str, dict, dict]]] = {
+    "phase": [("default", {}, {"n_harmonics": 5})],
+    "geometric": [("default", {}, {"n_bins": 20, "n_harmonics": 4})],
+    "gbr": [
+        ("cond-eiv", {"feature_scale": "eiv"}, {"slope": "conditional"}),
+        ("tls-eiv", {"feature_scale": "eiv"}, {"slope": "tls"}),
+        ("cond-noise", {}, {"slope": "conditional", "scale": "noise"}),
+        ("tls-noise", {}, {"slope": "tls", "scale": "noise"}),
+        ("paper", {}, {"slope": "tls", "tls": "plain", "scale": "std", "guard": None}),
+    ],
+    "agbr": [
+        ("cond-eiv", {"feature_scale": "eiv"}, {"slope": "conditional", "warm_start": False}),
+        ("tls-eiv", {"feature_scale": "eiv"}, {"slope": "tls", "warm_start": False}),
+        ("cond-noise", {}, {"slope": "conditional", "scale": "noise", "warm_start": False}),
+        ("tls-noise", {}, {"slope": "tls", "scale": "noise", "warm_start": False}),
+        ("paper", {}, {"slope": "tls", "tls": "plain", "scale": "std", "guard": None, "warm_start": False}),
+    ],
+}
+MIXTURES = ("gbr", "agbr")
+
+
+@dataclass
+class ExperimentResult:
+    """Fitted pipelines {(experiment, model)}, predictions {(experiment, test_set, model)}: list per
+    test trial, and the JSON-able `summary`."""
+
+    summary: dict[str, Any]
+    pipelines: dict[tuple[str, str], MotilityPipeline] = field(default_factory=dict)
+    predictions: dict[tuple[str, str, str], list[TrialPrediction]] = field(default_factory=dict)
+
+    def rows(self) -> list[dict[str, Any]]:
+        """Flat loss-table rows: experiment, test_set, model, loss, rms_*, n_strides, map_error."""
+        out = []
+        for exp, e in self.summary["experiments"].items():
+            for ts, models in e["test_sets"].items():
+                for model, r in models.items():
+                    out.append({"experiment": exp, "test_set": ts, "model": model, **r})
+        return out
+
+
+@dataclass
+class _Rec:
+    entry: dict
+    kin: Kinematics
+    truth: dict[str, np.ndarray]
+
+
+def load_manifest(recordings_dir: str | Path) -> list[dict]:
+    """Entries of `recordings_dir/manifest.json` (MocapFormatError when missing or malformed)."""
+    path = Path(recordings_dir) / "manifest.json"
+    try:
+        entries = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise MocapFormatError(path, f"cannot read the recordings manifest ({exc})") from exc
+    need = {"file", "truth", "split", "experiment", "test_set", "conditions"}
+    for i, e in enumerate(entries if isinstance(entries, list) else [None]):
+        if not isinstance(e, dict) or need - set(e):
+            raise MocapFormatError(path, f"entry {i} lacks {sorted(need - set(e or {}))}")
+    return entries
+
+
+def _load_truth(path: Path) -> dict[str, np.ndarray]:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in ("v_body", "phase", "stride_starts") if k in z.files}
+    except (OSError, ValueError) as exc:
+        raise MocapFormatError(path, f"cannot read ground truth ({exc})") from exc
+
+
+def _read(root: Path, entry: dict):
+    from . import read_trial
+
+    trial = read_trial(root / entry["file"])
+    if entry.get("bodies_file"):  # the 6D export of the same take: the body frame comes from it
+        trial.bodies = read_trial(root / entry["bodies_file"]).bodies
+    return trial
+
+
+def _load_all(root: Path, entries: list[dict], frontend: MotilityPipeline) -> list[_Rec]:
+    """Read trials and truth; kinematics with one body layout fitted on the training trials."""
+    trials = [_read(root, e) for e in entries]
+    frontend.fit_layout([t for t, e in zip(trials, entries) if e["split"] == "train"])
+    return [_Rec(e, frontend.kinematics(t), _load_truth(root / e["truth"])) for t, e in zip(trials, entries)]
+
+
+def _condition(entry: dict) -> float:
+    c = entry["conditions"]
+    return float(c.get("steer", c.get("phase_offset", 0.0)))
+
+
+def _make(model: str, opts: dict, params: dict, quick: bool, n_components: int | None) -> MotilityPipeline:
+    params = dict(params)
+    if model in MIXTURES:
+        params["n_components"] = n_components or (20 if quick else 60)
+        params.setdefault("max_iter", 60 if quick else 200)
+    return MotilityPipeline(model, model_params=params, name=model, **opts)
+
+
+def _evaluate(p: MotilityPipeline, recs: Sequence[_Rec]) -> tuple[dict, list[TrialPrediction]]:
+    preds = [p.predict_trial(feats=p.features_from(r.kin)) for r in recs]
+    dp = np.concatenate([q.disp_pred for q in preds])
+    dt = np.concatenate([q.disp_true for q in preds])
+    v1 = np.concatenate([q.v_onestep for q in preds])
+    tv = np.concatenate([r.truth["v_body"] for r in recs])
+    ok = np.isfinite(v1).all(axis=1) & np.isfinite(tv).all(axis=1)
+    map_err = np.sqrt(np.mean((v1[ok] - tv[ok]) ** 2, axis=0)) / tv[ok].std(axis=0)
+    fired = [q.guard_fired for q in preds if q.guard_fired is not None]
+    inside = [np.isfinite(q.v_rollout).all(axis=1) for q in preds if q.guard_fired is not None]
+    row = _loss_row(dp, dt)
+    row.update({"map_error": float(map_err.mean()), **{f"map_error_{c}": float(m) for c, m in zip(COORDS, map_err)}})
+    if fired:
+        row["guard_rate"] = float(np.concatenate(fired)[np.concatenate(inside)].mean())
+    return row, preds
+
+
+def _loss_row(pred: np.ndarray, truth: np.ndarray) -> dict:
+    ok = np.isfinite(pred).all(axis=1) & np.isfinite(truth).all(axis=1)
+    rms = residual_rms(pred, truth) if ok.any() else np.full(3, np.nan)
+    return {"loss": stride_loss(pred, truth), **{f"rms_{c}": float(r) for c, r in zip(COORDS, rms)},
+            "n_strides": int(ok.sum())}
+
+
+def _references(recs: Sequence[_Rec], preds: Sequence[TrialPrediction]) -> dict[str, dict]:
+    dt = np.concatenate([q.disp_true for q in preds])
+    ok = np.isfinite(dt).all(axis=1)
+    mean = np.where(ok[:, None], np.nanmean(dt, axis=0), np.nan)
+    orc = []
+    for r, q in zip(recs, preds):
+        d = stride_displacements(r.truth["v_body"], q.stride_starts, 1.0 / r.kin.rate)
+        d[~q.stride_valid] = np.nan
+        orc.append(d)
+    return {"mean": _loss_row(mean, dt), "oracle": _loss_row(np.concatenate(orc), dt)}
+
+
+def _folds(recs: Sequence[_Rec]) -> list[tuple[list[_Rec], list[_Rec]]]:
+    """Validation folds inside the training trials: with one training condition, each trial predicts
+    the others; with several, the outermost conditions are held out in turn (extrapolation-like)."""
+    conds = sorted({_condition(r.entry) for r in recs})
+    if len(conds) == 1:
+        return [([r for r in recs if r is not v], [v]) for v in recs] if len(recs) > 1 else []
+    return [([r for r in recs if _condition(r.entry) != c], [r for r in recs if _condition(r.entry) == c])
+            for c in (conds[0], conds[-1])]
+
+
+def run_experiments(
+    recordings_dir: str | Path = "recordings",
+    models: Sequence[str] = MODEL_NAMES,
+    quick: bool = False,
+    *,
+    experiments: Sequence[str] | None = None,
+    select: bool = False,
+    variants: dict[str, list[tuple[str, dict, dict]]] | None = None,
+    n_components: int | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> ExperimentResult:
+    """Run the paper's experiments on the manifest in `recordings_dir` (see module docstring).
+
+    quick: K = 20 components, fewer EM iterations and, with `select`, only the first two variants.
+    select: choose each model's variant on the validation folds of the training trials.
+    variants: override `VARIANTS` ({model: [(label, pipeline options, model params), ...]}).
+    """
+    t0 = time.perf_counter()
+    say = progress or (lambda msg: None)
+    unknown = set(models) - set(MODEL_NAMES)
+    if unknown or not models:
+        raise ModelError(f"unknown models {sorted(unknown)}; choose from {MODEL_NAMES}")
+    root = Path(recordings_dir)
+    entries = load_manifest(root)
+    frontend = MotilityPipeline("phase")
+    table = variants or VARIANTS
+    exps = experiments or sorted({e["experiment"] for e in entries})
+    summary: dict[str, Any] = {"recordings": str(root), "quick": quick, "select": select, "experiments": {}}
+    result = ExperimentResult(summary)
+    for exp in exps:
+        mine = [e for e in entries if e["experiment"] == exp]
+        if not mine:
+            raise MocapFormatError(root / "manifest.json", f"no entries for experiment {exp!r}")
+        say(f"{exp}: reading {len(mine)} recordings")
+        recs = _load_all(root, mine, frontend)
+        train = [r for r in recs if r.entry["split"] == "train"]
+        tests: dict[str, list[_Rec]] = {}
+        for r in recs:
+            if r.entry["split"] == "test":
+                tests.setdefault(str(r.entry["test_set"]), []).append(r)
+        if not train or not tests:
+            raise MocapFormatError(root / "manifest.json", f"experiment {exp!r} needs train and test entries")
+        es: dict[str, Any] = {"train": [r.entry["file"] for r in train],
+                              "train_conditions": sorted({_condition(r.entry) for r in train}),
+                              "test_conditions": {k: sorted({_condition(r.entry) for r in v}) for k, v in tests.items()},
+                              "variants": {}, "chosen": {}, "test_sets": {k: {} for k in tests}}
+        folds = _folds(train)
+        for model in models:
+            cands = table[model][: (2 if quick else None)] if select else table[model][:1]
+            if select and len(cands) > 1 and folds:
+                scores = {}
+                for label, opts, params in cands:
+                    losses = []
+                    for fit_recs, val_recs in folds:
+                        p = _make(model, opts, params, quick, n_components).fit(None, kins=[r.kin for r in fit_recs])
+                        losses.append(_evaluate(p, val_recs)[0]["loss"])
+                    scores[label] = float(np.mean(losses))
+                    say(f"{exp}/{model}/{label}: validation loss {scores[label]:.3f}")
+                es["variants"][model] = scores
+                finite = {k: v for k, v in scores.items() if np.isfinite(v)}
+                best = min(finite, key=finite.get) if finite else cands[0][0]
+            else:
+                best = cands[0][0]
+            label, opts, params = next(c for c in cands if c[0] == best)
+            t1 = time.perf_counter()
+            p = _make(model, opts, params, quick, n_components).fit(None, kins=[r.kin for r in train])
+            es["chosen"][model] = {"variant": label, "pipeline": opts, "params": p.model.get_params(deep=False)}
+            for k, v in es["chosen"][model]["params"].items():
+                if isinstance(v, np.ndarray):
+                    es["chosen"][model]["params"][k] = v.tolist()
+            result.pipelines[(exp, model)] = p
+            for ts, trecs in tests.items():
+                row, preds = _evaluate(p, trecs)
+                es["test_sets"][ts][model] = row
+                result.predictions[(exp, ts, model)] = preds
+                say(f"{exp}/{ts}/{model} ({label}): loss {row['loss']:.3f}, map error {row['map_error']:.3f}")
+            es["chosen"][model]["seconds"] = round(time.perf_counter() - t1, 2)
+        for ts, trecs in tests.items():
+            # every model shares the same shape basis, phase and strides (same training trials)
+            es["test_sets"][ts].update(_references(trecs, result.predictions[(exp, ts, models[0])]))
+        summary["experiments"][exp] = es
+    summary["seconds"] = round(time.perf_counter() - t0, 2)
+    return result
+
+
+def markdown_table(summary: dict) -> str:
+    """The loss table as GitHub markdown (one row per experiment, test set and model)."""
+    lines = ["| experiment | test set | model | loss | rms x (m) | rms y (m) | rms θ (rad) | strides | map error |",
+             "|---|---|---|---:|---:|---:|---:|---:|---:|"]
+    for exp, e in summary["experiments"].items():
+        for ts, models in e["test_sets"].items():
+            for model, r in models.items():
+                me = f"{r['map_error']:.3f}" if "map_error" in r else ""
+                lines.append(f"| {exp} | {ts} | {model} | {r['loss']:.3f} | {r['rms_x']:.4f} | {r['rms_y']:.4f} | "
+                             f"{r['rms_theta']:.4f} | {r['n_strides']} | {me} |")
+    return "\n".join(lines)
+
+
+def rich_table(summary: dict):
+    """The loss table as a `rich.table.Table`."""
+    from rich.table import Table
+
+    t = Table(title="Per-stride loss (0 perfect, 2.12 = mean, 3 = random permutation)")
+    for col in ("experiment", "test set", "model", "loss", "rms x", "rms y", "rms θ", "strides", "map err"):
+        t.add_column(col, justify="right" if col not in ("experiment", "test set", "model") else "left")
+    for exp, e in summary["experiments"].items():
+        for ts, models in e["test_sets"].items():
+            for model, r in models.items():
+                t.add_row(exp, ts, model, f"{r['loss']:.3f}", f"{r['rms_x']:.4f}", f"{r['rms_y']:.4f}",
+                          f"{r['rms_theta']:.4f}", str(r["n_strides"]),
+                          f"{r['map_error']:.3f}" if "map_error" in r else "")
+    return t
