@@ -113,7 +113,7 @@ def is_up_to_date(source: str | Path, output: str | Path, fingerprint: dict[str,
         "sibling_6d_sha256" in fingerprint or "sibling_6d_sha256" not in meta)
 
 
-def convert_one(source: str | Path, output: str | Path, force: bool = False) -> FileResult:
+def convert_one(source: str | Path, output: str | Path, force: bool = False, compression: str = "zstd") -> FileResult:
     """Convert one file (in this process). Reader and file-system errors become a "failed" result."""
     from . import __version__
     from .mcap_io import write_mcap
@@ -125,7 +125,8 @@ def convert_one(source: str | Path, output: str | Path, force: bool = False) -> 
         if not force and is_up_to_date(source, output, fingerprint):
             return FileResult(str(source), str(output), "skipped", "up to date", time.perf_counter() - t0)
         trial = read_trial(source)
-        write_mcap(trial, output, {**fingerprint, "source_path": str(source), "converter": f"agbr-rerun {__version__}"})
+        write_mcap(trial, output, {**fingerprint, "source_path": str(source), "converter": f"agbr-rerun {__version__}"},
+                   compression=compression)
     except AgbrError as exc:
         return FileResult(str(source), str(output), "failed", str(exc), time.perf_counter() - t0)
     except OSError as exc:
@@ -139,9 +140,11 @@ def convert_files(
     workers: int = 1,
     force: bool = False,
     progress: Callable[[int, int, FileResult | None], None] | None = None,
+    compression: str = "zstd",
 ) -> ConversionReport:
     """Convert files and folders to MCAP under `out_dir`; `progress(done, total, result)` after each file
-    (first called with result None once the plan is known). Outputs are written atomically."""
+    (first called with result None once the plan is known). Outputs are written atomically.
+    compression: MCAP chunk compression, "zstd" (smaller), "lz4" or "none" (fastest to write)."""
     pairs = plan(inputs, out_dir)
     report = ConversionReport()
     seen: dict[Path, Path] = {}
@@ -157,12 +160,12 @@ def convert_files(
     notify(len(report.results), total, None)
     if workers <= 1 or len(jobs) <= 1:
         for src, out in jobs:
-            report.results.append(convert_one(src, out, force))
+            report.results.append(convert_one(src, out, force, compression))
             notify(len(report.results), total, report.results[-1])
     else:
         # spawn, not fork: polars' thread pool does not survive a fork
         with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = [pool.submit(convert_one, src, out, force) for src, out in jobs]
+            futures = [pool.submit(convert_one, src, out, force, compression) for src, out in jobs]
             for fut in as_completed(futures):
                 report.results.append(fut.result())
                 notify(len(report.results), total, report.results[-1])

@@ -58,27 +58,39 @@ def _varints(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _varint(n: int) -> bytes:
-    return bytes(_varints(np.array([n]))[0][0, : _varints(np.array([n]))[1][0]])
+    data, length = _varints(np.array([n]))
+    return data[0, : length[0]].tobytes()
 
 
-def _timestamp_tails(ns: np.ndarray) -> list[bytes]:
-    """Serialized `timestamp` field (1: google.protobuf.Timestamp) per frame."""
+def _timestamp_fields(ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Serialized `timestamp` field (1: google.protobuf.Timestamp) per frame → ((T, 24) bytes, (T,) lengths)."""
+    n = ns.size
     sec, sec_len = _varints(ns // 1_000_000_000)
     nano, nano_len = _varints(ns % 1_000_000_000)
-    body_len = 2 + sec_len + nano_len  # always < 128: one length byte
-    width = 24
-    buf = np.zeros((ns.size, width), np.uint8)
-    buf[:, 0], buf[:, 1], buf[:, 2] = 0x0A, body_len, 0x08
-    cols = np.arange(10)
-    rows = np.arange(ns.size)[:, None]
-    sec_mask = cols < sec_len[:, None]
-    buf[rows.repeat(10, 1)[sec_mask], (3 + cols[None, :].repeat(ns.size, 0))[sec_mask]] = sec[sec_mask]
-    tag_at = 3 + sec_len
-    buf[np.arange(ns.size), tag_at] = 0x10
-    nano_mask = cols < nano_len[:, None]
-    buf[rows.repeat(10, 1)[nano_mask], (tag_at[:, None] + 1 + cols[None, :])[nano_mask]] = nano[nano_mask]
-    total = 2 + body_len
-    return [row[:n].tobytes() for row, n in zip(buf, total)]
+    buf = np.zeros((n, 24), np.uint8)
+    buf[:, 0], buf[:, 1], buf[:, 2] = 0x0A, 2 + sec_len + nano_len, 0x08  # body < 128 bytes: 1 length byte
+    cols = np.arange(10)[None, :]
+    rows = np.broadcast_to(np.arange(n)[:, None], (n, 10))
+    put = cols < sec_len[:, None]
+    buf[rows[put], (3 + cols + 0 * rows)[put]] = sec[put]
+    buf[np.arange(n), 3 + sec_len] = 0x10
+    put = cols < nano_len[:, None]
+    buf[rows[put], (4 + sec_len[:, None] + cols)[put]] = nano[put]
+    return buf, 4 + sec_len + nano_len
+
+
+def _assemble(fixed: np.ndarray, ns: np.ndarray) -> list[bytes]:
+    """Messages = each row of `fixed` followed by its timestamp field. Frames are grouped by timestamp
+    length so each group is one NumPy block, sliced into messages without per-byte Python work."""
+    tails, lengths = _timestamp_fields(ns)
+    out: list[bytes] = [b""] * len(ns)
+    for length in np.unique(lengths):
+        idx = np.flatnonzero(lengths == length)
+        block = np.concatenate([fixed[idx], tails[idx, :length]], axis=1)
+        width, data = block.shape[1], block.tobytes()
+        for k, i in enumerate(idx.tolist()):
+            out[i] = data[k * width : (k + 1) * width]
+    return out
 
 
 def _time_ns(times: np.ndarray) -> np.ndarray:
@@ -95,8 +107,7 @@ def _pointcloud_messages(markers: np.ndarray, ns: np.ndarray) -> list[bytes]:
     block = np.empty((n, len(head) + 24 * m), np.uint8)
     block[:, : len(head)] = np.frombuffer(head, np.uint8)
     block[:, len(head):] = np.ascontiguousarray(markers, "<f8").reshape(n, 3 * m).view(np.uint8)
-    tails = _timestamp_tails(ns)
-    return [row.tobytes() + tail for row, tail in zip(block, tails)]
+    return _assemble(block, ns)
 
 
 def _transform_messages(name: str, pose: np.ndarray, ns: np.ndarray) -> tuple[np.ndarray, list[bytes]]:
@@ -112,8 +123,7 @@ def _transform_messages(name: str, pose: np.ndarray, ns: np.ndarray) -> tuple[np
     block["t"]["v"] = pose[idx, :3, 3]
     if idx.size:
         block["r"]["v"] = Rotation.from_matrix(pose[idx, :3, :3]).as_quat()  # x, y, z, w as Foxglove
-    tails = _timestamp_tails(ns[idx])
-    return idx, [row.tobytes() + tail for row, tail in zip(block, tails)]
+    return idx, _assemble(block.view(np.uint8).reshape(idx.size, rec.itemsize), ns[idx])
 
 
 def _jsonable(value: Any) -> str:
@@ -129,6 +139,8 @@ def write_mcap(
     compression: "zstd", "lz4" or "none". exact_copies: attach the float64 times and body poses so the
     round trip is bit-exact (without them times come from nanosecond log times, poses from quaternions).
     """
+    if trial.n_frames and not (np.all(np.isfinite(trial.times)) and trial.times.min() >= 0):
+        raise MocapFormatError(trial.path, "MCAP log times need finite, non-negative trial times")
     ns = _time_ns(trial.times)
     meta = {
         "layout_version": LAYOUT_VERSION, "units": "m", "rate": repr(trial.rate), "n_frames": str(trial.n_frames),
@@ -176,11 +188,15 @@ def read_mcap_metadata(path: str | Path) -> dict[str, str]:
     raise MocapFormatError(path, f"no {METADATA_NAME} metadata record: not written by agbr-rerun")
 
 
+_XYZ = PointCloud(fields=[PackedElementField(name=a, offset=8 * i, type=PackedElementField.FLOAT64)
+                          for i, a in enumerate("xyz")]).fields
+
+
 def _points(msg: PointCloud, n_markers: int, path, frame: int) -> bytes:
-    fields = {f.name: (f.offset, f.type) for f in msg.fields}
-    if msg.point_stride == 24 and all(fields.get(a) == (8 * i, PackedElementField.FLOAT64) for i, a in enumerate("xyz")):
+    if msg.point_stride == 24 and msg.fields == _XYZ:  # our own layout: the data is the (M, 3) block
         data = msg.data
     else:
+        fields = {f.name: (f.offset, f.type) for f in msg.fields}
         if not all(fields.get(a, (0, 0))[1] == PackedElementField.FLOAT64 for a in "xyz") or msg.point_stride <= 0:
             raise MocapFormatError(path, "PointCloud without FLOAT64 x, y, z fields", frame=frame)
         dt = np.dtype({"names": list("xyz"), "formats": ["<f8"] * 3,

@@ -1,0 +1,84 @@
+"""Conversion speed: a large Qualisys 3D TSV → MCAP, against polars.read_csv of the same file alone
+(the parse floor). Target ≤ 2.0×. Also the TSV reader alone and the MCAP read-back time.
+
+Run: `python bench/bench_convert.py [--quick]` (or `make bench`).
+"""
+from __future__ import annotations
+
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from common import side_by_side  # noqa: E402
+
+from agbr_rerun.convert import convert_one  # noqa: E402
+from agbr_rerun.mcap_io import read_mcap  # noqa: E402
+from agbr_rerun.readers import read_trial, write_qualisys_3d  # noqa: E402
+from agbr_rerun.trial import Trial  # noqa: E402
+
+
+def _recording(n_frames: int, n_markers: int, seed: int = 0) -> Trial:
+    """Markers on smooth loops (metres) with 1 mm noise and 2 % occlusion gaps, as a robot walk looks."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n_frames) / 120.0
+    centre = rng.uniform(-1, 1, (1, n_markers, 3))
+    phase = rng.uniform(0, 2 * np.pi, (1, n_markers, 1))
+    markers = centre + 0.1 * np.sin(2 * np.pi * 1.5 * t[:, None, None] + phase) + rng.normal(0, 1e-3, (n_frames, n_markers, 3))
+    markers[rng.random((n_frames, n_markers)) < 0.02] = np.nan
+    return Trial(t, markers, [f"New {i:04d}" for i in range(n_markers)], 120.0)
+
+
+def _median_time(fn, repeats: int) -> float:
+    fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def run(quick: bool = False) -> list[dict]:
+    n_frames, n_markers = (10_000, 20) if quick else (100_000, 20)
+    repeats = 3
+    with tempfile.TemporaryDirectory() as tmp:
+        tsv = write_qualisys_3d(_recording(n_frames, n_markers), Path(tmp) / "large.tsv")
+        skip = next(i for i, ln in enumerate(tsv.read_bytes()[:65536].split(b"\n")) if ln.startswith(b"Frame\t"))
+
+        def floor():
+            return pl.read_csv(tsv, separator="\t", skip_rows=skip, has_header=True)
+
+        params = {"frames": n_frames, "markers": n_markers, "tsv_MB": round(tsv.stat().st_size / 1e6, 1)}
+        rows = []
+        for compression in ("zstd", "none"):
+            out = Path(tmp) / f"large.{compression}.mcap"
+
+            def ours(out=out, compression=compression):
+                result = convert_one(tsv, out, force=True, compression=compression)
+                assert result.status == "converted", result.reason
+
+            row = side_by_side(f"convert 3D TSV → MCAP ({compression})", ours, floor, target="≤ 2.0×",
+                               params={**params, "mcap_MB": None}, repeats=repeats, peer_name="polars.read_csv")
+            row["params"]["mcap_MB"] = round(out.stat().st_size / 1e6, 1)
+            rows.append(row)
+        rows.append(side_by_side("read 3D TSV → Trial", lambda: read_trial(tsv), floor, target="(diagnostic)",
+                                 params=params, repeats=repeats, peer_name="polars.read_csv"))
+        mcap = Path(tmp) / "large.zstd.mcap"
+        back = _median_time(lambda: read_mcap(mcap), repeats)
+        rows.append({"name": "read MCAP → Trial (zstd)", "ours_s": back, "peer_s": None, "ratio": None,
+                     "target": "report", "peer": "", "params": params})
+    return rows
+
+
+if __name__ == "__main__":
+    for r in run(quick="--quick" in sys.argv):
+        ratio = "" if r["ratio"] is None else f"  ratio {r['ratio']:.2f} (target {r['target']})"
+        peer = "" if r["peer_s"] is None else f"  {r['peer']} {r['peer_s']:.3f} s"
+        print(f"{r['name']}: ours {r['ours_s']:.3f} s{peer}{ratio}  {r['params']}")
