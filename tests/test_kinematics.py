@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from _kin_helpers import rigid_walker
+from _kin_helpers import BODY, rigid_walker
 from agbr_rerun.errors import ModelError, MocapFormatError
 from agbr_rerun.kinematics import ShapeReducer, compute_kinematics, fill_gaps, kabsch, runs
 
@@ -15,7 +15,7 @@ def _corr(a, b):
 @pytest.mark.parametrize("six_d", [False, True])
 def test_body_velocity_matches_known_path(six_d):
     trial, truth = rigid_walker(six_d=six_d)
-    k = compute_kinematics(trial)
+    k = compute_kinematics(trial, layout=BODY)  # the layout is ignored when the 6D body is there
     inner = slice(20, -20)
     err = k.v_body[inner] - truth["v_body"][inner]
     # 0.3 mm marker noise, 0.1 s Savitzky–Golay window: RMS velocity error < 10 % of the signal's std
@@ -28,9 +28,27 @@ def test_body_velocity_matches_known_path(six_d):
     assert np.nanstd(dth) < 0.01
 
 
-def test_shape_is_in_body_frame_and_reduces_to_intrinsic_dimension():
+def test_marker_frame_without_layout_points_along_travel():
     trial, truth = rigid_walker()
     k = compute_kinematics(trial)
+    inner = slice(20, -20)
+    v = k.v_body[inner]
+    # x is the mean direction of travel: mean lateral velocity ≈ 0, speed and turning rate unchanged
+    assert abs(v[:, 1].mean()) < 0.005 * abs(v[:, 0].mean())
+    np.testing.assert_allclose(np.hypot(v[:, 0], v[:, 1]), np.hypot(*truth["v_body"][inner, :2].T), atol=0.02)
+    assert _corr(v[:, 2], truth["v_body"][inner, 2]) > 0.99
+    assert k.layout.shape == (4, 3)
+    # the same layout gives every trial the same body frame
+    other, truth2 = rigid_walker(seed=5)
+    k2 = compute_kinematics(other, layout=k.layout)
+    off1 = np.angle(np.mean(np.exp(1j * (k.pose[inner, 2] - truth["pose"][inner, 2]))))
+    off2 = np.angle(np.mean(np.exp(1j * (k2.pose[inner, 2] - truth2["pose"][inner, 2]))))
+    assert abs(off1 - off2) < 1e-3
+
+
+def test_shape_is_in_body_frame_and_reduces_to_intrinsic_dimension():
+    trial, truth = rigid_walker()
+    k = compute_kinematics(trial, layout=BODY)
     assert k.shape.shape[1] == 9 and k.valid.all()
     # leg 0 in the body frame: base (0.15, 0.15) + 0.06 cos ψ along x
     psi = np.unwrap(truth["phase"])
@@ -55,7 +73,7 @@ def test_short_gap_interpolated_long_gap_splits():
     trial, truth = rigid_walker(seconds=6)
     trial.markers[100:105, 4] = np.nan  # 5 frames of one leg: interpolated
     trial.markers[300:400, 0:2] = np.nan  # two body markers lost for 100 frames: no rigid fit -> split
-    k = compute_kinematics(trial, max_gap=10)
+    k = compute_kinematics(trial, max_gap=10, layout=BODY)
     assert k.valid[100:105].all()
     assert not k.valid[300:400].any() and np.isnan(k.v_body[300:400]).all()
     assert len(k.segments) == 2 and k.segments[0][1] <= 300 and k.segments[1][0] >= 400
@@ -84,3 +102,12 @@ def test_bad_inputs_are_typed_errors():
         compute_kinematics(trial, body_markers=["leg 0", "leg 1"])
     with pytest.raises(MocapFormatError, match="6D body"):
         compute_kinematics(trial, body="nope")
+
+
+def test_noise_estimate_matches_actual_velocity_error():
+    trial, truth = rigid_walker(noise=0.001)
+    k = compute_kinematics(trial, layout=BODY)
+    actual = (k.v_body - truth["v_body"])[20:-20].std(axis=0)
+    # the estimate comes from raw-minus-smoothed residuals only, never from the truth
+    np.testing.assert_allclose(k.noise["v_body"], actual, rtol=0.3)
+    assert k.noise["shape"].shape == (9,) and (k.noise["shape"] < k.noise["shape_vel"]).all()
