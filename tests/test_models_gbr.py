@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from agbr_rerun.errors import ModelError
-from agbr_rerun.models import AGBR, GBR, conditional_slopes, noise_scale, tls_slopes
+from agbr_rerun.models import AGBR, GBR, conditional_slopes, eiv_slopes, noise_scale, tls_slopes
 
 
 def random_mixture(rng, K=4, D=5, spread=2.0):
@@ -89,6 +89,19 @@ def test_tls_recovers_slope_from_isotropic_noise_covariance():
     assert np.abs(cond - A).max() > 1e-3
 
 
+def test_eiv_slope_undoes_attenuation_by_unit_input_noise():
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(2, 3))
+    B = rng.normal(size=(3, 3))
+    Sigma = 4 * (B @ B.T) + 3 * np.eye(3)  # every direction has more signal than noise (λ ≥ 2)
+    S = population_cov(A, Sigma, 0.0)
+    S[2:, 2:] += np.eye(3)  # unit input noise, as in noise-scaled coordinates
+    S[:2, :2] += 0.3 * np.eye(2)  # output noise does not bias any slope
+    np.testing.assert_allclose(eiv_slopes(S[None], 2)[0], A, atol=1e-10)
+    cond = conditional_slopes(S[None], 2)[0]
+    np.testing.assert_allclose(cond, A @ Sigma @ np.linalg.inv(Sigma + np.eye(3)), atol=1e-10)
+
+
 def test_rank_aware_tls_when_inputs_span_a_subspace():
     # gait-like: inside a component the inputs vary along 2 of 4 directions; the other two carry less
     # variance than the output noise, so plain TLS takes them for the "noise" directions
@@ -162,7 +175,7 @@ def gait_data():
     return gait(40, seed=1), gait(10, seed=2)
 
 
-@pytest.mark.parametrize("slope", ["tls", "conditional"])
+@pytest.mark.parametrize("slope", ["tls", "conditional", "eiv"])
 def test_gbr_recovers_known_motility_map_on_held_out_strides(gait_data, slope):
     (Xtr, ytr, _), (Xte, yte, vte) = gait_data
     m = GBR(n_components=30, slope=slope).fit(Xtr, ytr)
@@ -287,6 +300,8 @@ def test_bad_inputs_raise_model_errors(gait_data):
         m.predict(np.full((2, 4), np.inf))
     with pytest.raises(ModelError, match="slope"):
         GBR(slope="ols").fit(Xtr, ytr)
+    with pytest.raises(ModelError, match="eiv"):
+        GBR(slope="eiv", scale="std").fit(Xtr, ytr)
     with pytest.raises(ModelError, match="even"):
         AGBR(n_components=5).fit(Xtr[:, :3], ytr)
     with pytest.raises(ModelError, match="positive definite"):

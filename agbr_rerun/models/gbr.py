@@ -105,6 +105,16 @@ def tls_slopes(cov: np.ndarray, n_out: int, *, rank_floor: float | None = 1e-3) 
     return A, fell_back
 
 
+def eiv_slopes(cov: np.ndarray, n_out: int) -> np.ndarray:
+    """Errors-in-variables slopes S_yx (S_xx − I)⁻¹ (K, n_out, n_in) for coordinates scaled so that the
+    input noise covariance is I: the conditional slope with the attenuation by input noise undone.
+    Along S_xx eigen-directions with less signal than noise the correction is capped at 2× (the
+    deconvolved variance max(λ − 1, λ/2)), so near-empty directions are not amplified."""
+    lam, Q = np.linalg.eigh(cov[:, n_out:, n_out:])
+    inv = Q / np.maximum(lam - 1.0, 0.5 * lam)[:, None, :] @ np.swapaxes(Q, 1, 2)
+    return cov[:, :n_out, n_out:] @ inv
+
+
 def conditional_slopes(cov: np.ndarray, n_out: int) -> np.ndarray:
     """Classic GMR slopes S_yx S_xx⁻¹ (K, n_out, n_in) from joint covariances (K, D, D) ordered (y, x)."""
     return np.swapaxes(np.linalg.solve(cov[:, n_out:, n_out:], cov[:, n_out:, :n_out]), 1, 2)
@@ -115,7 +125,8 @@ class GBR(ModelBase):
     """Gaussian Branching Regression of y = v_b (N, n_out) on X = (r, ṙ) (N, n_in).
 
     n_components: K, mixture components (sklearn `GaussianMixture`, full covariances).
-    slope:        "tls" (the paper) or "conditional" (S_yx S_xx⁻¹, classic GMR).
+    slope:        "tls" (the paper), "conditional" (S_yx S_xx⁻¹, classic GMR) or "eiv" (conditional
+                  slope corrected for input noise; needs scale="noise" or a noise-std array).
     branching:    weights from (y_prev, x) (the paper); False: classic GMR weights from x alone.
     tls:          "rank" (rank-aware TLS, input directions with S_xx eigenvalue >= tls_floor × largest)
                   or "plain" (the paper's eq. TLS over all directions).
@@ -155,8 +166,11 @@ class GBR(ModelBase):
     # ---- fitting ------------------------------------------------------------------------------
     def _check_params(self) -> None:
         name = type(self).__name__
-        if self.slope not in ("tls", "conditional"):
-            raise ModelError(f"{name}: slope must be 'tls' or 'conditional', got {self.slope!r}")
+        if self.slope not in ("tls", "conditional", "eiv"):
+            raise ModelError(f"{name}: slope must be 'tls', 'conditional' or 'eiv', got {self.slope!r}")
+        if self.slope == "eiv" and isinstance(self.scale, str) and self.scale != "noise":
+            raise ModelError(f"{name}: slope='eiv' needs noise-scaled coordinates (scale='noise' or an "
+                             "array of per-column noise std)")
         if self.tls not in ("rank", "plain"):
             raise ModelError(f"{name}: tls must be 'rank' or 'plain', got {self.tls!r}")
         if not (isinstance(self.n_components, (int, np.integer)) and self.n_components >= 1):
@@ -215,6 +229,8 @@ class GBR(ModelBase):
             floor = self.tls_floor if self.tls == "rank" else None
             self.slopes_, fb = tls_slopes(self.covariances_, n, rank_floor=floor)
             self.n_slope_fallbacks_ = int(fb.sum())
+        elif self.slope == "eiv":
+            self.slopes_, self.n_slope_fallbacks_ = eiv_slopes(self.covariances_, n), 0
         else:
             self.slopes_, self.n_slope_fallbacks_ = conditional_slopes(self.covariances_, n), 0
         self._log_w = np.log(self.weights_)
