@@ -121,3 +121,32 @@ def test_without_exact_copies_times_and_poses_come_from_messages(tmp_path, tsv_t
     assert np.array_equal(np.isnan(got), np.isnan(pose))
     assert np.nanmax(np.abs(got - pose)) < 2e-6  # Rot[] from the TSV is rounded to 6 decimals
     assert np.array_equal(back.markers, tsv_trial.markers, equal_nan=True)
+
+
+def test_foreign_pointcloud_layout_is_read_by_its_fields(tmp_path):
+    """Another writer may pad points or order fields differently: the reader follows the declared layout."""
+    from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
+    from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+    from mcap_protobuf.schema import build_file_descriptor_set
+
+    pts = np.array([[[1.0, 2.0, 3.0], [np.nan] * 3], [[4.0, 5.0, 6.0], [7.0, 8.0, 9.0]]])
+    path = tmp_path / "foreign.mcap"
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        schema = w.register_schema("foxglove.PointCloud", "protobuf",
+                                   build_file_descriptor_set(PointCloud).SerializeToString())
+        channel = w.register_channel("/mocap/markers", "protobuf", schema)
+        for i, frame in enumerate(pts):
+            padded = np.zeros((2, 5))
+            padded[:, [2, 0, 4]] = frame  # x at byte 16, y at 0, z at 32; stride 40
+            msg = PointCloud(point_stride=40, data=padded.tobytes(), fields=[
+                PackedElementField(name="y", offset=0, type=PackedElementField.FLOAT64),
+                PackedElementField(name="x", offset=16, type=PackedElementField.FLOAT64),
+                PackedElementField(name="z", offset=32, type=PackedElementField.FLOAT64)])
+            w.add_message(channel, i * 10_000_000, msg.SerializeToString(), i * 10_000_000, i)
+        w.add_metadata("agbr.trial", {"marker_names": '["a", "b"]', "rate": "100.0", "n_frames": "2"})
+        w.finish()
+    trial = read_mcap(path)
+    assert np.array_equal(trial.markers, pts, equal_nan=True)
+    assert np.array_equal(trial.times, [0.0, 0.01]) and trial.rate == 100.0

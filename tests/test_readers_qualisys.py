@@ -153,3 +153,14 @@ def test_3d_file_picks_up_sibling_6d_bodies(tmp_path):
     both = read_qualisys(tmp_path / "walk.tsv")
     assert list(both.bodies) == ["robot"] and both.source["bodies_from"].endswith("walk_6D.tsv")
     assert read_qualisys(tmp_path / "walk.tsv", merge_6d=False).bodies == {}
+
+
+@pytest.mark.parametrize("lost,column_row,newline", [("zero", True, "\n"), ("nan", False, "\r\n")])
+def test_6d_variants_lost_as_zero_and_no_column_row(tmp_path, lost, column_row, newline):
+    trial = make_trial()
+    path = write_qualisys_6d(trial, tmp_path / "v_6D.tsv", lost=lost, column_row=column_row, newline=newline)
+    text = path.read_bytes().decode()
+    assert ("Frame\t" in text) == column_row and ("\r\n" in text) == (newline == "\r\n")
+    got = read_trial(path).bodies["robot"]
+    assert np.isnan(got[5]).all() and not np.isnan(np.delete(got, 5, axis=0)).any()
+    assert np.max(np.abs(np.delete(got - trial.bodies["robot"], 5, axis=0))) < 5.1e-7
