@@ -16,7 +16,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 from scipy.spatial.transform import Rotation
-from scipy.stats import entropy
+from scipy.special import entr
 
 from .atomic import atomic_path
 from .errors import AgbrError
@@ -100,7 +100,9 @@ def log_body_pose(rec: rr.RecordingStream, times: np.ndarray, pose: np.ndarray, 
 
 
 def _index(times: np.ndarray, frames: np.ndarray, strides: np.ndarray | None = None) -> list[rr.TimeColumn]:
-    cols = [rr.TimeColumn("frame", sequence=frames), rr.TimeColumn("time", duration=times[frames])]
+    # integer nanoseconds: Rerun's float path is slower and truncates (1/120 s → 8333333 ns, 2/120 → 16666666)
+    ns = np.round(times[frames] * 1e9).astype("timedelta64[ns]")
+    cols = [rr.TimeColumn("frame", sequence=frames), rr.TimeColumn("time", duration=ns)]
     return cols if strides is None else [rr.TimeColumn("stride", sequence=strides), *cols]
 
 
@@ -194,7 +196,7 @@ def log_weights(rec, path: str, times: np.ndarray, weights: np.ndarray, stride_s
     idx = _index(times, ok)
     rec.send_columns(f"{path}/weights", indexes=idx, columns=rr.Scalars.columns(scalars=W[ok]))
     rec.send_columns(f"{path}/dominant", indexes=idx, columns=rr.Scalars.columns(scalars=W[ok].argmax(1).astype(float)))
-    rec.send_columns(f"{path}/entropy", indexes=idx, columns=rr.Scalars.columns(scalars=entropy(W[ok], axis=1)))
+    rec.send_columns(f"{path}/entropy", indexes=idx, columns=rr.Scalars.columns(scalars=entr(W[ok]).sum(axis=1)))
     if stride_starts is not None and len(stride_starts) > 1:
         mean = stride_mean(W, stride_starts)
         good = np.isfinite(mean).all(axis=1)

@@ -29,6 +29,10 @@ def _arrays(ann) -> list[tuple]:
     ids = np.broadcast_to(np.arange(ok.shape[1], dtype=np.uint16), ok.shape)[ok]
     out.append(("/world/markers", np.arange(T), None, rr.Points3D,
                 dict(positions=trial.markers[ok], class_ids=ids), ok.sum(1)))
+    for name, G in trial.bodies.items():
+        b = np.flatnonzero(np.isfinite(G).all(axis=(1, 2)))
+        out.append((f"/world/bodies/{name}", b, None, rr.Transform3D,
+                    dict(translation=G[b, :3, 3], quaternion=Rotation.from_matrix(G[b, :3, :3]).as_quat()), None))
     first = next(iter(ann.predictions.values()))
     g = np.flatnonzero(np.isfinite(first.pose).all(1))
     out.append(("/world/body", g, None, rr.Transform3D,
