@@ -74,8 +74,8 @@ def parse_block(
     *,
     sep: str = "\t",
     allow_truncated: bool = False,
-) -> np.ndarray:
-    """Parse `raw[offset:]` as rows of exactly `n_cols` numeric cells → (R, n_cols) float64, NaN for nulls.
+) -> pl.DataFrame:
+    """Parse `raw[offset:]` as rows of exactly `n_cols` numeric cells → Float64 frame `c0..c{n-1}`.
 
     One trailing separator at the end of a row is accepted (Qualisys writes one). `first_line` is the
     1-based line number of the first row, used in errors. With `allow_truncated`, a short last row (an
@@ -86,7 +86,7 @@ def parse_block(
         end -= 1
     data = raw[offset:end]
     if not data:
-        return np.empty((0, n_cols))
+        return _empty(n_cols)
     # Fast path: separator and line totals fit "every row n_cols cells" (± one trailing separator each).
     # That is exact: any row with more cells than the schema makes polars fail, so no short row can hide.
     buf = np.frombuffer(data, np.uint8)
@@ -98,7 +98,7 @@ def parse_block(
     else:
         data, n_lines, n_schema = _check_cells(data, first_line, n_cols, path, sep, allow_truncated)
         if not data:
-            return np.empty((0, n_cols))
+            return _empty(n_cols)
     schema = {f"c{j}": pl.Float64 for j in range(n_schema)}
     try:
         df = pl.read_csv(data, has_header=False, separator=sep, schema=schema, quote_char=None,
@@ -109,7 +109,17 @@ def parse_block(
     if df.height != n_lines or (n_schema > n_cols and df[f"c{n_cols}"].null_count() != df.height):
         _check_cells(data, first_line, n_cols, path, sep, False)
         raise MocapFormatError(path, f"parsed {df.height} rows from {n_lines} lines", line=first_line)
-    return df.select(schema_cols(n_cols)).to_numpy().astype(np.float64, copy=False)
+    return df.select(schema_cols(n_cols))
+
+
+def _empty(n_cols: int) -> pl.DataFrame:
+    return pl.DataFrame(schema={f"c{j}": pl.Float64 for j in range(n_cols)})
+
+
+def take(df: pl.DataFrame, cols) -> np.ndarray:
+    """(R, len(cols)) float64 array of the given column indices, NaN for nulls, writeable."""
+    out = df.select([f"c{j}" for j in cols]).to_numpy()
+    return out if out.flags.writeable and out.dtype == np.float64 else np.array(out, dtype=np.float64)
 
 
 def _check_cells(data: bytes, first_line: int, n_cols: int, path, sep: str, allow_truncated: bool):
@@ -139,14 +149,15 @@ def _check_cells(data: bytes, first_line: int, n_cols: int, path, sep: str, allo
 
 
 def triplets(flat: np.ndarray, scale: float, zero_is_gap: bool) -> np.ndarray:
-    """(T, 3M) x,y,z cells → (T, M, 3) divided by `scale`; a triplet with any NaN (or all zeros) → NaN."""
+    """(T, 3M) x,y,z cells → (T, M, 3) divided by `scale`, in place; a triplet with any NaN (or, for
+    Qualisys, all three zero) → NaN."""
     shape = (flat.shape[0], flat.shape[1] // 3, 3)
     nan = np.isnan(flat).reshape(shape)
     gap = nan[..., 0] | nan[..., 1] | nan[..., 2]
     if zero_is_gap:
         zero = (flat == 0.0).reshape(shape)
         gap |= zero[..., 0] & zero[..., 1] & zero[..., 2]
-    out = (flat / scale).reshape(shape)
+    out = np.divide(flat, scale, out=flat).reshape(shape)
     out[gap] = np.nan
     return out
 

@@ -24,7 +24,7 @@ import polars as pl
 from ..atomic import atomic_open
 from ..errors import MocapFormatError
 from ..trial import Trial
-from ._table import header_lines, parse_block, read_bytes, strip_trailing_empty, triplets
+from ._table import header_lines, parse_block, read_bytes, strip_trailing_empty, take, triplets
 
 UNITS = {"m": 1.0, "cm": 100.0, "mm": 1000.0}
 MULTIPOD_TAG = "MULTIPOD_CSV"
@@ -102,15 +102,15 @@ def read_csv(
     skip = {t_idx} if t_idx is not None else set()
     skip |= {j for j, c in enumerate(lower) if c in ("frame", "frame_number")}
     names, idx = _group_markers(columns, skip, path, hline)
-    block = parse_block(raw, offset + offset2, hline + 1, len(columns), path, sep=",", allow_truncated=allow_truncated)
-    n = block.shape[0]
+    df = parse_block(raw, offset + offset2, hline + 1, len(columns), path, sep=",", allow_truncated=allow_truncated)
+    n = df.height
     scale = _scale(units or meta.get("units"), path, None if units else hline)
     try:
         rate = float(rate if rate is not None else meta["rate"]) if (rate is not None or "rate" in meta) else None
     except ValueError:
         raise MocapFormatError(path, f"rate is not a number: {meta.get('rate')!r}", line=1) from None
     if t_idx is not None:
-        t = block[:, t_idx]
+        t = take(df, [t_idx])[:, 0]
         if n and (not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0)):
             raise MocapFormatError(path, "time column must increase strictly", line=hline + 1)
         times = t - t[0] if n else t
@@ -124,7 +124,7 @@ def read_csv(
         times = np.arange(n) / rate
     if not (np.isfinite(rate) and rate > 0):
         raise MocapFormatError(path, f"rate must be positive, got {rate}")
-    markers = triplets(block[:, idx], scale, zero_is_gap=False)
+    markers = triplets(take(df, idx), scale, zero_is_gap=False)
     try:
         conditions = json.loads(meta["conditions"]) if "conditions" in meta else {}
     except json.JSONDecodeError as exc:
@@ -194,11 +194,11 @@ def read_multipod_csv_gz(path: str | Path, *, allow_truncated: bool = False) -> 
         raise MocapFormatError(path, f"conditions are not JSON ({exc.msg})", line=8) from exc
     if not isinstance(conditions, dict):
         raise MocapFormatError(path, "conditions must be a JSON object", line=8)
-    block = parse_block(raw, offset, 12, 3 * n_markers, path, sep=",", allow_truncated=allow_truncated)
-    n = block.shape[0]
+    df = parse_block(raw, offset, 12, 3 * n_markers, path, sep=",", allow_truncated=allow_truncated)
+    n = df.height
     if n != n_frames and not (allow_truncated and n < n_frames):
         raise MocapFormatError(path, f"n_frames says {n_frames} but the file has {n} data rows", line=4)
-    markers = triplets(block, scale, zero_is_gap=False)
+    markers = triplets(take(df, range(3 * n_markers)), scale, zero_is_gap=False)
     conditions = {"robot": "multipod", **conditions_from_name(path), **conditions}
     header = {k: ",".join(v) for k, v in meta.items()}
     return Trial(np.arange(n) / rate, markers, names, rate, conditions=conditions,

@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 from ..atomic import atomic_open
 from ..errors import MocapFormatError
 from ..trial import Trial
-from ._table import header_lines, parse_block, read_bytes, strip_trailing_empty, triplets
+from ._table import header_lines, parse_block, read_bytes, strip_trailing_empty, take, triplets
 
 _KEY = re.compile(r"[A-Z][A-Z0-9_]*\Z")
 _LIST_KEYS = {"MARKER_NAMES", "TRAJECTORY_TYPES", "BODY_NAMES"}
@@ -102,7 +102,7 @@ def _lead_columns(raw, offset, column_row, per_row, header_line, path) -> list[s
     raise MocapFormatError(path, f"row has {n} cells, expected {per_row} or {per_row + 2}", line=header_line)
 
 
-def _times_rate(header, where, block, lead, n_rows, path) -> tuple[np.ndarray, float]:
+def _times_rate(header, where, df, lead, n_rows, path) -> tuple[np.ndarray, float]:
     freq = str(header.get("FREQUENCY", "")).strip()
     try:
         rate = float(freq)
@@ -114,7 +114,7 @@ def _times_rate(header, where, block, lead, n_rows, path) -> tuple[np.ndarray, f
         return np.arange(n_rows) / rate, rate
     if "Time" not in lead:
         raise MocapFormatError(path, f"FREQUENCY {freq or '(missing)'} needs a Time column", line=where.get("FREQUENCY"))
-    t = block[:, lead.index("Time")]
+    t = take(df, [lead.index("Time")])[:, 0]
     dt = np.diff(t)
     if n_rows < 2 or not np.all(np.isfinite(t)) or not np.all(dt > 0):
         raise MocapFormatError(path, "Time column must increase strictly (FREQUENCY EXT)")
@@ -144,11 +144,12 @@ def read_qualisys(path: str | Path, *, allow_truncated: bool = False, merge_6d: 
     key, count_key, per = ("MARKER_NAMES", "NO_OF_MARKERS", 3) if kind == "3D" else ("BODY_NAMES", "NO_OF_BODIES", 16)
     names = _names(header, where, key, count_key, path, max(where.values(), default=0) + 1)
     lead = _lead_columns(raw, offset, column_row, per * len(names), line0, path)
-    block = parse_block(raw, offset, line0, len(lead) + per * len(names), path, allow_truncated=allow_truncated)
-    n = block.shape[0]
+    n_cols = len(lead) + per * len(names)
+    df = parse_block(raw, offset, line0, n_cols, path, allow_truncated=allow_truncated)
+    n = df.height
     _check_frames(header, where, n, path, allow_truncated)
-    times, rate = _times_rate(header, where, block, lead, n, path)
-    data = block[:, len(lead):]
+    times, rate = _times_rate(header, where, df, lead, n, path)
+    data = take(df, range(len(lead), n_cols))
     source = {"path": str(path), "format": f"qualisys-{kind.lower()}", "header": header}
     if kind == "3D":
         markers = triplets(data, 1000.0, zero_is_gap=True)
