@@ -94,3 +94,12 @@ def test_multipod_name_only_conditions(tmp_path):
     trial.conditions = {}
     path = write_multipod_csv_gz(trial, tmp_path / "Phase_Difference_110_PI" / "t.csv.gz")
     assert read_trial(path).conditions == {"robot": "multipod", "phase_offset": 1.1 * math.pi}
+
+
+def test_csv_with_byte_order_mark_and_gzip(tmp_path):
+    text = "\ufeff# units: mm\ntime,a_x,a_y,a_z\n0,1,2,3\n0.5,4,5,6\n"
+    (tmp_path / "bom.csv").write_bytes(text.encode("utf-8"))
+    (tmp_path / "bom.csv.gz").write_bytes(gzip.compress(text.encode("utf-8")))
+    for name in ("bom.csv", "bom.csv.gz"):
+        trial = read_trial(tmp_path / name)
+        assert trial.rate == 2.0 and np.array_equal(trial.markers[1, 0], [0.004, 0.005, 0.006])

@@ -33,11 +33,12 @@ def sniff_format(path: str | Path) -> str:
             raise MocapFormatError(path, f"gzip stream cut short or corrupt ({exc})") from exc
         if head.startswith(MULTIPOD_TAG.encode()):
             return "multipod"
+    head = head.removeprefix(b"\xef\xbb\xbf")
     if not head.strip():
         raise MocapFormatError(path, "empty file", line=1)
     if b"\x00" in head:
         raise MocapFormatError(path, "binary content (NUL bytes): not Qualisys TSV, CSV, csv.gz or MCAP", line=1)
-    first = head.lstrip(b"\xef\xbb\xbf").split(b"\n", 1)[0]
+    first = head.split(b"\n", 1)[0]
     if first.split(b"\t", 1)[0].strip() in {k.encode() for k in SIGNATURE_KEYS}:
         return "qualisys"
     lines = [ln for ln in head.split(b"\n")[:50] if ln.strip() and not ln.startswith(b"#")]

@@ -31,6 +31,8 @@ def read_bytes(path: str | Path) -> bytes:
             raw = gzip.decompress(raw)
         except (EOFError, OSError, zlib.error) as exc:
             raise MocapFormatError(path, f"gzip stream cut short or corrupt ({exc})") from exc
+    if raw.startswith(b"\xef\xbb\xbf"):  # UTF-8 byte-order mark (Excel-saved CSV)
+        raw = raw[3:]
     if not raw or raw.isspace():
         raise MocapFormatError(path, "empty file", line=1)
     if b"\x00" in raw[:65536]:
@@ -39,11 +41,12 @@ def read_bytes(path: str | Path) -> bytes:
 
 
 def header_lines(
-    raw: bytes, path, is_header, *, sep: str = "\t", max_lines: int = 100_000
+    raw: bytes, path, is_header, *, sep: str = "\t", max_lines: int = 100_000, start: int = 0
 ) -> tuple[list[list[str]], int]:
-    """Split leading lines while `is_header(cells, text)` holds: ([cells per line], byte offset after)."""
+    """Split lines from byte `start` while `is_header(cells, text)` holds: ([cells per line], byte offset
+    after them)."""
     out: list[list[str]] = []
-    pos = 0
+    pos = start
     while pos < len(raw) and len(out) < max_lines:
         end = raw.find(b"\n", pos)
         end = len(raw) if end < 0 else end

@@ -86,7 +86,7 @@ def read_csv(
         key, _, value = ",".join(cells).lstrip("#").partition(":")
         if value:
             meta[key.strip().lower()] = value.strip()
-    head, offset2 = header_lines(raw[offset:], path, lambda _c, _t: True, sep=",", max_lines=1)
+    head, data_at = header_lines(raw, path, lambda _c, _t: True, sep=",", max_lines=1, start=offset)
     if not head:
         raise MocapFormatError(path, "no header row", line=len(comments) + 1)
     hline = len(comments) + 1
@@ -102,7 +102,7 @@ def read_csv(
     skip = {t_idx} if t_idx is not None else set()
     skip |= {j for j, c in enumerate(lower) if c in ("frame", "frame_number")}
     names, idx = _group_markers(columns, skip, path, hline)
-    df = parse_block(raw, offset + offset2, hline + 1, len(columns), path, sep=",", allow_truncated=allow_truncated)
+    df = parse_block(raw, data_at, hline + 1, len(columns), path, sep=",", allow_truncated=allow_truncated)
     n = df.height
     scale = _scale(units or meta.get("units"), path, None if units else hline)
     try:
