@@ -21,6 +21,7 @@ def _same(a, b):
 @pytest.mark.parametrize("newline", ["\r\n", "\n"])
 def test_3d_round_trip_quirk_variants(tmp_path, gap, column_row, newline):
     trial = make_trial()
+    trial.markers[0, -1] = np.nan  # the first row ends with a gap: empty trailing cells, no column row
     path = write_qualisys_3d(trial, tmp_path / "a.tsv", gap=gap, column_row=column_row, newline=newline)
     back = read_trial(path)
     assert back.marker_names == trial.marker_names
@@ -164,3 +165,17 @@ def test_6d_variants_lost_as_zero_and_no_column_row(tmp_path, lost, column_row, 
     got = read_trial(path).bodies["robot"]
     assert np.isnan(got[5]).all() and not np.isnan(np.delete(got, 5, axis=0)).any()
     assert np.max(np.abs(np.delete(got - trial.bodies["robot"], 5, axis=0))) < 5.1e-7
+
+
+def test_writers_refuse_names_the_format_cannot_hold(tmp_path):
+    from agbr_rerun.readers import write_csv
+    from agbr_rerun.trial import Trial
+
+    tabbed = Trial(np.zeros(2), np.zeros((2, 1, 3)), ["a\tb"], 100.0)
+    with pytest.raises(MocapFormatError, match="cannot be written"):
+        write_qualisys_3d(tabbed, tmp_path / "t.tsv")
+    with pytest.raises(MocapFormatError, match="cannot be written"):
+        write_csv(Trial(np.zeros(2), np.zeros((2, 1, 3)), ["a,b"], 100.0), tmp_path / "t.csv")
+    with pytest.raises(MocapFormatError, match="no 6D bodies to write"):
+        write_qualisys_6d(tabbed, tmp_path / "t_6D.tsv")
+    assert not list(tmp_path.iterdir())  # nothing half-written

@@ -62,6 +62,15 @@ def header_lines(
     return out, pos
 
 
+def check_names(names: list[str], forbidden: str, path, what: str = "marker") -> None:
+    """Writers refuse names the format cannot hold (separators, line breaks) instead of corrupting it."""
+    if not names:
+        raise MocapFormatError(path, f"no {what}s to write")
+    bad = [n for n in names if not n.strip() or any(c in n for c in forbidden + "\r\n")]
+    if bad:
+        raise MocapFormatError(path, f"{what} names {bad} cannot be written (empty, line break or {forbidden!r})")
+
+
 def strip_trailing_empty(cells: list[str]) -> list[str]:
     while cells and cells[-1].strip() == "":
         cells = cells[:-1]

@@ -24,7 +24,7 @@ import polars as pl
 from ..atomic import atomic_open
 from ..errors import MocapFormatError
 from ..trial import Trial
-from ._table import header_lines, parse_block, read_bytes, strip_trailing_empty, take, triplets
+from ._table import check_names, header_lines, parse_block, read_bytes, strip_trailing_empty, take, triplets
 
 UNITS = {"m": 1.0, "cm": 100.0, "mm": 1000.0}
 MULTIPOD_TAG = "MULTIPOD_CSV"
@@ -136,6 +136,7 @@ def read_csv(
 def write_csv(trial: Trial, path: str | Path, *, units: str = "m") -> Path:
     """Write `trial.markers` as a generic CSV (`time,<name>_x,...`), full float precision, empty = gap."""
     scale = UNITS[units]
+    check_names(trial.marker_names, ",", path)
     lines = ["# agbr-rerun marker csv", f"# units: {units}", f"# rate: {trial.rate!r}",
              f"# conditions: {json.dumps(trial.conditions, sort_keys=True)}"]
     cols = {"time": trial.times}
@@ -207,6 +208,7 @@ def read_multipod_csv_gz(path: str | Path, *, allow_truncated: bool = False) -> 
 
 def write_multipod_csv_gz(trial: Trial, path: str | Path, *, decimals: int = 3) -> Path:
     """Write the Multipod `.csv.gz` layout (mm, `decimals` places, NaN gaps); gzip with mtime 0, no name."""
+    check_names(trial.marker_names, ",", path)
     old = trial.source.get("header", {}) if trial.source.get("format") == "multipod-csv-gz" else {}
     stem = Path(path).name.removesuffix(".gz").removesuffix(".csv")
     lines = [

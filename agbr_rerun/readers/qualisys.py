@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 from ..atomic import atomic_open
 from ..errors import MocapFormatError
 from ..trial import Trial
-from ._table import header_lines, parse_block, read_bytes, strip_trailing_empty, take, triplets
+from ._table import check_names, header_lines, parse_block, read_bytes, strip_trailing_empty, take, triplets
 
 _KEY = re.compile(r"[A-Z][A-Z0-9_]*\Z")
 _LIST_KEYS = {"MARKER_NAMES", "TRAJECTORY_TYPES", "BODY_NAMES"}
@@ -93,12 +93,13 @@ def _lead_columns(raw, offset, column_row, per_row, header_line, path) -> list[s
             )
         return lead
     end = raw.find(b"\n", offset)
-    first = raw[offset : len(raw) if end < 0 else end].rstrip(b"\r").rstrip(b"\t")
+    first = raw[offset : len(raw) if end < 0 else end].rstrip(b"\r")
     n = first.count(b"\t") + 1 if first else 0
-    if n - per_row == 2:
-        return ["Frame", "Time"]
-    if n - per_row == 0:
-        return []
+    # without a column row, the first row's cell count tells whether Frame and Time are there; empty
+    # trailing cells may be gaps, so only one trailing TAB is discounted (and only if that makes sense)
+    for cells in (n, n - 1) if first.endswith(b"\t") else (n,):
+        if cells - per_row in (0, 2):
+            return ["Frame", "Time"][: cells - per_row]
     raise MocapFormatError(path, f"row has {n} cells, expected {per_row} or {per_row + 2}", line=header_line)
 
 
@@ -230,6 +231,7 @@ def write_qualisys_3d(
     if gap not in ("zero", "empty", "null"):
         raise ValueError(f"gap must be 'zero', 'empty' or 'null', not {gap!r}")
     names = trial.marker_names
+    check_names(names, "\t", path)
     lines = _header_text(trial, "3D", names, frequency, file_version)
     if column_row:
         cols = ["Frame", "Time"] + [f"{n} {a}" for n in names for a in "XYZ"]
@@ -256,9 +258,8 @@ def write_qualisys_6d(
     """Write `trial.bodies` as a Qualisys 6D TSV: per body X Y Z (mm), Roll Pitch Yaw (deg), Residual,
     Rot[0..8] (column-major). A lost frame (NaN pose) gets Residual −1 and NaN (`lost="nan"`) or zero values.
     """
-    if not trial.bodies:
-        raise MocapFormatError(trial.path, "trial has no 6D bodies to write")
     names = list(trial.bodies)
+    check_names(names, "\t", path, "6D bodie")
     lines = _header_text(trial, "6D", names, None, True)
     if column_row:
         cols = ["Frame", "Time"] + [name if c == "X" else c for name in names for c in _BODY_COLS]
