@@ -123,7 +123,9 @@ def _condition(entry: dict) -> float:
 
 
 def _make(model: str, opts: dict, params: dict, quick: bool, n_components: int | None) -> MotilityPipeline:
-    params = dict(params)
+    params, opts = dict(params), dict(opts)
+    if quick:
+        opts.setdefault("train_every", 6)
     if model in MIXTURES:
         params["n_components"] = n_components or (20 if quick else 60)
         params.setdefault("max_iter", 60 if quick else 200)
@@ -189,7 +191,8 @@ def run_experiments(
 ) -> ExperimentResult:
     """Run the paper's experiments on the manifest in `recordings_dir` (see module docstring).
 
-    quick: K = 20 components, fewer EM iterations and, with `select`, only the first two variants.
+    quick: K = 20 components, every 6th frame, fewer EM iterations and, with `select`, only the first
+    two variants.
     select: choose each model's variant on the validation folds of the training trials.
     variants: override `VARIANTS` ({model: [(label, pipeline options, model params), ...]}).
     """

@@ -173,9 +173,10 @@ def _poses(trial, body, body_markers, layout) -> tuple[np.ndarray, np.ndarray | 
 
 
 def planar_pose(g: np.ndarray) -> np.ndarray:
-    """SE(2) projection (T, 3) = (x, y, θ) of poses (T, 4, 4); θ from the body x axis, unwrapped over
+    """SE(2) projection (T, 3) = (x, y, θ) of poses (T, 4, 4); θ of the rotation about z closest to the
+    pose's rotation (least squares over its x-y block), unwrapped over
     the finite frames."""
-    theta = np.arctan2(g[:, 1, 0], g[:, 0, 0])
+    theta = np.arctan2(g[:, 1, 0] - g[:, 0, 1], g[:, 0, 0] + g[:, 1, 1])  # closest planar rotation
     ok = np.isfinite(theta)
     theta[ok] = np.unwrap(theta[ok])
     return np.column_stack([g[:, 0, 3], g[:, 1, 3], theta])
@@ -263,7 +264,7 @@ class ShapeReducer:
         pca = PCA(n_components=self.variance if self.variance < 1 else None).fit(shape)
         k = pca.n_components_ if self.max_components is None else min(pca.n_components_, self.max_components)
         self.mean_ = pca.mean_
-        self.components_ = pca.components_[:k]
+        self.components_ = np.ascontiguousarray(pca.components_[:k])  # same BLAS path after a reload
         self.explained_variance_ratio_ = pca.explained_variance_ratio_[:k]
         self.n_components_ = int(k)
         return self

@@ -70,3 +70,30 @@ def test_bad_inputs():
         PhaseEstimator().fit([np.full((100, 2), np.nan)], 120)
     with pytest.raises(ModelError, match="not fitted"):
         PhaseEstimator().transform_segment(np.zeros((10, 2)))
+
+
+@pytest.mark.parametrize("experiment", ["bigant", "multipod"])
+def test_shipped_recordings_phase_and_strides(experiment):
+    import json
+    from pathlib import Path
+
+    from agbr_rerun import read_trial
+    from agbr_rerun.pipeline import MotilityPipeline
+
+    root = Path(__file__).resolve().parents[1] / "recordings"
+    entries = [e for e in json.loads((root / "manifest.json").read_text()) if e["experiment"] == experiment]
+    trials = []
+    for e in entries:
+        t = read_trial(root / e["file"])
+        if e.get("bodies_file"):
+            t.bodies = read_trial(root / e["bodies_file"]).bodies
+        trials.append(t)
+    train = [t for t, e in zip(trials, entries) if e["split"] == "train"]
+    p = MotilityPipeline("phase").fit(train)  # phase estimator fitted on the training trials only
+    for t, e in zip(trials, entries):
+        f = p.features(t)
+        with np.load(root / e["truth"], allow_pickle=False) as z:
+            true_phase, true_starts = z["phase"], z["stride_starts"]
+        # measured: 0.075–0.133 rad on the shipped set
+        assert circ_rms_after_offset(f.phase, true_phase) <= 0.15, e["file"]
+        assert abs((len(f.stride_starts) - 1) - (len(true_starts) - 1)) <= 1, e["file"]

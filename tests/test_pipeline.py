@@ -1,0 +1,125 @@
+"""MotilityPipeline on the shipped BigANT-like recordings (ground truth from the .truth.npz files)."""
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agbr_rerun import read_trial
+from agbr_rerun.errors import ModelError
+from agbr_rerun.evaluate import stride_displacements
+from agbr_rerun.pipeline import MotilityPipeline, TrialPrediction, load_model
+
+ROOT = Path(__file__).resolve().parents[1] / "recordings"
+
+
+def _entries(**match):
+    entries = json.loads((ROOT / "manifest.json").read_text())
+    return [e for e in entries if all(e.get(k) == v for k, v in match.items())]
+
+
+def _load(entry):
+    trial = read_trial(ROOT / entry["file"])
+    if entry.get("bodies_file"):
+        trial.bodies = read_trial(ROOT / entry["bodies_file"]).bodies
+    with np.load(ROOT / entry["truth"], allow_pickle=False) as z:
+        return trial, z["v_body"]
+
+
+@pytest.fixture(scope="module")
+def hexapod():
+    train = _entries(experiment="bigant", split="train")
+    assert len(train) >= 2
+    return [_load(e) for e in train]
+
+
+def _map_error(pred, v_true):
+    ok = np.isfinite(pred).all(axis=1)
+    return float(np.mean(np.sqrt(np.mean((pred[ok] - v_true[ok]) ** 2, axis=0)) / v_true[ok].std(axis=0)))
+
+
+@pytest.fixture(scope="module")
+def fitted(hexapod):
+    (tr, _), (held, held_v) = hexapod[0], hexapod[1]
+    out = {}
+    for name, params in [("phase", {}), ("gbr", {"n_components": 20, "slope": "conditional", "max_iter": 100})]:
+        p = MotilityPipeline(name, model_params=params, feature_scale="eiv" if name == "gbr" else "model")
+        out[name] = p.fit([tr])
+    return out, held, held_v
+
+
+def test_gbr_beats_phase_model_on_held_out_frames_of_the_training_condition(fitted):
+    pipes, held, held_v = fitted
+    err = {name: _map_error(p.predict_trial(held).v_onestep, held_v) for name, p in pipes.items()}
+    # measured: phase 0.73, geometric 0.76, GBR 0.58 (mean over v_x, v_y, ω of RMS error / std of the true v_b)
+    assert err["gbr"] < err["phase"] - 0.05, err
+    assert err["gbr"] < 0.8
+
+
+def test_prediction_record_is_consistent(fitted):
+    pipes, held, held_v = fitted
+    pr = pipes["gbr"].predict_trial(held)
+    assert isinstance(pr, TrialPrediction) and pr.model_name == "gbr"
+    T, S = held.n_frames, len(pr.stride_starts) - 1
+    assert pr.pose.shape == pr.v_body.shape == pr.v_onestep.shape == pr.v_rollout.shape == (T, 3)
+    assert pr.disp_true.shape == pr.disp_pred.shape == (S, 3) and pr.stride_valid.shape == (S,)
+    assert S >= 25 and pr.stride_valid.sum() >= S - 3
+    inside = np.zeros(T, bool)
+    for i in np.flatnonzero(pr.stride_valid):
+        inside[pr.stride_starts[i]:pr.stride_starts[i + 1]] = True
+    assert np.isfinite(pr.v_rollout[inside]).all() and np.isnan(pr.v_rollout[~inside]).all()
+    np.testing.assert_allclose(pr.weights[inside].sum(axis=1), 1.0, atol=1e-9)
+    assert pr.guard_fired.dtype == bool and pr.guard_fired.shape == (T,)
+    # disp_true is the measured v_b integrated over each stride from the stride's start frame
+    np.testing.assert_allclose(pr.disp_true[pr.stride_valid],
+                               stride_displacements(pr.v_body, pr.stride_starts, 1 / held.rate)[pr.stride_valid])
+    # the measured stride displacement agrees with the true v_b integrated over the same frames
+    truth_disp = stride_displacements(held_v, pr.stride_starts, 1 / held.rate)[pr.stride_valid]
+    assert np.abs(truth_disp - pr.disp_true[pr.stride_valid]).max(axis=0)[0] < 0.01  # m, per stride
+    assert np.isnan(pr.disp_pred[~pr.stride_valid]).all()
+
+
+def test_save_load_gives_identical_predictions(fitted, tmp_path):
+    pipes, held, _ = fitted
+    for name, p in pipes.items():
+        path = p.save(tmp_path / f"{name}.npz")
+        q = load_model(path)
+        a, b = p.predict_trial(held), q.predict_trial(held)
+        for field in ("v_onestep", "v_rollout", "disp_pred", "phase"):
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+    # a model file that is not a pipeline, and a tampered pipeline file
+    pipes["gbr"].model.save(tmp_path / "bare.npz")
+    with pytest.raises(ModelError, match="MotilityPipeline"):
+        load_model(tmp_path / "bare.npz")
+    raw = bytearray((tmp_path / "phase.npz").read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    (tmp_path / "bad.npz").write_bytes(bytes(raw))
+    with pytest.raises(ModelError):
+        load_model(tmp_path / "bad.npz")
+
+
+def test_marker_only_pipeline_shares_one_body_layout(hexapod):
+    trials = [t for t, _ in hexapod]
+    for t in trials:
+        t.bodies = {}
+    try:
+        p = MotilityPipeline("geometric").fit(trials[:1])
+        assert p.body_layout_.shape == (4, 3)
+        k = p.kinematics(trials[1])
+        np.testing.assert_array_equal(k.layout, p.body_layout_)
+        ok = k.valid
+        assert np.corrcoef(k.v_body[ok, 0], hexapod[1][1][ok, 0])[0, 1] > 0.98
+    finally:
+        for (t, _), e in zip(hexapod, _entries(experiment="bigant", split="train")):
+            t.bodies = read_trial(ROOT / e["bodies_file"]).bodies
+
+
+def test_bad_inputs(hexapod):
+    with pytest.raises(ModelError, match="unknown model"):
+        MotilityPipeline("nope")
+    with pytest.raises(ModelError, match="not fitted"):
+        MotilityPipeline("phase").predict_trial(hexapod[0][0])
+    with pytest.raises(ModelError, match="at least one"):
+        MotilityPipeline("phase").fit([])
+    with pytest.raises(ModelError, match="feature_scale"):
+        MotilityPipeline("gbr", feature_scale="bogus")
