@@ -228,9 +228,14 @@ def blueprint(model_names: Sequence[str] = (), weight_models: Sequence[str] = ()
     P = lambda s: _p(prefix, s)  # noqa: E731
     all_time = [rrb.VisibleTimeRange(t, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())
                 for t in ("stride", "frame", "time")]
-    plots = [rrb.TimeSeriesView(origin=P(f"/velocity"), contents=f"$origin/**/{c}", name=f"velocity {c}") for c in COORDS_V]
-    strides = [rrb.TimeSeriesView(origin=P("/stride"), contents=f"$origin/**/{c}", name=f"stride {c}") for c in COORDS_D]
-    resid = [rrb.TimeSeriesView(origin=P("/residual"), contents=f"$origin/**/{c}", name=f"residual {c}") for c in COORDS_D]
+    # query expressions support `/**` only as a suffix, so every series is listed explicitly
+    def series(root: str, sources: Sequence[str], c: str, title: str):
+        return rrb.TimeSeriesView(origin=P(root), contents=[f"+ $origin/{s}/{c}" for s in sources], name=f"{title} {c}")
+
+    sources = ["truth", *model_names]
+    plots = [series("/velocity", sources, c, "velocity") for c in COORDS_V]
+    strides = [series("/stride", sources, c, "stride") for c in COORDS_D]
+    resid = [series("/residual", model_names, c, "residual") for c in COORDS_D]
     branch = [rrb.Vertical(rrb.TimeSeriesView(origin=P(f"/branch/{m}/weights"), name=f"{m} weights"),
                            rrb.TimeSeriesView(origin=P(f"/branch/{m}"), contents=["$origin/dominant", "$origin/entropy"],
                                               name=f"{m} dominant / entropy"),

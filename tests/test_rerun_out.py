@@ -178,3 +178,46 @@ def test_failed_write_leaves_no_file(scene, tmp_path):
     with pytest.raises((ValueError, IndexError)):
         ro.write_rrd(tmp_path / "x.rrd", scene["trial"], [broken])
     assert not os.listdir(tmp_path)
+
+
+def _views(reader):
+    """{view entity: {"origin", "name", "kind", "queries"}} from the blueprint store."""
+    views: dict[str, dict] = {}
+    for ch in reader.stream(store=reader.blueprints()[0]):
+        b = ch.to_record_batch()
+        names = b.schema.names
+        base = "/".join(ch.entity_path.split("/")[:3])  # /view/<id>[/ViewContents | /VisibleTimeRanges]
+        if not base.startswith("/view/"):
+            continue
+        v = views.setdefault(base, {})
+        if "ViewContents:query" in names:
+            v["queries"] = b.column("ViewContents:query").to_pylist()[-1]
+        if "ViewBlueprint:space_origin" in names:
+            v["origin"] = b.column("ViewBlueprint:space_origin").to_pylist()[-1][0]
+            v["kind"] = b.column("ViewBlueprint:class_identifier").to_pylist()[-1][0]
+        if "ViewBlueprint:display_name" in names:
+            v["name"] = b.column("ViewBlueprint:display_name").to_pylist()[-1][0]
+    return views
+
+
+def test_blueprint_views_point_at_logged_entities(scene):
+    temporal, static, reader = scene["data"]
+    entities = set(temporal) | set(static)
+    views = _views(reader)
+    names = {v["name"] for v in views.values()}
+    assert {"velocity vx", "residual theta", "stride y", "agbr weights", "agbr dominant / entropy", "summary",
+            "3D (current stride)", "paths (all strides)"} <= names
+    assert not any("phase" in n and "weights" in n for n in names)
+    for v in views.values():
+        assert v["queries"], v
+        for q in v["queries"]:
+            path = q.removeprefix("+ ").replace("$origin", v["origin"])
+            # Rerun supports `**` only as a `/**` suffix: anything else silently matches nothing
+            assert "*" not in path.removesuffix("/**"), (v["name"], q)
+            if path.endswith("/**"):
+                root = path.removesuffix("/**")
+                assert any(e == root or e.startswith(root + "/") for e in entities), (v["name"], q)
+            else:
+                assert path in entities, (v["name"], q)
+    series = {v["name"]: v["queries"] for v in views.values()}
+    assert series["velocity vx"] == ["+ $origin/truth/vx", "+ $origin/agbr/vx", "+ $origin/phase/vx"]
