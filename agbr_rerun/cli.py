@@ -300,5 +300,66 @@ def _run_demo(args) -> int:
     return 0
 
 
+# --- evaluate (issue 4: the paper's experiments) ------------------------------------------------
+
+
+@command
+def _add_evaluate(sub) -> None:
+    p = sub.add_parser("evaluate", help="run the paper's two extrapolation experiments on recordings/ and "
+                                        "write a JSON summary and a loss table")
+    p.add_argument("--recordings", default=None, help="folder with manifest.json (default: the shipped one)")
+    p.add_argument("--config", help="JSON file with any of: models, experiments, quick, select, "
+                                    "n_components, variants ({model: [[label, pipeline opts, params], ...]})")
+    p.add_argument("--models", nargs="+", choices=["phase", "geometric", "gbr", "agbr"], help="models to run")
+    p.add_argument("--experiments", nargs="+", choices=["bigant", "multipod"], help="experiments to run")
+    p.add_argument("-K", "--components", type=int, help="GBR/A-GBR mixture components (default 60)")
+    p.add_argument("--quick", action="store_true", help="K = 20, fewer frames and EM iterations")
+    p.add_argument("--select", action="store_true",
+                   help="choose each model's variant on validation folds of the training trials")
+    p.add_argument("-o", "--output", default="out/evaluate.json", help="JSON summary to write")
+    p.add_argument("--markdown", help="also write the table as markdown to this file")
+    p.set_defaults(func=_run_evaluate)
+
+
+def _run_evaluate(args) -> int:
+    import json
+    from pathlib import Path
+
+    from rich.console import Console
+
+    from .atomic import atomic_open
+    from .errors import AgbrError
+    from .experiments import markdown_table, rich_table, run_experiments
+
+    try:
+        cfg = json.loads(Path(args.config).read_text(encoding="utf-8")) if args.config else {}
+    except (OSError, json.JSONDecodeError) as exc:
+        return _fail("evaluate", ValueError(f"{args.config}: cannot read the config ({exc})"))
+    for key, value in (("models", args.models), ("experiments", args.experiments),
+                       ("n_components", args.components)):
+        if value is not None:
+            cfg[key] = value
+    cfg["quick"] = args.quick or cfg.get("quick", False)
+    cfg["select"] = args.select or cfg.get("select", False)
+    if "variants" in cfg:
+        cfg["variants"] = {m: [tuple(v) for v in vs] for m, vs in cfg["variants"].items()}
+    err = Console(stderr=True, log_path=False)
+    try:
+        result = run_experiments(args.recordings or _default_recordings(), progress=err.log, **cfg)
+    except (AgbrError, TypeError) as exc:
+        return _fail("evaluate", exc)
+    with atomic_open(args.output, "w", encoding="utf-8") as fh:
+        json.dump(result.summary, fh, indent=1)
+        fh.write("\n")
+    if args.markdown:
+        with atomic_open(args.markdown, "w", encoding="utf-8") as fh:
+            fh.write(markdown_table(result.summary) + "\n")
+    out = Console()
+    out.width = max(out.width, 110)
+    out.print(rich_table(result.summary))
+    print(f"wrote {args.output} in {result.summary['seconds']:.1f} s")
+    return 0
+
+
 if __name__ == "__main__":
     sys.exit(main())
