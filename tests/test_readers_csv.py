@@ -103,3 +103,11 @@ def test_csv_with_byte_order_mark_and_gzip(tmp_path):
     for name in ("bom.csv", "bom.csv.gz"):
         trial = read_trial(tmp_path / name)
         assert trial.rate == 2.0 and np.array_equal(trial.markers[1, 0], [0.004, 0.005, 0.006])
+
+
+def test_generic_csv_time_going_backwards_names_the_line(tmp_path):
+    path = tmp_path / "back.csv"
+    path.write_text("# units: m\ntime,a_x,a_y,a_z\n0,1,2,3\n0.1,1,2,3\n0.05,1,2,3\n")
+    with pytest.raises(MocapFormatError, match="increase strictly") as err:
+        read_trial(path)
+    assert err.value.line == 5

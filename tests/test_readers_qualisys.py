@@ -56,7 +56,7 @@ def _handmade_3d(rows: list[str], *, extra_header: str = "", frames: int | None 
         "DATA_INCLUDED\t3D", "EVENT\tstart\t1\t0.000", "EVENT\tturn\t3\t0.020",
     ]
     head += [ln for ln in extra_header.split("|") if ln]
-    head += [f"MARKER_NAMES\t{names}", "TRAJECTORY_TYPES\t" + "\t".join(["Measured", "Gap-filled"][:n] * n)[: 0 or None]]
+    head += [f"MARKER_NAMES\t{names}", "TRAJECTORY_TYPES\t" + "\t".join((["Measured", "Gap-filled"] * n)[:n])]
     if column_row:
         cols = ["Frame", "Time"] + [f"{m} {a}" for m in names.split("\t") for a in "XYZ"]
         head.append("\t".join(cols) + ("\t" if trailing_tab else ""))
@@ -107,6 +107,11 @@ def test_frequency_ext_uses_time_column(tmp_path):
     trial = read_trial(path)
     assert trial.rate == pytest.approx(125.0) and np.allclose(trial.times, [0, 0.008, 0.016, 0.024])
     assert trial.source["header"]["FREQUENCY"] == "EXT"
+    stuck = tmp_path / "stuck.tsv"
+    stuck.write_text(text.replace("\t0.01600\t", "\t0.00800\t"), newline="")
+    with pytest.raises(MocapFormatError, match="increase strictly") as err:
+        read_trial(stuck)
+    assert err.value.line == 18  # 14 header lines (2 of them events), the column row; frame 3
     with pytest.raises(MocapFormatError, match="needs a Time column"):
         old = tmp_path / "ext_old.tsv"
         old.write_text(_handmade_3d([r.split("\t", 2)[2] for r in ROWS], column_row=False).replace("FREQUENCY\t100", "FREQUENCY\tEXT"))

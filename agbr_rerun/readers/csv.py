@@ -111,8 +111,9 @@ def read_csv(
         raise MocapFormatError(path, f"rate is not a number: {meta.get('rate')!r}", line=1) from None
     if t_idx is not None:
         t = take(df, [t_idx])[:, 0]
-        if n and (not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0)):
-            raise MocapFormatError(path, "time column must increase strictly", line=hline + 1)
+        bad = np.flatnonzero(~np.isfinite(t) | np.r_[False, np.diff(t) <= 0])
+        if bad.size:
+            raise MocapFormatError(path, "time column must be finite and increase strictly", line=hline + 1 + int(bad[0]))
         times = t - t[0] if n else t
         if rate is None:
             if n < 2:

@@ -103,7 +103,7 @@ def _lead_columns(raw, offset, column_row, per_row, header_line, path) -> list[s
     raise MocapFormatError(path, f"row has {n} cells, expected {per_row} or {per_row + 2}", line=header_line)
 
 
-def _times_rate(header, where, df, lead, n_rows, path) -> tuple[np.ndarray, float]:
+def _times_rate(header, where, df, lead, n_rows, path, first_line) -> tuple[np.ndarray, float]:
     freq = str(header.get("FREQUENCY", "")).strip()
     try:
         rate = float(freq)
@@ -116,10 +116,11 @@ def _times_rate(header, where, df, lead, n_rows, path) -> tuple[np.ndarray, floa
     if "Time" not in lead:
         raise MocapFormatError(path, f"FREQUENCY {freq or '(missing)'} needs a Time column", line=where.get("FREQUENCY"))
     t = take(df, [lead.index("Time")])[:, 0]
-    dt = np.diff(t)
-    if n_rows < 2 or not np.all(np.isfinite(t)) or not np.all(dt > 0):
-        raise MocapFormatError(path, "Time column must increase strictly (FREQUENCY EXT)")
-    return t - t[0], float(1.0 / np.median(dt))
+    bad = np.flatnonzero(~np.isfinite(t) | np.r_[False, np.diff(t) <= 0])
+    if bad.size or n_rows < 2:
+        raise MocapFormatError(path, f"FREQUENCY {freq}: the Time column must increase strictly over 2+ rows",
+                               line=first_line + int(bad[0]) if bad.size else first_line)
+    return t - t[0], float(1.0 / np.median(np.diff(t)))
 
 
 def _check_frames(header, where, n_rows, path, allow_truncated) -> None:
@@ -149,7 +150,7 @@ def read_qualisys(path: str | Path, *, allow_truncated: bool = False, merge_6d: 
     df = parse_block(raw, offset, line0, n_cols, path, allow_truncated=allow_truncated)
     n = df.height
     _check_frames(header, where, n, path, allow_truncated)
-    times, rate = _times_rate(header, where, df, lead, n, path)
+    times, rate = _times_rate(header, where, df, lead, n, path, line0)
     data = take(df, range(len(lead), n_cols))
     source = {"path": str(path), "format": f"qualisys-{kind.lower()}", "header": header}
     if kind == "3D":
