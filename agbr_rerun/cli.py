@@ -39,8 +39,8 @@ def _add_convert(sub) -> None:
     p.add_argument("-o", "--out", required=True, metavar="OUTDIR", help="output folder; mirrors the inputs")
     p.add_argument("--workers", type=int, default=1, help="processes converting in parallel")
     p.add_argument("--force", action="store_true", help="convert even when the output is up to date")
-    p.add_argument("--compression", choices=["zstd", "lz4", "none"], default="zstd",
-                   help="MCAP chunk compression (none: fastest, zstd: smallest; default zstd)")
+    p.add_argument("--compression", choices=["lz4", "zstd", "none"], default="lz4",
+                   help="MCAP chunk compression (default lz4; zstd: smallest but slowest; none: fastest)")
     p.set_defaults(func=_run_convert)
 
 

@@ -113,7 +113,7 @@ def is_up_to_date(source: str | Path, output: str | Path, fingerprint: dict[str,
         "sibling_6d_sha256" in fingerprint or "sibling_6d_sha256" not in meta)
 
 
-def convert_one(source: str | Path, output: str | Path, force: bool = False, compression: str = "zstd") -> FileResult:
+def convert_one(source: str | Path, output: str | Path, force: bool = False, compression: str = "lz4") -> FileResult:
     """Convert one file (in this process). Reader and file-system errors become a "failed" result."""
     from . import __version__
     from .mcap_io import write_mcap
@@ -140,11 +140,11 @@ def convert_files(
     workers: int = 1,
     force: bool = False,
     progress: Callable[[int, int, FileResult | None], None] | None = None,
-    compression: str = "zstd",
+    compression: str = "lz4",
 ) -> ConversionReport:
     """Convert files and folders to MCAP under `out_dir`; `progress(done, total, result)` after each file
     (first called with result None once the plan is known). Outputs are written atomically.
-    compression: MCAP chunk compression, "zstd" (smaller), "lz4" or "none" (fastest to write)."""
+    compression: MCAP chunk compression, "lz4" (default), "zstd" (smallest, slowest) or "none"."""
     pairs = plan(inputs, out_dir)
     report = ConversionReport()
     seen: dict[Path, Path] = {}

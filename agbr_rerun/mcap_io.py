@@ -131,13 +131,14 @@ def _jsonable(value: Any) -> str:
 
 
 def write_mcap(
-    trial: Trial, path: str | Path, extra_metadata: dict[str, Any] | None = None, *, compression: str = "zstd",
+    trial: Trial, path: str | Path, extra_metadata: dict[str, Any] | None = None, *, compression: str = "lz4",
     exact_copies: bool = True,
 ) -> Path:
     """Write `trial` as MCAP (atomically). `extra_metadata` values (JSON-able) join the `agbr.trial` record.
 
-    compression: "zstd", "lz4" or "none". exact_copies: attach the float64 times and body poses so the
-    round trip is bit-exact (without them times come from nanosecond log times, poses from quaternions).
+    compression: "lz4" (default: fast, ~15 % smaller than none), "zstd" (~30 % smaller, slower) or "none".
+    exact_copies: attach the float64 times and body poses so the round trip is bit-exact (without them
+    times come from nanosecond log times, poses from quaternions).
     """
     if trial.n_frames and not (np.all(np.isfinite(trial.times)) and trial.times.min() >= 0):
         raise MocapFormatError(trial.path, "MCAP log times need finite, non-negative trial times")

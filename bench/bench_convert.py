@@ -57,7 +57,7 @@ def run(quick: bool = False) -> list[dict]:
 
         params = {"frames": n_frames, "markers": n_markers, "tsv_MB": round(tsv.stat().st_size / 1e6, 1)}
         rows = []
-        for compression in ("zstd", "none"):
+        for compression in ("lz4", "zstd", "none"):
             out = Path(tmp) / f"large.{compression}.mcap"
 
             def ours(out=out, compression=compression):
@@ -70,9 +70,9 @@ def run(quick: bool = False) -> list[dict]:
             rows.append(row)
         rows.append(side_by_side("read 3D TSV → Trial", lambda: read_trial(tsv), floor, target="(diagnostic)",
                                  params=params, repeats=repeats, peer_name="polars.read_csv"))
-        mcap = Path(tmp) / "large.zstd.mcap"
+        mcap = Path(tmp) / "large.lz4.mcap"
         back = _median_time(lambda: read_mcap(mcap), repeats)
-        rows.append({"name": "read MCAP → Trial (zstd)", "ours_s": back, "peer_s": None, "ratio": None,
+        rows.append({"name": "read MCAP → Trial (lz4)", "ours_s": back, "peer_s": None, "ratio": None,
                      "target": "report", "peer": "", "params": params})
     return rows
 

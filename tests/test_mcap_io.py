@@ -108,7 +108,7 @@ def test_corrupt_or_foreign_mcap_is_a_typed_error(tmp_path, tsv_trial):
 
 def test_trial_without_bodies_and_empty_trial(tmp_path):
     trial = make_trial(bodies=False, n_frames=20)
-    back = read_mcap(write_mcap(trial, tmp_path / "a.mcap", compression="lz4"))
+    back = read_mcap(write_mcap(trial, tmp_path / "a.mcap", compression="zstd"))
     assert back.bodies == {} and np.array_equal(back.markers, trial.markers, equal_nan=True)
     empty = make_trial(bodies=False, gaps=False, n_frames=0)
     assert read_mcap(write_mcap(empty, tmp_path / "e.mcap")).n_frames == 0
