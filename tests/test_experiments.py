@@ -1,0 +1,93 @@
+"""The experiment runner on the shipped recordings (reduced: BigANT-like experiment, quick mixtures)."""
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agbr_rerun.cli import main
+from agbr_rerun.errors import MocapFormatError, ModelError
+from agbr_rerun.experiments import _folds, load_manifest, markdown_table, run_experiments
+
+ROOT = Path(__file__).resolve().parents[1] / "recordings"
+
+
+@pytest.fixture(scope="module")
+def quick_bigant():
+    return run_experiments(ROOT, quick=True, experiments=["bigant"])
+
+
+def test_summary_has_every_model_and_reference_rows(quick_bigant):
+    s = quick_bigant.summary
+    json.dumps(s)  # JSON-able as is
+    e = s["experiments"]["bigant"]
+    assert e["train_conditions"] == [0.5] and e["test_conditions"] == {"lower": [0.25], "higher": [0.75]}
+    for ts in ("lower", "higher"):
+        rows = e["test_sets"][ts]
+        assert set(rows) == {"phase", "geometric", "gbr", "agbr", "mean", "oracle"}
+        n = {m: r["n_strides"] for m, r in rows.items()}
+        assert len(set(n.values())) == 1 and n["mean"] >= 55  # same strides for every row: 2 trials × ~30
+        # the mean row is 3/√2 by construction; the oracle (true v_b, measured strides) sits near 0
+        assert abs(rows["mean"]["loss"] - 3 / np.sqrt(2)) < 1e-9
+        assert rows["oracle"]["loss"] < 0.2
+        for m in ("phase", "geometric", "gbr", "agbr"):
+            assert np.isfinite(rows[m]["loss"]) and rows[m]["loss"] > rows["oracle"]["loss"]
+            assert 0 < rows[m]["map_error"] < 3
+    assert "guard_rate" in e["test_sets"]["lower"]["gbr"]
+    assert set(e["chosen"]) == {"phase", "geometric", "gbr", "agbr"}
+    table = markdown_table(s)
+    assert table.count("\n") == 1 + 2 * 6
+
+
+def test_predictions_and_pipelines_match_the_manifest(quick_bigant):
+    entries = [e for e in load_manifest(ROOT) if e["experiment"] == "bigant" and e["split"] == "test"]
+    for ts in ("lower", "higher"):
+        mine = [e for e in entries if e["test_set"] == ts]
+        preds = quick_bigant.predictions[("bigant", ts, "agbr")]
+        assert len(preds) == len(mine)
+        for p, e in zip(preds, mine):
+            assert len(p.times) == e["n_frames"]
+            assert abs((len(p.stride_starts) - 1) - e["n_strides"]) <= 1
+    assert quick_bigant.pipelines[("bigant", "gbr")].model.n_components == 20
+
+
+def test_validation_folds_never_use_test_trials_and_selection_picks_lowest():
+    class R:
+        def __init__(self, c, i):
+            self.entry = {"conditions": {"phase_offset": c}, "i": i}
+
+    one = [R(0.5, 0), R(0.5, 1)]
+    assert [([f.entry["i"] for f in a], [v.entry["i"] for v in b]) for a, b in _folds(one)] == [([1], [0]), ([0], [1])]
+    three = [R(1.05, 0), R(1.1, 1), R(1.15, 2)]
+    folds = [([f.entry["i"] for f in a], [v.entry["i"] for v in b]) for a, b in _folds(three)]
+    assert folds == [([1, 2], [0]), ([0, 1], [2])]
+    # a real selection on the training trials: a 0-harmonic Phase model (a constant v_b) against 5 harmonics
+    variants = {"phase": [("h0", {}, {"n_harmonics": 0}), ("h5", {}, {"n_harmonics": 5})]}
+    res = run_experiments(ROOT, models=["phase"], experiments=["bigant"], select=True, variants=variants)
+    scores = res.summary["experiments"]["bigant"]["variants"]["phase"]
+    assert set(scores) == {"h0", "h5"}
+    assert res.summary["experiments"]["bigant"]["chosen"]["phase"]["variant"] == min(scores, key=scores.get)
+
+
+def test_cli_evaluate_writes_summary(tmp_path, capsys):
+    out = tmp_path / "e.json"
+    md = tmp_path / "e.md"
+    rc = main(["evaluate", "--recordings", str(ROOT), "--models", "phase", "geometric",
+               "--experiments", "bigant", "-o", str(out), "--markdown", str(md)])
+    assert rc == 0
+    s = json.loads(out.read_text())
+    rows = s["experiments"]["bigant"]["test_sets"]["higher"]
+    assert set(rows) == {"phase", "geometric", "mean", "oracle"}
+    assert "| bigant | higher | geometric |" in md.read_text()
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_bad_inputs(tmp_path):
+    with pytest.raises(ModelError, match="unknown models"):
+        run_experiments(ROOT, models=["nope"])
+    with pytest.raises(MocapFormatError, match="manifest"):
+        run_experiments(tmp_path)
+    (tmp_path / "manifest.json").write_text(json.dumps([{"file": "x.tsv"}]))
+    with pytest.raises(MocapFormatError, match="lacks"):
+        run_experiments(tmp_path)
+    assert main(["evaluate", "--recordings", str(tmp_path), "-o", str(tmp_path / "o.json")]) == 1
