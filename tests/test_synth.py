@@ -124,14 +124,23 @@ def test_bigant_turning_rate_increases_with_steering(bigant_runs):
 
 
 def test_multipod_forward_displacement_increases_with_phase_offset(multipod_runs):
-    """Quantity checked: mean forward displacement per stride (stride-start frame), by Δφ."""
+    """Quantity checked: mean forward displacement per stride (in the stride-start frame), by Δφ.
+
+    It rises from walking backwards (Δφ < π) to forwards (Δφ > π): strictly over 0.85π, 1.0π, 1.15π,
+    1.3π without jitter (it levels off between 1.3π and 1.4π). With the default jitter and 16 s trials
+    each step of 0.15π is more than 2 standard errors, 0.85π → 1.3π more than 5.
+    """
+    clean = dict(freq_jitter=0, amplitude_jitter=0, phase_jitter=0, friction_jitter=0, seconds=4.2, seed=0)
+    fwd = [_stride_displacements(simulate_multipod(phase_offset=r * math.pi, **clean).truth)[:, 0].mean()
+           for r in (0.85, 1.0, 1.15, 1.3)]
+    assert np.all(np.diff(fwd) > 0.02) and fwd[0] < 0 < fwd[2], fwd
     means, ses = [], []
     for r in (0.85, 1.0, 1.15, 1.3):
         d = _stride_displacements(multipod_runs[r].truth)[:, 0]
         means.append(d.mean())
         ses.append(d.std(ddof=1) / np.sqrt(len(d)))
-    gaps = np.diff(means)
-    assert np.all(gaps > 3 * np.hypot(np.array(ses[1:]), np.array(ses[:-1]))), (means, ses)
+    assert np.all(np.diff(means) > 2 * np.hypot(ses[1:], ses[:-1])), (means, ses)
+    assert means[-1] - means[0] > 5 * np.hypot(ses[-1], ses[0]), (means, ses)
 
 
 def test_variability_is_mostly_observable(bigant_runs, multipod_runs):

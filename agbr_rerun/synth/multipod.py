@@ -8,6 +8,8 @@ from .gait import StrideClock, smooth_in_phase, stride_parameters
 from .truth import Simulation
 
 _J = np.array([[0.0, -1.0], [1.0, 0.0]])  # d/dα R(α) v = J R(α) v
+# middle-segment marker tree, body frame (m): wide enough that 0.3 mm noise costs < 3 mrad of heading
+_BODY_LAYOUT = np.array([[0.06, 0.08, 0.02], [0.06, -0.08, 0.02], [-0.06, 0.08, 0.04]])
 
 
 class Multipod(PlanarRobot):
@@ -70,7 +72,7 @@ class Multipod(PlanarRobot):
         h, w = self.spacing / 2.0, 0.06
         segs = self._segments(np.atleast_2d(shape))
         names, pts = [], []
-        body = np.array([[0.05, 0.04, 0.02], [0.05, -0.04, 0.02], [-0.05, 0.04, 0.04]])
+        body = _BODY_LAYOUT
         for name, p in zip(["body_a", "body_b", "body_c"], body):
             names.append(name)
             pts.append(np.broadcast_to(p, (N, 3)))
@@ -86,13 +88,13 @@ class Multipod(PlanarRobot):
         return names, np.concatenate([np.stack(pts, axis=1), feet], axis=1)
 
     def body_markers(self) -> tuple[list[str], np.ndarray]:
-        return ["body_a", "body_b", "body_c"], np.array([[0.05, 0.04, 0.02], [0.05, -0.04, 0.02], [-0.05, 0.04, 0.04]])
+        return ["body_a", "body_b", "body_c"], _BODY_LAYOUT
 
 
 def simulate_multipod(phase_offset: float = 1.1 * np.pi, seconds: float = 24.0, seed: int = 0, *,
                       rate: float = 120.0, stride_freq: float = 1.0, yaw_amplitude: float = 0.35,
-                      roll_amplitude: float = 0.25, yaw_roll_lag: float = -np.pi / 2,
-                      freq_jitter: float = 0.10, amplitude_jitter: float = 0.15, phase_jitter: float = 0.15,
+                      roll_amplitude: float = 0.25, yaw_roll_lag: float = -np.pi / 2, rear_yaw_ratio: float = 1.0,
+                      freq_jitter: float = 0.10, amplitude_jitter: float = 0.15, phase_jitter: float = 0.3,
                       friction_jitter: float = 0.002, noise: float = 0.3e-3, gaps_per_minute: float = 2.0,
                       gap_mean_frames: float = 8.0, gap_max_frames: int = 40, oversample: int = 4,
                       **robot_params) -> Simulation:
@@ -107,7 +109,7 @@ def simulate_multipod(phase_offset: float = 1.1 * np.pi, seconds: float = 24.0, 
     rng_gait, rng_mocap, rng_gaps, rng_pose = (np.random.default_rng(s) for s in seeds)
     clock = StrideClock.random(seconds, stride_freq, freq_jitter, rng_gait)
     k = len(clock.knots) + 1
-    amp0 = np.array([yaw_amplitude] * 2 + [roll_amplitude] * 3)
+    amp0 = np.array([yaw_amplitude, rear_yaw_ratio * yaw_amplitude] + [roll_amplitude] * 3)
     offsets = np.array([-0.5 * phase_offset + yaw_roll_lag, -1.5 * phase_offset + yaw_roll_lag,
                         0.0, -phase_offset, -2.0 * phase_offset])
     amps = stride_parameters(amp0, k, amplitude_jitter, 0.0, rng_gait)
