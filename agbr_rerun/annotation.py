@@ -15,7 +15,7 @@ import polars.selectors as cs
 from scipy.stats import entropy
 
 from . import rerun_out as ro
-from .errors import ModelError
+from .errors import AgbrError, ModelError
 from .evaluate import COORDS, loss_table
 from .trial import Trial
 
@@ -216,6 +216,20 @@ def rrd_name(path: str | os.PathLike[str]) -> str:
     return Path(name).stem + ".rrd"
 
 
+def _unique_names(paths: Sequence[Path]) -> list[str]:
+    """Output names: `walk.rrd`; when two inputs would share one, `<folder>_walk.rrd`, then
+    `<folder>_walk.tsv.rrd` (a .tsv and a .mcap of one take)."""
+    candidates = [(rrd_name(p), f"{p.parent.name}_{rrd_name(p)}", f"{p.parent.name}_{p.name}.rrd") for p in paths]
+    names = [c[0] for c in candidates]
+    for level in (1, 2):
+        dup = {n for n in names if names.count(n) > 1}
+        names = [c[level] if n in dup else n for n, c in zip(names, candidates)]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise AgbrError(f"several inputs would write the same recording: {dup}")
+    return names
+
+
 def annotate_files(
     paths: Sequence[str | os.PathLike[str]],
     models: Sequence[Any] | Mapping[str, Any],
@@ -227,17 +241,17 @@ def annotate_files(
     """Annotate each recording file and write `<out_dir>/<name>.rrd`; file names that repeat get their
     parent folder's name prefixed. `live(trial)` may return a connected stream to also log into; `on_done`
     is called after each file (for progress). Returns (input, rrd, annotation) per file."""
+    # the names are checked before any work, so a collision costs nothing
     from .readers import read_trial
 
     out = Path(out_dir)
-    names = [rrd_name(p) for p in paths]
-    dup = {n for n in names if names.count(n) > 1}
+    paths = [Path(p) for p in paths]
+    names = _unique_names(paths)
     results = []
     for p, n in zip(paths, names):
-        p = Path(p)
         trial = read_trial(p)
         ann = annotate(trial, models)
-        rrd = ann.save_rrd(out / (f"{p.parent.name}_{n}" if n in dup else n))
+        rrd = ann.save_rrd(out / n)
         if live is not None:
             rec = live(trial)
             ann.log_to(rec)

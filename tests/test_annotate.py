@@ -138,3 +138,45 @@ def test_duplicate_names_and_empty(fitted):
     assert list(ann.predictions) == ["agbr", "agbr_2"]
     with pytest.raises(ModelError):
         ar.annotate(fitted["sim"].trial, [])
+
+
+def test_cli_fit_and_annotate(fitted, tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from agbr_rerun.mcap_io import write_mcap
+    from agbr_rerun.readers import read_trial, write_qualisys_3d
+
+    agbr = Path(sys.executable).with_name("agbr")
+    env = {k: v for k, v in os.environ.items() if k != "RERUN"}
+    run = lambda *a: subprocess.run([str(agbr), *map(str, a)], capture_output=True, text=True, env=env, timeout=300)  # noqa: E731
+    train = []
+    for seed in (1, 2):
+        train.append(tmp_path / f"train{seed}.tsv")
+        write_qualisys_3d(simulate_bigant(steer=0.5, seconds=10, seed=seed).trial, train[-1])
+    test_tsv = tmp_path / "walk.tsv"
+    write_qualisys_3d(fitted["sim"].trial, test_tsv)
+    write_mcap(read_trial(test_tsv), tmp_path / "walk.mcap")
+    res = run("fit", *train, "--model", "geometric", "-o", tmp_path / "geo.npz")
+    assert res.returncode == 0, res.stderr
+    res = run("fit", *train, "--model", "agbr", "-K", "6", "--set", "max_iter=50", "-o", tmp_path / "agbr.npz")
+    assert res.returncode == 0, res.stderr
+    bad = run("fit", *train, "--model", "phase", "-K", "6", "-o", tmp_path / "x.npz")
+    assert bad.returncode == 1 and "n_components" in bad.stderr and not (tmp_path / "x.npz").exists()
+    missing = run("fit", tmp_path / "nope.tsv", "--model", "phase", "-o", tmp_path / "x.npz")
+    assert missing.returncode == 1 and "nope.tsv" in missing.stderr
+    res = run("annotate", test_tsv, tmp_path / "walk.mcap", "--model", tmp_path / "geo.npz", tmp_path / "agbr.npz",
+              "-o", tmp_path / "rrd")
+    assert res.returncode == 0, res.stderr
+    rrds = sorted((tmp_path / "rrd").glob("*.rrd"))
+    assert [p.name for p in rrds] == [f"{tmp_path.name}_walk.mcap.rrd", f"{tmp_path.name}_walk.tsv.rrd"]
+    assert "rerun " in res.stdout and all(str(p) in res.stdout for p in rrds)
+    a, b = (read_rrd(p)[0] for p in rrds)
+    for model in ("geometric", "agbr"):
+        assert verify(rrds[0]).returncode == 0
+        # the MCAP holds the TSV's trial bit-exactly (only the array memory order differs, which moves
+        # sums by an ulp), so both recordings carry the same residuals
+        np.testing.assert_allclose(scalars(a[f"/residual/{model}/x"]), scalars(b[f"/residual/{model}/x"]),
+                                   rtol=1e-10, atol=1e-15)
