@@ -174,15 +174,17 @@ def convert_files(
     return report
 
 
-def report_table(report: ConversionReport):
-    """A rich Table: one row per failed file (with the reason), then the counts."""
+def report_table(report: ConversionReport, max_rows: int = 30):
+    """A rich Table: one row per file (only the failed ones, with their reason, beyond `max_rows` files)
+    and the counts as caption."""
     from rich.table import Table
 
     table = Table(title="agbr convert", show_lines=False)
     for col in ("status", "file", "output / reason"):
         table.add_column(col, overflow="fold")
     style = {"converted": "green", "skipped": "cyan", "failed": "red"}
-    for r in report.results:
+    rows = report.results if len(report.results) <= max_rows else report.failed
+    for r in rows:
         table.add_row(f"[{style[r.status]}]{r.status}[/]", r.source, r.reason if r.status == "failed" else r.output)
     table.caption = (f"{len(report.converted)} converted, {len(report.skipped)} skipped, "
                      f"{len(report.failed)} failed")

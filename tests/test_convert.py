@@ -115,3 +115,15 @@ def test_sigkill_mid_write_leaves_no_complete_looking_output(tmp_path):
     rerun = convert_files([src], out)
     assert [(Path(r.source).name, r.status) for r in rerun.results] == [("small.tsv", "skipped"), ("zbig.tsv", "converted")]
     assert read_mcap(out / "in" / "zbig.mcap").n_frames == 60_000
+
+
+def test_summary_table_of_a_large_batch_lists_only_failures(tmp_path, lab):
+    from rich.console import Console
+
+    from agbr_rerun.convert import report_table
+
+    report = convert_files([lab], tmp_path / "o")
+    console = Console(record=True, width=200)
+    console.print(report_table(report, max_rows=3))
+    text = console.export_text()
+    assert "broken.tsv" in text and "walk.tsv" not in text and "4 converted, 0 skipped, 1 failed" in text
