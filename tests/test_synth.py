@@ -287,3 +287,15 @@ def test_cli_simulate_writes_readable_files(tmp_path, capsys):
     assert len(gz) == 2 and "Phase_Difference_097_PI" in str(gz[0])
     assert read_trial(gz[1]).conditions["phase_offset"] == pytest.approx(0.97 * math.pi)
     assert issubclass(MocapFormatError, AgbrError)
+
+
+def test_bad_arguments_are_refused():
+    with pytest.raises(ValueError, match="steer"):
+        simulate_bigant(steer=1.5, seconds=1.0)
+    with pytest.raises(ValueError, match="phase_offset"):
+        simulate_multipod(phase_offset=7.0, seconds=1.0)
+    robot = simulate_bigant(seconds=0.5).robot
+    with pytest.raises(ValueError, match=r"\(N, 6\)"):
+        robot.body_velocity(np.zeros((3, 5)), np.zeros((3, 5)))
+    with pytest.raises(ValueError, match="tsv"):
+        write_simulation(simulate_bigant(seconds=0.5), "/tmp/x.json")

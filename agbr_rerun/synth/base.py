@@ -1,6 +1,7 @@
 """What every synthetic robot shares: the true motility map and the simulate-to-mocap pipeline."""
 from __future__ import annotations
 
+import inspect
 from typing import Any, Callable
 
 import numpy as np
@@ -34,8 +35,6 @@ class PlanarRobot:
 
     def get_params(self) -> dict[str, Any]:
         """Constructor parameters (JSON scalars), enough to rebuild the robot."""
-        import inspect
-
         names = [p for p in inspect.signature(type(self).__init__).parameters if p != "self"]
         return {n: getattr(self, n) for n in names}
 
@@ -51,22 +50,22 @@ class PlanarRobot:
 
         `friction`: per-foot coefficients (F,) or (N, F); None uses the nominal `mu`.
         """
+        p, pdot, c = self.balance_inputs(shape, shape_vel, friction)
+        return solve_body_velocity(p, pdot, c, self.eps)
+
+    def balance_inputs(self, shape: np.ndarray, shape_vel: np.ndarray, friction: np.ndarray | None = None):
+        """(p (N, F, 2), ṗ (N, F, 2), c = μ·w (N, F)) of the balance problem at (shape, shape_vel)."""
         shape = np.atleast_2d(np.asarray(shape, dtype=np.float64))
         shape_vel = np.atleast_2d(np.asarray(shape_vel, dtype=np.float64))
+        n = len(self.shape_names)
+        if shape.shape != shape_vel.shape or shape.ndim != 2 or shape.shape[1] != n:
+            raise ValueError(f"{self.name}: shape and shape_vel must both be (N, {n}), got {shape.shape} "
+                             f"and {shape_vel.shape}")
         local, jac = self.foot_kinematics(shape)
         pdot = np.einsum("nfaj,nj->nfa", jac, shape_vel)
         w = contact_weight(local[..., 2] + self.body_height, self.contact_height, self.contact_width,
                            self.contact_floor)
         mu = np.broadcast_to(self.mu if friction is None else np.asarray(friction, dtype=np.float64), w.shape)
-        return solve_body_velocity(local[..., :2], pdot, mu * w, self.eps)
-
-    def balance_inputs(self, shape, shape_vel, friction=None):
-        """(p, pdot, c) of the balance problem, for residual checks."""
-        local, jac = self.foot_kinematics(np.atleast_2d(shape))
-        pdot = np.einsum("nfaj,nj->nfa", jac, np.atleast_2d(shape_vel))
-        w = contact_weight(local[..., 2] + self.body_height, self.contact_height, self.contact_width,
-                           self.contact_floor)
-        mu = np.broadcast_to(self.mu if friction is None else np.asarray(friction), w.shape)
         return local[..., :2], pdot, mu * w
 
     def wrap_shape(self, shape: np.ndarray) -> np.ndarray:

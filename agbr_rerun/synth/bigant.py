@@ -91,6 +91,10 @@ def simulate_bigant(steer: float = 0.5, seconds: float = 33.0, seed: int = 0, *,
     `phase_jitter` rad, the stride frequency by `freq_jitter`; the hidden part is the per-stride, per-foot
     friction jitter. Markers: `noise` m Gaussian, foot occlusions as NaN. Units: s, Hz, rad, m.
     """
+    if not 0.0 <= steer <= 1.0:
+        raise ValueError(f"steer must be in [0, 1], got {steer}")
+    if not seconds * rate >= 2:
+        raise ValueError(f"a trial needs at least two frames, got {seconds} s at {rate} Hz")
     robot = BigAnt(**robot_params)
     seeds = np.random.SeedSequence(seed).spawn(4)
     rng_gait, rng_mocap, rng_gaps, rng_pose = (np.random.default_rng(s) for s in seeds)

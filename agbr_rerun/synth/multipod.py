@@ -104,6 +104,10 @@ def simulate_multipod(phase_offset: float = 1.1 * np.pi, seconds: float = 24.0, 
     per stride each coordinate's amplitude (relative) and phase (rad) are jittered, and the stride
     frequency; the hidden part is the per-foot friction jitter.
     """
+    if not 0.0 < phase_offset < 2 * np.pi:
+        raise ValueError(f"phase_offset must be in (0, 2π) rad, got {phase_offset}")
+    if not seconds * rate >= 2:
+        raise ValueError(f"a trial needs at least two frames, got {seconds} s at {rate} Hz")
     robot = Multipod(**robot_params)
     seeds = np.random.SeedSequence(seed).spawn(4)
     rng_gait, rng_mocap, rng_gaps, rng_pose = (np.random.default_rng(s) for s in seeds)

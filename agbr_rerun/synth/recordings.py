@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -82,8 +83,6 @@ def recording_plan() -> list[dict[str, Any]]:
 
 def simulate_entry(robot: str, condition: float, seed: int, seconds: float) -> Simulation:
     """One plan entry's simulation (BigANT: condition = steer; Multipod: condition = Δφ/π)."""
-    import math
-
     if robot == "bigant":
         return simulate_bigant(steer=condition, seconds=seconds, seed=seed)
     if robot == "multipod":
