@@ -284,6 +284,10 @@ def _run_demo(args) -> int:
                 err.log(msg)
 
             summary = run_demo(recordings, args.out, quick=args.quick, convert=args.mcap, say=say)
+            from .report import write_report
+
+            say("drawing the figures and report.md")
+            figs = write_report(summary["paths"]["evaluation"], f"{args.out}/report")
     except AgbrError as exc:
         return _fail("demo", exc)
     out = Console()
@@ -292,6 +296,7 @@ def _run_demo(args) -> int:
     paths = summary["paths"]
     print(f"wrote {len(paths['mcap'])} MCAP files, {len(paths['models'])} models, {len(paths['rrd'])} recordings, "
           f"{paths['summary']} in {summary['seconds']:.1f} s")
+    print(f"report: {args.out}/report/report.md ({len(figs)} figures)")
     print("open the annotated test trials with:\n  rerun " + " ".join(_quote(p) for p in paths["rrd"]))
     if paths["rrd"]:
         from pathlib import Path
@@ -351,6 +356,12 @@ def _run_evaluate(args) -> int:
     with atomic_open(args.output, "w", encoding="utf-8") as fh:
         json.dump(result.summary, fh, indent=1)
         fh.write("\n")
+    from .report import EVALUATION_FILE, Evaluation  # the arrays `agbr report` draws from
+
+    try:
+        Evaluation.from_result(result).save(Path(args.output).with_name(EVALUATION_FILE))
+    except AgbrError as exc:
+        return _fail("evaluate", exc)
     if args.markdown:
         with atomic_open(args.markdown, "w", encoding="utf-8") as fh:
             fh.write(markdown_table(result.summary) + "\n")
@@ -358,6 +369,36 @@ def _run_evaluate(args) -> int:
     out.width = max(out.width, 110)
     out.print(rich_table(result.summary))
     print(f"wrote {args.output} in {result.summary['seconds']:.1f} s")
+    return 0
+
+
+# --- report (issue 7: the paper's figures) ---------------------------------------------------------
+
+
+@command
+def _add_report(sub) -> None:
+    p = sub.add_parser("report", help="the paper's figures (PNG + data) and report.md from an evaluation")
+    p.add_argument("source", metavar="SUMMARY_OR_DIR",
+                   help="evaluation.npz, a summary JSON (its sibling evaluation.npz is used) or a folder with either")
+    p.add_argument("-o", "--out", required=True, metavar="DIR", help="folder for the figures and report.md")
+    p.add_argument("--trials", type=int, default=2, help="test trials drawn per trajectory figure")
+    p.add_argument("--strides", type=int, default=6, help="consecutive strides per trajectory panel")
+    p.add_argument("--no-branching", dest="branching", action="store_false", help="skip the branching example")
+    p.set_defaults(func=_run_report)
+
+
+def _run_report(args) -> int:
+    from .errors import AgbrError
+    from .report import write_report
+
+    try:
+        figs = write_report(args.source, args.out, max_trials=args.trials, n_strides=args.strides,
+                            branching=args.branching)
+    except AgbrError as exc:
+        return _fail("report", exc)
+    from pathlib import Path
+
+    print(f"wrote {len(figs)} figures and {Path(args.out) / 'report.md'}")
     return 0
 
 
