@@ -164,7 +164,8 @@ def _strides_table(preds: Mapping[str, "TrialPrediction"], dt: float) -> pl.Data
             **{f"true_{c}": true[:, j] for j, c in enumerate(COORDS)},
             **{f"pred_{c}": pred[:, j] for j, c in enumerate(COORDS)},
             **{f"res_{c}": pred[:, j] - true[:, j] for j, c in enumerate(COORDS)},
-            "valid": np.ones(len(s) - 1, bool) if getattr(p, "stride_valid", None) is None else np.asarray(p.stride_valid, bool),
+            "valid": np.ones(len(s) - 1, bool) if getattr(p, "stride_valid", None) is None
+            else np.asarray(p.stride_valid, bool),
         }).with_columns(cs.float().fill_nan(None)))
     schema_cols = ["model", "stride", "start_frame", "end_frame", "t_start", "t_end",
                    *(f"{k}_{c}" for k in ("true", "pred", "res") for c in COORDS), "valid"]
@@ -190,8 +191,8 @@ def summary_markdown(trial: Trial, losses: Sequence[Mapping[str, Any]], params: 
              "## Loss per model (this trial)", "",
              "Loss = Σ_c RMS(residual_c) / (√2 · std(truth_c)); 0 perfect, ≈ 2.12 predicting the mean, → 3 random.", "",
              "| model | loss | RMS x (m) | RMS y (m) | RMS θ (rad) | strides |", "|---|---|---|---|---|---|"]
-    lines += [f"| {r['model']} | {_fmt(r['loss'])} | {_fmt(r['rms_x'])} | {_fmt(r['rms_y'])} | {_fmt(r['rms_theta'])} | {r['n_strides']} |"
-              for r in losses]
+    lines += ["| " + " | ".join([r["model"], *(_fmt(r[k]) for k in ("loss", "rms_x", "rms_y", "rms_theta")),
+                                 str(r["n_strides"])]) + " |" for r in losses]
     lines += ["", "## Models", ""]
     for name, p in params.items():
         lines.append(f"- **{name}**: " + (", ".join(f"`{k}={v}`" for k, v in p.items()) or "(no parameters exposed)"))

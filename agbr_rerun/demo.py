@@ -39,9 +39,9 @@ def run_demo(
     say: Callable[[str], None] | None = None,
     **experiment_options: Any,
 ) -> dict[str, Any]:
-    """Convert `recordings_dir` to `out_dir/mcap` (`workers` processes; up-to-date files are skipped), run `experiments.run_experiments`, save each fitted
-    pipeline to `out_dir/models/<experiment>_<model>.npz`, annotate every test trial to
-    `out_dir/rrd/<name>.rrd`, and write `out_dir/summary.json`. Returns that summary (dict):
+    """Convert `recordings_dir` to `out_dir/mcap` (`workers` processes; up-to-date files are skipped),
+    run `experiments.run_experiments`, save each fitted pipeline to `out_dir/models/<experiment>_<model>.npz`,
+    annotate every test trial to `out_dir/rrd/<name>.rrd`, and write `out_dir/summary.json`. Returns that summary (dict):
     `experiments` {experiment: {test set: {model: {loss, rms_x, rms_y, rms_theta, n_strides, ...}}}},
     `paths` {mcap, models, rrd, summary}, `seconds`, and the full experiment summary under `details`."""
     from .experiments import load_manifest, run_experiments
@@ -62,6 +62,9 @@ def run_demo(
         mcaps = sorted(r.output for r in report.results)
     say("fitting and evaluating the models")
     result = run_experiments(root, quick=quick, progress=say, **experiment_options)
+    from .report import EVALUATION_FILE, Evaluation  # per-stride and per-frame arrays for `agbr report`
+
+    evaluation = Evaluation.from_result(result, root).save(out / EVALUATION_FILE)
     models = []
     for (exp, model), pipe in sorted(result.pipelines.items()):
         path = out / "models" / f"{exp}_{model}.npz"
@@ -85,7 +88,8 @@ def run_demo(
                    for ts, models_ in es["test_sets"].items()}
              for exp, es in result.summary["experiments"].items()}
     summary = {"experiments": table, "quick": quick, "recordings": str(root),
-               "paths": {"mcap": mcaps, "models": models, "rrd": rrds, "summary": str(out / "summary.json")},
+               "paths": {"mcap": mcaps, "models": models, "rrd": rrds, "summary": str(out / "summary.json"),
+                         "evaluation": str(evaluation)},
                "seconds": round(time.perf_counter() - t0, 2), "details": result.summary}
     with atomic_open(out / "summary.json", "w", encoding="utf-8") as fh:
         json.dump(summary, fh, indent=1, default=_json_default)

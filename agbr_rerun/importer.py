@@ -82,7 +82,8 @@ def _run(args) -> int:
                            recording_id=args.recording_id)
     prefix = args.entity_path_prefix or ""
     # a blueprint only for a recording of our own; never override the layout of a recording being added to
-    bp = None if args.opened_application_id else ro.blueprint(list(preds), [n for n, p in preds.items() if p.weights is not None], prefix=prefix)
+    weighted = [n for n, p in preds.items() if p.weights is not None]
+    bp = None if args.opened_application_id else ro.blueprint(list(preds), weighted, prefix=prefix)
     rec.stdout(default_blueprint=bp)
     ro.log_annotated_trial(rec, trial, preds, summary=summary, pose=pose, v_body=v, prefix=prefix)
     rec.flush()

@@ -68,7 +68,8 @@ def log_mocap(rec: rr.RecordingStream, trial: Trial, *, prefix: str = "") -> Non
     ok = np.isfinite(trial.markers).all(axis=2)
     rec.log(
         path,
-        rr.AnnotationContext([rr.ClassDescription(info=rr.AnnotationInfo(id=i, label=n)) for i, n in enumerate(trial.marker_names)]),
+        rr.AnnotationContext([rr.ClassDescription(info=rr.AnnotationInfo(id=i, label=n))
+                              for i, n in enumerate(trial.marker_names)]),
         static=True,
     )
     cols = rr.Points3D.columns(
@@ -88,7 +89,9 @@ def _log_transforms(rec, path: str, times: np.ndarray, t: np.ndarray, R: np.ndar
         rec.send_columns(path, indexes=_index(times, ok), columns=rr.Transform3D.columns(translation=t[ok], quaternion=q))
 
 
-def log_body_pose(rec: rr.RecordingStream, times: np.ndarray, pose: np.ndarray, *, height: float = 0.0, prefix: str = "") -> None:
+def log_body_pose(
+    rec: rr.RecordingStream, times: np.ndarray, pose: np.ndarray, *, height: float = 0.0, prefix: str = ""
+) -> None:
     """Planar body pose (T, 3) = (x, y, θ) as a Transform3D per frame at /world/body (z = `height` m)."""
     path = _p(prefix, "/world/body")
     rec.log(path, rr.TransformAxes3D(0.1), static=True)
@@ -164,7 +167,9 @@ def true_paths(pose: np.ndarray, stride_starts: np.ndarray) -> list[np.ndarray]:
     return [pose[a : min(b + 1, len(pose))] for a, b in zip(s[:-1], s[1:])]
 
 
-def log_paths(rec, path: str, times: np.ndarray, stride_starts: np.ndarray, paths: Sequence[np.ndarray], *, height: float = 0.0) -> None:
+def log_paths(
+    rec, path: str, times: np.ndarray, stride_starts: np.ndarray, paths: Sequence[np.ndarray], *, height: float = 0.0
+) -> None:
     """One LineStrips3D row per stride (planar paths drawn at z = `height`), non-finite points dropped."""
     if not len(paths):
         return
@@ -243,7 +248,8 @@ def blueprint(model_names: Sequence[str] = (), weight_models: Sequence[str] = ()
               for m in weight_models]
     spatial = rrb.Vertical(
         rrb.Spatial3DView(origin=P("/world"), name="3D (current stride)"),
-        rrb.Spatial3DView(origin=P("/world"), contents=["$origin/path/**", "$origin/body/**"], name="paths (all strides)", time_ranges=all_time),
+        rrb.Spatial3DView(origin=P("/world"), contents=["$origin/path/**", "$origin/body/**"],
+                          name="paths (all strides)", time_ranges=all_time),
     )
     right = rrb.Tabs(
         rrb.Vertical(*plots, name="velocity"),
@@ -291,8 +297,10 @@ def log_annotated_trial(
             log_stride_values(rec, _p(prefix, f"/stride/{tname}"), times, starts, p.disp_true)
             log_paths(rec, _p(prefix, f"/world/path/{tname}"), times, starts, true_paths(p.pose, starts))
         log_stride_values(rec, _p(prefix, f"/stride/{name}"), times, starts, p.disp_pred)
-        log_stride_values(rec, _p(prefix, f"/residual/{name}"), times, starts, np.asarray(p.disp_pred) - np.asarray(p.disp_true))
-        log_paths(rec, _p(prefix, f"/world/path/{name}"), times, starts, predicted_paths(p.pose, p.v_rollout, starts, 1.0 / trial.rate))
+        resid = np.asarray(p.disp_pred) - np.asarray(p.disp_true)
+        log_stride_values(rec, _p(prefix, f"/residual/{name}"), times, starts, resid)
+        paths = predicted_paths(p.pose, p.v_rollout, starts, 1.0 / trial.rate)
+        log_paths(rec, _p(prefix, f"/world/path/{name}"), times, starts, paths)
         if p.weights is not None:
             log_weights(rec, _p(prefix, f"/branch/{name}"), times, p.weights, starts)
     if summary is not None:
