@@ -71,10 +71,10 @@ def _timestamp_fields(ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     buf[:, 0], buf[:, 1], buf[:, 2] = 0x0A, 2 + sec_len + nano_len, 0x08  # body < 128 bytes: 1 length byte
     cols = np.arange(10)[None, :]
     rows = np.broadcast_to(np.arange(n)[:, None], (n, 10))
-    put = cols < sec_len[:, None]
-    buf[rows[put], (3 + cols + 0 * rows)[put]] = sec[put]
+    put = cols < sec_len[:, None]  # seconds varint from byte 3
+    buf[rows[put], np.broadcast_to(3 + cols, (n, 10))[put]] = sec[put]
     buf[np.arange(n), 3 + sec_len] = 0x10
-    put = cols < nano_len[:, None]
+    put = cols < nano_len[:, None]  # then tag 2 and the nanos varint
     buf[rows[put], (4 + sec_len[:, None] + cols)[put]] = nano[put]
     return buf, 4 + sec_len + nano_len
 
