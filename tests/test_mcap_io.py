@@ -150,3 +150,17 @@ def test_foreign_pointcloud_layout_is_read_by_its_fields(tmp_path):
     trial = read_mcap(path)
     assert np.array_equal(trial.markers, pts, equal_nan=True)
     assert np.array_equal(trial.times, [0.0, 0.01]) and trial.rate == 100.0
+
+
+def test_timestamps_of_long_recordings_decode_exactly(tmp_path):
+    """Seconds and nanoseconds varints of every length land in the right message (grouped assembly)."""
+    from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+
+    from agbr_rerun.mcap_io import _pointcloud_messages
+
+    ns = np.array([0, 7, 999_999_999, 1_000_000_000, 127_000_000_001, 2**40 + 12345, 16_383 * 10**9])
+    markers = np.arange(len(ns) * 6, dtype=float).reshape(len(ns), 2, 3)
+    for i, msg in enumerate(_pointcloud_messages(markers, ns)):
+        cloud = PointCloud.FromString(msg)
+        assert cloud.timestamp.seconds * 10**9 + cloud.timestamp.nanos == ns[i]
+        assert np.array_equal(np.frombuffer(cloud.data, "<f8").reshape(2, 3), markers[i])
