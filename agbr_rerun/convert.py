@@ -9,6 +9,7 @@ import multiprocessing
 import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -165,10 +166,15 @@ def convert_files(
     else:
         # spawn, not fork: polars' thread pool does not survive a fork
         with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = [pool.submit(convert_one, src, out, force, compression) for src, out in jobs]
+            futures = {pool.submit(convert_one, src, out, force, compression): (src, out) for src, out in jobs}
             for fut in as_completed(futures):
-                report.results.append(fut.result())
-                notify(len(report.results), total, report.results[-1])
+                try:
+                    result = fut.result()
+                except BrokenProcessPool as exc:  # a worker died (killed, out of memory): report, go on
+                    src, out = futures[fut]
+                    result = FileResult(str(src), str(out), "failed", f"worker process died ({exc})")
+                report.results.append(result)
+                notify(len(report.results), total, result)
     order = {str(src): i for i, (src, _out) in enumerate(pairs)}
     report.results.sort(key=lambda r: order.get(r.source, len(order)))
     return report
