@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from agbr_rerun.errors import ModelError
+from agbr_rerun.examples import motility
 from agbr_rerun.models import AGBR, GBR, conditional_slopes, eiv_slopes, noise_scale, tls_slopes
 
 
@@ -132,34 +133,14 @@ def test_noise_scale_estimates_white_noise_on_smooth_signal():
     assert est[2] == 1.0  # constant column
 
 
-# ---- a known motility map ----------------------------------------------------------------------
-def motility(r):
-    r1, r2 = r[..., 0], r[..., 1]
-    A = np.empty(r.shape[:-1] + (3, 2))
-    A[..., 0, 0], A[..., 0, 1] = 1 + 0.5 * r1, 0.3
-    A[..., 1, 0], A[..., 1, 1] = 0.2 * r2, 0.8
-    A[..., 2, 0], A[..., 2, 1] = 0.4, -0.6 + 0.3 * r1
-    return A
+# ---- a known motility map (agbr_rerun.examples.motility: v = A(r) ṙ on a jittered limit cycle) ----
+def gait(n_strides, freq=1.0, seed=0):
+    """Measured X = (r, ṙ), measured v, true v; in time order at 100 Hz."""
+    X, y, v, _ = motility.gait(n_strides, freq=freq, seed=seed)
+    return X, y, v
 
 
-NOISE = 0.01  # marker-like noise on r; 6x that on ṙ and v (derivatives are noisier)
-
-
-def gait(n_strides, freq=1.0, rate=100.0, seed=0):
-    """Shape on a noisy limit cycle with stride-to-stride amplitude/asymmetry/frequency jitter.
-    Returns X = (r, ṙ) measured, y = v measured, v true, all in time order."""
-    rng = np.random.default_rng(seed)
-    knots = np.arange(n_strides + 1)
-    amp, asym = 1 + 0.15 * rng.standard_normal(n_strides + 1), 0.2 * rng.standard_normal(n_strides + 1)
-    f = freq * (1 + 0.1 * rng.standard_normal(n_strides + 1))
-    s = np.arange(int(n_strides / freq * rate)) / rate * freq
-    a, b, ff = (np.interp(s, knots, k) for k in (amp, asym, f))
-    phi = 2 * np.pi * np.cumsum(ff) / rate
-    r = np.c_[a * np.cos(phi), a * np.sin(phi) + b * np.sin(2 * phi)]
-    rd = np.gradient(r, 1 / rate, axis=0)
-    v = np.einsum("tij,tj->ti", motility(r), rd)
-    X = np.hstack([r, rd]) + NOISE * rng.standard_normal((len(r), 4)) * np.r_[1, 1, 6, 6]
-    return X, v + 6 * NOISE * rng.standard_normal(v.shape), v
+NOISE = motility.NOISE  # on r; 6× that on ṙ and v
 
 
 def previous(y):

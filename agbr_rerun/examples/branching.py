@@ -62,13 +62,17 @@ def branch_errors(model: GBR, x_path: np.ndarray | None = None) -> dict[str, flo
 
 
 def measure(sigmas: Iterable[float] = (0.05, 0.15), seeds: Iterable[int] = range(5), n: int = 1000,
-            n_components: int = 12, **params) -> list[dict]:
-    """Branch errors for every (σ, seed): a list of dicts with sigma, seed and `branch_errors` keys."""
+            n_components: int = 12, start: float = X_START, **params) -> list[dict]:
+    """Branch errors for every (σ, seed) on the path start → −start: a list of dicts with sigma, seed
+    and `branch_errors` keys. slope="eiv" scales both coordinates by σ (their known noise)."""
     rows = []
+    path = np.linspace(start, -start, int(round(-2 * start / 0.01)) + 1)
     for sigma in sigmas:
+        extra = {"scale": np.array([sigma, sigma])} if params.get("slope") == "eiv" else {}
         for seed in seeds:
             x, y = sample(n, sigma, seed)
-            rows.append({"sigma": sigma, "seed": seed, **branch_errors(fit(x, y, n_components, seed, **params))})
+            model = fit(x, y, n_components, seed, **params, **extra)
+            rows.append({"sigma": sigma, "seed": seed, **branch_errors(model, path)})
     return rows
 
 
@@ -78,14 +82,15 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--n", type=int, default=1000)
     p.add_argument("--components", type=int, default=12)
-    p.add_argument("--slope", default="tls", choices=["tls", "conditional"])
+    p.add_argument("--start", type=float, default=X_START, help="path from x = start to x = -start")
+    p.add_argument("--slope", default="tls", choices=["tls", "conditional", "eiv"])
     p.add_argument("--gamma", type=float, default=1.0)
     a = p.parse_args(argv)
-    rows = measure(a.sigma, range(a.seeds), a.n, a.components, slope=a.slope, gamma=a.gamma)
+    rows = measure(a.sigma, range(a.seeds), a.n, a.components, a.start, slope=a.slope, gamma=a.gamma)
     print("sigma seed  gbr_plus gbr_minus  classic_plus classic_minus")
     for r in rows:
-        print(f"{r['sigma']:5.2f} {r['seed']:4d}  {r['gbr_plus']:9.3f} {r['gbr_minus']:9.3f}  "
-              f"{r['classic_plus']:13.3f} {r['classic_minus']:13.3f}")
+        print(f"{r['sigma']:5.2f} {r['seed']:4d}  {r['gbr_plus']:8.3f} {r['gbr_minus']:9.3f}  "
+              f"{r['classic_plus']:12.3f} {r['classic_minus']:13.3f}")
     return 0
 
 
