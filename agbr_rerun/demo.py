@@ -41,9 +41,10 @@ def run_demo(
 ) -> dict[str, Any]:
     """Convert `recordings_dir` to `out_dir/mcap` (`workers` processes; up-to-date files are skipped),
     run `experiments.run_experiments`, save each fitted pipeline to `out_dir/models/<experiment>_<model>.npz`,
-    annotate every test trial to `out_dir/rrd/<name>.rrd`, and write `out_dir/summary.json`. Returns that summary (dict):
-    `experiments` {experiment: {test set: {model: {loss, rms_x, rms_y, rms_theta, n_strides, ...}}}},
-    `paths` {mcap, models, rrd, summary}, `seconds`, and the full experiment summary under `details`."""
+    annotate every test trial to `out_dir/rrd/<name>.rrd`, save the arrays `agbr report` draws from
+    (`out_dir/evaluation.npz`) and write `out_dir/summary.json`. Returns that summary (dict): `experiments`
+    {experiment: {test set: {model: {loss, rms_x, rms_y, rms_theta, n_strides, ...}}}}, `paths` {mcap,
+    models, rrd, summary, evaluation}, `seconds`, and the full experiment summary under `details`."""
     from .experiments import load_manifest, run_experiments
 
     t0 = time.perf_counter()
