@@ -96,7 +96,7 @@ def run(quick: bool = False) -> list[dict]:
     row = side_by_side("rerun: annotated trial .rrd vs bare send_columns", ours, peer, target="ratio <= 1.5",
                        params={"frames": test.n_frames, "models": 4, "components": K,
                                "entities": len(arrays), "seconds": seconds},
-                       repeats=3 if quick else 7, peer_name="rr.send_columns of the same arrays")
+                       repeats=5 if quick else 15, peer_name="rr.send_columns of the same arrays")
     row["params"]["rrd_bytes"] = (tmp / "ours.rrd").stat().st_size
     return [row]
 
