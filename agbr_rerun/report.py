@@ -26,7 +26,7 @@ from .evaluate import COORDS, integrate_body_velocity
 from .pipeline import TrialPrediction
 
 EVALUATION_FILE = "evaluation.npz"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 MODEL_ORDER = ("phase", "geometric", "gbr", "agbr")
 COLORS = {"truth": "black", "phase": "tab:blue", "geometric": "tab:orange", "gbr": "tab:green",
           "agbr": "tab:red", "mean": "0.45", "oracle": "tab:purple"}
@@ -83,16 +83,23 @@ class Evaluation:
         arrays: dict[str, np.ndarray] = {}
         sets = []
         for (exp, ts), s in self.sets.items():
+            absent = {m: sorted({n for p in ps for n in _FRAME_FIELDS + _STRIDE_FIELDS + ("guard_fired",)
+                                 if getattr(p, n) is None}) for m, ps in s.predictions.items()}
             sets.append({"experiment": exp, "test_set": ts, "trials": s.trials, "models": s.models,
-                         "truth": [v is not None for v in s.truth_v_body]})
+                         "truth": [v is not None for v in s.truth_v_body], "absent": absent})
             for i, v in enumerate(s.truth_v_body):
                 if v is not None:
                     arrays[f"{exp}|{ts}|{i}|truth_v_body"] = v
             for model, preds in s.predictions.items():
                 for i, p in enumerate(preds):
                     for name in _FRAME_FIELDS + _STRIDE_FIELDS + ("guard_fired",):
-                        if getattr(p, name) is not None:
-                            arrays[f"{exp}|{ts}|{i}|{model}|{name}"] = np.asarray(getattr(p, name))
+                        if name in absent[model]:
+                            continue
+                        value, shared = np.asarray(getattr(p, name)), f"{exp}|{ts}|{i}|@{name}"
+                        if shared not in arrays:  # the first model's copy; the models share kinematics
+                            arrays[shared] = value
+                        elif not np.array_equal(arrays[shared], value, equal_nan=value.dtype.kind == "f"):
+                            arrays[f"{exp}|{ts}|{i}|{model}|{name}"] = value
         meta = {"format": "agbr-evaluation", "version": FORMAT_VERSION, "summary": self.summary, "sets": sets}
         arrays["__meta__"] = np.array(json.dumps(meta, default=_json_default))
         with atomic_open(path, "wb") as fh:
@@ -113,7 +120,7 @@ class Evaluation:
                     truth = [z[f"{exp}|{ts}|{i}|truth_v_body"] if has else None for i, has in enumerate(s["truth"])]
                     es = ev.sets[(exp, ts)] = EvalSet(exp, ts, list(s["trials"]), truth)
                     for model in s["models"]:
-                        es.predictions[model] = [_prediction(z, f"{exp}|{ts}|{i}|{model}|", model)
+                        es.predictions[model] = [_prediction(z, f"{exp}|{ts}|{i}|{model}|", model, s["absent"][model])
                                                  for i in range(len(s["trials"]))]
         except (OSError, ValueError, KeyError) as exc:
             if isinstance(exc, MocapFormatError):
@@ -122,8 +129,10 @@ class Evaluation:
         return ev
 
 
-def _prediction(z, prefix: str, model: str) -> TrialPrediction:
-    get = {name: z[prefix + name] if prefix + name in z.files else None
+def _prediction(z, prefix: str, model: str, absent: Sequence[str]) -> TrialPrediction:
+    """A model's fields of one trial: its own array where it differs from the shared one, else shared."""
+    shared = prefix.rsplit("|", 2)[0] + "|@"
+    get = {name: None if name in absent else z[prefix + name] if prefix + name in z.files else z[shared + name]
            for name in _FRAME_FIELDS + _STRIDE_FIELDS + ("guard_fired",)}
     return TrialPrediction(model_name=model, weights=None, **get)
 
@@ -285,7 +294,8 @@ def trajectory_figure(es: EvalSet, max_trials: int = 2, n_strides: int = 6) -> t
             ax.plot(ends[:, 0], ends[:, 1], _MARKERS.get(m, "s"), color=COLORS.get(m), ms=5, mfc="none")
         ax.set_aspect("equal", adjustable="datalim")
         span = f"strides {w[0]}–{w[-1]}" if len(w) else "no usable strides"
-        ax.set_title(f"{Path(es.trials[t]).name}: {span}", fontsize=8)
+        name = Path(es.trials[t]).name
+        ax.set_title(f"{name if len(name) <= 44 else '…' + name[-43:]}: {span}", fontsize=8)
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
         ax.legend(fontsize=7)

@@ -211,6 +211,10 @@ def test_evaluation_file_round_trips(run):
         for name in ("times", "pose", "v_body", "phase", "v_onestep", "v_rollout", "stride_starts", "disp_true",
                      "disp_pred", "stride_valid"):
             np.testing.assert_array_equal(getattr(q, name), getattr(preds[0], name), err_msg=name)
+        if model in ("gbr", "agbr"):
+            np.testing.assert_array_equal(q.guard_fired, preds[0].guard_fired)
+        else:
+            assert q.guard_fired is None and preds[0].guard_fired is None
     assert ev.summary["experiments"]["bigant"]["test_sets"]["lower"]["agbr"]["loss"] == \
         run["result"].summary["experiments"]["bigant"]["test_sets"]["lower"]["agbr"]["loss"]
 
