@@ -68,9 +68,12 @@ def _chol_prec(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _maha_logpdf(Z, means, P, half_logdet) -> tuple[np.ndarray, np.ndarray]:
     """Squared Mahalanobis distances (N, K) and log densities (N, K) of rows Z (N, D)."""
-    sol = np.einsum("nkd,kde->nke", Z[:, None, :] - means[None], P)
+    K, D, _ = P.shape
+    # one BLAS matmul over all components ((z-μ)P = zP - μP); einsum here ran 3× slower
+    sol = (Z @ P.transpose(1, 0, 2).reshape(D, K * D)).reshape(len(Z), K, D)
+    sol -= np.einsum("kd,kde->ke", means, P)
     maha = np.einsum("nke,nke->nk", sol, sol)
-    return maha, half_logdet[None] - 0.5 * (Z.shape[1] * _LOG_2PI + maha)
+    return maha, half_logdet[None] - 0.5 * (D * _LOG_2PI + maha)
 
 
 def tls_slopes(cov: np.ndarray, n_out: int, *, rank_floor: float | None = 1e-3) -> tuple[np.ndarray, np.ndarray]:
@@ -289,7 +292,9 @@ class GBR(ModelBase):
                 fired = ~typical.any(axis=1)
                 logc = np.where(fired[:, None], lx, logc)
         resp = np.exp(logc - logsumexp(logc, axis=1, keepdims=True))
-        local = self.means_[None, :, :n] + np.einsum("kij,nkj->nki", self.slopes_, xs[:, None, :] - mu_x[None])
+        K, d = self.slopes_.shape[0], xs.shape[1]
+        local = (xs @ self.slopes_.transpose(2, 0, 1).reshape(d, K * n)).reshape(len(xs), K, n)
+        local += self.means_[:, :n] - np.einsum("kij,kj->ki", self.slopes_, mu_x)
         return np.einsum("nk,nki->ni", resp, local), resp, fired
 
     def _scaled_x(self, X, method: str, ndim: int = 2) -> np.ndarray:
