@@ -10,10 +10,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solve_triangular
 from scipy.special import logsumexp
 from scipy.stats import chi2
 from sklearn.mixture import GaussianMixture
+from threadpoolctl import threadpool_limits
 
 from ..errors import ModelError
 from ._common import ModelBase, as_matrix
@@ -61,8 +61,7 @@ def _chol_prec(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         L = np.linalg.cholesky(cov)
     except np.linalg.LinAlgError as exc:
         raise ModelError(f"GBR: a component covariance is not positive definite ({exc})") from exc
-    eye = np.eye(cov.shape[-1])
-    P = np.stack([solve_triangular(Lk, eye, lower=True).T for Lk in L])
+    P = np.swapaxes(np.linalg.inv(L), 1, 2)
     return P, -np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1)
 
 
@@ -217,12 +216,18 @@ class GBR(ModelBase):
         gm = GaussianMixture(self.n_components, covariance_type="full", reg_covar=self.reg_covar,
                              n_init=self.n_init, max_iter=self.max_iter, tol=self.tol,
                              random_state=self.random_state, **init)
-        gm.fit(Zs)
+        # EM works on D×D blocks: threads (BLAS, OpenMP k-means) only add contention, up to 10× slower
+        with threadpool_limits(limits=1):
+            gm.fit(Zs)
         self.converged_, self.n_iter_ = bool(gm.converged_), int(gm.n_iter_)
         self._set_mixture(gm.weights_, gm.means_, gm.covariances_)
 
     def _set_mixture(self, weights, means, covariances) -> None:
         """Store the mixture (scaled coordinates) and precompute slopes and Cholesky factors."""
+        with threadpool_limits(limits=1):  # many tiny factorisations
+            self._precompute(weights, means, covariances)
+
+    def _precompute(self, weights, means, covariances) -> None:
         n = self.n_outputs_
         self.weights_ = np.asarray(weights, dtype=np.float64)
         self.means_ = np.asarray(means, dtype=np.float64)
@@ -320,7 +325,8 @@ class GBR(ModelBase):
                 raise ModelError(f"{type(self).__name__}.{method}: X_prev has shape {xps.shape}, X {xs.shape}")
         rows = max(1, _CHUNK_FLOATS // (self.n_components * self.means_.shape[1]))
         cut = lambda a, i: None if a is None else a[i:i + rows]  # noqa: E731
-        parts = [self._step(xs[i:i + rows], cut(yps, i), cut(xps, i)) for i in range(0, len(xs), rows)]
+        with threadpool_limits(limits=1):
+            parts = [self._step(xs[i:i + rows], cut(yps, i), cut(xps, i)) for i in range(0, len(xs), rows)]
         if not parts:
             K = self.n_components
             return np.empty((0, self.n_outputs_)), np.empty((0, K)), np.empty(0, dtype=bool)
@@ -358,10 +364,11 @@ class GBR(ModelBase):
                     raise ModelError(f"{type(self).__name__}.rollout: x0 has shape {xp.shape}, "
                                      f"expected {xs[:, 0].shape}")
             ys, w, g = np.empty((S, L, n)), np.empty((S, L, K)), np.zeros((S, L), dtype=bool)
-            for t in range(L):  # sequential in time by definition; vectorised over strides
-                ys[:, t], w[:, t], g[:, t] = self._step(xs[:, t], yp, xp)
-                yp = ys[:, t]
-                xp = None if xp is None else xs[:, t]
+            with threadpool_limits(limits=1):
+                for t in range(L):  # sequential in time by definition; vectorised over strides
+                    ys[:, t], w[:, t], g[:, t] = self._step(xs[:, t], yp, xp)
+                    yp = ys[:, t]
+                    xp = None if xp is None else xs[:, t]
             y = ys * self.scale_[:n] + self.center_[:n]
         return RolloutResult(y, w, g) if return_weights else y
 
@@ -465,8 +472,9 @@ class AGBR(GBR):
         self.n_augmented_ = len(aug)
         init = {}
         if self.warm_start:
-            init = dict(weights_init=self.weights_, means_init=self.means_,
-                        precisions_init=np.linalg.inv(self.covariances_))
+            with threadpool_limits(limits=1):
+                prec = np.linalg.inv(self.covariances_)
+            init = dict(weights_init=self.weights_, means_init=self.means_, precisions_init=prec)
         self._fit_mixture(np.vstack([Zs, aug]), **init)
         return self
 
