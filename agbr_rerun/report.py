@@ -205,8 +205,9 @@ def _usable(p: TrialPrediction) -> np.ndarray:
 
 def stride_window(es: EvalSet, trial: int, n_strides: int) -> np.ndarray:
     """Indices of the first run of `n_strides` consecutive strides every model predicts in `trial`
-    (the longest run when none is that long)."""
-    ok = np.logical_and.reduce([_usable(es.predictions[m][trial]) for m in es.models])
+    (the longest run when none is that long); a model that predicts no stride at all is left out."""
+    usable = [u for u in (_usable(es.predictions[m][trial]) for m in es.models) if u.any()]
+    ok = np.logical_and.reduce(usable) if usable else np.zeros(0, bool)
     best, run = np.zeros(0, int), []
     for i, good in enumerate(np.r_[ok, False]):
         if good:
@@ -246,7 +247,7 @@ def stride_table(es: EvalSet, windows: Mapping[int, np.ndarray] | None = None) -
             end = _compose(g0, p.disp_pred[i])
             chain = np.full((len(i), 3), np.nan)
             w = np.asarray(windows.get(t, np.zeros(0, int)), int)
-            if len(w):
+            if len(w) and np.isin(w, i).all():
                 chain[np.searchsorted(i, w)] = chained_paths(p, w)[:, -1]
             cols = {"start_frame": starts[i], "t_start": p.times[starts[i]], "phase_start": p.phase[starts[i]],
                     **{f"start_{c}": g0[:, k] for k, c in enumerate(COORDS)},
@@ -286,7 +287,7 @@ def trajectory_figure(es: EvalSet, max_trials: int = 2, n_strides: int = 6) -> t
             ax.plot(p0.pose[marks, 0], p0.pose[marks, 1], _MARKERS["truth"], color=COLORS["truth"], ms=6)
         for m in es.models:
             paths = chained_paths(es.predictions[m][t], w)
-            if not len(paths):
+            if not len(paths) or not np.isfinite(paths).all():
                 continue
             flat = np.concatenate([paths, np.full((len(paths), 1, 3), np.nan)], axis=1).reshape(-1, 3)
             ax.plot(flat[:, 0], flat[:, 1], color=COLORS.get(m), lw=1.4, label=m)
@@ -373,6 +374,8 @@ def distribution_figure(es: EvalSet) -> tuple[Figure, dict]:
                     ax.plot(grid, dens, color=col, lw=1.3, label=label)
             if c == "theta" and key == "values" and top > 0:
                 for j, (name, v) in enumerate(data["coords"][c]["observed"].items()):
+                    if not len(v):
+                        continue
                     col = COLORS.get(name, None)
                     ax.plot(v, np.full(len(v), -0.06 * top * (j + 1)), "|", color=col, ms=5, mew=0.8)
                     ax.axvline(np.median(v), color=col, ls="--", lw=0.9)
@@ -429,7 +432,7 @@ def loss_figure(summary: Mapping) -> tuple[Figure, list[dict]]:
     if log:
         ax.set_yscale("log")
     ax.set_xticks(np.arange(len(groups)), [f"{e}\n{t}" for e, t in groups])
-    ax.set_ylabel("per-stride loss (0 perfect, 2.12 mean, 3 permutation)")
+    ax.set_ylabel("per-stride loss (0 = perfect)")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     ax.set_title("Per-stride loss per experiment, test set and model")
     return fig, rows

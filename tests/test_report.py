@@ -241,3 +241,22 @@ def test_summary_alone_gives_the_loss_figure_without_a_display(run, tmp_path):
     assert res.stdout.strip() == "['loss']"
     assert "no `evaluation.npz`" in (tmp_path / "out" / "report.md").read_text()
     assert pl.read_csv(tmp_path / "out" / "loss.csv").equals(pl.read_csv(run["out"] / "loss.csv"))
+
+
+def test_a_model_without_predictions_leaves_the_others_drawn(run):
+    import dataclasses
+
+    ev = report.Evaluation.load(run["ev"] / report.EVALUATION_FILE)
+    es = ev.sets[("bigant", "lower")]
+    es.predictions["agbr"] = [dataclasses.replace(p, disp_pred=np.full_like(p.disp_pred, np.nan),
+                                                  v_rollout=np.full_like(p.v_rollout, np.nan))
+                              for p in es.predictions["agbr"]]
+    d = report.distribution_data(es)
+    assert d["coords"]["theta"]["values"]["sources"]["agbr"]["n"] == 0
+    assert d["coords"]["theta"]["values"]["sources"]["agbr"]["density"] is None
+    assert d["coords"]["theta"]["values"]["sources"]["gbr"]["n"] > 20
+    fig, rows = report.trajectory_figure(es)
+    assert {r["model"] for r in rows} == {"phase", "geometric", "gbr"}
+    assert len(report.stride_window(es, 0, 6)) == 6
+    assert len(fig.axes[0].lines) == 2 + 2 * 3  # measured path + its markers, path + markers per model
+    report.distribution_figure(es)
