@@ -6,6 +6,7 @@ z_s = (z - center_) / scale_; inputs and outputs of the public methods are in da
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -63,6 +64,11 @@ def _chol_prec(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         raise ModelError(f"GBR: a component covariance is not positive definite ({exc})") from exc
     P = np.swapaxes(np.linalg.inv(L), 1, 2)
     return P, -np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1)
+
+
+@functools.lru_cache(maxsize=16)
+def _chi2_quantile(q: float, dof: int) -> float:
+    return float(chi2.ppf(q, dof))  # ~0.1 ms per call: too slow for every rollout step
 
 
 def _maha_logpdf(Z, means, P, half_logdet) -> tuple[np.ndarray, np.ndarray]:
@@ -244,6 +250,11 @@ class GBR(ModelBase):
         self._log_w = np.log(self.weights_)
         self._P, self._hld = _chol_prec(self.covariances_)
         self._Px, self._hldx = _chol_prec(self.covariances_[:, n:, n:])
+        # N(y, x) = N(x) N(y | x): the branch evidence needs only the n×n conditional, not the D×D joint
+        S = self.covariances_
+        self._B = conditional_slopes(S, n)
+        self._Bc = self.means_[:, :n] - np.einsum("kij,kj->ki", self._B, self.means_[:, n:])
+        self._Pc, self._hldc = _chol_prec(S[:, :n, :n] - self._B @ S[:, n:, :n])
 
     def fit(self, X, y, phase=None):
         """Fit the mixture to (y, X); X (N, n_in), y (N, n_out). `phase` is ignored. Returns self."""
@@ -270,30 +281,32 @@ class GBR(ModelBase):
         return model
 
     # ---- prediction ---------------------------------------------------------------------------
+    def _cond_logpdf(self, ys: np.ndarray, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Conditional Mahalanobis² (N, K) and log N_k(y | x) (N, K) for scaled ys (N, n_out), xs (N, n_in)."""
+        K, n, d = self._B.shape
+        m = (xs @ self._B.transpose(2, 0, 1).reshape(d, K * n)).reshape(len(xs), K, n) + self._Bc
+        sol = np.einsum("nki,kij->nkj", ys[:, None, :] - m, self._Pc)
+        maha = np.einsum("nkj,nkj->nk", sol, sol)
+        return maha, self._hldc[None] - 0.5 * (n * _LOG_2PI + maha)
+
     def _step(self, xs: np.ndarray, ys_prev: np.ndarray | None, xs_prev: np.ndarray | None = None):
         """Scaled inputs (N, n_in) [and previous outputs (N, n_out), previous inputs (N, n_in)] →
         scaled predictions (N, n_out), weights (N, K), guard flags (N,)."""
         n = self.n_outputs_
         mu_x = self.means_[:, n:]
-        maha_x, lx = _maha_logpdf(xs, mu_x, self._Px, self._hldx)
-        lx += self._log_w
+        lx = _maha_logpdf(xs, mu_x, self._Px, self._hldx)[1] + self._log_w
         fired = np.zeros(len(xs), dtype=bool)
         if ys_prev is None or not self.branching:
             logc = lx
         else:
             # branch evidence log N_k(y_p | x_e): x_e = x (the paper) or the previous input
-            if xs_prev is None:
-                xe, maha_xe, lxe = xs, maha_x, lx
-            else:
-                xe = xs_prev
-                maha_xe, lxe = _maha_logpdf(xe, mu_x, self._Px, self._hldx)
-                lxe += self._log_w
-            maha_j, lj = _maha_logpdf(np.hstack([ys_prev, xe]), self.means_, self._P, self._hld)
-            lj += self._log_w
-            logc = lx + self.gamma * (lj - lxe)
+            xe = xs if xs_prev is None else xs_prev
+            maha_c, lc = self._cond_logpdf(ys_prev, xe)  # = joint minus x-marginal, exactly
+            logc = lx + self.gamma * lc
             if self.guard is not None:
+                lxe = lx if xs_prev is None else _maha_logpdf(xe, mu_x, self._Px, self._hldx)[1] + self._log_w
                 resp_x = np.exp(lxe - logsumexp(lxe, axis=1, keepdims=True))
-                typical = (maha_j - maha_xe <= chi2.ppf(self.guard, n)) & (resp_x >= 1e-3)
+                typical = (maha_c <= _chi2_quantile(self.guard, n)) & (resp_x >= 1e-3)
                 fired = ~typical.any(axis=1)
                 logc = np.where(fired[:, None], lx, logc)
         resp = np.exp(logc - logsumexp(logc, axis=1, keepdims=True))
