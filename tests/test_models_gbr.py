@@ -285,5 +285,22 @@ def test_bad_inputs_raise_model_errors(gait_data):
         GBR(slope="eiv", scale="std").fit(Xtr, ytr)
     with pytest.raises(ModelError, match="even"):
         AGBR(n_components=5).fit(Xtr[:, :3], ytr)
+    collapsed = np.zeros((500, 2))
+    collapsed[:10] = np.arange(20).reshape(10, 2)
+    with pytest.raises(ModelError, match="mixture fit failed"):
+        GBR(n_components=5, scale="none", reg_covar=0.0).fit(collapsed, np.zeros((500, 1)))
     with pytest.raises(ModelError, match="positive definite"):
         GBR.from_gmm([1.0], [[0.0, 0.0]], [[[1.0, 2.0], [2.0, 1.0]]], 1)
+
+
+@pytest.mark.parametrize("scale", ["std", "noise"])
+def test_predictions_are_equivariant_to_units(gait_data, scale):
+    """Changing units (mm instead of m, an offset) must not change the model: the scaling removes them."""
+    (Xtr, ytr, _), (Xte, yte, _) = gait_data
+    a, b = np.array([1000.0, 0.5, 2.0, 3.0]), np.array([5.0, -1.0, 0.0, 2.0])
+    c, d = np.array([10.0, 0.1, 1.0]), np.array([1.0, 0.0, -3.0])
+    m1 = GBR(n_components=10, scale=scale).fit(Xtr, ytr)
+    m2 = GBR(n_components=10, scale=scale).fit(Xtr * a + b, ytr * c + d)
+    p1 = m1.predict(Xte, previous(yte))
+    p2 = m2.predict(Xte * a + b, previous(yte) * c + d)
+    np.testing.assert_allclose((p2 - d) / c, p1, rtol=0, atol=1e-6 * np.abs(p1).max())

@@ -224,7 +224,10 @@ class GBR(ModelBase):
                              random_state=self.random_state, **init)
         # EM works on D×D blocks: threads (BLAS, OpenMP k-means) only add contention, up to 10× slower
         with threadpool_limits(limits=1):
-            gm.fit(Zs)
+            try:
+                gm.fit(Zs)
+            except ValueError as exc:  # sklearn: collapsed components (duplicate or degenerate samples)
+                raise ModelError(f"{type(self).__name__}.fit: the mixture fit failed ({exc})") from exc
         self.converged_, self.n_iter_ = bool(gm.converged_), int(gm.n_iter_)
         self._set_mixture(gm.weights_, gm.means_, gm.covariances_)
 
