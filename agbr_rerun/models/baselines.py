@@ -27,8 +27,9 @@ class _PhaseBase(ModelBase):
             raise ModelError(f"{type(self).__name__}.fit: {n_points} {what} are too few for "
                              f"{self.n_harmonics} harmonics (need {2 * self.n_harmonics + 1})")
 
-    def rollout(self, X, y0, phase=None, return_weights: bool = False):
-        """X (S, L, n_in), phase (S, L) → (S, L, n_out). No feedback from y, so y0 is only checked."""
+    def rollout(self, X, y0, phase=None, return_weights: bool = False, x0=None):
+        """X (S, L, n_in), phase (S, L) → (S, L, n_out). No feedback from y, so y0 is only checked
+        (x0 and return_weights are accepted for interface parity with GBR and ignored)."""
         X = self._check_X(X, "rollout", ndim=3)
         S, L, d = X.shape
         as_matrix(y0, "y0", f"{type(self).__name__}.rollout", cols=self.n_outputs_)
@@ -70,8 +71,8 @@ class PhaseModel(_PhaseBase):
         self.n_outputs_, self.n_features_in_ = y.shape[1], X.shape[1]
         return self
 
-    def predict(self, X, y_prev=None, phase=None) -> np.ndarray:
-        """(N, n_out) phase-averaged v_b at `phase` (N,); X and y_prev are not used."""
+    def predict(self, X, y_prev=None, phase=None, X_prev=None) -> np.ndarray:
+        """(N, n_out) phase-averaged v_b at `phase` (N,); X's values, y_prev and X_prev are not used."""
         X = self._check_X(X, "predict")
         return fourier_basis(as_phase(phase, len(X), "PhaseModel.predict"), self.n_harmonics) @ self.coef_
 
@@ -115,8 +116,8 @@ class GeometricModel(_PhaseBase):
         self.n_outputs_, self.n_features_in_ = n, d
         return self
 
-    def predict(self, X, y_prev=None, phase=None) -> np.ndarray:
-        """(N, n_out) from X (N, n_in) and phase (N,) rad; y_prev is not used."""
+    def predict(self, X, y_prev=None, phase=None, X_prev=None) -> np.ndarray:
+        """(N, n_out) from X (N, n_in) and phase (N,) rad; y_prev and X_prev are not used."""
         X = self._check_X(X, "predict")
         n, d = self.n_outputs_, self.n_features_in_
         P = fourier_basis(as_phase(phase, len(X), "GeometricModel.predict"), self.n_harmonics) @ self.coef_
