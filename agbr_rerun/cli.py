@@ -321,7 +321,8 @@ def _add_evaluate(sub) -> None:
     p.add_argument("--quick", action="store_true", help="K = 20, fewer frames and EM iterations")
     p.add_argument("--select", action="store_true",
                    help="choose each model's variant on validation folds of the training trials")
-    p.add_argument("-o", "--output", default="out/evaluate.json", help="JSON summary to write")
+    p.add_argument("-o", "--output", default="out/evaluate.json",
+                   help="JSON summary to write (evaluation.npz with every prediction goes beside it)")
     p.add_argument("--markdown", help="also write the table as markdown to this file")
     p.set_defaults(func=_run_evaluate)
 
@@ -349,13 +350,17 @@ def _run_evaluate(args) -> int:
     if "variants" in cfg:
         cfg["variants"] = {m: [tuple(v) for v in vs] for m, vs in cfg["variants"].items()}
     err = Console(stderr=True, log_path=False)
+    recordings = args.recordings or _default_recordings()
     try:
-        result = run_experiments(args.recordings or _default_recordings(), progress=err.log, **cfg)
+        result = run_experiments(recordings, progress=err.log, **cfg)
+        with atomic_open(args.output, "w", encoding="utf-8") as fh:
+            json.dump(result.summary, fh, indent=1)
+            fh.write("\n")
+        from .report import EVALUATION_FILE, Evaluation  # the arrays `agbr report` draws from
+
+        Evaluation.from_result(result, recordings).save(Path(args.output).parent / EVALUATION_FILE)
     except (AgbrError, TypeError) as exc:
         return _fail("evaluate", exc)
-    with atomic_open(args.output, "w", encoding="utf-8") as fh:
-        json.dump(result.summary, fh, indent=1)
-        fh.write("\n")
     from .report import EVALUATION_FILE, Evaluation  # the arrays `agbr report` draws from
 
     try:

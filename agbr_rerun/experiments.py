@@ -30,26 +30,34 @@ from .pipeline import MotilityPipeline, TrialPrediction
 
 MODEL_NAMES = ("phase", "geometric", "gbr", "agbr")
 
-# Candidate variants per model: (label, pipeline options, model parameters). The first one is the default
-# when `select=False`; "paper" is the paper's exact recipe (TLS over all directions, std scaling, no guard).
+# Candidate variants per model: (label, pipeline options, model parameters). "paper" is the paper's exact
+# recipe (TLS over all directions, std scaling, no guard, K = 60). The mixture grid: slope (conditional |
+# rank-aware TLS) × K × branching weights (the paper) or classic GMR weights, all with EIV scaling.
+def _grid(extra: dict) -> list[tuple[str, dict, dict]]:
+    out = []
+    for slope, tag in (("conditional", "cond"), ("tls", "tls")):
+        for K in (10, 20, 30, 60):
+            for branching in (True, False):
+                out.append((f"{tag}-eiv-K{K}-{'branch' if branching else 'classic'}", {"feature_scale": "eiv"},
+                            {"slope": slope, "n_components": K, "branching": branching, **extra}))
+    out += [(f"{tag}-noise-K60", {}, {"slope": slope, "scale": "noise", "n_components": 60, **extra})
+            for slope, tag in (("conditional", "cond"), ("tls", "tls"))]
+    out.append(("paper", {}, {"slope": "tls", "tls": "plain", "scale": "std", "guard": None, "gamma": 1.0,
+                              "n_components": 60, **extra}))
+    return out
+
+
 VARIANTS: dict[str, list[tuple[str, dict, dict]]] = {
     "phase": [("default", {}, {"n_harmonics": 5})],
     "geometric": [("default", {}, {"n_bins": 20, "n_harmonics": 4})],
-    "gbr": [
-        ("cond-eiv", {"feature_scale": "eiv"}, {"slope": "conditional"}),
-        ("tls-eiv", {"feature_scale": "eiv"}, {"slope": "tls"}),
-        ("cond-noise", {}, {"slope": "conditional", "scale": "noise"}),
-        ("tls-noise", {}, {"slope": "tls", "scale": "noise"}),
-        ("paper", {}, {"slope": "tls", "tls": "plain", "scale": "std", "guard": None}),
-    ],
-    "agbr": [
-        ("cond-eiv", {"feature_scale": "eiv"}, {"slope": "conditional", "warm_start": False}),
-        ("tls-eiv", {"feature_scale": "eiv"}, {"slope": "tls", "warm_start": False}),
-        ("cond-noise", {}, {"slope": "conditional", "scale": "noise", "warm_start": False}),
-        ("tls-noise", {}, {"slope": "tls", "scale": "noise", "warm_start": False}),
-        ("paper", {}, {"slope": "tls", "tls": "plain", "scale": "std", "guard": None, "warm_start": False}),
-    ],
+    "gbr": _grid({}),
+    # warm_start=False: the refit starts from scratch (sklearn rejected the first fit's inverted
+    # covariances as precisions_init on EIV-scaled data: not symmetric to its tolerance)
+    "agbr": _grid({"warm_start": False}),
 }
+# Variants chosen by `agbr evaluate --select` on the validation folds of the training trials (see
+# docs/validation.md); used when select=False. Test trials played no part in the choice.
+CHOSEN: dict[str, dict[str, str]] = {}
 MIXTURES = ("gbr", "agbr")
 
 
@@ -127,7 +135,7 @@ def _make(model: str, opts: dict, params: dict, quick: bool, n_components: int |
     if quick:
         opts.setdefault("train_every", 6)
     if model in MIXTURES:
-        params["n_components"] = n_components or (20 if quick else 60)
+        params["n_components"] = n_components or (20 if quick else params.get("n_components", 60))
         params.setdefault("max_iter", 60 if quick else 200)
     return MotilityPipeline(model, model_params=params, name=model, **opts)
 
@@ -193,6 +201,7 @@ def run_experiments(
 
     quick: K = 20 components, every 6th frame, fewer EM iterations and, with `select`, only the first
     two variants.
+    select=False uses `CHOSEN` (the recorded validation choice) or else each model's first variant.
     select: choose each model's variant on the validation folds of the training trials.
     variants: override `VARIANTS` ({model: [(label, pipeline options, model params), ...]}).
     """
@@ -227,7 +236,10 @@ def run_experiments(
                               "variants": {}, "chosen": {}, "test_sets": {k: {} for k in tests}}
         folds = _folds(train)
         for model in models:
-            cands = table[model][: (2 if quick else None)] if select else table[model][:1]
+            # without selection: the recorded validation choice, unless the caller gave its own variants
+            default = table[model][0][0] if variants else CHOSEN.get(exp, {}).get(model, table[model][0][0])
+            cands = table[model][: (2 if quick else None)] if select else [
+                next((c for c in table[model] if c[0] == default), table[model][0])]
             if select and len(cands) > 1 and folds:
                 scores = {}
                 for label, opts, params in cands:

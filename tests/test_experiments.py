@@ -79,6 +79,10 @@ def test_cli_evaluate_writes_summary(tmp_path, capsys):
     rows = s["experiments"]["bigant"]["test_sets"]["higher"]
     assert set(rows) == {"phase", "geometric", "mean", "oracle"}
     assert "| bigant | higher | geometric |" in md.read_text()
+    from agbr_rerun.report import Evaluation
+
+    ev = Evaluation.load(tmp_path / "evaluation.npz")
+    assert ("bigant", "higher") in ev.sets
     assert "wrote" in capsys.readouterr().out
 
 
