@@ -255,9 +255,12 @@ class GBR(ModelBase):
         self._Px, self._hldx = _chol_prec(self.covariances_[:, n:, n:])
         # N(y, x) = N(x) N(y | x): the branch evidence needs only the n×n conditional, not the D×D joint
         S = self.covariances_
-        self._B = conditional_slopes(S, n)
-        self._Bc = self.means_[:, :n] - np.einsum("kij,kj->ki", self._B, self.means_[:, n:])
-        self._Pc, self._hldc = _chol_prec(S[:, :n, :n] - self._B @ S[:, n:, :n])
+        B = conditional_slopes(S, n)
+        Pc, self._hldc = _chol_prec(S[:, :n, :n] - B @ S[:, n:, :n])
+        # whitened residual (y - Bx - b)Pc = (y, x) W - h: one matmul over all components
+        W = np.concatenate([Pc, -np.swapaxes(B, 1, 2) @ Pc], axis=1)  # (K, D, n)
+        self._Wc = W.transpose(1, 0, 2).reshape(W.shape[1], -1)
+        self._hc = np.einsum("ki,kij->kj", self.means_[:, :n] - np.einsum("kij,kj->ki", B, self.means_[:, n:]), Pc)
 
     def fit(self, X, y, phase=None):
         """Fit the mixture to (y, X); X (N, n_in), y (N, n_out). `phase` is ignored. Returns self."""
@@ -286,9 +289,8 @@ class GBR(ModelBase):
     # ---- prediction ---------------------------------------------------------------------------
     def _cond_logpdf(self, ys: np.ndarray, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Conditional Mahalanobis² (N, K) and log N_k(y | x) (N, K) for scaled ys (N, n_out), xs (N, n_in)."""
-        K, n, d = self._B.shape
-        m = (xs @ self._B.transpose(2, 0, 1).reshape(d, K * n)).reshape(len(xs), K, n) + self._Bc
-        sol = np.einsum("nki,kij->nkj", ys[:, None, :] - m, self._Pc)
+        K, n = self._hc.shape
+        sol = (np.hstack([ys, xs]) @ self._Wc).reshape(len(xs), K, n) - self._hc
         maha = np.einsum("nkj,nkj->nk", sol, sol)
         return maha, self._hldc[None] - 0.5 * (n * _LOG_2PI + maha)
 
@@ -308,8 +310,8 @@ class GBR(ModelBase):
             logc = lx + self.gamma * lc
             if self.guard is not None:
                 lxe = lx if xs_prev is None else _maha_logpdf(xe, mu_x, self._Px, self._hldx)[1] + self._log_w
-                resp_x = np.exp(lxe - logsumexp(lxe, axis=1, keepdims=True))
-                typical = (maha_c <= _chi2_quantile(self.guard, n)) & (resp_x >= 1e-3)
+                explains_x = lxe - logsumexp(lxe, axis=1, keepdims=True) >= math.log(1e-3)
+                typical = (maha_c <= _chi2_quantile(self.guard, n)) & explains_x
                 fired = ~typical.any(axis=1)
                 logc = np.where(fired[:, None], lx, logc)
         resp = np.exp(logc - logsumexp(logc, axis=1, keepdims=True))
