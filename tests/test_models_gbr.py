@@ -90,6 +90,24 @@ def test_tls_recovers_slope_from_isotropic_noise_covariance():
     assert np.abs(cond - A).max() > 1e-3
 
 
+def test_tls_gain_limit_catches_output_scatter_larger_than_input_noise():
+    # what the hexapod recordings do under noise scaling: v_b scatters about the local linear map far
+    # more than the inputs' noise, so TLS tilts the fit towards the outputs and the slope explodes
+    A = np.array([[0.5, -0.2]])
+    Sigma = np.diag([4.0, 2.0])
+    for resid, explodes in ((100.0, True), (1.0, False)):
+        S = population_cov(A, Sigma, 0.0)
+        S[1:, 1:] += np.eye(2)  # unit input noise
+        S[0, 0] += resid
+        free, _ = tls_slopes(S[None], 1, rank_floor=1e-3)
+        cond = conditional_slopes(S[None], 1)
+        limited, fb = tls_slopes(S[None], 1, rank_floor=1e-3, max_gain=3.0)
+        gain = np.linalg.norm(free) / np.linalg.norm(cond)
+        assert (gain > 3.0) == explodes and bool(fb[0]) == explodes
+        np.testing.assert_allclose(limited, cond if explodes else free, atol=1e-12)
+    np.testing.assert_allclose(free[0], A, atol=1e-9)  # equal noise: TLS is exact
+
+
 def test_eiv_slope_undoes_attenuation_by_unit_input_noise():
     rng = np.random.default_rng(5)
     A = rng.normal(size=(2, 3))

@@ -24,8 +24,8 @@ _LOG_2PI = math.log(2.0 * math.pi)
 _CHUNK_FLOATS = 4_000_000  # rows per chunk so that (rows, K, D) temporaries stay ~32 MB
 
 
-PAPER_RECIPE = {"slope": "tls", "tls": "plain", "scale": "std", "gamma": 1.0, "guard": None,
-                "evidence": "current"}
+PAPER_RECIPE = {"slope": "tls", "tls": "plain", "tls_max_gain": None, "scale": "std", "gamma": 1.0,
+                "guard": None, "evidence": "current"}
 
 
 @dataclass
@@ -81,13 +81,17 @@ def _maha_logpdf(Z, means, P, half_logdet) -> tuple[np.ndarray, np.ndarray]:
     return maha, half_logdet[None] - 0.5 * (D * _LOG_2PI + maha)
 
 
-def tls_slopes(cov: np.ndarray, n_out: int, *, rank_floor: float | None = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+def tls_slopes(cov: np.ndarray, n_out: int, *, rank_floor: float | None = 1e-3,
+               max_gain: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Per-component TLS slopes A (K, n_out, n_in) of y on x from joint covariances (K, D, D) ordered (y, x).
 
     `rank_floor=None`: the paper's eq. (TLS), A = -U_yy⁻¹ U_yx from the eigenvectors of the n_out
     smallest eigenvalues. Otherwise rank-aware: only input directions whose S_xx eigenvalue is at least
     `rank_floor` × the largest one enter the TLS; the slope is zero along the others. Components where
-    U_yy is singular fall back to the conditional slope. Returns (A, fell_back (K,) bool).
+    U_yy is singular fall back to the conditional slope, and so do those whose TLS slope is more than
+    `max_gain` × the conditional one (Frobenius norms): undoing input-noise attenuation cannot
+    legitimately amplify that much, it means the output's scatter exceeds the inputs' (TLS assumes
+    equal noise). Returns (A, fell_back (K,) bool).
     """
     K, D, _ = cov.shape
     A = np.zeros((K, n_out, D - n_out))
@@ -110,6 +114,10 @@ def tls_slopes(cov: np.ndarray, n_out: int, *, rank_floor: float | None = 1e-3) 
             A[k] = np.linalg.solve(S[n_out:, n_out:], S[n_out:, :n_out]).T
         else:
             A[k] = -np.linalg.solve(Uyy, Uyx) @ Q.T
+    if max_gain is not None:
+        cond = conditional_slopes(cov, n_out)
+        big = np.linalg.norm(A, axis=(1, 2)) > max_gain * np.linalg.norm(cond, axis=(1, 2))
+        A[big], fell_back = cond[big], fell_back | big
     return A, fell_back
 
 
@@ -138,6 +146,8 @@ class GBR(ModelBase):
     branching:    weights from (y_prev, x) (the paper); False: classic GMR weights from x alone.
     tls:          "rank" (rank-aware TLS, input directions with S_xx eigenvalue >= tls_floor × largest)
                   or "plain" (the paper's eq. TLS over all directions).
+    tls_max_gain: components whose TLS slope exceeds this × the conditional slope (norms) use the
+                  conditional one (None: never); counted in `n_slope_fallbacks_`.
     scale:        "noise" (per-column noise std from second differences; rows must be in time order),
                   "std", "none", or an array (D,) for the columns (y, X).
     gamma:        weight tempering, log c = log c(x) + γ (log c(y_p, x) - log c(x)); 1 = the paper.
@@ -153,14 +163,16 @@ class GBR(ModelBase):
     """
 
     def __init__(self, n_components: int = 60, slope: str = "tls", branching: bool = True, *,
-                 tls: str = "rank", tls_floor: float = 1e-3, scale="noise", gamma: float = 1.0,
-                 guard: float | None = 0.999, evidence: str = "current", reg_covar: float = 1e-6,
-                 n_init: int = 1, max_iter: int = 200, tol: float = 1e-3, random_state: int | None = 0):
+                 tls: str = "rank", tls_floor: float = 1e-3, tls_max_gain: float | None = 3.0,
+                 scale="noise", gamma: float = 1.0, guard: float | None = 0.999, evidence: str = "current",
+                 reg_covar: float = 1e-6, n_init: int = 1, max_iter: int = 200, tol: float = 1e-3,
+                 random_state: int | None = 0):
         self.n_components = n_components
         self.slope = slope
         self.branching = branching
         self.tls = tls
         self.tls_floor = tls_floor
+        self.tls_max_gain = tls_max_gain
         self.scale = scale
         self.gamma = gamma
         self.guard = guard
@@ -244,7 +256,7 @@ class GBR(ModelBase):
         self._check_params()
         if self.slope == "tls":
             floor = self.tls_floor if self.tls == "rank" else None
-            self.slopes_, fb = tls_slopes(self.covariances_, n, rank_floor=floor)
+            self.slopes_, fb = tls_slopes(self.covariances_, n, rank_floor=floor, max_gain=self.tls_max_gain)
             self.n_slope_fallbacks_ = int(fb.sum())
         elif self.slope == "eiv":
             self.slopes_, self.n_slope_fallbacks_ = eiv_slopes(self.covariances_, n), 0
@@ -430,11 +442,12 @@ class AGBR(GBR):
 
     def __init__(self, n_components: int = 60, slope: str = "tls", branching: bool = True, *,
                  alpha: float = 1.0, beta: float = 1.2, c: int = 5, velocity_columns=None,
-                 warm_start: bool = True, tls: str = "rank", tls_floor: float = 1e-3, scale="noise",
-                 gamma: float = 1.0, guard: float | None = 0.999, evidence: str = "current",
-                 reg_covar: float = 1e-6, n_init: int = 1, max_iter: int = 200, tol: float = 1e-3,
-                 random_state: int | None = 0):
-        super().__init__(n_components, slope, branching, tls=tls, tls_floor=tls_floor, scale=scale,
+                 warm_start: bool = True, tls: str = "rank", tls_floor: float = 1e-3,
+                 tls_max_gain: float | None = 3.0, scale="noise", gamma: float = 1.0,
+                 guard: float | None = 0.999, evidence: str = "current", reg_covar: float = 1e-6,
+                 n_init: int = 1, max_iter: int = 200, tol: float = 1e-3, random_state: int | None = 0):
+        super().__init__(n_components, slope, branching, tls=tls, tls_floor=tls_floor,
+                         tls_max_gain=tls_max_gain, scale=scale,
                          gamma=gamma, guard=guard, evidence=evidence, reg_covar=reg_covar, n_init=n_init,
                          max_iter=max_iter, tol=tol, random_state=random_state)
         self.alpha = alpha
