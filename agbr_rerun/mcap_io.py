@@ -97,6 +97,9 @@ def _time_ns(times: np.ndarray) -> np.ndarray:
     return np.round(times * 1e9).astype(np.int64)
 
 
+_FRAME_BATCH = 16384  # frames per message-assembly batch (~10 MB for 50 markers)
+
+
 def _pointcloud_messages(markers: np.ndarray, ns: np.ndarray) -> list[bytes]:
     template = PointCloud(frame_id=WORLD, point_stride=24, fields=[
         PackedElementField(name=a, offset=8 * i, type=PackedElementField.FLOAT64) for i, a in enumerate("xyz")
@@ -156,8 +159,10 @@ def write_mcap(
         schema = writer.register_schema("foxglove.PointCloud", "protobuf",
                                         build_file_descriptor_set(PointCloud).SerializeToString())
         channel = writer.register_channel(MARKERS_TOPIC, "protobuf", schema)
-        for i, (t, msg) in enumerate(zip(ns.tolist(), _pointcloud_messages(trial.markers, ns))):
-            writer.add_message(channel, t, msg, t, i)
+        for s in range(0, trial.n_frames, _FRAME_BATCH):  # batches: the message bytes never all exist at once
+            part = ns[s:s + _FRAME_BATCH]
+            for i, (t, msg) in enumerate(zip(part.tolist(), _pointcloud_messages(trial.markers[s:s + _FRAME_BATCH], part)), s):
+                writer.add_message(channel, t, msg, t, i)
         if trial.bodies:
             schema = writer.register_schema("foxglove.FrameTransform", "protobuf",
                                             build_file_descriptor_set(FrameTransform).SerializeToString())
