@@ -1,7 +1,6 @@
 """GBR / A-GBR against constructed ground truth and against the independent `gmr` package."""
 from __future__ import annotations
 
-import math
 
 import gmr
 import numpy as np
@@ -306,7 +305,10 @@ def test_bad_inputs_raise_model_errors(gait_data):
     collapsed = np.zeros((500, 2))
     collapsed[:10] = np.arange(20).reshape(10, 2)
     with pytest.raises(ModelError, match="mixture fit failed"):
-        GBR(n_components=5, scale="none", reg_covar=0.0).fit(collapsed, np.zeros((500, 1)))
+        failed = GBR(n_components=5, scale="none", reg_covar=0.0)
+        failed.fit(collapsed, np.zeros((500, 1)))
+    with pytest.raises(ModelError, match="not fitted"):
+        failed.predict(collapsed)
     with pytest.raises(ModelError, match="positive definite"):
         GBR.from_gmm([1.0], [[0.0, 0.0]], [[[1.0, 2.0], [2.0, 1.0]]], 1)
 

@@ -75,7 +75,8 @@ def measure(seeds=range(3), n_components: int = 30, stride: int = 100) -> dict[s
             if params is None:
                 m = cls().fit(Xtr, ytr, phase=ptr)
                 one = lambda X, y, ph: m.predict(X, phase=ph)  # noqa: E731
-                ro = m.rollout(Xte[: S * stride].reshape(S, stride, 4), yte[:S], phase=pte[: S * stride].reshape(S, stride))
+                ro = m.rollout(Xte[: S * stride].reshape(S, stride, 4), yte[:S],
+                               phase=pte[: S * stride].reshape(S, stride))
                 guard = 0.0
             else:
                 m = cls(n_components=n_components, random_state=seed, **params).fit(Xtr, ytr)

@@ -11,6 +11,6 @@ from .store import load_objects, read_header, register_persistable, save_objects
 
 MODELS = {"phase": PhaseModel, "geometric": GeometricModel, "gbr": GBR, "agbr": AGBR}
 
-__all__ = ["AGBR", "GBR", "MODELS", "PAPER_RECIPE", "GeometricModel", "PhaseModel", "RolloutResult", "conditional_slopes", "eiv_slopes",
-           "fourier_basis", "load_objects", "noise_scale", "read_header", "register_persistable",
-           "save_objects", "tls_slopes"]
+__all__ = ["AGBR", "GBR", "MODELS", "PAPER_RECIPE", "GeometricModel", "PhaseModel", "RolloutResult",
+           "conditional_slopes", "eiv_slopes", "fourier_basis", "load_objects", "noise_scale", "read_header",
+           "register_persistable", "save_objects", "tls_slopes"]

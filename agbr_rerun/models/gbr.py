@@ -184,6 +184,10 @@ class GBR(ModelBase):
         self.random_state = random_state
 
     # ---- fitting ------------------------------------------------------------------------------
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "_P"):  # a failed fit leaves the layout set but no mixture
+            raise ModelError(f"{type(self).__name__} is not fitted: call fit() first")
+
     def _check_params(self) -> None:
         name = type(self).__name__
         if self.slope not in ("tls", "conditional", "eiv"):
