@@ -97,7 +97,7 @@ def _time_ns(times: np.ndarray) -> np.ndarray:
     return np.round(times * 1e9).astype(np.int64)
 
 
-_FRAME_BATCH = 16384  # frames per message-assembly batch (~10 MB for 50 markers)
+_FRAME_BATCH = 4096  # frames per message-assembly batch (~5 MB for 50 markers)
 
 
 def _pointcloud_messages(markers: np.ndarray, ns: np.ndarray) -> list[bytes]:

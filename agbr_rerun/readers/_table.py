@@ -18,6 +18,7 @@ from ..errors import MocapFormatError
 
 GZIP_MAGIC = b"\x1f\x8b"
 NULL_VALUES = ("null", "NULL", "NaN", "nan", "")
+_BATCH_BYTES = 32 << 20  # text parsed per polars call
 
 
 def read_bytes(path: str | Path) -> bytes:
@@ -96,30 +97,45 @@ def parse_block(
     end = len(raw)
     while end > offset and raw[end - 1] in b"\r\n":
         end -= 1
-    data = raw[offset:end]
-    if not data:
+    if end <= offset:
         return _empty(n_cols)
     # Fast path: separator and line totals fit "every row n_cols cells" (± one trailing separator each).
     # That is exact: any row with more cells than the schema makes polars fail, so no short row can hide.
-    buf = np.frombuffer(data, np.uint8)
-    n_lines, n_sep = np.count_nonzero(buf == 10) + 1, np.count_nonzero(buf == ord(sep))
+    # Counted and parsed in row batches straight from `raw`, so no second copy of the text and no
+    # file-sized temporaries exist (peak memory of a one-hour recording).
+    buf = np.frombuffer(raw, np.uint8, count=end - offset, offset=offset)
+    n_lines, n_sep = 1, 0
+    for i in range(0, buf.size, _BATCH_BYTES):
+        n_lines += np.count_nonzero(buf[i:i + _BATCH_BYTES] == 10)
+        n_sep += np.count_nonzero(buf[i:i + _BATCH_BYTES] == ord(sep))
     if n_sep == n_lines * (n_cols - 1):
-        n_schema = n_cols
+        n_schema, data = n_cols, None
     elif n_sep == n_lines * n_cols:
-        n_schema = n_cols + 1
+        n_schema, data = n_cols + 1, None
     else:
-        data, n_lines, n_schema = _check_cells(data, first_line, n_cols, path, sep, allow_truncated)
+        data, n_lines, n_schema = _check_cells(raw[offset:end], first_line, n_cols, path, sep, allow_truncated)
         if not data:
             return _empty(n_cols)
     schema = {f"c{j}": pl.Float64 for j in range(n_schema)}
     try:
-        df = pl.read_csv(data, has_header=False, separator=sep, schema=schema, quote_char=None,
-                         null_values=list(NULL_VALUES), eol_char="\n")
+        if data is not None:
+            df = pl.read_csv(data, has_header=False, separator=sep, schema=schema, quote_char=None,
+                             null_values=list(NULL_VALUES), eol_char="\n")
+        else:
+            parts, a = [], offset
+            while a < end:
+                b = raw.find(b"\n", min(a + _BATCH_BYTES, end))
+                b = end if b < 0 or b >= end else b + 1
+                parts.append(pl.read_csv(raw[a:b], has_header=False, separator=sep, schema=schema, quote_char=None,
+                                         null_values=list(NULL_VALUES), eol_char="\n"))
+                a = b
+            df = pl.concat(parts, rechunk=False)
     except (PolarsError, PanicException) as exc:
+        data = raw[offset:end] if data is None else data
         _check_cells(data, first_line, n_cols, path, sep, False)
         raise _locate_bad_cell(data, n_schema, first_line, path, sep, exc) from exc
     if df.height != n_lines or (n_schema > n_cols and df[f"c{n_cols}"].null_count() != df.height):
-        _check_cells(data, first_line, n_cols, path, sep, False)
+        _check_cells(raw[offset:end] if data is None else data, first_line, n_cols, path, sep, False)
         raise MocapFormatError(path, f"parsed {df.height} rows from {n_lines} lines", line=first_line)
     return df.select(schema_cols(n_cols))
 

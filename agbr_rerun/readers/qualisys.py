@@ -148,6 +148,7 @@ def read_qualisys(path: str | Path, *, allow_truncated: bool = False, merge_6d: 
     lead = _lead_columns(raw, offset, column_row, per * len(names), line0, path)
     n_cols = len(lead) + per * len(names)
     df = parse_block(raw, offset, line0, n_cols, path, allow_truncated=allow_truncated)
+    del raw  # the text is no longer needed: free it before the numeric copy
     n = df.height
     _check_frames(header, where, n, path, allow_truncated)
     times, rate = _times_rate(header, where, df, lead, n, path, line0)

@@ -1,0 +1,92 @@
+"""The benchmark-driven fast paths give the same results as the plain formulas they replace: batched TSV
+parsing, batched MCAP message assembly, GBR branch evidence from the conditional N(y | x)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.special import logsumexp
+from scipy.stats import chi2
+
+from agbr_rerun import mcap_io
+from agbr_rerun.errors import MocapFormatError
+from agbr_rerun.models import GBR
+from agbr_rerun.readers import _table, read_trial, write_qualisys_3d, write_qualisys_6d
+from tests._mocap_fixtures import make_trial
+
+
+@pytest.mark.parametrize("writer", [write_qualisys_3d, write_qualisys_6d])
+def test_batched_parse_equals_single_batch(tmp_path, monkeypatch, writer):
+    trial = make_trial(n_frames=300, n_markers=5)
+    path = writer(trial, tmp_path / "t.tsv")
+    whole = read_trial(path)
+    monkeypatch.setattr(_table, "_BATCH_BYTES", 97)  # many batches, boundaries mid-line
+    parts = read_trial(path)
+    assert parts.n_frames == 300
+    np.testing.assert_array_equal(parts.times, whole.times)
+    np.testing.assert_array_equal(parts.markers, whole.markers)
+    for name in whole.bodies:
+        np.testing.assert_array_equal(parts.bodies[name], whole.bodies[name])
+    if writer is write_qualisys_3d:
+        np.testing.assert_allclose(np.nan_to_num(parts.markers), np.nan_to_num(trial.markers), atol=1e-9)
+        assert np.isnan(parts.markers).any()  # the gaps came through the batch boundaries too
+    else:
+        np.testing.assert_allclose(np.nan_to_num(parts.bodies["robot"]), np.nan_to_num(trial.bodies["robot"]), atol=1e-5)
+
+
+def test_batched_parse_locates_bad_cell(tmp_path, monkeypatch):
+    path = write_qualisys_3d(make_trial(n_frames=200, n_markers=4, bodies=False), tmp_path / "t.tsv")
+    lines = path.read_bytes().split(b"\n")
+    row = next(i for i, ln in enumerate(lines) if ln.startswith(b"Frame\t")) + 150
+    cells = lines[row].split(b"\t")
+    cells[4] = b"12.3x"
+    lines[row] = b"\t".join(cells)
+    path.write_bytes(b"\n".join(lines))
+    monkeypatch.setattr(_table, "_BATCH_BYTES", 64)
+    with pytest.raises(MocapFormatError) as err:
+        read_trial(path)
+    assert err.value.line == row + 1 and "12.3x" in str(err.value)
+
+
+def test_batched_mcap_messages_round_trip(tmp_path, monkeypatch):
+    trial = make_trial(n_frames=257, n_markers=4)
+    monkeypatch.setattr(mcap_io, "_FRAME_BATCH", 10)
+    back = mcap_io.read_mcap(mcap_io.write_mcap(trial, tmp_path / "t.mcap"))
+    np.testing.assert_array_equal(back.markers, trial.markers)
+    np.testing.assert_array_equal(back.times, trial.times)
+
+
+def _joint_formula(model, X, y_prev):
+    """The paper's weights written out with the D×D joint density, as before the fast path."""
+    n = model.n_outputs_
+    xs = (X - model.center_[n:]) / model.scale_[n:]
+    ys = (y_prev - model.center_[:n]) / model.scale_[:n]
+    def logpdf(Z, mu, S):
+        d = Z[:, None, :] - mu[None]
+        sol = np.linalg.solve(S[None], d[..., None])[..., 0]
+        return -0.5 * (np.einsum("nkd,nkd->nk", d, sol) + np.linalg.slogdet(S)[1] + Z.shape[1] * np.log(2 * np.pi))
+    lx = logpdf(xs, model.means_[:, n:], model.covariances_[:, n:, n:]) + np.log(model.weights_)
+    lj = logpdf(np.hstack([ys, xs]), model.means_, model.covariances_) + np.log(model.weights_)
+    logc = lx + model.gamma * (lj - lx)
+    rx = np.exp(lx - logsumexp(lx, axis=1, keepdims=True))
+    d = xs[:, None, :] - model.means_[None, :, n:]
+    maha_x = np.einsum("nkd,nkd->nk", d, np.linalg.solve(model.covariances_[None, :, n:, n:], d[..., None])[..., 0])
+    dj = np.hstack([ys, xs])[:, None, :] - model.means_[None]
+    maha_j = np.einsum("nkd,nkd->nk", dj, np.linalg.solve(model.covariances_[None], dj[..., None])[..., 0])
+    fired = ~((maha_j - maha_x <= chi2.ppf(model.guard, n)) & (rx >= 1e-3)).any(axis=1)
+    logc = np.where(fired[:, None], lx, logc)
+    return np.exp(logc - logsumexp(logc, axis=1, keepdims=True)), fired
+
+
+def test_conditional_branch_evidence_equals_joint_density():
+    rng = np.random.default_rng(4)
+    K, D, n = 6, 9, 3
+    mu = rng.normal(0, 2, (K, D))
+    A = rng.normal(size=(K, D, D)) / 3
+    S = A @ A.transpose(0, 2, 1) + 0.2 * np.eye(D)
+    Z = mu[rng.integers(K, size=2000)] + rng.normal(size=(2000, D))
+    model = GBR(K, slope="conditional", scale="std", gamma=0.7, guard=0.9).fit(Z[:, n:], Z[:, :n])
+    y_prev = Z[:, :n] + rng.normal(0, 1.0, (2000, n))
+    w_ref, fired_ref = _joint_formula(model, Z[:, n:], y_prev)
+    w = model.responsibilities(Z[:, n:], y_prev)
+    assert 0 < fired_ref.sum() < len(fired_ref)  # the guard matters on this data, both ways
+    np.testing.assert_allclose(w, w_ref, atol=1e-9)
