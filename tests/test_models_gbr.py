@@ -33,6 +33,27 @@ def test_classic_prediction_equals_gmr(seed):
     np.testing.assert_allclose(ours2, theirs, rtol=0, atol=1e-8)
 
 
+def test_branch_weights_are_the_papers_joint_densities():
+    """c_k = w_k N((y_p, x) | μ_k, S_k), normalised — checked with scipy's own multivariate normal."""
+    from scipy.stats import multivariate_normal
+
+    rng = np.random.default_rng(11)
+    w, mu, S = random_mixture(rng, K=4, D=5, spread=1.0)
+    m = GBR.from_gmm(w, mu, S, 2, evidence="current", guard=None)
+    Z = mu[rng.integers(4, size=30)] + rng.normal(size=(30, 5))
+    c = np.stack([w[k] * multivariate_normal(mu[k], S[k]).pdf(Z) for k in range(4)], axis=1)
+    np.testing.assert_allclose(m.responsibilities(Z[:, 2:], y_prev=Z[:, :2]), c / c.sum(1, keepdims=True),
+                               rtol=1e-9, atol=1e-12)
+    # evidence at the previous inputs: w_k N(x) N(y_p | x_prev) under component k
+    Xp = Z[:, 2:] + 0.3 * rng.normal(size=(30, 3))
+    mp = GBR.from_gmm(w, mu, S, 2, evidence="previous", guard=None)
+    cx = np.stack([w[k] * multivariate_normal(mu[k, 2:], S[k, 2:, 2:]).pdf(Z[:, 2:]) for k in range(4)], 1)
+    cond = np.stack([multivariate_normal(mu[k], S[k]).pdf(np.hstack([Z[:, :2], Xp]))
+                     / multivariate_normal(mu[k, 2:], S[k, 2:, 2:]).pdf(Xp) for k in range(4)], 1)
+    want = cx * cond / (cx * cond).sum(1, keepdims=True)
+    np.testing.assert_allclose(mp.responsibilities(Z[:, 2:], Z[:, :2], X_prev=Xp), want, rtol=1e-9, atol=1e-12)
+
+
 def test_far_inputs_stay_finite_in_log_domain():
     rng = np.random.default_rng(3)
     w, mu, S = random_mixture(rng, K=3, D=3)
