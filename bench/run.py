@@ -1,6 +1,7 @@
 """`make bench`: run every bench/bench_*.py module's `run(quick)` and print one table.
 
-Writes bench/results.json: name -> {ours_s, peer_s, ratio, target, peer, params}.
+Writes bench/results.json: name -> {ours_s, peer_s, ratio, target, met, peer, params}; `met` is the ratio
+checked against the target's "ratio ≤ X" (or leading "≤ X"), None for report-only rows.
 """
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import argparse
 import importlib.util
 import json
 import platform
+import re
 import sys
 from pathlib import Path
 
@@ -27,6 +29,14 @@ def _load(path: Path):
     return module
 
 
+def target_met(row: dict) -> bool | None:
+    """Whether row["ratio"] meets row["target"] ("... ratio ≤ X ..." or "≤ X×"); None if there is no bound."""
+    found = re.search(r"ratio\s*(?:≤|<=)\s*([0-9.]+)", row["target"]) or re.match(r"\s*(?:≤|<=)\s*([0-9.]+)", row["target"])
+    if found is None or row.get("ratio") is None:
+        return None
+    return bool(row["ratio"] <= float(found.group(1).rstrip(".")))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--quick", action="store_true", help="smaller inputs, for a smoke run")
@@ -39,12 +49,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"running {path.stem} ...", flush=True)
         rows.extend(_load(path).run(quick=args.quick))
     table = Table(title=f"agbr-rerun benchmarks ({platform.processor() or platform.machine()})")
-    for col in ("benchmark", "ours (s)", "peer (s)", "ratio", "target", "peer"):
+    for col in ("benchmark", "ours (s)", "peer (s)", "ratio", "target", "met", "peer"):
         table.add_column(col)
     for r in rows:
+        r["met"] = target_met(r)
         peer_s = "" if r.get("peer_s") is None else f"{r['peer_s']:.4g}"
         ratio = "" if r.get("ratio") is None else f"{r['ratio']:.3g}"
-        table.add_row(r["name"], f"{r['ours_s']:.4g}", peer_s, ratio, str(r["target"]), r.get("peer", ""))
+        met = {True: "yes", False: "NO", None: ""}[r["met"]]
+        table.add_row(r["name"], f"{r['ours_s']:.4g}", peer_s, ratio, str(r["target"]), met, r.get("peer", ""))
     Console().print(table)
     out = HERE / ("results.quick.json" if args.quick else "results.json")
     with atomic_open(out, "w") as fh:
