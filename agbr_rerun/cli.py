@@ -315,7 +315,9 @@ def _add_evaluate(sub) -> None:
     p.add_argument("--recordings", default=None, help="folder with manifest.json (default: the shipped one)")
     p.add_argument("--config", help="JSON file with any of: models, experiments, quick, select, "
                                     "n_components, variants ({model: [[label, pipeline opts, params], ...]})")
-    p.add_argument("--models", nargs="+", choices=["phase", "geometric", "gbr", "agbr"], help="models to run")
+    p.add_argument("--models", nargs="+", metavar="MODEL",
+                   help="phase geometric gbr agbr (default: all four); FAMILY:VARIANT adds one fixed variant, "
+                        "e.g. agbr:paper for the paper's exact recipe")
     p.add_argument("--experiments", nargs="+", choices=["bigant", "multipod"], help="experiments to run")
     p.add_argument("-K", "--components", type=int, help="GBR/A-GBR mixture components (default 60)")
     p.add_argument("--quick", action="store_true", help="K = 20, fewer frames and EM iterations")

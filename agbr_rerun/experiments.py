@@ -32,10 +32,11 @@ MODEL_NAMES = ("phase", "geometric", "gbr", "agbr")
 
 # Candidate variants per model: (label, pipeline options, model parameters). "paper" is the paper's exact
 # recipe (TLS over all directions, std scaling, no guard, K = 60). The mixture grid: slope (conditional |
-# rank-aware TLS) × K × branching weights (the paper) or classic GMR weights, all with EIV scaling.
+# rank-aware TLS | attenuation-corrected conditional "eiv") × K × branching weights (the paper) or classic
+# GMR weights, all with the pipeline's EIV scaling; A-GBR adds a few α, β settings.
 def _grid(extra: dict) -> list[tuple[str, dict, dict]]:
     out = []
-    for slope, tag in (("conditional", "cond"), ("tls", "tls")):
+    for slope, tag in (("conditional", "cond"), ("tls", "tls"), ("eiv", "eivslope")):
         for K in (10, 20, 30, 60):
             for branching in (True, False):
                 out.append((f"{tag}-eiv-K{K}-{'branch' if branching else 'classic'}", {"feature_scale": "eiv"},
@@ -53,11 +54,17 @@ VARIANTS: dict[str, list[tuple[str, dict, dict]]] = {
     "gbr": _grid({}),
     # warm_start=False: the refit starts from scratch (sklearn rejected the first fit's inverted
     # covariances as precisions_init on EIV-scaled data: not symmetric to its tolerance)
-    "agbr": _grid({"warm_start": False}),
+    "agbr": _grid({"warm_start": False}) + [
+        (f"cond-eiv-K{K}-classic-a{a:g}-b{b:g}", {"feature_scale": "eiv"},
+         {"slope": "conditional", "n_components": K, "branching": False, "alpha": a, "beta": b, "warm_start": False})
+        for K in (30, 60) for a, b in ((2.0, 1.2), (1.0, 1.5), (1.0, 2.0))],
 }
 # Variants chosen by `agbr evaluate --select` on the validation folds of the training trials (see
 # docs/validation.md); used when select=False. Test trials played no part in the choice.
-CHOSEN: dict[str, dict[str, str]] = {}
+CHOSEN: dict[str, dict[str, str]] = {
+    "bigant": {"gbr": "eivslope-eiv-K10-classic", "agbr": "eivslope-eiv-K60-branch"},
+    "multipod": {"gbr": "cond-eiv-K30-classic", "agbr": "cond-eiv-K30-classic"},
+}
 MIXTURES = ("gbr", "agbr")
 
 
@@ -207,7 +214,9 @@ def run_experiments(
     """
     t0 = time.perf_counter()
     say = progress or (lambda msg: None)
-    unknown = set(models) - set(MODEL_NAMES)
+    # "family:variant" (e.g. "agbr:paper") adds a row for one fixed variant, never selected
+    unknown = {m for m in models if m.split(":")[0] not in MODEL_NAMES
+               or (":" in m and m.split(":", 1)[1] not in {c[0] for c in (variants or VARIANTS)[m.split(":")[0]]})}
     if unknown or not models:
         raise ModelError(f"unknown models {sorted(unknown)}; choose from {MODEL_NAMES}")
     root = Path(recordings_dir)
@@ -236,16 +245,18 @@ def run_experiments(
                               "variants": {}, "chosen": {}, "test_sets": {k: {} for k in tests}}
         folds = _folds(train)
         for model in models:
+            family, _, fixed = model.partition(":")
             # without selection: the recorded validation choice, unless the caller gave its own variants
-            default = table[model][0][0] if variants else CHOSEN.get(exp, {}).get(model, table[model][0][0])
-            cands = table[model][: (2 if quick else None)] if select else [
-                next((c for c in table[model] if c[0] == default), table[model][0])]
-            if select and len(cands) > 1 and folds:
+            default = fixed or (table[family][0][0] if variants else
+                                CHOSEN.get(exp, {}).get(family, table[family][0][0]))
+            cands = table[family][: (2 if quick else None)] if select and not fixed else [
+                next((c for c in table[family] if c[0] == default), table[family][0])]
+            if len(cands) > 1 and folds:
                 scores = {}
                 for label, opts, params in cands:
                     losses = []
                     for fit_recs, val_recs in folds:
-                        p = _make(model, opts, params, quick, n_components).fit(None, kins=[r.kin for r in fit_recs])
+                        p = _make(family, opts, params, quick, n_components).fit(None, kins=[r.kin for r in fit_recs])
                         losses.append(_evaluate(p, val_recs)[0]["loss"])
                     scores[label] = float(np.mean(losses))
                     say(f"{exp}/{model}/{label}: validation loss {scores[label]:.3f}")
@@ -256,7 +267,8 @@ def run_experiments(
                 best = cands[0][0]
             label, opts, params = next(c for c in cands if c[0] == best)
             t1 = time.perf_counter()
-            p = _make(model, opts, params, quick, n_components).fit(None, kins=[r.kin for r in train])
+            p = _make(family, opts, params, quick, n_components).fit(None, kins=[r.kin for r in train])
+            p.name = model
             es["chosen"][model] = {"variant": label, "pipeline": opts, "params": p.model.get_params(deep=False)}
             for k, v in es["chosen"][model]["params"].items():
                 if isinstance(v, np.ndarray):

@@ -95,3 +95,12 @@ def test_bad_inputs(tmp_path):
     with pytest.raises(MocapFormatError, match="lacks"):
         run_experiments(tmp_path)
     assert main(["evaluate", "--recordings", str(tmp_path), "-o", str(tmp_path / "o.json")]) == 1
+
+
+def test_fixed_variant_rows_and_unknown_variant():
+    res = run_experiments(ROOT, models=["geometric", "gbr:paper"], experiments=["bigant"], quick=True)
+    rows = res.summary["experiments"]["bigant"]["test_sets"]["lower"]
+    assert "gbr:paper" in rows and res.summary["experiments"]["bigant"]["chosen"]["gbr:paper"]["variant"] == "paper"
+    assert res.pipelines[("bigant", "gbr:paper")].model.get_params()["tls"] == "plain"
+    with pytest.raises(ModelError, match="unknown models"):
+        run_experiments(ROOT, models=["gbr:nope"])
