@@ -251,7 +251,7 @@ def run_experiments(
                                 CHOSEN.get(exp, {}).get(family, table[family][0][0]))
             cands = table[family][: (2 if quick else None)] if select and not fixed else [
                 next((c for c in table[family] if c[0] == default), table[family][0])]
-            if len(cands) > 1 and folds:
+            if select and not fixed and folds:  # a single candidate is scored too, for the record
                 scores = {}
                 for label, opts, params in cands:
                     losses = []
