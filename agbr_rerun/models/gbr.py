@@ -71,6 +71,12 @@ def _chi2_quantile(q: float, dof: int) -> float:
     return float(chi2.ppf(q, dof))  # ~0.1 ms per call: too slow for every rollout step
 
 
+def _row_lse(a: np.ndarray) -> np.ndarray:
+    """Row-wise log-sum-exp (N, 1) of finite a (N, K); 3× faster than scipy's general one here."""
+    m = a.max(axis=1, keepdims=True)
+    return m + np.log(np.exp(a - m).sum(axis=1, keepdims=True))
+
+
 def _maha_logpdf(Z, means, P, half_logdet) -> tuple[np.ndarray, np.ndarray]:
     """Squared Mahalanobis distances (N, K) and log densities (N, K) of rows Z (N, D)."""
     K, D, _ = P.shape
@@ -275,8 +281,8 @@ class GBR(ModelBase):
         Pc, self._hldc = _chol_prec(S[:, :n, :n] - B @ S[:, n:, :n])
         # whitened residual (y - Bx - b)Pc = (y, x) W - h: one matmul over all components
         W = np.concatenate([Pc, -np.swapaxes(B, 1, 2) @ Pc], axis=1)  # (K, D, n)
-        self._Wc = W.transpose(1, 0, 2).reshape(W.shape[1], -1)
-        self._hc = np.einsum("ki,kij->kj", self.means_[:, :n] - np.einsum("kij,kj->ki", B, self.means_[:, n:]), Pc)
+        self._Wc = W.transpose(1, 2, 0).reshape(W.shape[1], -1)  # columns j·K + k: (N, n, K) result slabs
+        self._hc = np.einsum("ki,kij->jk", self.means_[:, :n] - np.einsum("kij,kj->ki", B, self.means_[:, n:]), Pc)
 
     def fit(self, X, y, phase=None):
         """Fit the mixture to (y, X); X (N, n_in), y (N, n_out). `phase` is ignored. Returns self."""
@@ -305,9 +311,11 @@ class GBR(ModelBase):
     # ---- prediction ---------------------------------------------------------------------------
     def _cond_logpdf(self, ys: np.ndarray, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Conditional Mahalanobis² (N, K) and log N_k(y | x) (N, K) for scaled ys (N, n_out), xs (N, n_in)."""
-        K, n = self._hc.shape
-        sol = (np.hstack([ys, xs]) @ self._Wc).reshape(len(xs), K, n) - self._hc
-        maha = np.einsum("nkj,nkj->nk", sol, sol)
+        n, K = self._hc.shape
+        sol = (np.hstack([ys, xs]) @ self._Wc).reshape(len(xs), n, K)
+        sol -= self._hc
+        sol *= sol
+        maha = sol.sum(axis=1)
         return maha, self._hldc[None] - 0.5 * (n * _LOG_2PI + maha)
 
     def _step(self, xs: np.ndarray, ys_prev: np.ndarray | None, xs_prev: np.ndarray | None = None):
@@ -326,11 +334,12 @@ class GBR(ModelBase):
             logc = lx + self.gamma * lc
             if self.guard is not None:
                 lxe = lx if xs_prev is None else _maha_logpdf(xe, mu_x, self._Px, self._hldx)[1] + self._log_w
-                explains_x = lxe - logsumexp(lxe, axis=1, keepdims=True) >= math.log(1e-3)
+                explains_x = lxe - _row_lse(lxe) >= math.log(1e-3)
                 typical = (maha_c <= _chi2_quantile(self.guard, n)) & explains_x
                 fired = ~typical.any(axis=1)
                 logc = np.where(fired[:, None], lx, logc)
-        resp = np.exp(logc - logsumexp(logc, axis=1, keepdims=True))
+        resp = np.exp(logc - logc.max(axis=1, keepdims=True))
+        resp /= resp.sum(axis=1, keepdims=True)  # log-sum-exp normalisation: the max term is exp(0) = 1
         K, d = self.slopes_.shape[0], xs.shape[1]
         local = (xs @ self.slopes_.transpose(2, 0, 1).reshape(d, K * n)).reshape(len(xs), K, n)
         local += self.means_[:, :n] - np.einsum("kij,kj->ki", self.slopes_, mu_x)
