@@ -25,7 +25,6 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
-from scipy.spatial.transform import Rotation
 from zstandard import ZstdError
 
 from .atomic import atomic_open
@@ -125,6 +124,8 @@ def _transform_messages(name: str, pose: np.ndarray, ns: np.ndarray) -> tuple[np
     block["t"]["k"], block["r"]["k"] = (0x09, 0x11, 0x19), (0x09, 0x11, 0x19, 0x21)
     block["t"]["v"] = pose[idx, :3, 3]
     if idx.size:
+        from scipy.spatial.transform import Rotation  # lazy: ~0.2 s of every conversion worker's start-up
+
         block["r"]["v"] = Rotation.from_matrix(pose[idx, :3, :3]).as_quat()  # x, y, z, w as Foxglove
     return idx, _assemble(block.view(np.uint8).reshape(idx.size, rec.itemsize), ns[idx])
 
@@ -266,6 +267,8 @@ def read_mcap(path: str | Path) -> Trial:
         if bodies[b] is None:  # no exact copy (another writer): rebuild from the transforms
             bodies[b] = np.full((n, 4, 4), np.nan)
             if seen:
+                from scipy.spatial.transform import Rotation
+
                 v = np.array(list(seen.values()))
                 pose = np.zeros((len(v), 4, 4))
                 pose[:, :3, :3], pose[:, :3, 3], pose[:, 3, 3] = Rotation.from_quat(v[:, 3:]).as_matrix(), v[:, :3], 1.0

@@ -13,7 +13,6 @@ from typing import Any
 
 import numpy as np
 import polars as pl
-from scipy.spatial.transform import Rotation
 
 from ..atomic import atomic_open
 from ..errors import MocapFormatError
@@ -275,6 +274,8 @@ def write_qualisys_6d(
         # angles from the matrix as written, so a re-export of a read-back trial is byte-identical
         euler = np.full((n, 3), np.nan)
         if ok.any():
+            from scipy.spatial.transform import Rotation  # lazy: ~0.2 s of every conversion worker's start-up
+
             written = rot[ok].astype(np.float64).reshape(-1, 3, 3).transpose(0, 2, 1)
             euler[ok] = Rotation.from_matrix(written).as_euler("XYZ", degrees=True)
         pos = pose[:, :3, 3] * 1000.0
