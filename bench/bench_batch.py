@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -37,7 +38,16 @@ def run(quick: bool = False) -> list[dict]:
                            params={"files": n_files, "frames_per_file": int(seconds * 120), "markers": n_markers,
                                    "total_tsv_MB": round(sum(f.stat().st_size for f in files) / 1e6, 1)},
                            repeats=1 if quick else 3, peer_name="convert_files(workers=1)")
-    row["params"]["speedup"] = round(1 / row["ratio"], 2)
+        # fixed cost of the pool: 2 one-frame files, so nearly all of it is spawning and importing workers
+        tiny = Path(tmp) / "tiny"
+        tiny.mkdir()
+        for i in range(2):
+            _write_recording(tiny / f"t{i}.tsv", 2, 2, seed=i)
+        t0 = time.perf_counter()
+        convert_files([tiny], Path(tmp) / "tiny_out", workers=2, force=True)
+        startup = time.perf_counter() - t0
+    row["params"].update({"speedup": round(1 / row["ratio"], 2), "pool_startup_s": round(startup, 3),
+                          "serial_s_per_file": round(row["peer_s"] / n_files, 4)})
     return [row]
 
 
