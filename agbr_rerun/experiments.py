@@ -45,12 +45,23 @@ def _grid(extra: dict) -> list[tuple[str, dict, dict]]:
             for slope, tag in (("conditional", "cond"), ("tls", "tls"))]
     out.append(("paper", {}, {"slope": "tls", "tls": "plain", "scale": "std", "guard": None, "gamma": 1.0,
                               "n_components": 60, **extra}))
+    # more shape dimensions (PCA cap 8 instead of 4) for a few of the configurations
+    out += [(f"{tag}-eiv-K{K}-{w}-d8", {"feature_scale": "eiv", "shape_dims": 8},
+             {"slope": slope, "n_components": K, "branching": w == "branch", **extra})
+            for slope, tag, K, w in (("eiv", "eivslope", 10, "classic"), ("conditional", "cond", 30, "classic"),
+                                     ("eiv", "eivslope", 60, "branch"), ("conditional", "cond", 60, "classic"))]
+    # ... and up to 12 at 99.9 % explained variance
+    out += [(f"{tag}-eiv-K{K}-classic-d12", {"feature_scale": "eiv", "shape_dims": 12, "shape_variance": 0.999},
+             {"slope": slope, "n_components": K, "branching": False, **extra})
+            for slope, tag, K in (("eiv", "eivslope", 10), ("conditional", "cond", 10), ("conditional", "cond", 30))]
     return out
 
 
 VARIANTS: dict[str, list[tuple[str, dict, dict]]] = {
     "phase": [("default", {}, {"n_harmonics": 5})],
-    "geometric": [("default", {}, {"n_bins": 20, "n_harmonics": 4})],
+    "geometric": [("default", {}, {"n_bins": 20, "n_harmonics": 4}),
+                  ("d8", {"shape_dims": 8}, {"n_bins": 20, "n_harmonics": 4}),
+                  ("d12", {"shape_dims": 12, "shape_variance": 0.999}, {"n_bins": 20, "n_harmonics": 4})],
     "gbr": _grid({}),
     # warm_start=False: the refit starts from scratch (sklearn rejected the first fit's inverted
     # covariances as precisions_init on EIV-scaled data: not symmetric to its tolerance)
@@ -62,8 +73,8 @@ VARIANTS: dict[str, list[tuple[str, dict, dict]]] = {
 # Variants chosen by `agbr evaluate --select` on the validation folds of the training trials (see
 # docs/validation.md); used when select=False. Test trials played no part in the choice.
 CHOSEN: dict[str, dict[str, str]] = {
-    "bigant": {"gbr": "eivslope-eiv-K10-classic", "agbr": "eivslope-eiv-K60-branch"},
-    "multipod": {"gbr": "cond-eiv-K30-classic", "agbr": "cond-eiv-K30-classic"},
+    "bigant": {"geometric": "d8", "gbr": "cond-eiv-K10-classic-d12", "agbr": "cond-eiv-K30-classic-d8"},
+    "multipod": {"geometric": "d12", "gbr": "cond-eiv-K10-classic-d12", "agbr": "cond-eiv-K30-classic"},
 }
 MIXTURES = ("gbr", "agbr")
 
