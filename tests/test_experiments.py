@@ -104,3 +104,13 @@ def test_fixed_variant_rows_and_unknown_variant():
     assert res.pipelines[("bigant", "gbr:paper")].model.get_params()["tls"] == "plain"
     with pytest.raises(ModelError, match="unknown models"):
         run_experiments(ROOT, models=["gbr:nope"])
+
+
+def test_bigant_extrapolation_ordering_of_the_paper(quick_bigant):
+    # The paper's claim on BigANT: A-GBR better than Geometric, Geometric better than Phase, on both
+    # extrapolation sets. Measured (quick, K = 20): lower phase 6.37, geometric 2.92, gbr 1.09, agbr 1.17;
+    # higher 4.29, 2.27, 1.10, 0.76. (It does not hold on the Multipod: see docs/validation.md.)
+    for ts in ("lower", "higher"):
+        r = {m: v["loss"] for m, v in quick_bigant.summary["experiments"]["bigant"]["test_sets"][ts].items()}
+        assert r["agbr"] < r["geometric"] < r["phase"], (ts, r)
+        assert r["gbr"] < r["geometric"], (ts, r)
