@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
+import os
 import platform
 import re
 import sys
@@ -29,6 +30,15 @@ def _load(path: Path):
     return module
 
 
+def cpu_model() -> str:
+    """CPU model name from /proc/cpuinfo (Linux), else the platform's machine type."""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            return next((ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name")), platform.machine())
+    except OSError:
+        return platform.machine()
+
+
 def target_met(row: dict) -> bool | None:
     """Whether row["ratio"] meets row["target"] ("... ratio ≤ X ..." or "≤ X×"); None if there is no bound."""
     found = re.search(r"ratio\s*(?:≤|<=)\s*([0-9.]+)", row["target"]) or re.match(r"\s*(?:≤|<=)\s*([0-9.]+)", row["target"])
@@ -48,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
             continue
         print(f"running {path.stem} ...", flush=True)
         rows.extend(_load(path).run(quick=args.quick))
-    table = Table(title=f"agbr-rerun benchmarks ({platform.processor() or platform.machine()})")
+    table = Table(title=f"agbr-rerun benchmarks ({cpu_model()}, {os.cpu_count()} cores)")
     for col in ("benchmark", "ours (s)", "peer (s)", "ratio", "target", "met", "peer"):
         table.add_column(col)
     for r in rows:
@@ -57,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         ratio = "" if r.get("ratio") is None else f"{r['ratio']:.3g}"
         met = {True: "yes", False: "NO", None: ""}[r["met"]]
         table.add_row(r["name"], f"{r['ours_s']:.4g}", peer_s, ratio, str(r["target"]), met, r.get("peer", ""))
-    Console().print(table)
+    Console(width=None if sys.stdout.isatty() else 220).print(table)  # logs: no squeezed columns
     out = HERE / ("results.quick.json" if args.quick else "results.json")
     with atomic_open(out, "w") as fh:
         json.dump({r["name"]: {k: v for k, v in r.items() if k != "name"} for r in rows}, fh, indent=2)
