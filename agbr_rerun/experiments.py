@@ -5,7 +5,8 @@ For each experiment (BigANT-like: train s = 0.5, test 0.25 / 0.75; Multipod-like
 evaluated per stride on each test set (loss, residual RMS per coordinate, stride count) and per frame
 (motility-map error: one-step v_b from observed inputs vs the true v_b of the `.truth.npz`). Reference
 rows: `mean` (each test stride predicted as the test set's mean displacement, loss 3/√2) and `oracle` (the
-true v_b integrated over each stride vs the measured displacement: the measurement-noise floor).
+true v_b, expressed in the measured body frame, integrated over each stride vs the measured displacement:
+the measurement-noise floor).
 
 Meta-parameters: `select=True` fits each candidate variant on a validation split of the *training*
 conditions only (BigANT: one training trial predicts the other, both ways; Multipod: train on two
@@ -25,7 +26,7 @@ import numpy as np
 
 from .errors import MocapFormatError, ModelError
 from .evaluate import COORDS, residual_rms, stride_displacements, stride_loss
-from .kinematics import Kinematics
+from .kinematics import Kinematics, change_body_frame, rigid_offset
 from .pipeline import MotilityPipeline, TrialPrediction
 
 MODEL_NAMES = ("phase", "geometric", "gbr", "agbr")
@@ -122,7 +123,7 @@ def load_manifest(recordings_dir: str | Path) -> list[dict]:
 def _load_truth(path: Path) -> dict[str, np.ndarray]:
     try:
         with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in ("v_body", "phase", "stride_starts") if k in z.files}
+            return {k: z[k] for k in ("v_body", "pose", "phase", "stride_starts") if k in z.files}
     except (OSError, ValueError) as exc:
         raise MocapFormatError(path, f"cannot read ground truth ({exc})") from exc
 
@@ -163,7 +164,7 @@ def _evaluate(p: MotilityPipeline, recs: Sequence[_Rec]) -> tuple[dict, list[Tri
     dp = np.concatenate([q.disp_pred for q in preds])
     dt = np.concatenate([q.disp_true for q in preds])
     v1 = np.concatenate([q.v_onestep for q in preds])
-    tv = np.concatenate([r.truth["v_body"] for r in recs])
+    tv = np.concatenate([oracle_velocity(r.kin, r.truth) for r in recs])
     ok = np.isfinite(v1).all(axis=1) & np.isfinite(tv).all(axis=1)
     map_err = np.sqrt(np.mean((v1[ok] - tv[ok]) ** 2, axis=0)) / tv[ok].std(axis=0)
     fired = [q.guard_fired for q in preds if q.guard_fired is not None]
@@ -188,10 +189,20 @@ def _references(recs: Sequence[_Rec], preds: Sequence[TrialPrediction]) -> dict[
     mean = np.where(ok[:, None], np.nanmean(dt, axis=0), np.nan)
     orc = []
     for r, q in zip(recs, preds):
-        d = stride_displacements(r.truth["v_body"], q.stride_starts, 1.0 / r.kin.rate)
+        d = stride_displacements(oracle_velocity(r.kin, r.truth), q.stride_starts, 1.0 / r.kin.rate)
         d[~q.stride_valid] = np.nan
         orc.append(d)
     return {"mean": _loss_row(mean, dt), "oracle": _loss_row(np.concatenate(orc), dt)}
+
+
+def oracle_velocity(kin: Kinematics, truth: dict[str, np.ndarray]) -> np.ndarray:
+    """True v_b (T, 3) expressed in the measured body frame. A marker-based frame sits at a fixed rigid
+    offset from the simulator's body frame (origin at the markers' centroid, x along the training
+    travel); the offset is fitted on the trial's own truth pose (`kinematics.rigid_offset`), so the
+    oracle measures the noise floor and not the choice of frame."""
+    if "pose" not in truth:
+        return truth["v_body"]
+    return change_body_frame(truth["v_body"], rigid_offset(kin.pose, truth["pose"]))
 
 
 def _folds(recs: Sequence[_Rec]) -> list[tuple[list[_Rec], list[_Rec]]]:

@@ -105,9 +105,9 @@ def kabsch(points: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return g
 
 
-def _reference_config(points: np.ndarray, path) -> np.ndarray:
-    """Mean body-marker configuration (B, 3) in a body frame: origin at the centroid, z up (the frame of
-    a world-aligned snapshot), x along the mean horizontal direction the body moves in."""
+def _mean_config(points: np.ndarray, path) -> tuple[np.ndarray, np.ndarray]:
+    """Mean body-marker configuration (B, 3), centred, in the frame of a world-aligned snapshot (z up),
+    and the summed horizontal body-frame displacement (2,) m of the trial in that frame."""
     complete = np.flatnonzero(np.isfinite(points).all(axis=(1, 2)))
     if len(complete) == 0:
         raise MocapFormatError(path, "no frame shows every body marker; cannot build a body frame")
@@ -118,32 +118,65 @@ def _reference_config(points: np.ndarray, path) -> np.ndarray:
     aligned = np.einsum("tij,tbj->tbi", inv[:, :3, :3], points[complete] - g[:, None, :3, 3])
     mean = aligned.mean(axis=0)
     mean -= mean.mean(axis=0)
-    # a marker layout has no intrinsic forward axis; the direction of travel is the one every trial of a
-    # walking robot shares (principal axes of a few markers are arbitrary: they tilt with the layout)
     vel = np.einsum("tji,tj->ti", g[1:, :3, :3], np.diff(g[:, :3, 3], axis=0))[np.diff(complete) == 1]
-    ax = vel[:, :2].mean(axis=0)
-    if not np.linalg.norm(ax) > 0:
+    return mean, vel[:, :2].sum(axis=0)
+
+
+def _along(mean: np.ndarray, travel: np.ndarray, path) -> np.ndarray:
+    """`mean` (B, 3) rotated about z so that x points along `travel` (2,)."""
+    if not np.linalg.norm(travel) > 0:
         raise MocapFormatError(path, "the body does not move; cannot orient a marker-based body frame")
-    ax = ax / np.linalg.norm(ax)
+    ax = travel / np.linalg.norm(travel)
     rot = np.array([[ax[0], ax[1], 0], [-ax[1], ax[0], 0], [0, 0, 1]])
     return mean @ rot.T
 
 
+def _reference_config(points: np.ndarray, path) -> np.ndarray:
+    """Mean body-marker configuration (B, 3) in a body frame: origin at the centroid, z up, x along the
+    trial's net direction of travel (a marker layout has no intrinsic forward axis; principal axes of a
+    few markers are arbitrary: they tilt with the layout)."""
+    return _along(*_mean_config(points, path), path)
+
+
 def body_layout(trials: Sequence[Trial], body_markers: list[str] | None = None) -> np.ndarray:
-    """Body-marker layout (B, 3), m, in a body frame shared by all `trials` (x = their mean direction of
-    travel): fit once on training trials and pass as `compute_kinematics(..., layout=...)` to every trial,
-    so all trials use the same body frame."""
-    refs = []
+    """Body-marker layout (B, 3), m, in a body frame shared by all `trials`: x along their summed
+    body-frame displacement (each trial weighted by the distance it travelled, so a gait that barely
+    moves cannot set the axis). Fit once on training trials and pass as `compute_kinematics(...,
+    layout=...)` to every trial, so all trials use the same body frame."""
+    means, travel = [], np.zeros(2)
     for t in trials:
         names = body_markers or [n for n in t.marker_names if n.lower().startswith("body")]
-        pts = t.markers[:, [t.marker_names.index(n) for n in names]]
-        refs.append(_reference_config(pts, t.path))
-    ref = refs[0]
-    # align each trial's layout to the first (rotation about z only keeps z up), then average
-    for i in range(1, len(refs)):
-        g = kabsch(refs[i][None], ref)[0]
-        refs[i] = (refs[i] - g[:3, 3]) @ g[:3, :3]
-    return np.mean(refs, axis=0) if len(refs) > 1 else ref
+        mean, disp = _mean_config(t.markers[:, [t.marker_names.index(n) for n in names]], t.path)
+        if means:  # express this trial's layout and travel in the first trial's snapshot frame
+            g = kabsch(mean[None], means[0])[0]
+            mean, disp = (mean - g[:3, 3]) @ g[:3, :3], (g[:3, :3].T @ np.r_[disp, 0.0])[:2]
+        means.append(mean)
+        travel += disp
+    return _along(np.mean(means, axis=0), travel, trials[0].path if trials else None)
+
+
+def rigid_offset(pose: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Fixed planar offset h = (x, y, δ) (m, m, rad) with pose ≈ reference · h, least squares over the
+    frames where both (T, 3) poses are finite: δ the circular mean heading difference, (x, y) the mean of
+    the position difference in the reference body frame."""
+    ok = np.isfinite(pose).all(axis=1) & np.isfinite(reference).all(axis=1)
+    if not ok.any():
+        raise ModelError("rigid_offset: no frame where both poses are known")
+    p, q = pose[ok], reference[ok]
+    delta = np.angle(np.mean(np.exp(1j * (p[:, 2] - q[:, 2]))))
+    c, s = np.cos(q[:, 2]), np.sin(q[:, 2])
+    d = p[:, :2] - q[:, :2]
+    return np.r_[np.mean(c * d[:, 0] + s * d[:, 1]), np.mean(-s * d[:, 0] + c * d[:, 1]), delta]
+
+
+def change_body_frame(v: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """Body velocities (..., 3) of frame g expressed in the frame g·h, h = `offset` (x, y, δ):
+    Ad_{h⁻¹} v = (R(−δ)(v_xy + ω·(−h_y, h_x)), ω)."""
+    v = np.asarray(v, float)
+    hx, hy, d = offset
+    ux, uy = v[..., 0] - v[..., 2] * hy, v[..., 1] + v[..., 2] * hx
+    c, s = np.cos(d), np.sin(d)
+    return np.stack([c * ux + s * uy, -s * ux + c * uy, v[..., 2]], axis=-1)
 
 
 def body_poses(trial: Trial, body: str | None = None, body_markers: list[str] | None = None,

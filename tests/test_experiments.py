@@ -114,3 +114,24 @@ def test_bigant_extrapolation_ordering_of_the_paper(quick_bigant):
         r = {m: v["loss"] for m, v in quick_bigant.summary["experiments"]["bigant"]["test_sets"][ts].items()}
         assert r["agbr"] < r["geometric"] < r["phase"], (ts, r)
         assert r["gbr"] < r["geometric"], (ts, r)
+
+
+@pytest.mark.parametrize("exp", ["bigant", "multipod"])
+def test_oracle_is_the_noise_floor_on_both_robots(exp):
+    from agbr_rerun.evaluate import stride_displacements, stride_loss
+    from agbr_rerun.experiments import _load_all, oracle_velocity
+    from agbr_rerun.pipeline import MotilityPipeline
+
+    recs = _load_all(ROOT, [e for e in load_manifest(ROOT) if e["experiment"] == exp], MotilityPipeline("phase"))
+    meas, orc, raw = [], [], []
+    for r in recs:
+        starts, dt = r.truth["stride_starts"], 1.0 / r.kin.rate
+        meas.append(stride_displacements(r.kin.v_body, starts, dt))
+        orc.append(stride_displacements(oracle_velocity(r.kin, r.truth), starts, dt))
+        raw.append(stride_displacements(r.truth["v_body"], starts, dt))
+    meas, orc, raw = map(np.concatenate, (meas, orc, raw))
+    # 0.3 mm marker noise through the Savitzky–Golay derivative: measured 0.03–0.05 (BigANT, 6D body)
+    # and 0.08–0.10 (Multipod, marker-only frame); a model-free bound well below any model (≥ 0.8)
+    assert stride_loss(orc, meas) < 0.15
+    if exp == "multipod":  # the marker frame's origin is the markers' centroid, not the simulator's
+        assert stride_loss(raw, meas) > 1.5 * stride_loss(orc, meas)

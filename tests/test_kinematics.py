@@ -138,3 +138,52 @@ def test_shipped_hexapod_body_velocity_matches_truth():
     # (v_y is mostly noise at these speeds: 0.7–0.9.) The bounds below state exactly that, no more.
     assert (corr[:, 0] >= 0.98).all(), corr
     assert corr[:, 1].mean() >= 0.98 and (corr[:, 1] >= 0.975).all(), corr
+
+
+def _crabber(direction, speed, seconds=10.0, rate=120.0, seed=0):
+    """Body markers only, moving at `speed` m/s along body-frame `direction` rad while yawing."""
+    from agbr_rerun.trial import Trial
+
+    t = np.arange(int(seconds * rate)) / rate
+    th = 0.3 * np.sin(0.5 * t) + 0.2 * t
+    vw = speed * np.column_stack([np.cos(th + direction), np.sin(th + direction)])
+    pos = np.column_stack([np.cumsum(vw, axis=0) / rate, np.full(len(t), 0.1)])
+    c, s = np.cos(th), np.sin(th)
+    R = np.zeros((len(t), 3, 3))
+    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -s, s, c, 1
+    world = np.einsum("tij,mj->tmi", R, np.vstack([BODY, [0.1, 0.1, 0.0]])) + pos[:, None]
+    world += np.random.default_rng(seed).normal(scale=3e-4, size=world.shape)
+    names = [f"body {i}" for i in range(len(BODY))] + ["leg 0"]
+    return Trial(t, world, names, rate, conditions={}), np.column_stack([pos[:, :2], th])
+
+
+def test_body_layout_axis_is_weighted_by_distance_travelled():
+    from agbr_rerun.kinematics import body_layout
+
+    slow, _ = _crabber(1.0, 0.01, seed=1)  # first in the list: it used to set the axis on its own
+    fast, pose = _crabber(0.0, 0.3, seed=2)
+    layout = body_layout([slow, fast])
+    k = compute_kinematics(fast, layout=layout)
+    heading_offset = np.angle(np.mean(np.exp(1j * (k.pose[k.valid, 2] - pose[k.valid, 2]))))
+    # x points along the summed body-frame displacement of both trials
+    expected = np.arctan2(0.01 * np.sin(1.0), 0.3 + 0.01 * np.cos(1.0))
+    assert abs(heading_offset - expected) < 3e-3, (heading_offset, expected)
+
+
+def test_rigid_offset_recovers_a_known_frame_offset_and_maps_velocities():
+    from agbr_rerun.kinematics import change_body_frame, rigid_offset
+
+    trial, truth = rigid_walker()
+    h = np.array([0.04, -0.03, 0.5])
+    c, s = np.cos(h[2]), np.sin(h[2])
+    Rh = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    k = compute_kinematics(trial, layout=(BODY - [h[0], h[1], 0]) @ Rh)  # measured frame = true · h
+    np.testing.assert_allclose(rigid_offset(k.pose, truth["pose"]), h, atol=2e-3)
+    inner = slice(20, -20)
+    v = change_body_frame(truth["v_body"], rigid_offset(k.pose, truth["pose"]))
+    err = np.sqrt(np.mean((k.v_body[inner] - v[inner]) ** 2, axis=0))
+    raw = np.sqrt(np.mean((k.v_body[inner] - truth["v_body"][inner]) ** 2, axis=0))
+    assert (err < 0.1 * v[inner].std(axis=0)).all(), err
+    assert (raw[:2] > 5 * err[:2]).all(), (raw, err)
+    with pytest.raises(ModelError):
+        rigid_offset(np.full((3, 3), np.nan), truth["pose"][:3])
