@@ -123,3 +123,19 @@ def test_bad_inputs(hexapod):
         MotilityPipeline("phase").fit([])
     with pytest.raises(ModelError, match="feature_scale"):
         MotilityPipeline("gbr", feature_scale="bogus")
+
+
+def test_agbr_warm_start_on_eiv_scaled_features(hexapod):
+    """The refit warm-started from the first mixture works on EIV-scaled data (sklearn used to reject
+    the inverted covariances as precisions_init) and predicts as well as a cold refit."""
+    (tr, _), (held, held_v) = hexapod[0], hexapod[1]
+    params = {"n_components": 30, "slope": "conditional", "branching": False}
+    err, iters = {}, {}
+    for warm in (True, False):
+        p = MotilityPipeline("agbr", model_params={**params, "warm_start": warm}, feature_scale="eiv",
+                             shape_dims=8).fit([tr])
+        err[warm], iters[warm] = _map_error(p.predict_trial(held).v_onestep, held_v), p.model.n_iter_
+        assert p.model.n_augmented_ > 0 and p.model.converged_
+    # measured: map error 0.49 (warm) vs 0.55 (cold); refit EM iterations 10 vs 23
+    assert err[True] < 0.8 and err[True] < 1.1 * err[False], err
+    assert iters[True] < iters[False], iters

@@ -449,7 +449,8 @@ class AGBR(GBR):
     alpha, beta, c:    the paper's meta-parameters (⌈αN_k⌉ points per component from c members,
                        v_b and ṙ extrapolated by β, r not); components with N_k < c add nothing.
     velocity_columns:  indices into X of the ṙ columns (default: the second half of X).
-    warm_start:        start the refit from the first mixture (sklearn means/weights/precisions_init).
+    warm_start:        start the refit from the first mixture (sklearn means/weights/precisions_init;
+                       precisions from the Cholesky factors, symmetric positive definite).
     Other parameters as in `GBR`. Learned: `n_augmented_`, `augmented_per_component_` (K,).
     """
 
@@ -516,9 +517,12 @@ class AGBR(GBR):
         self.n_augmented_ = len(aug)
         init = {}
         if self.warm_start:
-            with threadpool_limits(limits=1):
-                prec = np.linalg.inv(self.covariances_)
-            init = dict(weights_init=self.weights_, means_init=self.means_, precisions_init=prec)
+            # S⁻¹ = P Pᵀ from the Cholesky factor, made exactly symmetric: np.linalg.inv(S) of near-singular
+            # EIV-scaled covariances (entries ~1e6) came out asymmetric by ~0.5 and indefinite, and sklearn
+            # rejected it
+            prec = self._P @ np.swapaxes(self._P, 1, 2)
+            init = dict(weights_init=self.weights_, means_init=self.means_,
+                        precisions_init=0.5 * (prec + np.swapaxes(prec, 1, 2)))
         self._fit_mixture(np.vstack([Zs, aug]), **init)
         return self
 
