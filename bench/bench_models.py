@@ -75,7 +75,7 @@ def row_predict(quick: bool) -> list[dict]:
     return [r1, r2]
 
 
-def row_rollout(quick: bool, gflops: float) -> list[dict]:
+def row_rollout(quick: bool, gflops: float, gflops_1: float) -> list[dict]:
     K, D, n = 60, 30, 3
     S_, L = (40, 60) if quick else (200, 120)
     w, mu, S = random_mixture(K, D)
@@ -101,8 +101,11 @@ def row_rollout(quick: bool, gflops: float) -> list[dict]:
         "flop_per_step_per_stride": flop,
         "achieved_gflops": round(flop * S_ * L / row["ours_s"] / 1e9, 2),
         "machine_matmul_gflops": round(gflops, 2),
+        "machine_matmul_gflops_1_thread": round(gflops_1, 2),
     })
+    # the rollout loop runs single-threaded BLAS (models/gbr.py), so the 1-thread rate is its ceiling
     row["params"]["fraction_of_matmul_rate"] = round(row["params"]["achieved_gflops"] / gflops, 3)
+    row["params"]["fraction_of_1_thread_rate"] = round(row["params"]["achieved_gflops"] / gflops_1, 3)
     return [row]
 
 
@@ -145,10 +148,13 @@ def row_agbr_fit(quick: bool) -> list[dict]:
 
 def run(quick: bool = False) -> list[dict]:
     gflops = matmul_gflops()
+    with threadpool_limits(limits=1):
+        gflops_1 = matmul_gflops()
     rows = [{"name": "machine: float64 matmul 1500×1500", "ours_s": 2 * 1500**3 / gflops / 1e9, "peer_s": None,
-             "ratio": None, "target": "report", "peer": "", "params": {"gflops": round(gflops, 2)}}]
+             "ratio": None, "target": "report", "peer": "",
+             "params": {"gflops": round(gflops, 2), "gflops_1_thread": round(gflops_1, 2)}}]
     rows += row_predict(quick)
-    rows += row_rollout(quick, gflops)
+    rows += row_rollout(quick, gflops, gflops_1)
     rows += row_agbr_fit(quick)
     return rows
 
