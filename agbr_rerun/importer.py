@@ -19,15 +19,18 @@ INCOMPATIBLE = 66
 
 
 def handles(path: str) -> bool:
-    """True when the content of `path` sniffs as Qualisys TSV, CSV or Multipod csv.gz (not MCAP: Rerun
-    imports our Foxglove-schema MCAP files itself)."""
+    """True when the content of `path` sniffs as Qualisys TSV, Multipod csv.gz or a CSV whose header names
+    marker columns (not any CSV: the viewer offers every file to every importer; not MCAP: Rerun imports
+    our Foxglove-schema MCAP files itself)."""
     from .errors import MocapFormatError
     from .readers import sniff_format
+    from .readers.csv import has_marker_columns
 
     if not os.path.isfile(path):
         return False
     try:
-        return sniff_format(path) in ("qualisys", "multipod", "csv")
+        kind = sniff_format(path)
+        return kind in ("qualisys", "multipod") or (kind == "csv" and has_marker_columns(path))
     except MocapFormatError:
         return False
 
@@ -75,11 +78,11 @@ def _run(args) -> int:
 
             preds, summary = {}, summary_markdown(trial, [], {})
             pose, v = _kinematics(trial)
-    except AgbrError as exc:
+        rec = ro.new_recording(trial, application_id=args.application_id or ro.APP_ID,
+                               recording_id=args.recording_id)
+    except AgbrError as exc:  # includes RERUN=off: a message, not a traceback
         print(f"rerun-importer-agbr: {exc}", file=sys.stderr)
         return 1
-    rec = ro.new_recording(trial, application_id=args.application_id or ro.APP_ID,
-                           recording_id=args.recording_id)
     prefix = args.entity_path_prefix or ""
     # a blueprint only for a recording of our own; never override the layout of a recording being added to
     weighted = [n for n, p in preds.items() if p.weights is not None]

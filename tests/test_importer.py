@@ -74,6 +74,35 @@ def test_unrelated_files_exit_66(tsv):
         assert res.stdout == b""
 
 
+def test_only_csv_files_with_marker_columns_are_claimed(tsv):
+    import gzip
+
+    from agbr_rerun.readers import write_csv
+
+    people = tsv["dir"] / "people.csv"  # a CSV, but not mocap: the viewer must get 66, not an error
+    people.write_text("name,age\nbob,3\nalice,4\n")
+    zipped = tsv["dir"] / "people.csv.gz"
+    zipped.write_bytes(gzip.compress(people.read_bytes()))
+    for p in (people, zipped):
+        res = _run(p)
+        assert res.returncode == 66 and res.stdout == b"", (p, res.stderr)
+    trial = tsv["sim"].trial
+    marker_csv = write_csv(trial, tsv["dir"] / "walk.csv")
+    res = _run(marker_csv)
+    assert res.returncode == 0, res.stderr.decode()
+    out = tsv["dir"] / "csv.rrd"
+    out.write_bytes(res.stdout)
+    pos = read_rrd(out)[0]["/world/markers"].column("Points3D:positions").to_pylist()
+    assert len(pos) == trial.n_frames
+
+
+def test_rerun_off_is_a_message_not_a_traceback(tsv):
+    res = _run(tsv["path"], RERUN="off")
+    err = res.stderr.decode()
+    assert res.returncode == 1 and res.stdout == b""
+    assert "RERUN=off" in err and "Traceback" not in err
+
+
 def test_broken_mocap_is_an_error_naming_file_and_line(tsv):
     text = tsv["path"].read_text()
     lines = text.splitlines(keepends=True)

@@ -149,6 +149,21 @@ def write_csv(trial: Trial, path: str | Path, *, units: str = "m") -> Path:
     return Path(path)
 
 
+def has_marker_columns(path: str | Path) -> bool:
+    """True when the first row that is not a `#` comment (of a plain or gzipped CSV) names at least one
+    `<name>_x/_y/_z` or `<name> X/Y/Z` column: the viewer importer claims only such CSV files."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(65536)
+        if head[:2] == b"\x1f\x8b":
+            with gzip.open(path, "rb") as gz:
+                head = gz.read(65536)
+    except (OSError, EOFError) as exc:  # gzip.BadGzipFile is an OSError
+        raise MocapFormatError(path, f"cannot read file: {exc}") from exc
+    row = next((ln for ln in head.removeprefix(b"\xef\xbb\xbf").split(b"\n") if ln.strip() and not ln.startswith(b"#")), b"")
+    return any(_AXIS.match(c.strip()) for c in row.decode("utf-8", "replace").split(","))
+
+
 def conditions_from_name(path: str | Path) -> dict[str, Any]:
     """Gait parameters encoded in folder and file names (Multipod dataset convention)."""
     out: dict[str, Any] = {}
