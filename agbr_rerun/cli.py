@@ -363,12 +363,6 @@ def _run_evaluate(args) -> int:
         Evaluation.from_result(result, recordings).save(Path(args.output).parent / EVALUATION_FILE)
     except (AgbrError, TypeError) as exc:
         return _fail("evaluate", exc)
-    from .report import EVALUATION_FILE, Evaluation  # the arrays `agbr report` draws from
-
-    try:
-        Evaluation.from_result(result).save(Path(args.output).with_name(EVALUATION_FILE))
-    except AgbrError as exc:
-        return _fail("evaluate", exc)
     if args.markdown:
         with atomic_open(args.markdown, "w", encoding="utf-8") as fh:
             fh.write(markdown_table(result.summary) + "\n")
