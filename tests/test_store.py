@@ -130,11 +130,13 @@ def test_non_model_files_are_refused(tmp_path):
     np.savez(tmp_path / "objects.npz", a=np.array([{"x": 1}], dtype=object))
     with zipfile.ZipFile(tmp_path / "broken.npz", "w") as zf:
         zf.writestr("__agbr__.npy", b"not an array")
-    for name, msg in [("text.npz", "not a"), ("bare.npy", "bare .npy"), ("plain.npz", "no __agbr__"),
+    (tmp_path / "table.csv").write_text("name,age\nbob,3\n")
+    for name, msg in [("text.npz", "not an .npz archive"), ("table.csv", "not an .npz archive"), ("bare.npy", "bare .npy"), ("plain.npz", "no __agbr__"),
                       ("objects.npz", "no __agbr__|not a valid"), ("broken.npz", "corrupt model header|not a valid"),
                       ("missing.npz", "not a readable")]:
-        with pytest.raises(ModelError, match=msg):
+        with pytest.raises(ModelError, match=msg) as err:
             load_objects(tmp_path / name)
+        assert "pickle" not in str(err.value)  # never advise unpickling a file we refused
 
 
 def test_registry_accepts_external_classes_and_refuses_unregistered(tmp_path):

@@ -82,9 +82,13 @@ def read_header(path: str | os.PathLike[str]) -> dict[str, Any]:
 
 def _read(path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     try:
-        loaded = np.load(path, allow_pickle=False)
-        if not isinstance(loaded, np.lib.npyio.NpzFile):
+        with open(path, "rb") as fh:
+            magic = fh.read(6)
+        if magic == b"\x93NUMPY":
             raise ModelError(f"{path}: not a model file (a bare .npy array)")
+        if not magic.startswith(b"PK"):  # else np.load would try to unpickle it and suggest allow_pickle
+            raise ModelError(f"{path}: not a model file (not an .npz archive)")
+        loaded = np.load(path, allow_pickle=False)
         with loaded as z:
             if _HEADER not in z.files:
                 raise ModelError(f"{path}: not a model file (no {_HEADER} header)")
