@@ -267,8 +267,9 @@ def test_regeneration_is_byte_identical(tmp_path):
 def test_bad_truth_file_is_a_typed_error(tmp_path):
     bad = tmp_path / "x.truth.npz"
     bad.write_bytes(b"not a zip")
-    with pytest.raises(MocapFormatError, match="x.truth.npz"):
+    with pytest.raises(MocapFormatError, match="x.truth.npz.*not an .npz archive") as err:
         GroundTruth.load(bad)
+    assert "pickle" not in str(err.value)  # numpy's hint to unpickle must not reach the user
     np.savez(tmp_path / "y.truth.npz", times=np.arange(3.0))
     with pytest.raises(MocapFormatError, match="lacks"):
         GroundTruth.load(tmp_path / "y.truth.npz")

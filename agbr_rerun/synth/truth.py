@@ -78,6 +78,9 @@ class GroundTruth:
     def load(cls, path: str | os.PathLike[str]) -> "GroundTruth":
         """Read a `.truth.npz` (no pickle); raise `MocapFormatError` when members are missing."""
         try:
+            with open(path, "rb") as fh:  # else np.load tries to unpickle a text file and suggests allow_pickle
+                if fh.read(2) != b"PK":
+                    raise MocapFormatError(path, "not a truth .npz (not an .npz archive)")
             with np.load(path, allow_pickle=False) as data:
                 missing = [n for n in (*_ARRAYS, "meta_json") if n not in data.files]
                 if missing:
