@@ -73,7 +73,7 @@ class Evaluation:
                 if len(tests) != len(preds):
                     raise MocapFormatError(root / "manifest.json", f"{exp}/{ts}: {len(tests)} test entries but "
                                                                    f"{len(preds)} predictions (manifest changed?)")
-                truth = [_truth_v_body(root, e, len(p.times)) for e, p in zip(tests, preds)]
+                truth = [_truth_v_body(root, e, p.pose) for e, p in zip(tests, preds)]
                 ev.sets[(exp, ts)] = EvalSet(exp, ts, [e["file"] for e in tests], truth)
             ev.sets[(exp, ts)].predictions[model] = list(preds)
         return ev
@@ -110,6 +110,9 @@ class Evaluation:
     def load(cls, path: str | os.PathLike[str]) -> "Evaluation":
         """Read an `evaluation.npz` written by `save` (MocapFormatError for anything else)."""
         try:
+            with open(path, "rb") as fh:  # else np.load tries to unpickle a text file and suggests allow_pickle
+                if fh.read(2) != b"PK":
+                    raise MocapFormatError(path, "not an agbr evaluation file (not an .npz archive)")
             with np.load(path, allow_pickle=False) as z:
                 meta = json.loads(str(z["__meta__"]))
                 if meta.get("format") != "agbr-evaluation" or meta.get("version") != FORMAT_VERSION:
@@ -137,18 +140,25 @@ def _prediction(z, prefix: str, model: str, absent: Sequence[str]) -> TrialPredi
     return TrialPrediction(model_name=model, weights=None, **get)
 
 
-def _truth_v_body(root: Path, entry: dict, n_frames: int) -> np.ndarray | None:
+def _truth_v_body(root: Path, entry: dict, pose: np.ndarray) -> np.ndarray | None:
+    """True v_b (T, 3) expressed in the measured body frame (`pose` (T, 3), as the summary's map error
+    and `experiments.oracle_velocity`: a marker-based frame sits at a fixed offset from the simulator's)."""
+    from .kinematics import change_body_frame, rigid_offset
+
     if not entry.get("truth"):
         return None  # recorded data: no ground truth
-    path = root / entry["truth"]
+    path, n_frames = root / entry["truth"], len(pose)
     try:
         with np.load(path, allow_pickle=False) as z:
             v = z["v_body"] if "v_body" in z.files else None
+            true_pose = z["pose"] if "pose" in z.files else None
     except (OSError, ValueError) as exc:
         raise MocapFormatError(path, f"cannot read ground truth ({exc})") from exc
     if v is not None and v.shape != (n_frames, 3):
         raise MocapFormatError(path, f"true v_body has shape {v.shape}, the trial has {n_frames} frames")
-    return v
+    if v is None or true_pose is None or true_pose.shape != (n_frames, 3):
+        return v
+    return change_body_frame(v, rigid_offset(pose, true_pose))
 
 
 def _json_default(obj):

@@ -19,6 +19,7 @@ from scipy.stats import gaussian_kde
 from agbr_rerun import report
 from agbr_rerun.errors import MocapFormatError
 from agbr_rerun.experiments import run_experiments
+from agbr_rerun.kinematics import change_body_frame, rigid_offset
 from agbr_rerun.synth.recordings import build_recordings, recording_plan
 
 AGBR = Path(sys.executable).with_name("agbr")
@@ -191,10 +192,12 @@ def test_motility_data_matches_the_true_motility_map(run, ts):
     d = json.loads((run["out"] / f"motility_bigant_{ts}.json").read_text())
     (entry,) = [e for e in run["manifest"] if e["split"] == "test" and e["test_set"] == ts]
     with np.load(run["base"] / "rec" / entry["truth"]) as z:
-        tv = z["v_body"]
+        v_true, pose_true = z["v_body"], z["pose"]
     summary = run["result"].summary["experiments"]["bigant"]["test_sets"][ts]
     for model in MODELS:
         (p,) = _preds(run, ts, model)
+        # the true v_b in the measured body frame (fixed offset fitted on the poses), as the summary scores it
+        tv = change_body_frame(v_true, rigid_offset(p.pose, pose_true))
         ok = np.isfinite(p.v_onestep).all(1)
         err = np.sqrt(np.mean((p.v_onestep[ok] - tv[ok]) ** 2, 0)) / tv[ok].std(0)
         got = d["models"][model]
@@ -223,6 +226,11 @@ def test_bad_sources_are_typed_errors(tmp_path):
     np.savez(tmp_path / "evaluation.npz", x=np.arange(3))
     with pytest.raises(MocapFormatError, match="evaluation.npz"):
         report.write_report(tmp_path, tmp_path / "out")
+    (tmp_path / "text").mkdir()
+    (tmp_path / "text" / "evaluation.npz").write_text("name,age\nbob,3\n")
+    with pytest.raises(MocapFormatError, match="not an .npz archive") as err:
+        report.Evaluation.load(tmp_path / "text" / "evaluation.npz")
+    assert "pickle" not in str(err.value)
     (tmp_path / "s.json").write_text('{"experiments": 3}')
     with pytest.raises(MocapFormatError, match="s.json"):
         report.write_report(tmp_path / "s.json", tmp_path / "out")
