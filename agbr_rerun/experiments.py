@@ -32,29 +32,28 @@ from .pipeline import MotilityPipeline, TrialPrediction
 MODEL_NAMES = ("phase", "geometric", "gbr", "agbr")
 
 # Candidate variants per model: (label, pipeline options, model parameters). "paper" is the paper's exact
-# recipe (TLS over all directions, std scaling, no guard, K = 60). The mixture grid: slope (conditional |
-# rank-aware TLS | attenuation-corrected conditional "eiv") × K × branching weights (the paper) or classic
-# GMR weights, all with the pipeline's EIV scaling; A-GBR adds a few α, β settings.
+# recipe (TLS over all directions, std scaling, no guard, K = 60). The mixture grid, all with the
+# pipeline's EIV scaling: slope (conditional "cond" | rank-aware TLS "tls" | attenuation-corrected
+# conditional "eivslope") × K × branching weights (the paper, with the default guard) or classic GMR
+# weights, on 4 shape dimensions (PCA at 99 % capped at 4), 8 ("d8") or 12 ("d12", 99.9 %); A-GBR adds a
+# few α, β, c settings. The grid grew in rounds (docs/validation.md says which and why); K = 20 and most
+# K = 60 variants were dropped in round 4 (never chosen, the slowest to fit).
+_SLOPES = (("conditional", "cond"), ("tls", "tls"), ("eiv", "eivslope"))
+_DIMS = {"": {}, "-d8": {"shape_dims": 8}, "-d12": {"shape_dims": 12, "shape_variance": 0.999}}
+
+
 def _grid(extra: dict) -> list[tuple[str, dict, dict]]:
-    out = []
-    for slope, tag in (("conditional", "cond"), ("tls", "tls"), ("eiv", "eivslope")):
-        for K in (10, 20, 30, 60):
-            for branching in (True, False):
-                out.append((f"{tag}-eiv-K{K}-{'branch' if branching else 'classic'}", {"feature_scale": "eiv"},
-                            {"slope": slope, "n_components": K, "branching": branching, **extra}))
+    def v(slope, tag, K, branching, dims):
+        return (f"{tag}-eiv-K{K}-{'branch' if branching else 'classic'}{dims}", {"feature_scale": "eiv", **_DIMS[dims]},
+                {"slope": slope, "n_components": K, "branching": branching, **extra})
+
+    out = [v(s, t, K, b, "") for s, t in _SLOPES for K in (10, 30) for b in (True, False)]
     out += [(f"{tag}-noise-K60", {}, {"slope": slope, "scale": "noise", "n_components": 60, **extra})
-            for slope, tag in (("conditional", "cond"), ("tls", "tls"))]
+            for slope, tag in _SLOPES[:2]]
     out.append(("paper", {}, {"slope": "tls", "tls": "plain", "scale": "std", "guard": None, "gamma": 1.0,
                               "n_components": 60, **extra}))
-    # more shape dimensions (PCA cap 8 instead of 4) for a few of the configurations
-    out += [(f"{tag}-eiv-K{K}-{w}-d8", {"feature_scale": "eiv", "shape_dims": 8},
-             {"slope": slope, "n_components": K, "branching": w == "branch", **extra})
-            for slope, tag, K, w in (("eiv", "eivslope", 10, "classic"), ("conditional", "cond", 30, "classic"),
-                                     ("eiv", "eivslope", 60, "branch"), ("conditional", "cond", 60, "classic"))]
-    # ... and up to 12 at 99.9 % explained variance
-    out += [(f"{tag}-eiv-K{K}-classic-d12", {"feature_scale": "eiv", "shape_dims": 12, "shape_variance": 0.999},
-             {"slope": slope, "n_components": K, "branching": False, **extra})
-            for slope, tag, K in (("eiv", "eivslope", 10), ("conditional", "cond", 10), ("conditional", "cond", 30))]
+    out += [v(s, t, K, False, d) for d in ("-d8", "-d12") for s, t in _SLOPES for K in (5, 10, 30)]
+    out += [v("conditional", "cond", 10, True, "-d8"), v("conditional", "cond", 5, True, "-d12")]
     return out
 
 
@@ -64,18 +63,20 @@ VARIANTS: dict[str, list[tuple[str, dict, dict]]] = {
                   ("d8", {"shape_dims": 8}, {"n_bins": 20, "n_harmonics": 4}),
                   ("d12", {"shape_dims": 12, "shape_variance": 0.999}, {"n_bins": 20, "n_harmonics": 4})],
     "gbr": _grid({}),
-    # warm_start=False: the refit starts from scratch (sklearn rejected the first fit's inverted
-    # covariances as precisions_init on EIV-scaled data: not symmetric to its tolerance)
-    "agbr": _grid({"warm_start": False}) + [
-        (f"cond-eiv-K{K}-classic-a{a:g}-b{b:g}", {"feature_scale": "eiv"},
-         {"slope": "conditional", "n_components": K, "branching": False, "alpha": a, "beta": b, "warm_start": False})
-        for K in (30, 60) for a, b in ((2.0, 1.2), (1.0, 1.5), (1.0, 2.0))],
+    # the A-GBR refit is warm-started from the first mixture (the AGBR default)
+    "agbr": _grid({}) + [
+        (f"cond-eiv-K30-classic-a{a:g}-b{b:g}", {"feature_scale": "eiv"},
+         {"slope": "conditional", "n_components": 30, "branching": False, "alpha": a, "beta": b})
+        for a, b in ((2.0, 1.2), (1.0, 1.5), (1.0, 2.0))] + [
+        (f"cond-eiv-K5-classic-d12-a{a:g}-b{b:g}-c{c}", {"feature_scale": "eiv", **_DIMS["-d12"]},
+         {"slope": "conditional", "n_components": 5, "branching": False, "alpha": a, "beta": b, "c": c})
+        for a, b, c in ((1.0, 1.5, 5), (1.0, 2.0, 5), (2.0, 1.2, 5), (1.0, 1.2, 10))],
 }
 # Variants chosen by `agbr evaluate --select` on the validation folds of the training trials (see
 # docs/validation.md); used when select=False. Test trials played no part in the choice.
 CHOSEN: dict[str, dict[str, str]] = {
-    "bigant": {"geometric": "d8", "gbr": "cond-eiv-K10-classic-d12", "agbr": "cond-eiv-K30-classic-d8"},
-    "multipod": {"geometric": "d12", "gbr": "cond-eiv-K10-classic-d12", "agbr": "cond-eiv-K30-classic"},
+    "bigant": {"geometric": "d8", "gbr": "cond-eiv-K10-classic-d8", "agbr": "cond-eiv-K30-classic-d8"},
+    "multipod": {"geometric": "d8", "gbr": "cond-eiv-K5-classic-d12", "agbr": "cond-eiv-K5-classic-d12-a1-b1.2-c10"},
 }
 MIXTURES = ("gbr", "agbr")
 
