@@ -276,6 +276,8 @@ def log_annotated_trial(
     residuals and branch weights, and the summary. `predictions` maps model name → TrialPrediction (a
     sequence uses each `model_name`)."""
     preds = dict(predictions) if isinstance(predictions, Mapping) else {p.model_name: p for p in predictions}
+    for name, p in preds.items():
+        check_prediction(name, p, trial.n_frames)
     log_mocap(rec, trial, prefix=prefix)
     first = next(iter(preds.values()), None)
     if first is not None:
@@ -305,6 +307,22 @@ def log_annotated_trial(
             log_weights(rec, _p(prefix, f"/branch/{name}"), times, p.weights, starts)
     if summary is not None:
         log_summary(rec, summary, prefix=prefix)
+
+
+def check_prediction(name: str, p: "TrialPrediction", n_frames: int) -> None:
+    """AgbrError unless `p` describes `n_frames` frames and len(stride_starts) − 1 strides, so a malformed
+    prediction fails before anything is logged, naming the model and the field."""
+    starts = np.asarray(p.stride_starts)
+    S = max(len(starts) - 1, 0)
+    shapes = {"pose": (n_frames, 3), "v_body": (n_frames, 3), "v_rollout": (n_frames, 3),
+              "disp_true": (S, 3), "disp_pred": (S, 3)}
+    bad = [f"{k} {np.shape(getattr(p, k))} (expected {v})" for k, v in shapes.items() if np.shape(getattr(p, k)) != v]
+    if p.weights is not None and (np.ndim(p.weights) != 2 or len(p.weights) != n_frames):
+        bad.append(f"weights {np.shape(p.weights)} (expected ({n_frames}, K))")
+    if S and (starts.min() < 0 or starts.max() > n_frames or np.any(np.diff(starts) < 0)):
+        bad.append(f"stride_starts outside 0..{n_frames} or decreasing")
+    if bad:
+        raise AgbrError(f"prediction {name!r} does not fit the trial ({n_frames} frames): " + "; ".join(bad))
 
 
 def _body_height(trial: Trial) -> float:

@@ -175,8 +175,11 @@ def test_failed_write_leaves_no_file(scene, tmp_path):
     from dataclasses import replace
 
     broken = replace(bad, disp_pred=bad.disp_pred[:2])  # wrong stride count
-    with pytest.raises((ValueError, IndexError)):
+    with pytest.raises(AgbrError, match=r"'agbr'.*disp_pred \(2, 3\) \(expected \(5, 3\)\)"):
         ro.write_rrd(tmp_path / "x.rrd", scene["trial"], [broken])
+    assert not os.listdir(tmp_path)
+    with pytest.raises(AgbrError, match="weights"):
+        ro.write_rrd(tmp_path / "x.rrd", scene["trial"], [replace(bad, weights=bad.weights[:10])])
     assert not os.listdir(tmp_path)
 
 
