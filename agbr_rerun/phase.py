@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.signal import hilbert
+from scipy.stats import circmean
 
 from .errors import ModelError
 
@@ -47,10 +48,6 @@ def _protophase(z: np.ndarray) -> np.ndarray:
 def _crossings(z0: np.ndarray) -> np.ndarray:
     """Frames where the first signal crosses zero upwards (the Poincaré section)."""
     return np.flatnonzero((z0[:-1] < 0) & (z0[1:] >= 0)) + 1
-
-
-def _circmean(a: np.ndarray) -> float:
-    return float(np.angle(np.exp(1j * a).mean()))
 
 
 class PhaseEstimator:
@@ -96,12 +93,12 @@ class PhaseEstimator:
         at_sec = np.concatenate([p[c] for p, c in zip(phis, cross)])
         if len(at_sec) < 2:
             raise ModelError("the shape never crosses its Poincaré section; cannot align phases")
-        self.offsets_ = np.array([_circmean(at_sec[:, j]) for j in range(len(keep))])
+        self.offsets_ = circmean(at_sec, high=np.pi, low=-np.pi, axis=0)
         self.weights_ = self.std_[keep] ** 2 / np.sum(self.std_[keep] ** 2)  # principal-component variances
         psi = [self._combine(p) for p in phis]
         self.final_coeffs_ = _density_coeffs(np.concatenate(psi), self.order)
         fin = [_correct(p, self.final_coeffs_) for p in psi]
-        self.final_offset_ = _circmean(np.concatenate([f[c] for f, c in zip(fin, cross)]))
+        self.final_offset_ = float(circmean(np.concatenate([f[c] for f, c in zip(fin, cross)]), high=np.pi, low=-np.pi))
         self.period_ = float(sum(len(s) for s in segs) / rate / cycles[0])  # s per cycle
         return self
 

@@ -112,6 +112,9 @@ def test_shipped_recordings_stride_count(shipped):
 def test_shipped_recordings_phase_error(shipped):
     experiment, rows = shipped
     errs = np.array([r[1] for r in rows])
+    if experiment == "multipod":
+        # regression guard: worse than one joint's own phase jitter (0.3 rad) means the estimator broke
+        assert errs.max() < 0.3, errs
     if experiment == "multipod" and errs.max() > 0.15:
         # Measured 0.126–0.220 rad (mean 0.186): each of the five joints carries its own per-stride phase
         # jitter of 0.3 rad around the gait clock (synth default), so a shape-based phase cannot follow
