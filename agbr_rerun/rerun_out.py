@@ -13,9 +13,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
 from scipy.spatial.transform import Rotation
+from rerun.encodings import Vec3DBatch
 from scipy.special import entr
 
 from .atomic import atomic_path
@@ -116,10 +118,14 @@ def log_scalars(
     """One entity per column: `<path>/<names[j]>` gets values[:, j] at `frames` (and `strides`) (N,);
     rows with NaN are skipped."""
     values = np.asarray(values, float)
+    finite = np.isfinite(values)
+    prev = None
     for j, n in enumerate(names):
-        ok = np.isfinite(values[:, j])
+        ok = finite[:, j]
         if ok.any():
-            idx = _index(times, frames[ok], None if strides is None else strides[ok])
+            if prev is None or not np.array_equal(ok, prev):
+                # the columns usually share one mask: the index columns are then built once
+                idx, prev = _index(times, frames[ok], None if strides is None else strides[ok]), ok
             rec.send_columns(f"{path}/{n}", indexes=idx, columns=rr.Scalars.columns(scalars=values[ok, j]))
 
 
@@ -178,11 +184,13 @@ def log_paths(
     ok = np.isfinite(flat[:, :2]).all(axis=1)
     lengths = np.bincount(sid[ok], minlength=len(paths))
     pts = np.column_stack([flat[ok, :2], np.full(ok.sum(), height)])
-    strips = np.split(pts, np.cumsum(lengths)[:-1])
+    # one Arrow list array from the flat points and offsets: a list of strips is converted strip by strip
+    strips = pa.ListArray.from_arrays(np.r_[0, np.cumsum(lengths)].astype(np.int32),
+                                      Vec3DBatch(pts).as_arrow_array(), type=rr.components.LineStrip3DBatch._ARROW_DATATYPE)
     rec.send_columns(
         path,
-        indexes=_index(times, np.asarray(stride_starts[:-1], np.int64), np.arange(len(strips))),
-        columns=rr.LineStrips3D.columns(strips=strips).partition(np.ones(len(strips), np.int64)),
+        indexes=_index(times, np.asarray(stride_starts[:-1], np.int64), np.arange(len(paths))),
+        columns=rr.LineStrips3D.columns(strips=strips).partition(np.ones(len(paths), np.int64)),
     )
 
 
@@ -198,10 +206,10 @@ def log_weights(rec, path: str, times: np.ndarray, weights: np.ndarray, stride_s
     rec.log(f"{path}/stride_mean", rr.SeriesLines(names=names), static=True)
     if ok.size == 0:
         return
-    idx = _index(times, ok)
-    rec.send_columns(f"{path}/weights", indexes=idx, columns=rr.Scalars.columns(scalars=W[ok]))
-    rec.send_columns(f"{path}/dominant", indexes=idx, columns=rr.Scalars.columns(scalars=W[ok].argmax(1).astype(float)))
-    rec.send_columns(f"{path}/entropy", indexes=idx, columns=rr.Scalars.columns(scalars=entr(W[ok]).sum(axis=1)))
+    idx, Wk = _index(times, ok), W[ok]
+    rec.send_columns(f"{path}/weights", indexes=idx, columns=rr.Scalars.columns(scalars=Wk))
+    rec.send_columns(f"{path}/dominant", indexes=idx, columns=rr.Scalars.columns(scalars=Wk.argmax(1).astype(float)))
+    rec.send_columns(f"{path}/entropy", indexes=idx, columns=rr.Scalars.columns(scalars=entr(Wk).sum(axis=1)))
     if stride_starts is not None and len(stride_starts) > 1:
         mean = stride_mean(W, stride_starts)
         good = np.isfinite(mean).all(axis=1)
