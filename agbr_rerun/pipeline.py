@@ -210,22 +210,21 @@ class MotilityPipeline:
     def get_state(self):
         if not hasattr(self, "reducer_"):
             raise ModelError("MotilityPipeline is not fitted")
-        meta = {"name": self.name, "body": self.body, "body_markers": self.body_markers, "max_gap": self.max_gap,
-                "smooth_s": self.smooth_s, "polyorder": self.polyorder, "shape_variance": self.shape_variance,
-                "shape_dims": self.shape_dims, "phase_signals": self.phase_signals,
-                "phase_order": self.phase_order, "train_every": self.train_every,
-                "feature_scale": self.feature_scale, "rate": self.rate_}
+        meta = {key: getattr(self, key) for key in _SAVED_OPTIONS} | {"rate": self.rate_}
         arrays = {} if self.body_layout_ is None else {"body_layout": self.body_layout_}
         return arrays, meta
 
     @classmethod
     def from_state(cls, arrays, meta) -> "MotilityPipeline":
-        meta = dict(meta)
-        rate = meta.pop("rate")
+        unknown = set(meta) - set(_SAVED_OPTIONS) - {"rate"}
+        missing = set(_SAVED_OPTIONS) - set(meta)
+        if unknown or missing or "rate" not in meta:
+            raise ModelError(f"pipeline metadata does not match this version: unknown {sorted(unknown)}, "
+                             f"missing {sorted(missing)}")
         self = cls.__new__(cls)  # the model, basis and phase estimator are attached by load_model
-        for key, value in meta.items():
-            setattr(self, key, value)
-        self.rate_ = rate
+        for key in _SAVED_OPTIONS:
+            setattr(self, key, meta[key])
+        self.rate_ = meta["rate"]
         self.body_layout_ = arrays.get("body_layout")
         return self
 
@@ -233,6 +232,10 @@ class MotilityPipeline:
         """Save pipeline options, shape basis, phase estimator and model to one `.npz` (no pickle)."""
         return save_objects(path, {"pipeline": self, "model": self.model, "shape": self.reducer_,
                                    "phase": self.phase_}, {"kind": "MotilityPipeline", "model": self.name})
+
+
+_SAVED_OPTIONS = ("name", "body", "body_markers", "max_gap", "smooth_s", "polyorder", "shape_variance",
+                  "shape_dims", "phase_signals", "phase_order", "train_every", "feature_scale")
 
 
 def load_model(path: str | os.PathLike[str]) -> MotilityPipeline:

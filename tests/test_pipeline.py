@@ -139,3 +139,13 @@ def test_agbr_warm_start_on_eiv_scaled_features(hexapod):
     # measured: map error 0.49 (warm) vs 0.55 (cold); refit EM iterations 10 vs 23
     assert err[True] < 0.8 and err[True] < 1.1 * err[False], err
     assert iters[True] < iters[False], iters
+
+
+def test_pipeline_state_accepts_only_its_own_options(fitted):
+    pipes, _, _ = fitted
+    arrays, meta = pipes["phase"].get_state()
+    assert MotilityPipeline.from_state(arrays, meta).shape_dims == pipes["phase"].shape_dims
+    with pytest.raises(ModelError, match="unknown \\['predict_trial'\\]"):
+        MotilityPipeline.from_state(arrays, meta | {"predict_trial": 1})
+    with pytest.raises(ModelError, match="missing \\['smooth_s'\\]"):
+        MotilityPipeline.from_state(arrays, {k: v for k, v in meta.items() if k != "smooth_s"})
