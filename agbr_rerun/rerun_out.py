@@ -6,6 +6,7 @@ trial's content, so the same inputs give the same data. Entity paths are relativ
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import uuid
 from collections.abc import Mapping, Sequence
@@ -67,7 +68,7 @@ def log_mocap(rec: rr.RecordingStream, trial: Trial, *, prefix: str = "") -> Non
     6D body (Transform3D per frame at /world/bodies/<name>, lost frames skipped)."""
     T, M, _ = trial.markers.shape
     path = _p(prefix, "/world/markers")
-    ok = np.isfinite(trial.markers).all(axis=2)
+    ok = _finite_rows(trial.markers)
     rec.log(
         path,
         rr.AnnotationContext([rr.ClassDescription(info=rr.AnnotationInfo(id=i, label=n))
@@ -83,7 +84,7 @@ def log_mocap(rec: rr.RecordingStream, trial: Trial, *, prefix: str = "") -> Non
 
 
 def _log_transforms(rec, path: str, times: np.ndarray, t: np.ndarray, R: np.ndarray, axis_length: float = 0.1):
-    ok = np.flatnonzero(np.isfinite(t).all(axis=1) & np.isfinite(R).all(axis=(1, 2)))
+    ok = np.flatnonzero(_finite_rows(t) & _finite_rows(R.reshape(len(R), 9)))
     rec.log(path, rr.TransformAxes3D(axis_length), static=True)
     if ok.size:
         # quaternions: Rerun converts mat3x3 row by row in Python (~100x slower); scipy gives x, y, z, w
@@ -97,11 +98,23 @@ def log_body_pose(
     """Planar body pose (T, 3) = (x, y, θ) as a Transform3D per frame at /world/body (z = `height` m)."""
     path = _p(prefix, "/world/body")
     rec.log(path, rr.TransformAxes3D(0.1), static=True)
-    ok = np.flatnonzero(np.isfinite(pose).all(axis=1))
+    ok = np.flatnonzero(_finite_rows(pose))
     if ok.size:
         q = Rotation.from_euler("z", pose[ok, 2:3]).as_quat()
         t = np.column_stack([pose[ok, :2], np.full(ok.size, height)])
         rec.send_columns(path, indexes=_index(times, ok), columns=rr.Transform3D.columns(translation=t, quaternion=q))
+
+
+def _finite_rows(a: np.ndarray) -> np.ndarray:
+    """Boolean mask (...) of the rows of `a` (..., C) whose C entries are all finite."""
+    f = np.isfinite(a)
+    if a.shape[-1] > 9:
+        return f.all(axis=-1)
+    # column by column: `.all(axis=-1)` is ~6x slower on the narrow (T, 3) arrays logged here
+    ok = f[..., 0].copy()
+    for j in range(1, a.shape[-1]):
+        ok &= f[..., j]
+    return ok
 
 
 def _index(times: np.ndarray, frames: np.ndarray, strides: np.ndarray | None = None) -> list[rr.TimeColumn]:
@@ -181,7 +194,7 @@ def log_paths(
         return
     flat = np.concatenate(paths)
     sid = np.repeat(np.arange(len(paths)), [len(p) for p in paths])
-    ok = np.isfinite(flat[:, :2]).all(axis=1)
+    ok = _finite_rows(flat[:, :2])
     lengths = np.bincount(sid[ok], minlength=len(paths))
     pts = np.column_stack([flat[ok, :2], np.full(ok.sum(), height)])
     # one Arrow list array from the flat points and offsets: a list of strips is converted strip by strip
@@ -201,12 +214,12 @@ def log_weights(rec, path: str, times: np.ndarray, weights: np.ndarray, stride_s
     W = np.asarray(weights, float)
     K = W.shape[1]
     names = [f"k{k:02d}" for k in range(K)]
-    ok = np.flatnonzero(np.isfinite(W).all(axis=1))
+    ok = np.flatnonzero(_finite_rows(W))
     rec.log(f"{path}/weights", rr.SeriesLines(names=names), static=True)
     rec.log(f"{path}/stride_mean", rr.SeriesLines(names=names), static=True)
     if ok.size == 0:
         return
-    idx, Wk = _index(times, ok), W[ok]
+    idx, Wk = _index(times, ok), (W if ok.size == len(W) else W[ok])
     rec.send_columns(f"{path}/weights", indexes=idx, columns=rr.Scalars.columns(scalars=Wk))
     rec.send_columns(f"{path}/dominant", indexes=idx, columns=rr.Scalars.columns(scalars=Wk.argmax(1).astype(float)))
     rec.send_columns(f"{path}/entropy", indexes=idx, columns=rr.Scalars.columns(scalars=entr(Wk).sum(axis=1)))
@@ -221,8 +234,8 @@ def log_weights(rec, path: str, times: np.ndarray, weights: np.ndarray, stride_s
 def stride_mean(values: np.ndarray, stride_starts: np.ndarray) -> np.ndarray:
     """(S, K) mean of per-frame rows (T, K) over each stride's frames, ignoring NaN rows."""
     s = np.asarray(stride_starts, np.int64)
-    ok = np.isfinite(values).all(axis=1)
-    sums = np.add.reduceat(np.where(ok[:, None], values, 0.0), s[:-1], axis=0)
+    ok = _finite_rows(values)
+    sums = np.add.reduceat(values if ok.all() else np.where(ok[:, None], values, 0.0), s[:-1], axis=0)
     cnt = np.add.reduceat(ok.astype(float), s[:-1])
     sums[np.diff(s) == 0] = 0.0  # reduceat returns the element itself for empty ranges
     cnt[np.diff(s) == 0] = 0.0
@@ -340,6 +353,12 @@ def _body_height(trial: Trial) -> float:
     return float(np.nanmedian(z)) if np.isfinite(z).any() else 0.0
 
 
+@functools.lru_cache(maxsize=8)
+def _shared_blueprint(model_names: tuple[str, ...], weight_models: tuple[str, ...]) -> rrb.Blueprint:
+    # a batch of files with the same models shares one (never mutated) blueprint: building it is ~0.6 ms
+    return blueprint(model_names, weight_models)
+
+
 def write_rrd(
     path: str | Path,
     trial: Trial,
@@ -351,7 +370,7 @@ def write_rrd(
 ) -> Path:
     """Write one trial's annotated recording to `path` (atomically) with the embedded blueprint."""
     preds = dict(predictions) if isinstance(predictions, Mapping) else {p.model_name: p for p in predictions}
-    bp = blueprint(list(preds), [n for n, p in preds.items() if p.weights is not None])
+    bp = _shared_blueprint(tuple(preds), tuple(n for n, p in preds.items() if p.weights is not None))
     rec = new_recording(trial)
     with atomic_path(path) as tmp:
         rec.save(str(tmp), default_blueprint=bp)
