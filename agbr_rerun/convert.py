@@ -145,6 +145,7 @@ def convert_files(
 ) -> ConversionReport:
     """Convert files and folders to MCAP under `out_dir`; `progress(done, total, result)` after each file
     (first called with result None once the plan is known). Outputs are written atomically.
+    workers: processes converting at once, this one included (workers − 1 are spawned).
     compression: MCAP chunk compression, "lz4" (default), "zstd" (smallest, slowest) or "none"."""
     pairs = plan(inputs, out_dir)
     report = ConversionReport()
@@ -164,20 +165,48 @@ def convert_files(
             report.results.append(convert_one(src, out, force, compression))
             notify(len(report.results), total, report.results[-1])
     else:
-        # spawn, not fork: polars' thread pool does not survive a fork
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = {pool.submit(convert_one, src, out, force, compression): (src, out) for src, out in jobs}
-            for fut in as_completed(futures):
-                try:
-                    result = fut.result()
-                except BrokenProcessPool as exc:  # a worker died (killed, out of memory): report, go on
-                    src, out = futures[fut]
-                    result = FileResult(str(src), str(out), "failed", f"worker process died ({exc})")
-                report.results.append(result)
-                notify(len(report.results), total, result)
+        _convert_in_pool(jobs, workers, force, compression, report, lambda r: notify(len(report.results), total, r))
     order = {str(src): i for i, (src, _out) in enumerate(pairs)}
     report.results.sort(key=lambda r: order.get(r.source, len(order)))
     return report
+
+
+def _convert_in_pool(jobs, workers: int, force: bool, compression: str, report: ConversionReport, notify) -> None:
+    """`workers` processes at once: workers − 1 spawned ones take jobs from the front, this process takes
+    them from the back, so it works while the pool starts (~0.3–0.6 s of interpreter start-up and imports
+    per spawned worker, against ~70 ms of work per 60 s recording). If the pool breaks, this process
+    converts what is left."""
+    front, back, inflight = 0, len(jobs), {}
+
+    def record(result: FileResult) -> None:
+        report.results.append(result)
+        notify(result)
+
+    def collect(futs) -> None:
+        for fut in futs:
+            src, out = jobs[inflight.pop(fut)]
+            try:
+                result = fut.result()
+            except BrokenProcessPool as exc:  # a worker died (killed, out of memory): report, go on
+                result = FileResult(str(src), str(out), "failed", f"worker process died ({exc})")
+            record(result)
+
+    # spawn, not fork: polars' thread pool does not survive a fork
+    with ProcessPoolExecutor(workers - 1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        broken = False
+        while front < back:
+            # two queued jobs per worker keep it busy between our jobs and leave at most one for the tail
+            while not broken and front < back and len(inflight) < 2 * (workers - 1):
+                try:
+                    inflight[pool.submit(convert_one, *jobs[front], force, compression)] = front
+                    front += 1
+                except BrokenProcessPool:
+                    broken = True
+            if front < back:
+                back -= 1
+                record(convert_one(*jobs[back], force, compression))
+            collect([f for f in inflight if f.done()])
+        collect(list(as_completed(inflight)))
 
 
 def report_table(report: ConversionReport, max_rows: int = 30):
