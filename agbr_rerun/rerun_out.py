@@ -31,6 +31,7 @@ if TYPE_CHECKING:
 APP_ID = "agbr_rerun"
 COORDS_V = ("vx", "vy", "omega")
 COORDS_D = ("x", "y", "theta")
+_STRIP_TYPE = rr.components.LineStrip3DBatch([]).as_arrow_array().type  # Arrow type of one LineStrip3D
 _NS = uuid.UUID("5b0f7e2c-3d8e-4d43-9a51-7f6c2b1a0e42")
 
 
@@ -198,8 +199,8 @@ def log_paths(
     lengths = np.bincount(sid[ok], minlength=len(paths))
     pts = np.column_stack([flat[ok, :2], np.full(ok.sum(), height)])
     # one Arrow list array from the flat points and offsets: a list of strips is converted strip by strip
-    strips = pa.ListArray.from_arrays(np.r_[0, np.cumsum(lengths)].astype(np.int32),
-                                      Vec3DBatch(pts).as_arrow_array(), type=rr.components.LineStrip3DBatch._ARROW_DATATYPE)
+    strips = pa.ListArray.from_arrays(np.r_[0, np.cumsum(lengths)].astype(np.int32), Vec3DBatch(pts).as_arrow_array(),
+                                      type=_STRIP_TYPE)
     rec.send_columns(
         path,
         indexes=_index(times, np.asarray(stride_starts[:-1], np.int64), np.arange(len(paths))),

@@ -19,7 +19,10 @@ def test_pool_and_parent_convert_every_file_once_with_progress(tmp_path):
     one = convert_files([src], tmp_path / "w1", workers=1)
     assert [c[0] for c in calls] == list(range(10)) and {c[1] for c in calls} == {9}
     assert sorted(Path(c[2].source).name for c in calls[1:]) == sorted(f"t{i}.tsv" for i in range(9))
-    assert [(r.status, Path(r.source).name) for r in two.results] == [(r.status, Path(r.source).name) for r in one.results]
+    def names(rep):
+        return [(r.status, Path(r.source).name) for r in rep.results]
+
+    assert names(two) == names(one)
     assert [Path(r.source).name for r in two.failed] == ["t4.tsv"]
     for r in one.converted:
         rel = Path(r.output).relative_to(tmp_path / "w1")
