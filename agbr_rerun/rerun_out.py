@@ -312,14 +312,14 @@ def log_annotated_trial(
         log_body_pose(rec, times, pose, height=height, prefix=prefix)
     if v_body is not None:
         log_velocity(rec, "truth", times, v_body, prefix=prefix)
-    truth_starts = None
+    logged_segmentations: list[np.ndarray] = []
     for name, p in preds.items():
         starts = np.asarray(p.stride_starts, np.int64)
         log_velocity(rec, name, times, p.v_rollout, prefix=prefix)
-        if truth_starts is None or not np.array_equal(starts, truth_starts):
-            # another segmentation than the first model's: its truth gets its own entity
-            tname = "truth" if truth_starts is None else f"truth_{name}"
-            truth_starts = starts if truth_starts is None else truth_starts
+        if not any(np.array_equal(starts, seen) for seen in logged_segmentations):
+            # a segmentation not logged yet (the first model's is plain "truth") gets its own truth entity
+            tname = "truth" if not logged_segmentations else f"truth_{name}"
+            logged_segmentations.append(starts)
             log_stride_values(rec, _p(prefix, f"/stride/{tname}"), times, starts, p.disp_true)
             log_paths(rec, _p(prefix, f"/world/path/{tname}"), times, starts, true_paths(p.pose, starts))
         log_stride_values(rec, _p(prefix, f"/stride/{name}"), times, starts, p.disp_pred)

@@ -224,3 +224,16 @@ def test_blueprint_views_point_at_logged_entities(scene):
                 assert path in entities, (v["name"], q)
     series = {v["name"]: v["queries"] for v in views.values()}
     assert series["velocity vx"] == ["+ $origin/truth/vx", "+ $origin/agbr/vx", "+ $origin/phase/vx"]
+
+
+def test_each_distinct_segmentation_logs_its_truth_once(scene, tmp_path):
+    trial, pose = scene["trial"], scene["pose"]
+    v = np.tile([VX, 0.0, OMEGA], (len(pose), 1))
+    other = np.array([0, 150, 300, 450, 599])
+    preds = [_prediction("a", trial, pose, v, v, scene["starts"], None),
+             _prediction("b", trial, pose, v, v, other, None),
+             _prediction("c", trial, pose, v, v, other, None)]
+    temporal, _, _ = read_rrd(ro.write_rrd(tmp_path / "seg.rrd", trial, preds))
+    truths = sorted(e for e in temporal if e.startswith("/stride/truth"))
+    assert truths == ["/stride/truth/theta", "/stride/truth/x", "/stride/truth/y",
+                      "/stride/truth_b/theta", "/stride/truth_b/x", "/stride/truth_b/y"]
