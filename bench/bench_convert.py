@@ -5,10 +5,8 @@ Run: `python bench/bench_convert.py [--quick]` (or `make bench`).
 """
 from __future__ import annotations
 
-import statistics
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +14,7 @@ import polars as pl
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import side_by_side  # noqa: E402
+from common import median_time, side_by_side  # noqa: E402
 
 from agbr_rerun.convert import convert_one  # noqa: E402
 from agbr_rerun.mcap_io import read_mcap  # noqa: E402
@@ -33,16 +31,6 @@ def _recording(n_frames: int, n_markers: int, seed: int = 0) -> Trial:
     markers = centre + 0.1 * np.sin(2 * np.pi * 1.5 * t[:, None, None] + phase) + rng.normal(0, 1e-3, (n_frames, n_markers, 3))
     markers[rng.random((n_frames, n_markers)) < 0.02] = np.nan
     return Trial(t, markers, [f"New {i:04d}" for i in range(n_markers)], 120.0)
-
-
-def _median_time(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def run(quick: bool = False) -> list[dict]:
@@ -71,7 +59,7 @@ def run(quick: bool = False) -> list[dict]:
         rows.append(side_by_side("read 3D TSV → Trial", lambda: read_trial(tsv), floor, target="(diagnostic)",
                                  params=params, repeats=repeats, peer_name="polars.read_csv"))
         mcap = Path(tmp) / "large.lz4.mcap"
-        back = _median_time(lambda: read_mcap(mcap), repeats)
+        back = median_time(lambda: read_mcap(mcap), repeats)
         rows.append({"name": "read MCAP → Trial (lz4)", "ours_s": back, "peer_s": None, "ratio": None,
                      "target": "report", "peer": "", "params": params})
     return rows

@@ -2,26 +2,15 @@
 Newton friction balance against scipy.optimize.minimize (BFGS) frame by frame on the same frames."""
 from __future__ import annotations
 
-import statistics
 import sys
-import time
 
 import numpy as np
 from scipy.optimize import minimize
 
-from common import side_by_side
+from common import median_time, side_by_side
 
 from agbr_rerun.synth import simulate_bigant, simulate_multipod
 from agbr_rerun.synth.physics import solve_body_velocity
-
-
-def _timed(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def _per_frame_minimize(p, pdot, c, eps):
@@ -41,7 +30,7 @@ def run(quick: bool = False) -> list[dict]:
     repeats = 1 if quick else 3
     rows = []
     for name, sim in (("bigant", simulate_bigant), ("multipod", simulate_multipod)):
-        ours = _timed(lambda: sim(seconds=seconds, seed=1), repeats)
+        ours = median_time(lambda: sim(seconds=seconds, seed=1), repeats, warmup=False)
         rows.append({"name": f"synth: simulate {name} {seconds:g} s trial", "ours_s": ours, "peer_s": seconds,
                      "ratio": ours / seconds, "target": f"ours ≤ 5 s for 60 s (ratio ≤ {5 / 60:.3f})",
                      "peer": "real-time length of the trial",

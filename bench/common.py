@@ -7,6 +7,18 @@ from collections.abc import Callable
 from typing import Any
 
 
+def median_time(fn: Callable[[], Any], repeats: int, *, warmup: bool = True) -> float:
+    """Median wall time (s) of `repeats` calls of `fn`, after one untimed call when `warmup`."""
+    if warmup:
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
 def side_by_side(
     name: str,
     ours: Callable[[], Any],
