@@ -6,6 +6,7 @@ name that looks whole.
 from __future__ import annotations
 
 import contextlib
+import glob
 import os
 import tempfile
 from collections.abc import Iterator
@@ -39,3 +40,15 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "wb", **kwargs) -> Ite
     """Open a temporary file for writing; it replaces `path` only when the block ends without error."""
     with atomic_path(path) as tmp, open(tmp, mode, **kwargs) as fh:
         yield fh
+
+
+def remove_leftovers(path: str | os.PathLike[str]) -> list[Path]:
+    """Delete the temporary files that interrupted writes to `path` left beside it; return them.
+
+    Only for a caller that is the sole writer of `path` (e.g. a conversion about to rewrite it).
+    """
+    final = Path(path)
+    stale = [Path(p) for p in glob.glob(os.path.join(glob.escape(str(final.parent)), f".{glob.escape(final.name)}.*.tmp"))]
+    for tmp in stale:
+        tmp.unlink(missing_ok=True)
+    return stale

@@ -13,6 +13,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .atomic import remove_leftovers
 from .errors import AgbrError
 
 #: file names a folder scan picks up (explicitly named files are always tried: content decides)
@@ -122,6 +123,7 @@ def convert_one(source: str | Path, output: str | Path, force: bool = False, com
 
     t0 = time.perf_counter()
     try:
+        remove_leftovers(output)  # temp files of an earlier conversion that was killed mid-write
         fingerprint = source_fingerprint(source)
         if not force and is_up_to_date(source, output, fingerprint):
             return FileResult(str(source), str(output), "skipped", "up to date", time.perf_counter() - t0)

@@ -3,7 +3,7 @@ import stat
 
 import pytest
 
-from agbr_rerun.atomic import atomic_open, atomic_path
+from agbr_rerun.atomic import atomic_open, atomic_path, remove_leftovers
 
 
 def test_success_renames_and_uses_umask_mode(tmp_path):
@@ -28,3 +28,13 @@ def test_error_leaves_no_file_and_keeps_the_old_one(tmp_path):
             raise RuntimeError("crash mid-write")
     assert target.read_text() == "old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.txt"]
+
+
+def test_remove_leftovers_takes_only_this_outputs_temp_files(tmp_path):
+    target = tmp_path / "a[1].mcap"  # glob metacharacters in the name must not widen the match
+    mine = [tmp_path / ".a[1].mcap.x1y2.tmp", tmp_path / ".a[1].mcap.zz.tmp"]
+    others = [tmp_path / ".b.mcap.q.tmp", tmp_path / "a[1].mcap", tmp_path / ".a1.mcap.q.tmp"]
+    for p in mine + others:
+        p.write_bytes(b"x")
+    assert sorted(remove_leftovers(target)) == sorted(mine)
+    assert sorted(tmp_path.iterdir()) == sorted(others)

@@ -90,6 +90,13 @@ def test_process_pool_gives_the_same_files(tmp_path, lab):
     assert "broken.tsv" in two.failed[0].reason
 
 
+def _size(path: Path) -> int:
+    try:  # the writer may rename its temporary file between the glob and the stat
+        return path.stat().st_size
+    except FileNotFoundError:
+        return 0
+
+
 def test_sigkill_mid_write_leaves_no_complete_looking_output(tmp_path):
     src = tmp_path / "in"
     write_qualisys_3d(make_trial(n_frames=200, seed=4, bodies=False), src / "small.tsv")
@@ -102,7 +109,7 @@ def test_sigkill_mid_write_leaves_no_complete_looking_output(tmp_path):
     big_tmp = None
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and proc.poll() is None:
-        big_tmp = next((p for p in (out / "in").glob(".zbig.mcap.*.tmp") if p.stat().st_size > 0), None) \
+        big_tmp = next((p for p in (out / "in").glob(".zbig.mcap.*.tmp") if _size(p) > 0), None) \
             if (out / "in").is_dir() else None
         if big_tmp:
             break
@@ -115,6 +122,7 @@ def test_sigkill_mid_write_leaves_no_complete_looking_output(tmp_path):
     rerun = convert_files([src], out)
     assert [(Path(r.source).name, r.status) for r in rerun.results] == [("small.tsv", "skipped"), ("zbig.tsv", "converted")]
     assert read_mcap(out / "in" / "zbig.mcap").n_frames == 60_000
+    assert not list((out / "in").glob(".*.tmp")), "the killed write's temporary file was left behind"
 
 
 def test_summary_table_of_a_large_batch_lists_only_failures(tmp_path, lab):
