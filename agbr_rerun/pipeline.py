@@ -157,7 +157,12 @@ class MotilityPipeline:
 
     def features(self, trial: Trial) -> TrialFeatures:
         """Kinematics, reduced shape X = (r, ṙ), phase and strides of one trial."""
-        return self.features_from(self.kinematics(trial))
+        kin = self.kinematics(trial)
+        expected = getattr(getattr(self, "reducer_", None), "components_", None)
+        if expected is not None and kin.shape.shape[1] != expected.shape[1]:
+            raise ModelError(f"{trial.path or 'trial'}: {kin.shape.shape[1]} shape coordinates, but model "
+                             f"{self.name!r} was fitted on {expected.shape[1]} (other markers than its training trials)")
+        return self.features_from(kin)
 
     def features_from(self, kin: Kinematics) -> TrialFeatures:
         if not hasattr(self, "reducer_"):

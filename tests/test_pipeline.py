@@ -149,3 +149,14 @@ def test_pipeline_state_accepts_only_its_own_options(fitted):
         MotilityPipeline.from_state(arrays, meta | {"predict_trial": 1})
     with pytest.raises(ModelError, match="missing \\['smooth_s'\\]"):
         MotilityPipeline.from_state(arrays, {k: v for k, v in meta.items() if k != "smooth_s"})
+
+
+def test_trial_with_other_markers_names_file_and_model(fitted):
+    from agbr_rerun.trial import Trial
+
+    pipes, held, _ = fitted
+    keep = [i for i, n in enumerate(held.marker_names) if n != held.marker_names[-1]]  # drop one foot marker
+    fewer = Trial(held.times, held.markers[:, keep], [held.marker_names[i] for i in keep], held.rate,
+                  held.bodies, held.conditions, {**held.source, "path": "/lab/fewer.tsv"})
+    with pytest.raises(ModelError, match=r"/lab/fewer\.tsv: \d+ shape coordinates, but model 'phase'"):
+        pipes["phase"].predict_trial(fewer)
