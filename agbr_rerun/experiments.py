@@ -122,11 +122,10 @@ def load_manifest(recordings_dir: str | Path) -> list[dict]:
 
 
 def _load_truth(path: Path) -> dict[str, np.ndarray]:
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in ("v_body", "pose", "phase", "stride_starts") if k in z.files}
-    except (OSError, ValueError) as exc:
-        raise MocapFormatError(path, f"cannot read ground truth ({exc})") from exc
+    from .synth.truth import GroundTruth
+
+    truth = GroundTruth.load(path)
+    return {k: getattr(truth, k) for k in ("v_body", "pose", "phase", "stride_starts")}
 
 
 def _read(root: Path, entry: dict):

@@ -22,6 +22,7 @@ from scipy.stats import gaussian_kde
 
 from .atomic import atomic_open, atomic_path
 from .errors import AgbrError, MocapFormatError
+from .npz import npz_problem
 from .evaluate import COORDS, integrate_body_velocity
 from .pipeline import TrialPrediction
 
@@ -110,9 +111,8 @@ class Evaluation:
     def load(cls, path: str | os.PathLike[str]) -> "Evaluation":
         """Read an `evaluation.npz` written by `save` (MocapFormatError for anything else)."""
         try:
-            with open(path, "rb") as fh:  # else np.load tries to unpickle a text file and suggests allow_pickle
-                if fh.read(2) != b"PK":
-                    raise MocapFormatError(path, "not an agbr evaluation file (not an .npz archive)")
+            if problem := npz_problem(path):
+                raise MocapFormatError(path, f"not an agbr evaluation file ({problem})")
             with np.load(path, allow_pickle=False) as z:
                 meta = json.loads(str(z["__meta__"]))
                 if meta.get("format") != "agbr-evaluation" or meta.get("version") != FORMAT_VERSION:
@@ -144,21 +144,15 @@ def _truth_v_body(root: Path, entry: dict, pose: np.ndarray) -> np.ndarray | Non
     """True v_b (T, 3) expressed in the measured body frame (`pose` (T, 3), as the summary's map error
     and `experiments.oracle_velocity`: a marker-based frame sits at a fixed offset from the simulator's)."""
     from .kinematics import change_body_frame, rigid_offset
+    from .synth.truth import GroundTruth
 
     if not entry.get("truth"):
         return None  # recorded data: no ground truth
-    path, n_frames = root / entry["truth"], len(pose)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            v = z["v_body"] if "v_body" in z.files else None
-            true_pose = z["pose"] if "pose" in z.files else None
-    except (OSError, ValueError) as exc:
-        raise MocapFormatError(path, f"cannot read ground truth ({exc})") from exc
-    if v is not None and v.shape != (n_frames, 3):
-        raise MocapFormatError(path, f"true v_body has shape {v.shape}, the trial has {n_frames} frames")
-    if v is None or true_pose is None or true_pose.shape != (n_frames, 3):
-        return v
-    return change_body_frame(v, rigid_offset(pose, true_pose))
+    path = root / entry["truth"]
+    truth = GroundTruth.load(path)
+    if truth.v_body.shape != (len(pose), 3):
+        raise MocapFormatError(path, f"true v_body has shape {truth.v_body.shape}, the trial has {len(pose)} frames")
+    return change_body_frame(truth.v_body, rigid_offset(pose, truth.pose))
 
 
 def _json_default(obj):

@@ -18,6 +18,7 @@ import numpy as np
 
 from ..atomic import atomic_open
 from ..errors import ModelError
+from ..npz import npz_problem
 
 FORMAT = "agbr-rerun-objects/1"
 _HEADER = "__agbr__"
@@ -82,12 +83,8 @@ def read_header(path: str | os.PathLike[str]) -> dict[str, Any]:
 
 def _read(path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     try:
-        with open(path, "rb") as fh:
-            magic = fh.read(6)
-        if magic == b"\x93NUMPY":
-            raise ModelError(f"{path}: not a model file (a bare .npy array)")
-        if not magic.startswith(b"PK"):  # else np.load would try to unpickle it and suggest allow_pickle
-            raise ModelError(f"{path}: not a model file (not an .npz archive)")
+        if problem := npz_problem(path):
+            raise ModelError(f"{path}: not a model file ({problem})")
         loaded = np.load(path, allow_pickle=False)
         with loaded as z:
             if _HEADER not in z.files:

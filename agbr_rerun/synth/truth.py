@@ -12,6 +12,7 @@ import numpy as np
 
 from ..atomic import atomic_open
 from ..errors import MocapFormatError
+from ..npz import npz_problem
 from ..trial import Trial
 
 _ARRAYS = ("times", "pose", "v_body", "phase", "stride_starts", "shape", "shape_vel", "friction", "contact")
@@ -78,9 +79,8 @@ class GroundTruth:
     def load(cls, path: str | os.PathLike[str]) -> "GroundTruth":
         """Read a `.truth.npz` (no pickle); raise `MocapFormatError` when members are missing."""
         try:
-            with open(path, "rb") as fh:  # else np.load tries to unpickle a text file and suggests allow_pickle
-                if fh.read(2) != b"PK":
-                    raise MocapFormatError(path, "not a truth .npz (not an .npz archive)")
+            if problem := npz_problem(path):
+                raise MocapFormatError(path, f"not a truth .npz ({problem})")
             with np.load(path, allow_pickle=False) as data:
                 missing = [n for n in (*_ARRAYS, "meta_json") if n not in data.files]
                 if missing:
