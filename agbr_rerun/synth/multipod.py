@@ -94,7 +94,7 @@ class Multipod(PlanarRobot):
 def simulate_multipod(phase_offset: float = 1.1 * np.pi, seconds: float = 24.0, seed: int = 0, *,
                       rate: float = 120.0, stride_freq: float = 1.0, yaw_amplitude: float = 0.35,
                       roll_amplitude: float = 0.25, yaw_roll_lag: float = -np.pi / 2, rear_yaw_ratio: float = 1.0,
-                      freq_jitter: float = 0.10, amplitude_jitter: float = 0.15, phase_jitter: float = 0.3,
+                      freq_jitter: float = 0.10, amplitude_jitter: float = 0.15, phase_jitter: float = 0.15,
                       friction_jitter: float = 0.002, noise: float = 0.3e-3, gaps_per_minute: float = 2.0,
                       gap_mean_frames: float = 8.0, gap_max_frames: int = 40, oversample: int = 4,
                       **robot_params) -> Simulation:
