@@ -6,18 +6,22 @@ from __future__ import annotations
 
 import hashlib
 import multiprocessing
+import os
 import time
 from collections.abc import Callable, Iterable
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
-from .atomic import remove_leftovers
+from .atomic import atomic_path, remove_leftovers
 from .errors import AgbrError
 
 #: file names a folder scan picks up (explicitly named files are always tried: content decides)
 MOCAP_SUFFIXES = (".tsv", ".csv", ".csv.gz", ".tsv.gz")
+#: test hook: file names whose pool worker dies mid-write (see _pool_convert)
+WORKER_DIES_ENV = "AGBR_TEST_WORKER_DIES"
 
 
 @dataclass(frozen=True)
@@ -173,42 +177,79 @@ def convert_files(
     return report
 
 
+def _pool_convert(source: Path, output: Path, force: bool, compression: str) -> FileResult:
+    """convert_one as a pool job. Test hook: a worker whose source file name is listed (comma-separated) in
+    the environment variable AGBR_TEST_WORKER_DIES dies halfway through writing its output, as a SIGKILL or
+    the out-of-memory killer would end it. Only pool jobs read it, so this process never obeys it."""
+    if Path(source).name in os.environ.get(WORKER_DIES_ENV, "").split(","):
+        with atomic_path(output) as tmp:
+            tmp.write_bytes(b"partial")
+            os._exit(70)
+    return convert_one(source, output, force, compression)
+
+
 def _convert_in_pool(jobs, workers: int, force: bool, compression: str, report: ConversionReport, notify) -> None:
     """`workers` processes at once: workers − 1 spawned ones take jobs from the front, this process takes
     them from the back, so it works while the pool starts (~0.3–0.6 s of interpreter start-up and imports
-    per spawned worker, against ~70 ms of work per 60 s recording). If the pool breaks, this process
-    converts what is left."""
-    front, back, inflight = 0, len(jobs), {}
+    per spawned worker, against ~70 ms of work per 60 s recording).
+
+    A worker that dies (killed, out of memory, a crash) breaks the whole pool: every job in it fails with
+    BrokenProcessPool, whoever's fault it was. Those jobs go to a fresh pool one at a time; one that kills
+    its worker alone is reported failed (its temp files removed), the others are converted."""
+    front, back, broken = 0, len(jobs), False
+    inflight: dict = {}  # future -> job index
+    suspects: list[int] = []  # jobs that were in a pool when it broke
+    solo = None  # the suspect now running alone
+    # spawn, not fork: polars' thread pool does not survive a fork
+    new_pool = partial(ProcessPoolExecutor, workers - 1, mp_context=multiprocessing.get_context("spawn"))
+    pool = new_pool()
 
     def record(result: FileResult) -> None:
         report.results.append(result)
         notify(result)
 
-    def collect(futs) -> None:
-        for fut in futs:
-            src, out = jobs[inflight.pop(fut)]
-            try:
-                result = fut.result()
-            except BrokenProcessPool as exc:  # a worker died (killed, out of memory): report, go on
-                result = FileResult(str(src), str(out), "failed", f"worker process died ({exc})")
-            record(result)
+    def submit(i: int) -> bool:
+        nonlocal broken
+        try:
+            inflight[pool.submit(_pool_convert, *jobs[i], force, compression)] = i
+        except BrokenProcessPool:  # broke since we last looked
+            broken = True
+        return not broken
 
-    # spawn, not fork: polars' thread pool does not survive a fork
-    with ProcessPoolExecutor(workers - 1, mp_context=multiprocessing.get_context("spawn")) as pool:
-        broken = False
-        while front < back:
-            # two queued jobs per worker keep it busy between our jobs and leave at most one for the tail
-            while not broken and front < back and len(inflight) < 2 * (workers - 1):
-                try:
-                    inflight[pool.submit(convert_one, *jobs[front], force, compression)] = front
-                    front += 1
-                except BrokenProcessPool:
-                    broken = True
+    try:
+        while front < back or inflight or suspects:
+            if suspects and not inflight and submit(suspects[0]):
+                solo = suspects.pop(0)
+            # two queued jobs per worker keep it busy between ours and leave at most one for the tail
+            while solo is None and not suspects and front < back and len(inflight) < 2 * (workers - 1) \
+                    and submit(front):
+                front += 1
             if front < back:
                 back -= 1
                 record(convert_one(*jobs[back], force, compression))
-            collect([f for f in inflight if f.done()])
-        collect(list(as_completed(inflight)))
+            elif inflight:
+                wait(inflight, return_when=FIRST_COMPLETED)
+            done = [f for f in inflight if f.done()]
+            if broken or any(isinstance(f.exception(), BrokenProcessPool) for f in done):
+                done = list(inflight)
+                wait(done)  # a broken pool fails all its futures at once
+                pool.shutdown(wait=True)  # its workers are gone before anything is written again
+                pool, broken = new_pool(), False
+            for fut in done:
+                i = inflight.pop(fut)
+                if not isinstance(fut.exception(), BrokenProcessPool):
+                    record(fut.result())
+                elif i == solo:
+                    src, out = jobs[i]
+                    remove_leftovers(out)
+                    record(FileResult(str(src), str(out), "failed", f"{src}: the worker process converting it "
+                                      "died (killed, out of memory or crashed), also when converting it alone"))
+                else:
+                    suspects.append(i)
+                if i == solo:
+                    solo = None
+    finally:
+        pool.shutdown(wait=True)
 
 
 def report_table(report: ConversionReport, max_rows: int = 30):

@@ -1,10 +1,14 @@
-"""convert_files with a pool: this process converts from the back while the spawned worker takes the front."""
+"""convert_files with a pool: this process converts from the back while the spawned worker takes the front;
+a worker that really dies (os._exit mid-write through the AGBR_TEST_WORKER_DIES hook) fails only its file."""
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 from _mocap_fixtures import make_trial
-from agbr_rerun.convert import convert_files
+from agbr_rerun.convert import WORKER_DIES_ENV, convert_files
 from agbr_rerun.readers import write_qualisys_3d
 
 
@@ -27,3 +31,43 @@ def test_pool_and_parent_convert_every_file_once_with_progress(tmp_path):
     for r in one.converted:
         rel = Path(r.output).relative_to(tmp_path / "w1")
         assert (tmp_path / "w2" / rel).read_bytes() == Path(r.output).read_bytes()
+
+
+def _files(out: Path) -> set[str]:
+    return {str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()}
+
+
+def test_a_dying_worker_fails_only_its_file_and_the_rest_is_converted(tmp_path, monkeypatch):
+    src = tmp_path / "trials"
+    for i in range(6):
+        write_qualisys_3d(make_trial(n_frames=40, seed=i, bodies=False), src / f"t{i}.tsv")
+    one = convert_files([src], tmp_path / "w1", workers=1)
+    # the spawned worker takes t0 and t1 from the front (this process converts t5..t2 from the back), dies
+    # writing t0, and the broken pool fails t1 too: t1 must be converted again, t0 reported
+    monkeypatch.setenv(WORKER_DIES_ENV, "t0.tsv")
+    calls = []
+    two = convert_files([src], tmp_path / "w2", workers=2, progress=lambda d, n, r: calls.append(r))
+    assert [(r.status, Path(r.source).name) for r in two.results] == \
+        [("failed", "t0.tsv")] + [("converted", f"t{i}.tsv") for i in range(1, 6)]
+    assert str(src / "t0.tsv") in two.failed[0].reason and "died" in two.failed[0].reason
+    assert sorted(Path(r.source).name for r in calls[1:]) == [f"t{i}.tsv" for i in range(6)]  # each once
+    assert _files(tmp_path / "w2") == {f"trials/t{i}.mcap" for i in range(1, 6)}  # no t0, no temp file
+    for i in range(1, 6):
+        rel = f"trials/t{i}.mcap"
+        assert (tmp_path / "w2" / rel).read_bytes() == (tmp_path / "w1" / rel).read_bytes()
+    assert one.ok
+
+
+def test_cli_exits_1_naming_every_file_whose_worker_died(tmp_path):
+    src = tmp_path / "trials"
+    for i in range(4):
+        write_qualisys_3d(make_trial(n_frames=40, seed=i, bodies=False), src / f"t{i}.tsv")
+    env = {k: v for k, v in os.environ.items() if k != "RERUN"} | {WORKER_DIES_ENV: "t0.tsv,t1.tsv"}
+    proc = subprocess.run([sys.executable, "-m", "agbr_rerun.cli", "convert", str(src), "-o", str(tmp_path / "o"),
+                           "--workers", "2"], env=env, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1, proc.stderr
+    rows = [line for line in proc.stdout.splitlines() if "failed" in line and ".tsv" in line]
+    assert len(rows) == 2 and all("died" in row for row in rows), proc.stdout
+    assert {name for name in ("t0.tsv", "t1.tsv") if any(name in row for row in rows)} == {"t0.tsv", "t1.tsv"}
+    assert "2 converted, 0 skipped, 2 failed" in proc.stdout
+    assert _files(tmp_path / "o") == {"trials/t2.mcap", "trials/t3.mcap"}
