@@ -26,6 +26,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     return int(args.func(args) or 0)
 
 
+#: line width off a terminal (CI logs, pipes), where rich would fold every line at 80 columns and break
+#: long file names and table rows; a COLUMNS variable still decides when set
+_PIPE_WIDTH = 100_000
+
+
+def _console(stderr: bool = False, **kwargs):
+    """A rich Console: on a terminal as rich sets it up, off one its lines are not wrapped."""
+    import os
+
+    from rich.console import Console
+
+    con = Console(stderr=stderr, **kwargs)
+    if not con.is_terminal and not os.environ.get("COLUMNS", "").isdigit():
+        con.width = _PIPE_WIDTH
+    return con
+
+
+def _log_lines(con) -> Callable[[str], None]:
+    """`con.log` on a terminal; off one a plain `[time] message` line, as rich's log pads to the width."""
+    if con.is_terminal:
+        return con.log
+    import time
+
+    return lambda msg: con.print(f"{time.strftime('[%X]')} {msg}", soft_wrap=True)
+
+
 # --- subcommands: one block each, in pipeline order -------------------------------------------
 
 
@@ -47,14 +73,12 @@ def _add_convert(sub) -> None:
 def _run_convert(args) -> int:
     from pathlib import Path
 
-    from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from .convert import convert_files, report_table
 
-    console = Console(stderr=True)
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  console=console, transient=False) as bar:
+                  console=_console(stderr=True), transient=False) as bar:
         task = bar.add_task("converting", total=None)
 
         def progress(done, total, result):
@@ -63,7 +87,7 @@ def _run_convert(args) -> int:
 
         report = convert_files(args.inputs, args.out, workers=args.workers, force=args.force, progress=progress,
                                compression=args.compression)
-    Console().print(report_table(report))
+    _console().print(report_table(report))
     return 0 if report.ok else 1
 
 
@@ -113,11 +137,10 @@ def _run_simulate(args) -> int:
 
 
 def _progress():
-    from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    console=Console(stderr=True), transient=True)
+                    console=_console(stderr=True), transient=True)
 
 
 def _fail(cmd: str, exc: Exception) -> int:
@@ -212,7 +235,6 @@ def _live_stream(args):
 
 
 def _print_losses(rows, title: str) -> None:
-    from rich.console import Console
     from rich.table import Table
 
     table = Table(title=title)
@@ -221,7 +243,7 @@ def _print_losses(rows, title: str) -> None:
         table.add_column(c, justify="left" if isinstance(rows[0][c], str) else "right")
     for r in rows:
         table.add_row(*(f"{r[c]:.3f}" if isinstance(r[c], float) else str(r[c]) for c in cols))
-    Console().print(table)
+    _console().print(table)
 
 
 def _run_annotate(args) -> int:
@@ -269,19 +291,18 @@ def _default_recordings():
 
 
 def _run_demo(args) -> int:
-    from rich.console import Console
-
     from .demo import run_demo
     from .errors import AgbrError
     from .experiments import rich_table
 
-    err = Console(stderr=True, log_path=False)
+    err = _console(stderr=True, log_path=False)
+    log = _log_lines(err)
     recordings = args.recordings or _default_recordings()
     try:
         with err.status("agbr demo") as status:
             def say(msg: str) -> None:
                 status.update(msg)
-                err.log(msg)
+                log(msg)
 
             summary = run_demo(recordings, args.out, quick=args.quick, convert=args.mcap, say=say)
             from .report import write_report
@@ -290,8 +311,8 @@ def _run_demo(args) -> int:
             figs = write_report(summary["paths"]["evaluation"], f"{args.out}/report")
     except AgbrError as exc:
         return _fail("demo", exc)
-    out = Console()
-    out.width = max(out.width, 110)  # a pipe gets 80 columns, which truncates the model names
+    out = _console()
+    out.width = max(out.width, 110)  # a narrow terminal would truncate the model names
     out.print(rich_table(summary["details"]))
     paths = summary["paths"]
     print(f"wrote {len(paths['mcap'])} MCAP files, {len(paths['models'])} models, {len(paths['rrd'])} recordings, "
@@ -333,8 +354,6 @@ def _run_evaluate(args) -> int:
     import json
     from pathlib import Path
 
-    from rich.console import Console
-
     from .atomic import atomic_open
     from .errors import AgbrError
     from .experiments import markdown_table, rich_table, run_experiments
@@ -351,10 +370,10 @@ def _run_evaluate(args) -> int:
     cfg["select"] = args.select or cfg.get("select", False)
     if "variants" in cfg:
         cfg["variants"] = {m: [tuple(v) for v in vs] for m, vs in cfg["variants"].items()}
-    err = Console(stderr=True, log_path=False)
+    err = _console(stderr=True, log_path=False)
     recordings = args.recordings or _default_recordings()
     try:
-        result = run_experiments(recordings, progress=err.log, **cfg)
+        result = run_experiments(recordings, progress=_log_lines(err), **cfg)
         with atomic_open(args.output, "w", encoding="utf-8") as fh:
             json.dump(result.summary, fh, indent=1)
             fh.write("\n")
@@ -366,7 +385,7 @@ def _run_evaluate(args) -> int:
     if args.markdown:
         with atomic_open(args.markdown, "w", encoding="utf-8") as fh:
             fh.write(markdown_table(result.summary) + "\n")
-    out = Console()
+    out = _console()
     out.width = max(out.width, 110)
     out.print(rich_table(result.summary))
     print(f"wrote {args.output} in {result.summary['seconds']:.1f} s")

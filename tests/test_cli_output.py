@@ -1,0 +1,89 @@
+"""CLI output off a terminal (CI logs, pipes) is not wrapped at 80 columns; on a terminal rich still fits
+the terminal's width."""
+from __future__ import annotations
+
+import fcntl
+import io
+import os
+import pty
+import re
+import struct
+import subprocess
+import sys
+import termios
+from pathlib import Path
+
+import pytest
+
+from _mocap_fixtures import make_trial
+from agbr_rerun.cli import _console, _log_lines
+from agbr_rerun.readers import write_qualisys_3d
+
+LONG = "a_folder_name_long_enough_that_no_80_column_console_could_hold_it_on_one_line_" + "x" * 60
+
+
+@pytest.fixture
+def long_input(tmp_path) -> Path:
+    return write_qualisys_3d(make_trial(n_frames=30, bodies=False), tmp_path / LONG / "trial_with_a_long_name.tsv")
+
+
+def _agbr(args, stdout, **env) -> subprocess.CompletedProcess:
+    base = {k: v for k, v in os.environ.items() if k not in ("RERUN", "COLUMNS", "LINES")}
+    return subprocess.run([sys.executable, "-m", "agbr_rerun.cli", *args], stdout=stdout, stderr=subprocess.PIPE,
+                          stdin=subprocess.DEVNULL, env=base | env, timeout=60)
+
+
+def _converted_row(text: str) -> list[str]:
+    return [line for line in text.splitlines() if "converted" in line and "│" in line]
+
+
+def test_piped_table_rows_keep_long_paths_on_one_line(tmp_path, long_input):
+    out = tmp_path / "o"
+    proc = _agbr(["convert", str(long_input), "-o", str(out)], subprocess.PIPE)
+    assert proc.returncode == 0, proc.stderr
+    rows = _converted_row(proc.stdout.decode())
+    assert len(rows) == 1 and str(long_input) in rows[0] and str(out / "trial_with_a_long_name.mcap") in rows[0]
+    assert len(rows[0]) > len(str(long_input)) + 30 > 80
+    assert "converting trial_with_a_long_name.tsv" in proc.stderr.decode()  # the final progress line
+
+
+def test_piped_output_still_obeys_columns(tmp_path, long_input):
+    proc = _agbr(["convert", str(long_input), "-o", str(tmp_path / "o")], subprocess.PIPE, COLUMNS="100")
+    lines = proc.stdout.decode().splitlines()
+    assert proc.returncode == 0 and lines and max(map(len, lines)) == 100  # rich folds to what COLUMNS says
+
+
+def test_terminal_output_still_fits_the_terminal(tmp_path, long_input):
+    leader, follower = pty.openpty()
+    fcntl.ioctl(follower, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 90, 0, 0))  # a 90-column terminal
+    try:
+        proc = _agbr(["convert", str(long_input), "-o", str(tmp_path / "o")], follower, TERM="xterm")
+        os.close(follower)
+        chunks = []
+        while True:
+            try:
+                chunk = os.read(leader, 65536)
+            except OSError:  # EIO once the child has closed its end
+                break
+            if not chunk:
+                break
+            chunks.append(chunk)
+    finally:
+        os.close(leader)
+    assert proc.returncode == 0, proc.stderr
+    text = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", b"".join(chunks).decode()).replace("\r", "")
+    lines = [line for line in text.split("\n") if line.strip()]
+    assert lines and max(map(len, lines)) == 90
+    rows = [line for line in lines if line.startswith("│")]
+    assert str(long_input) not in text and len(rows) >= 3 and "converted" in rows[0]  # folded, as before
+
+
+def test_log_lines_off_a_terminal_are_single_unpadded_lines():
+    buf = io.StringIO()
+    log = _log_lines(_console(file=buf, log_path=False))
+    msg = f"reading {'/data/' + LONG}/trial.tsv"
+    log(msg)
+    log("done")
+    lines = buf.getvalue().splitlines()
+    assert len(lines) == 2 and lines[0].endswith(msg) and lines[1].endswith("] done")
+    assert lines[0].startswith("[") and len(lines[0]) == len(msg) + 11  # "[HH:MM:SS] ", no padding
