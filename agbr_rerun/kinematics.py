@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from math import comb
 
 import numpy as np
 from scipy.signal import savgol_coeffs, savgol_filter
@@ -24,8 +25,8 @@ class Kinematics:
     v_body (T, 3): body velocity (v_x, v_y m/s, ω rad/s) in the body frame.
     shape (T, D), shape_vel (T, D): shape markers in the body frame (m, m/s), flattened marker-major.
     valid (T,): frames inside a segment; segments: list of (start, stop) frame ranges, never bridged.
-    noise: measurement-noise std left in the smoothed outputs, estimated from the raw-minus-smoothed
-      residual and the filter gains: "v_body" (3,), "shape" (D,), "shape_vel" (D,).
+    noise: measurement-noise std left in the smoothed outputs, from a robust white-noise estimate of the
+      raw signals (`noise_std`) and the filter gains: "v_body" (3,), "shape" (D,), "shape_vel" (D,).
     """
 
     times: np.ndarray
@@ -39,6 +40,7 @@ class Kinematics:
     shape_names: list[str]
     noise: dict[str, np.ndarray] | None = None
     layout: np.ndarray | None = None  # body-marker layout of the rigid fit (None with a 6D body)
+    windows: dict[str, int] | None = None  # Savitzky–Golay windows (frames): v_x, v_y, omega, shape
 
 
 def savgol_window(rate: float, seconds: float, polyorder: int) -> int:
@@ -215,6 +217,74 @@ def planar_pose(g: np.ndarray) -> np.ndarray:
     return np.column_stack([g[:, 0, 3], g[:, 1, 3], theta])
 
 
+AUTO_RANGE_S = (0.05, 1.0)  # candidate windows of smooth_s="auto", s (the top bounds the frames lost at gaps)
+SHAPE_SMOOTH_S = 0.12  # window of r, ṙ under smooth_s="auto": model inputs keep one filter across trials
+
+
+def noise_std(a: np.ndarray, order: int, raw_ok: np.ndarray | None = None,
+              heading: np.ndarray | None = None) -> np.ndarray:
+    """Robust white-noise std (C,) of each column of `a` (T, C) from its `order`-th differences, which
+    annihilate the local polynomials a Savitzky–Golay fit of degree order − 1 keeps: var Δᵏa = C(2k, k)σ².
+    Differences that touch a NaN or a frame not in `raw_ok` (T, C) (interpolated) are left out. With
+    `heading` (T,) rad, columns 0, 1 are world x, y and their differences are rotated into the body frame
+    first: a marker fit's position noise is anisotropic in the body frame (lever arms of the layout)."""
+    d = np.diff(a, order, axis=0)
+    if raw_ok is not None:
+        win = np.lib.stride_tricks.sliding_window_view(np.asarray(raw_ok, bool), order + 1, axis=0)
+        d = np.where(win.all(axis=-1), d, np.nan)
+    if heading is not None:
+        th = heading[order // 2:len(heading) - (order + 1) // 2]
+        d = np.column_stack([_rotate(d[:, :3], th), d[:, 3:]])
+    mad = np.nanmedian(np.abs(d - np.nanmedian(d, axis=0)), axis=0)
+    return 1.4826 * mad / np.sqrt(comb(2 * order, order))
+
+
+def _rotate(d: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """World-frame pose rates (N, 3) → body velocities (v_x, v_y, ω) with headings theta (N,)."""
+    c, s = np.cos(theta), np.sin(theta)
+    return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]])
+
+
+def auto_windows(pose: np.ndarray, segments: list[tuple[int, int]], rate: float, polyorder: int,
+                 sigma: np.ndarray, range_s: tuple[float, float] = AUTO_RANGE_S) -> np.ndarray:
+    """Savitzky–Golay windows (3,) frames for (v_x, v_y, ω) that minimise an estimate of each
+    derivative's mean squared error, never looking at any truth.
+
+    For a window w the body velocity V_w (degree `polyorder`) is compared with V⁺_w, the same window at
+    degree polyorder + 2, whose bias is of higher order in w. With white pose noise of std `sigma` (3,)
+    (body-frame x, y and θ, see `noise_std`) and derivative filters h_w, h⁺_w:
+    E mean (V_w − V⁺_w)² = (b_w − b⁺_w)² + σ²‖h_w − h⁺_w‖², so
+    R(w) = mean (V_w − V⁺_w)² − σ²‖h_w − h⁺_w‖² + σ²‖h_w‖² estimates bias² + variance of V_w, unbiased
+    while b⁺_w ≪ b_w. Candidate windows are log-spaced in `range_s` (s) and capped by the longest
+    segment; R is averaged over the interior frames of every segment that holds the longest window.
+    Known failure (docs/validation.md §1): when the window spans a fast oscillation, both fits flatten it,
+    b⁺_w ≈ b_w and R misses the bias (Multipod ω picks the longest window). A reference of half the
+    window avoids that but needs σ to within a few per cent (its noise is ~16× that of V_w).
+    `pose` (T, 3) raw planar pose (x, y m, θ rad), gaps filled; `segments` finite (start, stop) ranges."""
+    dt = 1.0 / rate
+    lo = savgol_window(rate, range_s[0], polyorder + 2)
+    hi = min(savgol_window(rate, range_s[1], polyorder), max(e - s for s, e in segments))
+    hi -= 1 - hi % 2
+    if hi <= lo:
+        return np.full(3, max(hi, (polyorder + 2) | 1))
+    grid = np.unique(np.round(np.geomspace(lo, hi, 24)).astype(int) | 1)
+    grid = grid[(grid >= lo) & (grid <= hi)]
+    half = grid[-1] // 2
+    use = [(s, e) for s, e in segments if e - s >= grid[-1]]
+    s2 = sigma ** 2
+    risk = np.empty((len(grid), 3))
+    for i, w in enumerate(grid):  # windows × segments, each a vectorised filter over its frames
+        diff = []
+        for s, e in use:
+            d = [savgol_filter(pose[s:e], w, q, deriv=1, delta=dt, axis=0)[half:e - s - half]
+                 for q in (polyorder, polyorder + 2)]
+            diff.append(_rotate(d[0] - d[1], pose[s + half:e - half, 2]))
+        h = savgol_coeffs(w, polyorder, deriv=1, delta=dt)
+        hp = savgol_coeffs(w, polyorder + 2, deriv=1, delta=dt)
+        risk[i] = np.mean(np.concatenate(diff) ** 2, axis=0) + s2 * (h @ h - (h - hp) @ (h - hp))
+    return grid[np.argmin(risk, axis=0)]
+
+
 def compute_kinematics(
     trial: Trial,
     *,
@@ -222,60 +292,69 @@ def compute_kinematics(
     body_markers: list[str] | None = None,
     layout: np.ndarray | None = None,
     max_gap: int = 12,
-    smooth_s: float = 0.12,
+    smooth_s: float | str = 0.12,
     polyorder: int = 3,
 ) -> Kinematics:
     """Body frame, planar pose, v_b, shape and ṙ of one trial.
 
     `layout`: body-marker layout for the rigid fit (see `body_layout`); ignored with a 6D body.
     Gaps of at most `max_gap` frames are interpolated; longer gaps split segments. Derivatives come from
-    a Savitzky–Golay filter of window ≈ `smooth_s` seconds, applied per segment.
+    a Savitzky–Golay filter of degree `polyorder`, applied per segment, of window ≈ `smooth_s` seconds;
+    `smooth_s="auto"` picks the window of each of v_x, v_y, ω per trial from the data (`auto_windows`)
+    and smooths r, ṙ with `SHAPE_SMOOTH_S`. The windows used are in `Kinematics.windows`.
     """
+    auto = isinstance(smooth_s, str)
+    if auto and smooth_s != "auto":
+        raise ModelError(f"smooth_s must be a number of seconds or 'auto', got {smooth_s!r}")
     names = body_markers or [n for n in trial.marker_names if n.lower().startswith("body")]
     shape_idx = [i for i, n in enumerate(trial.marker_names) if n not in names]
     if not shape_idx:
         raise MocapFormatError(trial.path, "no shape markers (every marker is a body marker)")
     g, layout = _poses(trial, body, body_markers, layout)
-    pose = fill_gaps(planar_pose(g), max_gap)
+    raw_pose = planar_pose(g)
+    pose = fill_gaps(raw_pose, max_gap)
     # shape uses the full 3D pose, so body roll/pitch does not leak into r
     gi = np.linalg.inv(np.where(np.isfinite(g), g, np.eye(4)))
     gi[~np.isfinite(g).all(axis=(1, 2))] = np.nan
     local = np.einsum("tij,tmj->tmi", gi[:, :3, :3], trial.markers[:, shape_idx]) + gi[:, None, :3, 3]
+    local = local.reshape(len(local), -1)
     # interpolate in the body frame, where shape changes slowly; a lost body pose is filled the same way
-    shape = fill_gaps(local.reshape(len(local), -1), max_gap)
+    shape = fill_gaps(local, max_gap)
     valid0 = np.isfinite(pose).all(axis=1) & np.isfinite(shape).all(axis=1)
-    window = savgol_window(trial.rate, smooth_s, polyorder)
-    segments = runs(valid0, window)
+    w_shape = savgol_window(trial.rate, SHAPE_SMOOTH_S if auto else smooth_s, polyorder)
+    sp = noise_std(np.where(valid0[:, None], pose, np.nan), polyorder + 1, np.isfinite(raw_pose), pose[:, 2])
+    if auto:
+        runs0 = runs(valid0, savgol_window(trial.rate, AUTO_RANGE_S[0], polyorder + 2))
+        w_v = auto_windows(pose, runs0, trial.rate, polyorder, sp) if runs0 else np.full(3, w_shape)
+    else:
+        w_v = np.full(3, w_shape)
+    segments = runs(valid0, max(w_v.max(), w_shape))
     dt = 1.0 / trial.rate
     T = trial.n_frames
     v = np.full((T, 3), np.nan)
     r = np.full_like(shape, np.nan)
     rd = np.full_like(shape, np.nan)
     valid = np.zeros(T, bool)
-    res_pose, res_shape = [], []
     for s, e in segments:  # segments, not samples
-        d = savgol_filter(pose[s:e], window, polyorder, deriv=1, delta=dt, axis=0)
-        res_pose.append(pose[s:e] - savgol_filter(pose[s:e], window, polyorder, axis=0))
-        th = pose[s:e, 2]
-        c, sn = np.cos(th), np.sin(th)
-        v[s:e] = np.column_stack([c * d[:, 0] + sn * d[:, 1], -sn * d[:, 0] + c * d[:, 1], d[:, 2]])
-        r[s:e] = savgol_filter(shape[s:e], window, polyorder, axis=0)
-        res_shape.append(shape[s:e] - r[s:e])
-        rd[s:e] = savgol_filter(shape[s:e], window, polyorder, deriv=1, delta=dt, axis=0)
+        # the world-frame rates mix into v_x and v_y, so each body axis is rotated from its own window
+        rate_w = {w: _rotate(savgol_filter(pose[s:e], w, polyorder, deriv=1, delta=dt, axis=0), pose[s:e, 2])
+                  for w in set(w_v.tolist())}
+        v[s:e] = np.column_stack([rate_w[w][:, c] for c, w in enumerate(w_v.tolist())])
+        r[s:e] = savgol_filter(shape[s:e], w_shape, polyorder, axis=0)
+        rd[s:e] = savgol_filter(shape[s:e], w_shape, polyorder, deriv=1, delta=dt, axis=0)
         valid[s:e] = True
     pose[~valid] = np.nan
     shape_names = [f"{trial.marker_names[i]}.{a}" for i in shape_idx for a in "xyz"]
     noise = None
     if segments:
-        # white noise σ through a least-squares filter: residual var = σ²(1 − h₀[c]), output var = σ²‖h‖²
-        h0 = savgol_coeffs(window, polyorder)
-        g0, g1 = np.linalg.norm(h0), np.linalg.norm(savgol_coeffs(window, polyorder, deriv=1, delta=dt))
-        robust = lambda a: 1.4826 * np.median(np.abs(a - np.median(a, axis=0)), axis=0)  # noqa: E731
-        sp = robust(np.concatenate(res_pose)) / np.sqrt(1 - h0[window // 2])
-        ss = robust(np.concatenate(res_shape)) / np.sqrt(1 - h0[window // 2])
-        noise = {"v_body": np.r_[np.hypot(sp[0], sp[1]) / np.sqrt(2), np.hypot(sp[0], sp[1]) / np.sqrt(2), sp[2]] * g1,
-                 "shape": ss * g0, "shape_vel": ss * g1}
-    return Kinematics(trial.times, trial.rate, pose, v, r, rd, valid, segments, shape_names, noise, layout)
+        # white noise σ through a linear filter h: output std σ‖h‖
+        gain = lambda w, k: np.linalg.norm(savgol_coeffs(w, polyorder, deriv=k, delta=dt))  # noqa: E731
+        ss = noise_std(np.where(valid[:, None], shape, np.nan), polyorder + 1, np.isfinite(local))
+        noise = {"v_body": sp * np.array([gain(w, 1) for w in w_v]),
+                 "shape": ss * gain(w_shape, 0), "shape_vel": ss * gain(w_shape, 1)}
+    windows = {"v_x": int(w_v[0]), "v_y": int(w_v[1]), "omega": int(w_v[2]), "shape": int(w_shape)}
+    return Kinematics(trial.times, trial.rate, pose, v, r, rd, valid, segments, shape_names, noise, layout,
+                      windows)
 
 
 class ShapeReducer:

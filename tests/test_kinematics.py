@@ -122,22 +122,45 @@ def test_shipped_hexapod_body_velocity_matches_truth():
     root = Path(__file__).resolve().parents[1] / "recordings"
     entries = [e for e in json.loads((root / "manifest.json").read_text()) if e["robot"] == "bigant"]
     assert len(entries) >= 6
-    corr = []
+    corr, corr_auto = [], []
     for e in entries:
         trial = read_trial(root / e["file"])
         trial.bodies = read_trial(root / e["bodies_file"]).bodies
-        k = compute_kinematics(trial)
         with np.load(root / e["truth"], allow_pickle=False) as z:
             v = z["v_body"]
-        ok = k.valid
-        assert ok.mean() > 0.95
-        corr.append([np.corrcoef(k.v_body[ok, c], v[ok, c])[0, 1] for c in (0, 2)])
+        for smooth_s, out in ((0.12, corr), ("auto", corr_auto)):
+            k = compute_kinematics(trial, smooth_s=smooth_s)
+            ok = k.valid
+            assert ok.mean() > 0.95
+            out.append([np.corrcoef(k.v_body[ok, c], v[ok, c])[0, 1] for c in (0, 2)])
     corr = np.array(corr)
-    # target ≥ 0.98 for v_x and ω. Measured on the shipped set: v_x 0.985–0.994 (met on every trial);
-    # ω 0.9797–0.9862: met on average and on 5 of 6 trials, missed by 3e-4 on steer 0.25 seed 2502.
+    # target ≥ 0.98 for v_x and ω on every trial. Default fixed 0.12 s window, measured on the shipped set:
+    # v_x 0.9845–0.9940 (met everywhere); ω 0.9797–0.9862: met on average and on 5 of 6 trials, missed by
+    # 3e-4 on steer 0.25 seed 2502. smooth_s="auto" meets it on all six, with a thin margin:
+    # v_x 0.9822–0.9929, ω 0.9802–0.9839 (but a lower mean ω, 0.9815 vs 0.9838, so it is not the default).
     # (v_y is mostly noise at these speeds: 0.7–0.9.) The bounds below state exactly that, no more.
     assert (corr[:, 0] >= 0.98).all(), corr
     assert corr[:, 1].mean() >= 0.98 and (corr[:, 1] >= 0.975).all(), corr
+    assert (np.array(corr_auto) >= 0.98).all(), corr_auto
+
+
+def test_auto_window_is_longer_at_higher_noise_and_beats_the_fixed_window():
+    rms = lambda k, truth: np.sqrt(np.nanmean((k.v_body - truth["v_body"])[20:-20] ** 2, axis=0))  # noqa: E731
+    windows = []
+    for noise in (1e-4, 1e-3):
+        trial, truth = rigid_walker(noise=noise)
+        auto = compute_kinematics(trial, layout=BODY, smooth_s="auto")
+        fixed = compute_kinematics(trial, layout=BODY)
+        # the choice sees only the markers; the truth only judges it
+        assert (rms(auto, truth) <= rms(fixed, truth)).all(), (noise, rms(auto, truth), rms(fixed, truth))
+        assert auto.windows["shape"] == fixed.windows["shape"]  # r, ṙ keep the fixed window
+        np.testing.assert_array_equal(auto.shape_vel, fixed.shape_vel)
+        windows.append([auto.windows[c] for c in ("v_x", "v_y", "omega")])
+    lo, hi = np.array(windows)
+    # ω already sits at the top of the candidate range (1 s = 121 frames) at the lower noise
+    assert (hi[:2] > lo[:2]).all() and hi[2] >= lo[2], windows
+    with pytest.raises(ModelError, match="auto"):
+        compute_kinematics(trial, smooth_s="adaptive")
 
 
 def _crabber(direction, speed, seconds=10.0, rate=120.0, seed=0):
