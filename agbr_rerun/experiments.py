@@ -63,8 +63,17 @@ VARIANTS: dict[str, list[tuple[str, dict, dict]]] = {
                   ("d8", {"shape_dims": 8}, {"n_bins": 20, "n_harmonics": 4}),
                   ("d12", {"shape_dims": 12, "shape_variance": 0.999}, {"n_bins": 20, "n_harmonics": 4})],
     "gbr": _grid({}),
-    # the A-GBR refit is warm-started from the first mixture (the AGBR default)
-    "agbr": _grid({}) + [
+    # the A-GBR refit is warm-started from the first mixture (the AGBR default), except "paper": the paper
+    # recomputes the GBR, i.e. a fresh fit. Session 2 (docs/validation.md, "A-GBR augmentation study"):
+    # cold refit, and the two extrapolations that keep each component's linear relation ("all", "linear")
+    "agbr": [(lb, o, p | ({"warm_start": False} if lb == "paper" else {})) for lb, o, p in _grid({})] + [
+        (f"cond-eiv-K10-classic-d8-{tag}", {"feature_scale": "eiv", **_DIMS["-d8"]},
+         {"slope": "conditional", "n_components": 10, "branching": False, **extra})
+        for tag, extra in (("cold", {"warm_start": False}), ("all", {"extrapolate": "all"}),
+                           ("linear", {"extrapolate": "linear"}),
+                           ("linear-b1.5", {"extrapolate": "linear", "beta": 1.5}))] + [
+        ("cond-eiv-K5-classic-d12-linear", {"feature_scale": "eiv", **_DIMS["-d12"]},
+         {"slope": "conditional", "n_components": 5, "branching": False, "extrapolate": "linear"})] + [
         (f"cond-eiv-K30-classic-a{a:g}-b{b:g}", {"feature_scale": "eiv"},
          {"slope": "conditional", "n_components": 30, "branching": False, "alpha": a, "beta": b})
         for a, b in ((2.0, 1.2), (1.0, 1.5), (1.0, 2.0))] + [

@@ -296,6 +296,130 @@ def test_agbr_extrapolates_to_faster_strides_better_than_gbr():
         assert np.mean(errs["agbr", weights]) < 5 * 6 * NOISE  # still a usable model out of range
 
 
+# ---- A-GBR augmentation: the paper's recipe pinned, and the relation-keeping variants -----------
+def two_linear_components(n=8000, seed=7):
+    """Two well separated components, each with v (2) = μ_v + A_r Δr + A_ṙ ṙ + noise 0.1, r and ṙ
+    correlated (as along a gait orbit). Returns Z = (v, r, ṙ) (2n, 4), labels, true slopes (2, 2, 2)."""
+    rng = np.random.default_rng(seed)
+    A = np.array([[[1.5, 2.0], [-0.5, 1.0]], [[-1.0, 0.5], [2.0, -1.5]]])  # [k] = (A_r | A_ṙ) rows v
+    Z, lab = [], []
+    for k, (r0, v0) in enumerate(((-8.0, [1.0, -2.0]), (8.0, [-3.0, 0.5]))):
+        dr = rng.normal(size=n)
+        rd = 0.8 * dr + 0.6 * rng.normal(size=n) + (1.0 if k else -1.0)
+        v = np.array(v0) + np.outer(dr, A[k][:, 0]) + np.outer(rd, A[k][:, 1]) + 0.1 * rng.normal(size=(n, 2))
+        Z.append(np.column_stack([v, r0 + dr, rd]))
+        lab.append(np.full(n, k))
+    return np.vstack(Z), np.concatenate(lab), A
+
+
+def mixture_of(Z, lab):
+    ks = np.unique(lab)
+    return (np.array([np.mean(lab == k) for k in ks]), np.array([Z[lab == k].mean(0) for k in ks]),
+            np.array([np.cov(Z[lab == k].T) for k in ks]))
+
+
+def ols_slopes(Z, n_out=2):
+    X1 = np.column_stack([Z[:, n_out:], np.ones(len(Z))])
+    B, *_ = np.linalg.lstsq(X1, Z[:, :n_out], rcond=None)
+    return B[:-1].T, Z[:, :n_out] - X1 @ B
+
+
+@pytest.mark.parametrize("mode", ["paper", "all", "linear"])
+def test_agbr_augmented_points_follow_each_components_linear_relation(mode):
+    """Known per-component slopes (A_r, A_ṙ). With β = 1.5 the augmenting set of each component has
+    ṙ spread β × its members'; "paper" (v_b and ṙ × β, r not) keeps A_ṙ but turns A_r into β A_r and
+    scales the scatter by β; "all" keeps both slopes (scatter × β); "linear" keeps both slopes and the
+    scatter."""
+    Z, lab, A = two_linear_components()
+    beta = 1.5
+    m = AGBR.from_gmm(*mixture_of(Z, lab), 2, slope="conditional", beta=beta, c=5, extrapolate=mode)
+    aug, counts = m.augment(Z, np.random.default_rng(1))
+    member = m.members(Z)
+    off = np.r_[0, np.cumsum(counts)]
+    for k in range(2):
+        mem, new = Z[member[:, k]], aug[off[k]:off[k + 1]]
+        assert len(new) == len(mem) == counts[k] and (lab[member[:, k]] == k).all()
+        B, res = ols_slopes(new)
+        want_r = beta * A[k][:, 0] if mode == "paper" else A[k][:, 0]
+        np.testing.assert_allclose(B[:, 0], want_r, atol=0.05)
+        np.testing.assert_allclose(B[:, 1], A[k][:, 1], atol=0.05)
+        _, res_mem = ols_slopes(mem)
+        np.testing.assert_allclose(res.std(0) / res_mem.std(0), 1.0 if mode == "linear" else beta, rtol=0.06)
+        spread = new.std(0) / mem.std(0)
+        np.testing.assert_allclose(spread[3], beta, rtol=0.05)  # ṙ
+        np.testing.assert_allclose(spread[2], beta if mode == "all" else 1.0, rtol=0.05)  # r
+
+
+def test_agbr_membership_and_counts_match_a_direct_computation():
+    """C_k = {z : (z − μ_k)ᵀ S_k⁻¹ (z − μ_k) / D ≤ 1} on the first mixture, ⌈α N_k⌉ points for N_k ≥ c,
+    none below; recomputed here with explicit inverses from an identical first GBR fit."""
+    rng = np.random.default_rng(3)
+    sizes, centres = (900, 700, 60), (-8.0, 0.0, 30.0)
+    X = np.vstack([np.column_stack([c0 + rng.normal(size=s), rng.normal(size=s)]) for s, c0 in zip(sizes, centres)])
+    y = (X @ [1.0, 2.0] + 0.1 * rng.normal(size=len(X)))[:, None]
+    alpha, c = 0.7, 40
+    a = AGBR(n_components=3, scale="std", slope="conditional", alpha=alpha, c=c).fit(X, y)
+    g = GBR(n_components=3, scale="std", slope="conditional").fit(X, y)  # = A-GBR's first fit
+    Zs = (np.hstack([y, X]) - g.center_) / g.scale_
+    D = Zs.shape[1]
+    N = np.array([sum((z - g.means_[k]) @ np.linalg.inv(g.covariances_[k]) @ (z - g.means_[k]) / D <= 1 for z in Zs)
+                  for k in range(3)])
+    want = np.where(N >= c, np.ceil(alpha * N), 0).astype(int)
+    assert (N < c).any() and (N >= c).any()  # both branches of the N_k ≥ c rule are exercised
+    np.testing.assert_array_equal(a.augmented_per_component_, want)
+    assert a.n_augmented_ == want.sum()
+    b = AGBR.from_state(*a.get_state())
+    assert b.extrapolate == "paper" and b.n_augmented_ == a.n_augmented_
+
+
+def test_agbr_paper_recipe_is_the_papers_steps_3_and_4():
+    """The default augmentation equals a literal transcription of the paper's steps 3–4 (loops,
+    explicit inverses, m_k divided by n_tot), drawing members and sphere weights in the same order."""
+    Z, lab, _ = two_linear_components(n=400, seed=11)
+    w, mu, S = mixture_of(Z, lab)
+    alpha, beta, c, n_v = 1.3, 1.2, 5, 2
+    m = AGBR.from_gmm(w, mu, S, n_v, alpha=alpha, beta=beta, c=c)
+    assert m.extrapolate == "paper"
+    got, _ = m.augment(Z, np.random.default_rng(5))
+    rng, ref = np.random.default_rng(5), []
+    n_r, n_tot = 1, n_v + 2 * 1
+    for k in range(len(w)):
+        Sinv = np.linalg.inv(S[k])
+        Ck = np.array([z for z in Z if (z - mu[k]) @ Sinv @ (z - mu[k]) / n_tot <= 1])
+        if len(Ck) < c:
+            continue
+        M = int(np.ceil(alpha * len(Ck)))
+        picks, bt = rng.integers(len(Ck), size=(M, c)), rng.standard_normal((M, c))
+        for j in range(M):
+            b = bt[j] / np.sqrt(np.sum(bt[j] ** 2))
+            pts = Ck[picks[j]]
+            v = mu[k, :n_v] + beta * sum(b[i] * (pts[i, :n_v] - mu[k, :n_v]) for i in range(c))
+            r = mu[k, n_v:n_v + n_r] + sum(b[i] * (pts[i, n_v:n_v + n_r] - mu[k, n_v:n_v + n_r]) for i in range(c))
+            rd = mu[k, n_v + n_r:] + beta * sum(b[i] * (pts[i, n_v + n_r:] - mu[k, n_v + n_r:]) for i in range(c))
+            ref.append(np.r_[v, r, rd])
+    np.testing.assert_allclose(got, np.array(ref), rtol=0, atol=1e-10)
+    from agbr_rerun.experiments import VARIANTS
+    (_, opts, params), = [v for v in VARIANTS["agbr"] if v[0] == "paper"]
+    paper = AGBR(**params)
+    assert opts == {} and paper.n_components == 60 and (paper.alpha, paper.beta, paper.c) == (1.0, 1.2, 5)
+    assert (paper.slope, paper.tls, paper.scale, paper.guard, paper.gamma) == ("tls", "plain", "std", None, 1.0)
+    assert paper.extrapolate == "paper" and paper.warm_start is False  # "recompute the GBR": a fresh refit
+
+
+@pytest.mark.parametrize("mode", ["paper", "all", "linear"])
+def test_agbr_augmentation_is_the_same_in_scaled_and_data_units(mode):
+    """β acts on deviations from the component mean coordinate by coordinate, so augmenting in
+    scaled coordinates and mapping back equals augmenting in data units."""
+    Z, lab, _ = two_linear_components(n=500, seed=2)
+    w, mu, S = mixture_of(Z, lab)
+    s, c0 = np.array([0.01, 3.0, 250.0, 0.2]), np.array([1.0, -2.0, 5.0, 0.0])
+    aug = []
+    for sc, ce in ((np.ones(4), np.zeros(4)), (s, c0)):
+        m = AGBR.from_gmm(w, (mu - ce) / sc, S / np.outer(sc, sc), 2, slope="conditional", beta=1.4, extrapolate=mode)
+        aug.append(m.augment((Z - ce) / sc, np.random.default_rng(0))[0] * sc + ce)
+    np.testing.assert_allclose(aug[1], aug[0], rtol=1e-9, atol=1e-9)
+
+
 # ---- bad inputs ------------------------------------------------------------------------------
 def test_bad_inputs_raise_model_errors(gait_data):
     (Xtr, ytr, _), _ = gait_data
@@ -323,6 +447,8 @@ def test_bad_inputs_raise_model_errors(gait_data):
         GBR(slope="eiv", scale="std").fit(Xtr, ytr)
     with pytest.raises(ModelError, match="even"):
         AGBR(n_components=5).fit(Xtr[:, :3], ytr)
+    with pytest.raises(ModelError, match="extrapolate"):
+        AGBR(n_components=5, extrapolate="r").fit(Xtr, ytr)
     collapsed = np.zeros((500, 2))
     collapsed[:10] = np.arange(20).reshape(10, 2)
     with pytest.raises(ModelError, match="mixture fit failed"):

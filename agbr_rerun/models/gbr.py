@@ -449,14 +449,21 @@ class AGBR(GBR):
     alpha, beta, c:    the paper's meta-parameters (⌈αN_k⌉ points per component from c members,
                        v_b and ṙ extrapolated by β, r not); components with N_k < c add nothing.
     velocity_columns:  indices into X of the ṙ columns (default: the second half of X).
+    extrapolate:       how a member combination d = Σ b_i (z_i − μ_k) is stretched:
+                       "paper": v_b and ṙ parts × β, r not. If v_b − μ_v = A_r Δr + A_ṙ Δṙ in the
+                       component, the new points follow A_ṙ but β A_r (and β × the scatter);
+                       "all": every coordinate × β (keeps the whole affine relation, widens r too);
+                       "linear": ṙ × β, r not, v_b moved along the component's own slope,
+                       v̂ = μ_v + d_v + (β − 1) A_ṙ,k d_ṙ (the relation and the scatter unchanged).
     warm_start:        start the refit from the first mixture (sklearn means/weights/precisions_init;
-                       precisions from the Cholesky factors, symmetric positive definite).
+                       precisions from the Cholesky factors, symmetric positive definite); False
+                       refits from scratch as the first fit did (the paper: "recompute the GBR").
     Other parameters as in `GBR`. Learned: `n_augmented_`, `augmented_per_component_` (K,).
     """
 
     def __init__(self, n_components: int = 60, slope: str = "tls", branching: bool = True, *,
                  alpha: float = 1.0, beta: float = 1.2, c: int = 5, velocity_columns=None,
-                 warm_start: bool = True, tls: str = "rank", tls_floor: float = 1e-3,
+                 extrapolate: str = "paper", warm_start: bool = True, tls: str = "rank", tls_floor: float = 1e-3,
                  tls_max_gain: float | None = 3.0, scale="noise", gamma: float = 1.0,
                  guard: float | None = 0.999, evidence: str = "current", reg_covar: float = 1e-6,
                  n_init: int = 1, max_iter: int = 200, tol: float = 1e-3, random_state: int | None = 0):
@@ -468,10 +475,12 @@ class AGBR(GBR):
         self.beta = beta
         self.c = c
         self.velocity_columns = velocity_columns
+        self.extrapolate = extrapolate
         self.warm_start = warm_start
 
-    def _extrapolated_columns(self) -> np.ndarray:
-        n, d = self.n_outputs_, self.n_features_in_
+    def _velocity_columns(self) -> np.ndarray:
+        """Indices into X of the ṙ columns."""
+        d = self.n_features_in_
         if self.velocity_columns is None:
             if d % 2:
                 raise ModelError(f"AGBR: X has {d} columns; X = (r, ṙ) needs an even count "
@@ -481,17 +490,29 @@ class AGBR(GBR):
             vel = np.asarray(self.velocity_columns, dtype=int).ravel()
             if vel.size and (vel.min() < 0 or vel.max() >= d):
                 raise ModelError(f"AGBR: velocity_columns {vel.tolist()} out of range for {d} inputs")
-        return np.concatenate([np.arange(n), n + vel])
+        return vel
+
+    def _check_extrapolate(self) -> None:
+        if self.extrapolate not in ("paper", "all", "linear"):
+            raise ModelError(f"AGBR: extrapolate must be 'paper', 'all' or 'linear', got {self.extrapolate!r}")
+
+    def members(self, Zs: np.ndarray) -> np.ndarray:
+        """Step 3: C_k membership (N, K) bool of scaled joint samples Zs (N, D), m_k = maha²/D ≤ 1."""
+        K, D = self.means_.shape
+        rows = max(1, _CHUNK_FLOATS // (K * D))
+        return np.concatenate([_maha_logpdf(Zs[i:i + rows], self.means_, self._P, self._hld)[0] / D <= 1.0
+                               for i in range(0, len(Zs), rows)])
 
     def augment(self, Zs: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """The paper's steps 3–4 on scaled joint samples Zs (N, D) with the current mixture:
         returns the augmenting set (M, D) and the count added per component (K,)."""
+        self._check_extrapolate()
         K, D = self.means_.shape
+        n, vel = self.n_outputs_, self._velocity_columns()
         factor = np.ones(D)
-        factor[self._extrapolated_columns()] = self.beta
-        rows = max(1, _CHUNK_FLOATS // (K * D))
-        member = np.concatenate([_maha_logpdf(Zs[i:i + rows], self.means_, self._P, self._hld)[0] / D <= 1.0
-                                 for i in range(0, len(Zs), rows)])
+        factor[np.r_[np.arange(n), n + vel] if self.extrapolate == "paper" else
+               (slice(None) if self.extrapolate == "all" else n + vel)] = self.beta
+        member = self.members(Zs)
         out, counts = [], np.zeros(K, dtype=int)
         for k in range(K):  # per component, vectorised over its new points
             idx = np.flatnonzero(member[:, k])
@@ -502,7 +523,10 @@ class AGBR(GBR):
             b = rng.standard_normal((m, self.c))
             b /= np.linalg.norm(b, axis=1, keepdims=True)
             dev = np.einsum("mc,mcd->md", b, Zs[pick] - self.means_[k])
-            out.append(self.means_[k] + factor * dev)
+            new = factor * dev
+            if self.extrapolate == "linear":  # the extra (β − 1) d_ṙ carries v_b along the slope
+                new[:, :n] += (self.beta - 1.0) * dev[:, n + vel] @ self.slopes_[k][:, vel].T
+            out.append(self.means_[k] + new)
             counts[k] = m
         return (np.concatenate(out) if out else np.empty((0, D))), counts
 
@@ -510,8 +534,9 @@ class AGBR(GBR):
         """Fit GBR on (y, X), augment (paper steps 1–5) and refit on original + augmenting set."""
         if not (self.alpha > 0 and self.beta > 0 and int(self.c) == self.c and self.c > 0):
             raise ModelError("AGBR: need alpha > 0, beta > 0 and a positive integer c")
+        self._check_extrapolate()
         Zs = self._prepare(X, y)
-        self._extrapolated_columns()
+        self._velocity_columns()
         self._fit_mixture(Zs)
         aug, self.augmented_per_component_ = self.augment(Zs, np.random.default_rng(self.random_state))
         self.n_augmented_ = len(aug)
