@@ -66,13 +66,16 @@ VARIANTS: dict[str, list[tuple[str, dict, dict]]] = {
     # the A-GBR refit is warm-started from the first mixture (the AGBR default), except "paper": the paper
     # recomputes the GBR, i.e. a fresh fit. Session 2 (docs/validation.md, "A-GBR augmentation study"):
     # cold refit, the two extrapolations that keep each component's linear relation ("all", "linear"), and
-    # β = 1.5 ≈ 1.2/√0.7: members (m_k ≤ 1) spread only ~0.7 S_k, so β = 1.2 widens a component by ~1.0×
+    # β = 1.5 ≈ 1.2/√0.7: members (m_k ≤ 1) spread only ~0.7 S_k, so β = 1.2 widens a component by ~1.0×;
+    # refitK20: the refit (on ~1.6× the samples) with 20 components instead of the paper's same K
     "agbr": [(lb, o, p | ({"warm_start": False} if lb == "paper" else {})) for lb, o, p in _grid({})] + [
         (f"cond-eiv-K10-classic-d8-{tag}", {"feature_scale": "eiv", **_DIMS["-d8"]},
          {"slope": "conditional", "n_components": 10, "branching": False, **extra})
         for tag, extra in (("cold", {"warm_start": False}), ("all", {"extrapolate": "all"}),
                            ("linear", {"extrapolate": "linear"}),
-                           ("linear-b1.5", {"extrapolate": "linear", "beta": 1.5}))] + [
+                           ("linear-b1.5", {"extrapolate": "linear", "beta": 1.5}),
+                           ("refitK20", {"refit_components": 20}),
+                           ("linear-b1.5-refitK20", {"extrapolate": "linear", "beta": 1.5, "refit_components": 20}))] + [
         (f"cond-eiv-K{K}-classic-d12-{tag}", {"feature_scale": "eiv", **_DIMS["-d12"]},
          {"slope": "conditional", "n_components": K, "branching": False, "extrapolate": "linear", "beta": b})
         for K, tag, b in ((5, "linear", 1.2), (10, "linear", 1.2), (10, "linear-b1.5", 1.5))] + [

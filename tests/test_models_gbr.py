@@ -420,6 +420,24 @@ def test_agbr_augmentation_is_the_same_in_scaled_and_data_units(mode):
     np.testing.assert_allclose(aug[1], aug[0], rtol=1e-9, atol=1e-9)
 
 
+def test_agbr_refit_with_more_components(gait_data):
+    """refit_components: the first fit (and its augmentation) uses n_components, the refit another K;
+    prediction, rollout weights and persistence follow the refitted mixture, and the model still fits
+    the known map."""
+    (Xtr, ytr, _), (Xte, yte, vte) = gait_data
+    m = AGBR(n_components=10, refit_components=25, slope="conditional").fit(Xtr, ytr)
+    assert m.weights_.shape == (25,) and m.augmented_per_component_.shape == (10,) and m.n_augmented_ > 0
+    assert m.responsibilities(Xte[:50], previous(yte)[:50]).shape == (50, 25)
+    assert m.rollout(Xte[:200].reshape(2, 100, 4), yte[[0, 100]], return_weights=True).weights.shape == (2, 100, 25)
+    assert rms(m.predict(Xte), vte) < 3 * 6 * NOISE
+    b = AGBR.from_state(*m.get_state())
+    np.testing.assert_array_equal(b.predict(Xte), m.predict(Xte))
+    with pytest.raises(ModelError, match="too few for a refit with 1000"):
+        AGBR(n_components=5, refit_components=1000, c=5).fit(Xtr[:2000], ytr[:2000])
+    with pytest.raises(ModelError, match="refit_components"):
+        AGBR(n_components=5, refit_components=2.5).fit(Xtr, ytr)
+
+
 # ---- bad inputs ------------------------------------------------------------------------------
 def test_bad_inputs_raise_model_errors(gait_data):
     (Xtr, ytr, _), _ = gait_data

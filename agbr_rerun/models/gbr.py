@@ -240,8 +240,8 @@ class GBR(ModelBase):
         self.center_, self.scale_ = center, scale
         return (Z - center) / scale
 
-    def _fit_mixture(self, Zs: np.ndarray, **init) -> None:
-        gm = GaussianMixture(self.n_components, covariance_type="full", reg_covar=self.reg_covar,
+    def _fit_mixture(self, Zs: np.ndarray, n_components: int | None = None, **init) -> None:
+        gm = GaussianMixture(n_components or self.n_components, covariance_type="full", reg_covar=self.reg_covar,
                              n_init=self.n_init, max_iter=self.max_iter, tol=self.tol,
                              random_state=self.random_state, **init)
         # EM works on D×D blocks: threads (BLAS, OpenMP k-means) only add contention, up to 10× slower
@@ -366,12 +366,12 @@ class GBR(ModelBase):
             xps = self._scaled_x(X_prev, method)
             if xps.shape != xs.shape:
                 raise ModelError(f"{type(self).__name__}.{method}: X_prev has shape {xps.shape}, X {xs.shape}")
-        rows = max(1, _CHUNK_FLOATS // (self.n_components * self.means_.shape[1]))
+        rows = max(1, _CHUNK_FLOATS // self.means_.size)  # the mixture's K (A-GBR may refit another)
         cut = lambda a, i: None if a is None else a[i:i + rows]  # noqa: E731
         with threadpool_limits(limits=1):
             parts = [self._step(xs[i:i + rows], cut(yps, i), cut(xps, i)) for i in range(0, len(xs), rows)]
         if not parts:
-            K = self.n_components
+            K = self.means_.shape[0]
             return np.empty((0, self.n_outputs_)), np.empty((0, K)), np.empty(0, dtype=bool)
         ys, resp, fired = (np.concatenate(p) for p in zip(*parts))
         return ys * self.scale_[: self.n_outputs_] + self.center_[: self.n_outputs_], resp, fired
@@ -395,7 +395,7 @@ class GBR(ModelBase):
         xs = self._scaled_x(X, "rollout", ndim=3)
         S, L, _ = xs.shape
         yp = self._scaled_y(y0, "y0", "rollout", S)
-        n, K = self.n_outputs_, self.n_components
+        n, K = self.n_outputs_, self.means_.shape[0]
         if not self.branching:  # no dependence on y_prev: all steps at once
             y, w, g = self._predict_all(np.reshape(X, (S * L, -1)), None, None, "predict")
             y, w, g = y.reshape(S, L, n), w.reshape(S, L, K), g.reshape(S, L)
@@ -458,12 +458,15 @@ class AGBR(GBR):
     warm_start:        start the refit from the first mixture (sklearn means/weights/precisions_init;
                        precisions from the Cholesky factors, symmetric positive definite); False
                        refits from scratch as the first fit did (the paper: "recompute the GBR").
+    refit_components:  K of the refit (None: n_components, as in the paper); another K refits from
+                       scratch. The fitted mixture then has refit_components components.
     Other parameters as in `GBR`. Learned: `n_augmented_`, `augmented_per_component_` (K,).
     """
 
     def __init__(self, n_components: int = 60, slope: str = "tls", branching: bool = True, *,
                  alpha: float = 1.0, beta: float = 1.2, c: int = 5, velocity_columns=None,
-                 extrapolate: str = "paper", warm_start: bool = True, tls: str = "rank", tls_floor: float = 1e-3,
+                 extrapolate: str = "paper", warm_start: bool = True, refit_components: int | None = None,
+                 tls: str = "rank", tls_floor: float = 1e-3,
                  tls_max_gain: float | None = 3.0, scale="noise", gamma: float = 1.0,
                  guard: float | None = 0.999, evidence: str = "current", reg_covar: float = 1e-6,
                  n_init: int = 1, max_iter: int = 200, tol: float = 1e-3, random_state: int | None = 0):
@@ -477,6 +480,7 @@ class AGBR(GBR):
         self.velocity_columns = velocity_columns
         self.extrapolate = extrapolate
         self.warm_start = warm_start
+        self.refit_components = refit_components
 
     def _velocity_columns(self) -> np.ndarray:
         """Indices into X of the ṙ columns."""
@@ -535,20 +539,26 @@ class AGBR(GBR):
         if not (self.alpha > 0 and self.beta > 0 and int(self.c) == self.c and self.c > 0):
             raise ModelError("AGBR: need alpha > 0, beta > 0 and a positive integer c")
         self._check_extrapolate()
+        K2 = self.refit_components or self.n_components
+        if not (isinstance(K2, (int, np.integer)) and K2 >= 1):
+            raise ModelError("AGBR: refit_components must be None or a positive integer")
         Zs = self._prepare(X, y)
         self._velocity_columns()
         self._fit_mixture(Zs)
         aug, self.augmented_per_component_ = self.augment(Zs, np.random.default_rng(self.random_state))
         self.n_augmented_ = len(aug)
+        if len(Zs) + len(aug) < K2 * (Zs.shape[1] + 1):
+            raise ModelError(f"AGBR.fit: {len(Zs) + len(aug)} samples (with the augmenting set) are too few "
+                             f"for a refit with {K2} components in {Zs.shape[1]} dimensions")
         init = {}
-        if self.warm_start:
+        if self.warm_start and K2 == self.n_components:
             # S⁻¹ = P Pᵀ from the Cholesky factor, made exactly symmetric: np.linalg.inv(S) of near-singular
             # EIV-scaled covariances (entries ~1e6) came out asymmetric by ~0.5 and indefinite, and sklearn
             # rejected it
             prec = self._P @ np.swapaxes(self._P, 1, 2)
             init = dict(weights_init=self.weights_, means_init=self.means_,
                         precisions_init=0.5 * (prec + np.swapaxes(prec, 1, 2)))
-        self._fit_mixture(np.vstack([Zs, aug]), **init)
+        self._fit_mixture(np.vstack([Zs, aug]), K2, **init)
         return self
 
     def get_state(self):
