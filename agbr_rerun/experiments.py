@@ -89,8 +89,8 @@ VARIANTS: dict[str, list[tuple[str, dict, dict]]] = {
 # Variants chosen by `agbr evaluate --select` on the validation folds of the training trials (see
 # docs/validation.md); used when select=False. Test trials played no part in the choice.
 CHOSEN: dict[str, dict[str, str]] = {
-    "bigant": {"geometric": "d8", "gbr": "cond-eiv-K10-classic-d8", "agbr": "cond-eiv-K30-classic-d8"},
-    "multipod": {"geometric": "d8", "gbr": "cond-eiv-K5-classic-d12", "agbr": "cond-eiv-K5-classic-d12-a1-b1.2-c10"},
+    "bigant": {"geometric": "d8", "gbr": "cond-eiv-K10-classic-d8", "agbr": "cond-eiv-K10-classic-d8-refitK20"},
+    "multipod": {"geometric": "d12", "gbr": "cond-eiv-K10-classic-d12", "agbr": "cond-eiv-K10-classic-d12-linear"},
 }
 MIXTURES = ("gbr", "agbr")
 
