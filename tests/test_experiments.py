@@ -109,7 +109,7 @@ def test_fixed_variant_rows_and_unknown_variant():
 def test_bigant_extrapolation_ordering_of_the_paper(quick_bigant):
     # The paper's claim on BigANT: A-GBR better than Geometric, Geometric better than Phase, on both
     # extrapolation sets. Measured (quick, K = 20): lower phase 6.37, geometric 2.92, gbr 1.09, agbr 1.17;
-    # higher 4.29, 2.27, 1.10, 0.76. (It does not hold on the Multipod: see docs/validation.md.)
+    # higher 4.29, 2.27, 1.10, 0.76. (The Multipod is tested below.)
     for ts in ("lower", "higher"):
         r = {m: v["loss"] for m, v in quick_bigant.summary["experiments"]["bigant"]["test_sets"][ts].items()}
         assert r["agbr"] < r["geometric"] < r["phase"], (ts, r)
@@ -135,3 +135,14 @@ def test_oracle_is_the_noise_floor_on_both_robots(exp):
     assert stride_loss(orc, meas) < 0.15
     if exp == "multipod":  # the marker frame's origin is the markers' centroid, not the simulator's
         assert stride_loss(raw, meas) > 1.5 * stride_loss(orc, meas)
+
+
+def test_multipod_extrapolation_ordering_of_the_paper():
+    # The full Multipod experiment with the recorded validation choice (`CHOSEN`, no test trial in it):
+    # the paper's ordering mixtures < Geometric < Phase on both extrapolation sets. Measured (session 2):
+    # lower phase 2.95, geometric 2.25, gbr 1.79, agbr 1.73; higher 4.05, 2.68, 1.99, 1.77.
+    res = run_experiments(ROOT, experiments=["multipod"])
+    for ts in ("lower", "higher"):
+        r = {m: v["loss"] for m, v in res.summary["experiments"]["multipod"]["test_sets"][ts].items()}
+        assert max(r["agbr"], r["gbr"]) < r["geometric"] < r["phase"], (ts, r)
+        assert r["agbr"] < r["mean"] and r["oracle"] < 0.2, (ts, r)
