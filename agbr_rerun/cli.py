@@ -335,7 +335,7 @@ def _add_evaluate(sub) -> None:
                                         "write a JSON summary and a loss table")
     p.add_argument("--recordings", default=None, help="folder with manifest.json (default: the shipped one)")
     p.add_argument("--config", help="JSON file with any of: models, experiments, quick, select, "
-                                    "n_components, variants ({model: [[label, pipeline opts, params], ...]})")
+                                    "n_components, seeds, variants ({model: [[label, pipeline opts, params], ...]})")
     p.add_argument("--models", nargs="+", metavar="MODEL",
                    help="phase geometric gbr agbr (default: all four); FAMILY:VARIANT adds one fixed variant, "
                         "e.g. agbr:paper for the paper's exact recipe")
@@ -344,6 +344,8 @@ def _add_evaluate(sub) -> None:
     p.add_argument("--quick", action="store_true", help="K = 20, fewer frames and EM iterations")
     p.add_argument("--select", action="store_true",
                    help="choose each model's variant on validation folds of the training trials")
+    p.add_argument("--seeds", type=int, help="also refit GBR/A-GBR with this many random_states and report "
+                                             "the test losses' mean ± standard error (default 1)")
     p.add_argument("-o", "--output", default="out/evaluate.json",
                    help="JSON summary to write (evaluation.npz with every prediction goes beside it)")
     p.add_argument("--markdown", help="also write the table as markdown to this file")
@@ -363,7 +365,7 @@ def _run_evaluate(args) -> int:
     except (OSError, json.JSONDecodeError) as exc:
         return _fail("evaluate", ValueError(f"{args.config}: cannot read the config ({exc})"))
     for key, value in (("models", args.models), ("experiments", args.experiments),
-                       ("n_components", args.components)):
+                       ("n_components", args.components), ("seeds", args.seeds)):
         if value is not None:
             cfg[key] = value
     cfg["quick"] = args.quick or cfg.get("quick", False)

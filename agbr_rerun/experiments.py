@@ -238,6 +238,7 @@ def run_experiments(
     select: bool = False,
     variants: dict[str, list[tuple[str, dict, dict]]] | None = None,
     n_components: int | None = None,
+    seeds: int = 1,
     progress: Callable[[str], None] | None = None,
 ) -> ExperimentResult:
     """Run the paper's experiments on the manifest in `recordings_dir` (see module docstring).
@@ -247,7 +248,12 @@ def run_experiments(
     select=False uses `CHOSEN` (the recorded validation choice) or else each model's first variant.
     select: choose each model's variant on the validation folds of the training trials.
     variants: override `VARIANTS` ({model: [(label, pipeline options, model params), ...]}).
+    seeds: refit each model that has a `random_state` (GBR, A-GBR) with random_state r₀ … r₀ + seeds − 1
+    (r₀ its variant's, 0 by default) and add each test row's `seed_losses`, `loss_mean` and `loss_se`
+    (standard error of the mean); `loss` stays r₀'s. Selection always uses r₀ only.
     """
+    if not (isinstance(seeds, int) and seeds >= 1):
+        raise ModelError(f"seeds must be a positive integer, got {seeds!r}")
     t0 = time.perf_counter()
     say = progress or (lambda msg: None)
     # "family:variant" (e.g. "agbr:paper") adds a row for one fixed variant, never selected
@@ -260,7 +266,8 @@ def run_experiments(
     frontend = MotilityPipeline("phase")
     table = variants or VARIANTS
     exps = experiments or sorted({e["experiment"] for e in entries})
-    summary: dict[str, Any] = {"recordings": str(root), "quick": quick, "select": select, "experiments": {}}
+    summary: dict[str, Any] = {"recordings": str(root), "quick": quick, "select": select, "seeds": seeds,
+                               "experiments": {}}
     result = ExperimentResult(summary)
     for exp in exps:
         mine = [e for e in entries if e["experiment"] == exp]
@@ -315,6 +322,16 @@ def run_experiments(
                 es["test_sets"][ts][model] = row
                 result.predictions[(exp, ts, model)] = preds
                 say(f"{exp}/{ts}/{model} ({label}): loss {row['loss']:.3f}, map error {row['map_error']:.3f}")
+            r0 = es["chosen"][model]["params"].get("random_state")
+            if seeds > 1 and isinstance(r0, int):  # the spread over EM / augmentation seeds, test sets only
+                extra = [_make(family, opts, {**params, "random_state": r0 + k}, quick, n_components)
+                         .fit(None, kins=[r.kin for r in train]) for k in range(1, seeds)]
+                for ts, trecs in tests.items():
+                    row = es["test_sets"][ts][model]
+                    losses = [row["loss"]] + [_evaluate(q, trecs)[0]["loss"] for q in extra]
+                    row |= {"seed_losses": losses, "loss_mean": float(np.mean(losses)),
+                            "loss_se": float(np.std(losses, ddof=1) / np.sqrt(seeds))}
+                    say(f"{exp}/{ts}/{model}: loss over {seeds} seeds {row['loss_mean']:.3f} ± {row['loss_se']:.3f}")
             es["chosen"][model]["seconds"] = round(time.perf_counter() - t1, 2)
         for ts, trecs in tests.items():
             # every model shares the same shape basis, phase and strides (same training trials)
@@ -324,30 +341,38 @@ def run_experiments(
     return result
 
 
-def markdown_table(summary: dict) -> str:
-    """The loss table as GitHub markdown (one row per experiment, test set and model)."""
-    lines = ["| experiment | test set | model | loss | rms x (m) | rms y (m) | rms θ (rad) | strides | map error |",
-             "|---|---|---|---:|---:|---:|---:|---:|---:|"]
+def _table(summary: dict) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of the loss table (a seeds column when the summary has one)."""
+    seeds = summary.get("seeds", 1)
+    head = ["experiment", "test set", "model", "loss"] + ([f"loss, {seeds} seeds"] if seeds > 1 else []) + \
+        ["rms x (m)", "rms y (m)", "rms θ (rad)", "strides", "map error"]
+    rows = []
     for exp, e in summary["experiments"].items():
         for ts, models in e["test_sets"].items():
             for model, r in models.items():
-                me = f"{r['map_error']:.3f}" if "map_error" in r else ""
-                lines.append(f"| {exp} | {ts} | {model} | {r['loss']:.3f} | {r['rms_x']:.4f} | {r['rms_y']:.4f} | "
-                             f"{r['rms_theta']:.4f} | {r['n_strides']} | {me} |")
-    return "\n".join(lines)
+                spread = ([f"{r['loss_mean']:.3f} ± {r['loss_se']:.3f}" if "loss_mean" in r else ""]
+                          if seeds > 1 else [])
+                rows.append([exp, ts, model, f"{r['loss']:.3f}"] + spread +
+                            [f"{r['rms_x']:.4f}", f"{r['rms_y']:.4f}", f"{r['rms_theta']:.4f}", str(r["n_strides"]),
+                             f"{r['map_error']:.3f}" if "map_error" in r else ""])
+    return head, rows
+
+
+def markdown_table(summary: dict) -> str:
+    """The loss table as GitHub markdown (one row per experiment, test set and model)."""
+    head, rows = _table(summary)
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * 3 + "---:|" * (len(head) - 3)]
+    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
 
 
 def rich_table(summary: dict):
     """The loss table as a `rich.table.Table`."""
     from rich.table import Table
 
+    head, rows = _table(summary)
     t = Table(title="Per-stride loss (0 perfect, 2.12 = mean, 3 = random permutation)")
-    for col in ("experiment", "test set", "model", "loss", "rms x", "rms y", "rms θ", "strides", "map err"):
-        t.add_column(col, justify="right" if col not in ("experiment", "test set", "model") else "left")
-    for exp, e in summary["experiments"].items():
-        for ts, models in e["test_sets"].items():
-            for model, r in models.items():
-                t.add_row(exp, ts, model, f"{r['loss']:.3f}", f"{r['rms_x']:.4f}", f"{r['rms_y']:.4f}",
-                          f"{r['rms_theta']:.4f}", str(r["n_strides"]),
-                          f"{r['map_error']:.3f}" if "map_error" in r else "")
+    for i, col in enumerate(head):
+        t.add_column(col, justify="left" if i < 3 else "right")
+    for r in rows:
+        t.add_row(*r)
     return t

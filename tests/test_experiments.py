@@ -89,6 +89,8 @@ def test_cli_evaluate_writes_summary(tmp_path, capsys):
 def test_bad_inputs(tmp_path):
     with pytest.raises(ModelError, match="unknown models"):
         run_experiments(ROOT, models=["nope"])
+    with pytest.raises(ModelError, match="seeds must be a positive integer"):
+        run_experiments(ROOT, seeds=0)
     with pytest.raises(MocapFormatError, match="manifest"):
         run_experiments(tmp_path)
     (tmp_path / "manifest.json").write_text(json.dumps([{"file": "x.tsv"}]))
@@ -137,12 +139,21 @@ def test_oracle_is_the_noise_floor_on_both_robots(exp):
         assert stride_loss(raw, meas) > 1.5 * stride_loss(orc, meas)
 
 
-def test_multipod_extrapolation_ordering_of_the_paper():
-    # The full Multipod experiment with the recorded validation choice (`CHOSEN`, no test trial in it):
-    # the paper's ordering mixtures < Geometric < Phase on both extrapolation sets. Measured (session 2):
-    # lower phase 2.95, geometric 2.25, gbr 1.79, agbr 1.73; higher 4.05, 2.68, 1.99, 1.77.
-    res = run_experiments(ROOT, experiments=["multipod"])
+def test_multipod_extrapolation_over_seeds():
+    # The full Multipod experiment with the recorded validation choice (`CHOSEN`, no test trial in it),
+    # the mixtures refitted with random_state 0–4. What holds over seeds, not just for seed 0 (session 2):
+    # A-GBR beats GBR on both sets (mean −0.06 lower, −0.38 higher); on the lower set the paper's ordering
+    # holds on the seed mean (A-GBR 1.96 ± 0.10, GBR 2.03 ± 0.12, Geometric 2.25, Phase 2.95). On the higher
+    # set A-GBR only ties Geometric (2.57 ± 0.26 vs 2.68) and no model beats the mean row (2.12): not asserted.
+    res = run_experiments(ROOT, experiments=["multipod"], seeds=5)
+    assert res.summary["seeds"] == 5
     for ts in ("lower", "higher"):
-        r = {m: v["loss"] for m, v in res.summary["experiments"]["multipod"]["test_sets"][ts].items()}
-        assert max(r["agbr"], r["gbr"]) < r["geometric"] < r["phase"], (ts, r)
-        assert r["agbr"] < r["mean"] and r["oracle"] < 0.2, (ts, r)
+        r = res.summary["experiments"]["multipod"]["test_sets"][ts]
+        a, g = np.array(r["agbr"]["seed_losses"]), np.array(r["gbr"]["seed_losses"])
+        assert len(a) == len(g) == 5 and a[0] == r["agbr"]["loss"], (ts, r["agbr"])
+        assert abs(r["agbr"]["loss_mean"] - a.mean()) < 1e-12 and r["agbr"]["loss_se"] > 0
+        assert (a - g).mean() < 0 and (a < g).sum() >= 4, (ts, a, g)
+        assert r["geometric"]["loss"] < r["phase"]["loss"] and "seed_losses" not in r["geometric"], (ts, r)
+    low = res.summary["experiments"]["multipod"]["test_sets"]["lower"]
+    assert low["agbr"]["loss_mean"] < low["geometric"]["loss"] < low["phase"]["loss"], low
+    assert "loss, 5 seeds" in markdown_table(res.summary)
