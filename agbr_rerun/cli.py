@@ -38,14 +38,23 @@ def _console(stderr: bool = False, **kwargs):
     from rich.console import Console
 
     con = Console(stderr=stderr, **kwargs)
-    if not con.is_terminal and not os.environ.get("COLUMNS", "").isdigit():
+    if not _on_terminal(con) and not os.environ.get("COLUMNS", "").isdigit():
         con.width = _PIPE_WIDTH
     return con
 
 
+def _on_terminal(con) -> bool:
+    """Whether the console's file really is a terminal (rich's `is_terminal` is also true under
+    FORCE_COLOR or TTY_COMPATIBLE, which CI systems set for colour in their logs)."""
+    try:
+        return con.file.isatty()
+    except (AttributeError, ValueError):  # no isatty, or a closed file
+        return False
+
+
 def _log_lines(con) -> Callable[[str], None]:
     """`con.log` on a terminal; off one a plain `[time] message` line, as rich's log pads to the width."""
-    if con.is_terminal:
+    if _on_terminal(con):
         return con.log
     import time
 

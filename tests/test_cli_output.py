@@ -27,8 +27,12 @@ def long_input(tmp_path) -> Path:
     return write_qualisys_3d(make_trial(n_frames=30, bodies=False), tmp_path / LONG / "trial_with_a_long_name.tsv")
 
 
+#: what changes rich's width or colour: the caller's environment must not leak into these tests
+_CONSOLE_ENV = ("COLUMNS", "LINES", "FORCE_COLOR", "TTY_COMPATIBLE", "TTY_INTERACTIVE", "NO_COLOR")
+
+
 def _agbr(args, stdout, **env) -> subprocess.CompletedProcess:
-    base = {k: v for k, v in os.environ.items() if k not in ("RERUN", "COLUMNS", "LINES")}
+    base = {k: v for k, v in os.environ.items() if k not in ("RERUN", *_CONSOLE_ENV)}
     return subprocess.run([sys.executable, "-m", "agbr_rerun.cli", *args], stdout=stdout, stderr=subprocess.PIPE,
                           stdin=subprocess.DEVNULL, env=base | env, timeout=60)
 
@@ -37,11 +41,13 @@ def _converted_row(text: str) -> list[str]:
     return [line for line in text.splitlines() if "converted" in line and "│" in line]
 
 
-def test_piped_table_rows_keep_long_paths_on_one_line(tmp_path, long_input):
+@pytest.mark.parametrize("colour", [{}, {"FORCE_COLOR": "1"}, {"TTY_COMPATIBLE": "1"}])
+def test_piped_table_rows_keep_long_paths_on_one_line(tmp_path, long_input, colour):
+    # FORCE_COLOR / TTY_COMPATIBLE (set by CI systems for coloured logs) make rich call a pipe a terminal
     out = tmp_path / "o"
-    proc = _agbr(["convert", str(long_input), "-o", str(out)], subprocess.PIPE)
+    proc = _agbr(["convert", str(long_input), "-o", str(out)], subprocess.PIPE, **colour)
     assert proc.returncode == 0, proc.stderr
-    rows = _converted_row(proc.stdout.decode())
+    rows = _converted_row(re.sub(r"\x1b\[[0-9;]*m", "", proc.stdout.decode()))
     assert len(rows) == 1 and str(long_input) in rows[0] and str(out / "trial_with_a_long_name.mcap") in rows[0]
     assert len(rows[0]) > len(str(long_input)) + 30 > 80
     assert "converting trial_with_a_long_name.tsv" in proc.stderr.decode()  # the final progress line
@@ -78,7 +84,9 @@ def test_terminal_output_still_fits_the_terminal(tmp_path, long_input):
     assert str(long_input) not in text and len(rows) >= 3 and "converted" in rows[0]  # folded, as before
 
 
-def test_log_lines_off_a_terminal_are_single_unpadded_lines():
+def test_log_lines_off_a_terminal_are_single_unpadded_lines(monkeypatch):
+    for name in _CONSOLE_ENV:
+        monkeypatch.delenv(name, raising=False)
     buf = io.StringIO()
     log = _log_lines(_console(file=buf, log_path=False))
     msg = f"reading {'/data/' + LONG}/trial.tsv"

@@ -62,8 +62,9 @@ def test_cli_exits_1_naming_every_file_whose_worker_died(tmp_path):
     src = tmp_path / "trials"
     for i in range(4):
         write_qualisys_3d(make_trial(n_frames=40, seed=i, bodies=False), src / f"t{i}.tsv")
-    # pytest-xdist workers export COLUMNS=80, which the CLI obeys: drop it so the table is not folded
-    env = {k: v for k, v in os.environ.items() if k not in ("RERUN", "COLUMNS", "LINES")} | {WORKER_DIES_ENV: "t0.tsv,t1.tsv"}
+    # pytest-xdist workers export COLUMNS=80, which the CLI obeys, and FORCE_COLOR adds escapes: drop them
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("RERUN", "COLUMNS", "LINES", "FORCE_COLOR", "TTY_COMPATIBLE")} | {WORKER_DIES_ENV: "t0.tsv,t1.tsv"}
     proc = subprocess.run([sys.executable, "-m", "agbr_rerun.cli", "convert", str(src), "-o", str(tmp_path / "o"),
                            "--workers", "2"], env=env, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 1, proc.stderr

@@ -434,8 +434,13 @@ def test_agbr_refit_with_more_components(gait_data):
     np.testing.assert_array_equal(b.predict(Xte), m.predict(Xte))
     with pytest.raises(ModelError, match="too few for a refit with 1000"):
         AGBR(n_components=5, refit_components=1000, c=5).fit(Xtr[:2000], ytr[:2000])
-    with pytest.raises(ModelError, match="refit_components"):
-        AGBR(n_components=5, refit_components=2.5).fit(Xtr, ytr)
+    for bad in (2.5, 0, True):  # 0 is not "same K", True is not 1
+        with pytest.raises(ModelError, match="refit_components"):
+            AGBR(n_components=5, refit_components=bad).fit(Xtr, ytr)
+    with pytest.raises(ModelError, match="not fitted"):
+        AGBR().members(np.zeros((3, 7)))
+    with pytest.raises(ModelError, match="Zs must be"):
+        m.members(np.zeros((3, 2)))
 
 
 # ---- bad inputs ------------------------------------------------------------------------------

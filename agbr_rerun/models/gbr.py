@@ -460,7 +460,8 @@ class AGBR(GBR):
                        refits from scratch as the first fit did (the paper: "recompute the GBR").
     refit_components:  K of the refit (None: n_components, as in the paper); another K refits from
                        scratch. The fitted mixture then has refit_components components.
-    Other parameters as in `GBR`. Learned: `n_augmented_`, `augmented_per_component_` (K,).
+    Other parameters as in `GBR`. Learned: `n_augmented_`, `augmented_per_component_` (n_components,:
+    counted on the first mixture, before a refit with refit_components).
     """
 
     def __init__(self, n_components: int = 60, slope: str = "tls", branching: bool = True, *,
@@ -501,8 +502,13 @@ class AGBR(GBR):
             raise ModelError(f"AGBR: extrapolate must be 'paper', 'all' or 'linear', got {self.extrapolate!r}")
 
     def members(self, Zs: np.ndarray) -> np.ndarray:
-        """Step 3: C_k membership (N, K) bool of scaled joint samples Zs (N, D), m_k = maha²/D ≤ 1."""
+        """Step 3: C_k membership (N, K) bool of scaled joint samples Zs (N, D), m_k = maha²/D ≤ 1, for the
+        mixture fitted last (K its components)."""
+        if not hasattr(self, "means_"):
+            raise ModelError("AGBR.members: the model is not fitted")
         K, D = self.means_.shape
+        if np.ndim(Zs) != 2 or np.shape(Zs)[1] != D:
+            raise ModelError(f"AGBR.members: Zs must be (N, {D}) scaled joint samples, got {np.shape(Zs)}")
         rows = max(1, _CHUNK_FLOATS // (K * D))
         return np.concatenate([_maha_logpdf(Zs[i:i + rows], self.means_, self._P, self._hld)[0] / D <= 1.0
                                for i in range(0, len(Zs), rows)])
@@ -539,8 +545,8 @@ class AGBR(GBR):
         if not (self.alpha > 0 and self.beta > 0 and int(self.c) == self.c and self.c > 0):
             raise ModelError("AGBR: need alpha > 0, beta > 0 and a positive integer c")
         self._check_extrapolate()
-        K2 = self.refit_components or self.n_components
-        if not (isinstance(K2, (int, np.integer)) and K2 >= 1):
+        K2 = self.n_components if self.refit_components is None else self.refit_components
+        if not (isinstance(K2, (int, np.integer)) and not isinstance(K2, bool) and K2 >= 1):
             raise ModelError("AGBR: refit_components must be None or a positive integer")
         Zs = self._prepare(X, y)
         self._velocity_columns()
