@@ -133,7 +133,8 @@ def test_oracle_is_the_noise_floor_on_both_robots(exp):
         raw.append(stride_displacements(r.truth["v_body"], starts, dt))
     meas, orc, raw = map(np.concatenate, (meas, orc, raw))
     # 0.3 mm marker noise through the Savitzky–Golay derivative: measured 0.03–0.05 (BigANT, 6D body)
-    # and 0.08–0.10 (Multipod, marker-only frame); a model-free bound well below any model (≥ 0.8)
+    # and 0.117 (Multipod, marker-only frame; 0.08–0.10 on session 1's recordings); a model-free bound
+    # well below any model (≥ 0.7)
     assert stride_loss(orc, meas) < 0.15
     if exp == "multipod":  # the marker frame's origin is the markers' centroid, not the simulator's
         assert stride_loss(raw, meas) > 1.5 * stride_loss(orc, meas)

@@ -108,7 +108,7 @@ def test_noise_estimate_matches_actual_velocity_error():
     trial, truth = rigid_walker(noise=0.001)
     k = compute_kinematics(trial, layout=BODY)
     actual = (k.v_body - truth["v_body"])[20:-20].std(axis=0)
-    # the estimate comes from raw-minus-smoothed residuals only, never from the truth
+    # the estimate comes from the raw pose's higher-order differences only (`noise_std`), never from the truth
     np.testing.assert_allclose(k.noise["v_body"], actual, rtol=0.3)
     assert k.noise["shape"].shape == (9,) and (k.noise["shape"] < k.noise["shape_vel"]).all()
 
@@ -153,6 +153,10 @@ def test_auto_window_is_longer_at_higher_noise_and_beats_the_fixed_window():
         fixed = compute_kinematics(trial, layout=BODY)
         # the choice sees only the markers; the truth only judges it
         assert (rms(auto, truth) <= rms(fixed, truth)).all(), (noise, rms(auto, truth), rms(fixed, truth))
+        # and close to the best fixed window in hindsight (which needs the truth to find)
+        best = np.min([rms(compute_kinematics(trial, layout=BODY, smooth_s=w), truth)
+                       for w in (0.05, 0.1, 0.2, 0.3, 0.5, 0.7, 1.0)], axis=0)
+        assert (rms(auto, truth) <= 1.3 * best).all(), (noise, rms(auto, truth), best)
         assert auto.windows["shape"] == fixed.windows["shape"]  # r, ṙ keep the fixed window
         np.testing.assert_array_equal(auto.shape_vel, fixed.shape_vel)
         windows.append([auto.windows[c] for c in ("v_x", "v_y", "omega")])
