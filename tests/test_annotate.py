@@ -7,6 +7,7 @@ import polars as pl
 import pytest
 import rerun as rr
 
+from _env import child_env
 import agbr_rerun as ar
 from agbr_rerun.errors import ModelError
 from agbr_rerun.evaluate import stride_displacements
@@ -150,7 +151,7 @@ def test_cli_fit_and_annotate(fitted, tmp_path):
     from agbr_rerun.readers import read_trial, write_qualisys_3d
 
     agbr = Path(sys.executable).with_name("agbr")
-    env = {k: v for k, v in os.environ.items() if k != "RERUN"}
+    env = child_env()
     run = lambda *a: subprocess.run([str(agbr), *map(str, a)], capture_output=True, text=True, env=env, timeout=300)  # noqa: E731
     train = []
     for seed in (1, 2):

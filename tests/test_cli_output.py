@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from _env import CONSOLE_ENV, child_env
 from _mocap_fixtures import make_trial
 from agbr_rerun.cli import _console, _log_lines
 from agbr_rerun.readers import write_qualisys_3d
@@ -27,14 +28,9 @@ def long_input(tmp_path) -> Path:
     return write_qualisys_3d(make_trial(n_frames=30, bodies=False), tmp_path / LONG / "trial_with_a_long_name.tsv")
 
 
-#: what changes rich's width or colour: the caller's environment must not leak into these tests
-_CONSOLE_ENV = ("COLUMNS", "LINES", "FORCE_COLOR", "TTY_COMPATIBLE", "TTY_INTERACTIVE", "NO_COLOR")
-
-
 def _agbr(args, stdout, **env) -> subprocess.CompletedProcess:
-    base = {k: v for k, v in os.environ.items() if k not in ("RERUN", *_CONSOLE_ENV)}
     return subprocess.run([sys.executable, "-m", "agbr_rerun.cli", *args], stdout=stdout, stderr=subprocess.PIPE,
-                          stdin=subprocess.DEVNULL, env=base | env, timeout=60)
+                          stdin=subprocess.DEVNULL, env=child_env(*CONSOLE_ENV, **env), timeout=60)
 
 
 def _converted_row(text: str) -> list[str]:
@@ -85,7 +81,7 @@ def test_terminal_output_still_fits_the_terminal(tmp_path, long_input):
 
 
 def test_log_lines_off_a_terminal_are_single_unpadded_lines(monkeypatch):
-    for name in _CONSOLE_ENV:
+    for name in CONSOLE_ENV:
         monkeypatch.delenv(name, raising=False)
     buf = io.StringIO()
     log = _log_lines(_console(file=buf, log_path=False))

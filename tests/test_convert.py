@@ -2,7 +2,6 @@
 process pool, and a SIGKILL mid-write that leaves nothing looking complete."""
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -12,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from _env import child_env
 from _mocap_fixtures import make_trial
 from agbr_rerun import read_trial
 from agbr_rerun.cli import main
@@ -102,7 +102,7 @@ def test_sigkill_mid_write_leaves_no_complete_looking_output(tmp_path):
     write_qualisys_3d(make_trial(n_frames=200, seed=4, bodies=False), src / "small.tsv")
     write_qualisys_3d(make_trial(n_frames=60_000, n_markers=12, seed=5, bodies=False), src / "zbig.tsv")
     out = tmp_path / "out"
-    env = {k: v for k, v in os.environ.items() if k != "RERUN"}
+    env = child_env()
     cmd = [sys.executable, "-c", "import sys; from agbr_rerun.cli import main; sys.exit(main(sys.argv[1:]))",
            "convert", str(src), "-o", str(out)]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

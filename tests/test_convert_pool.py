@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from _env import CONSOLE_ENV, child_env
 from _mocap_fixtures import make_trial
 from agbr_rerun.convert import WORKER_DIES_ENV, convert_files
 from agbr_rerun.readers import write_qualisys_3d
@@ -62,9 +63,7 @@ def test_cli_exits_1_naming_every_file_whose_worker_died(tmp_path):
     src = tmp_path / "trials"
     for i in range(4):
         write_qualisys_3d(make_trial(n_frames=40, seed=i, bodies=False), src / f"t{i}.tsv")
-    # pytest-xdist workers export COLUMNS=80, which the CLI obeys, and FORCE_COLOR adds escapes: drop them
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("RERUN", "COLUMNS", "LINES", "FORCE_COLOR", "TTY_COMPATIBLE")} | {WORKER_DIES_ENV: "t0.tsv,t1.tsv"}
+    env = child_env(*CONSOLE_ENV, **{WORKER_DIES_ENV: "t0.tsv,t1.tsv"})  # a table folded at 80 columns breaks rows
     proc = subprocess.run([sys.executable, "-m", "agbr_rerun.cli", "convert", str(src), "-o", str(tmp_path / "o"),
                            "--workers", "2"], env=env, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 1, proc.stderr

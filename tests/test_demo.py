@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
 import subprocess
 import sys
@@ -13,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from _env import child_env
 from agbr_rerun.synth.recordings import build_recordings, recording_plan
 
 from _rrd import read_rrd, scalars, verify
@@ -27,7 +27,7 @@ def demo(tmp_path_factory):
     plan = [p for p in recording_plan() if p["robot"] == "bigant" and p["seed"] % 10 == 1]
     assert sorted(p["split"] for p in plan) == ["test", "test", "train"]
     build_recordings(base / "rec", plan)
-    env = {k: v for k, v in os.environ.items() if k != "RERUN"}
+    env = child_env()
     res = subprocess.run([str(AGBR), "demo", "--out", str(base / "out"), "--recordings", str(base / "rec"), "--quick"],
                          capture_output=True, text=True, env=env, timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import rerun as rr
 
+from _env import child_env
 from agbr_rerun.readers import write_qualisys_3d
 from agbr_rerun.synth.bigant import simulate_bigant
 
@@ -20,10 +21,7 @@ BIN = Path(sys.executable).with_name("rerun-importer-agbr")
 
 
 def _env(**extra):
-    env = {k: v for k, v in os.environ.items() if k not in ("RERUN", "AGBR_MODEL")}
-    env["PATH"] = f"{BIN.parent}{os.pathsep}{env.get('PATH', '')}"
-    env.update(extra)
-    return env
+    return child_env("AGBR_MODEL", PATH=f"{BIN.parent}{os.pathsep}{os.environ.get('PATH', '')}", **extra)
 
 
 def _run(path, *flags, **env):

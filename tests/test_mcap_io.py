@@ -1,7 +1,6 @@
 """MCAP store: bit-exact round trips, official decoders, and Rerun's own MCAP importer."""
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -13,6 +12,7 @@ from mcap.writer import Writer
 from mcap_protobuf.decoder import DecoderFactory
 from scipy.spatial.transform import Rotation
 
+from _env import child_env
 from _mocap_fixtures import make_trial
 from agbr_rerun import read_trial
 from agbr_rerun.errors import MocapFormatError
@@ -74,7 +74,7 @@ def test_rerun_mcap_import_gives_points_per_marker_per_frame(tmp_path, tsv_trial
 
     path = write_mcap(tsv_trial, tmp_path / "walk.mcap")
     rrd = tmp_path / "walk.rrd"
-    env = {k: v for k, v in os.environ.items() if k != "RERUN"}
+    env = child_env()
     subprocess.run([str(RERUN), "mcap", "convert", str(path), "-o", str(rrd)], check=True, env=env,
                    capture_output=True, timeout=120)
     positions, transforms = [], 0

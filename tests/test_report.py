@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import struct
 import subprocess
 import sys
@@ -16,6 +15,7 @@ import polars as pl
 import pytest
 from scipy.stats import gaussian_kde
 
+from _env import child_env
 from agbr_rerun import report
 from agbr_rerun.errors import MocapFormatError
 from agbr_rerun.experiments import run_experiments
@@ -28,8 +28,7 @@ SETS = ("lower", "higher")
 
 
 def _env():
-    env = {k: v for k, v in os.environ.items() if k not in ("RERUN", "DISPLAY", "WAYLAND_DISPLAY", "MPLBACKEND")}
-    return env
+    return child_env("DISPLAY", "WAYLAND_DISPLAY", "MPLBACKEND")
 
 
 @pytest.fixture(scope="module")
