@@ -5,6 +5,8 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 
+from .config import DEFAULT_COMPONENTS, MODEL_NAMES
+
 # Each entry adds one subcommand: it receives the subparsers object and must set `func=` via
 # `parser.set_defaults(func=...)`; `func(args) -> int` returns the exit status.
 _COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = []
@@ -170,9 +172,9 @@ def _json_value(text: str):
 def _add_fit(sub) -> None:
     p = sub.add_parser("fit", help="fit one motility-map model on training trials and save it (.npz)")
     p.add_argument("train", nargs="+", help="training recordings (Qualisys TSV, CSV, csv.gz, MCAP)")
-    p.add_argument("--model", required=True, choices=["agbr", "gbr", "geometric", "phase"])
+    p.add_argument("--model", required=True, choices=list(MODEL_NAMES))
     p.add_argument("-o", "--output", required=True, help="model file to write (.npz)")
-    p.add_argument("-K", "--components", type=int, help="GBR/A-GBR mixture components (default 60)")
+    p.add_argument("-K", "--components", type=int, help=f"GBR/A-GBR mixture components (default {DEFAULT_COMPONENTS})")
     p.add_argument("--slope", choices=["tls", "conditional"], help="GBR/A-GBR slope estimate")
     p.add_argument("--alpha", type=float, help="A-GBR augmentation ratio α")
     p.add_argument("--beta", type=float, help="A-GBR extrapolation factor β")
@@ -349,7 +351,7 @@ def _add_evaluate(sub) -> None:
                    help="phase geometric gbr agbr (default: all four); FAMILY:VARIANT adds one fixed variant, "
                         "e.g. agbr:paper for the paper's exact recipe")
     p.add_argument("--experiments", nargs="+", choices=["bigant", "multipod"], help="experiments to run")
-    p.add_argument("-K", "--components", type=int, help="GBR/A-GBR mixture components (default 60)")
+    p.add_argument("-K", "--components", type=int, help=f"GBR/A-GBR mixture components (default {DEFAULT_COMPONENTS})")
     p.add_argument("--quick", action="store_true", help="K = 20, fewer frames and EM iterations")
     p.add_argument("--select", action="store_true",
                    help="choose each model's variant on validation folds of the training trials")

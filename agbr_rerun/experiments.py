@@ -24,12 +24,12 @@ from typing import Any
 
 import numpy as np
 
+from .config import DEFAULT_COMPONENTS, DEFAULT_MAX_ITER, MIXTURES, MODEL_NAMES, PAPER_RECIPE, QUICK
 from .errors import MocapFormatError, ModelError
 from .evaluate import COORDS, residual_rms, stride_displacements, stride_loss
 from .kinematics import Kinematics, change_body_frame, rigid_offset
 from .pipeline import MotilityPipeline, TrialPrediction
 
-MODEL_NAMES = ("phase", "geometric", "gbr", "agbr")
 
 # Candidate variants per model: (label, pipeline options, model parameters). "paper" is the paper's exact
 # recipe (TLS over all directions, std scaling, no guard, K = 60). The mixture grid, all with the
@@ -48,10 +48,10 @@ def _grid(extra: dict) -> list[tuple[str, dict, dict]]:
                 {"slope": slope, "n_components": K, "branching": branching, **extra})
 
     out = [v(s, t, K, b, "") for s, t in _SLOPES for K in (10, 30) for b in (True, False)]
-    out += [(f"{tag}-noise-K60", {}, {"slope": slope, "scale": "noise", "n_components": 60, **extra})
+    out += [(f"{tag}-noise-K{DEFAULT_COMPONENTS}", {}, {"slope": slope, "scale": "noise", "n_components": DEFAULT_COMPONENTS,
+                                                       **extra})
             for slope, tag in _SLOPES[:2]]
-    out.append(("paper", {}, {"slope": "tls", "tls": "plain", "scale": "std", "guard": None, "gamma": 1.0,
-                              "n_components": 60, **extra}))
+    out.append(("paper", {}, {**PAPER_RECIPE, "n_components": DEFAULT_COMPONENTS, **extra}))
     out += [v(s, t, K, False, d) for d in ("-d8", "-d12") for s, t in _SLOPES for K in (5, 10, 30)]
     out += [v("conditional", "cond", 10, True, "-d8"), v("conditional", "cond", 5, True, "-d12")]
     return out
@@ -92,7 +92,6 @@ CHOSEN: dict[str, dict[str, str]] = {
     "bigant": {"geometric": "d8", "gbr": "cond-eiv-K10-classic-d8", "agbr": "cond-eiv-K10-classic-d8-refitK20"},
     "multipod": {"geometric": "d12", "gbr": "cond-eiv-K10-classic-d12", "agbr": "cond-eiv-K10-classic-d12-linear"},
 }
-MIXTURES = ("gbr", "agbr")
 
 
 @dataclass
@@ -166,10 +165,11 @@ def _condition(entry: dict) -> float:
 def _make(model: str, opts: dict, params: dict, quick: bool, n_components: int | None) -> MotilityPipeline:
     params, opts = dict(params), dict(opts)
     if quick:
-        opts.setdefault("train_every", 6)
+        opts.setdefault("train_every", QUICK["train_every"])
     if model in MIXTURES:
-        params["n_components"] = n_components or (20 if quick else params.get("n_components", 60))
-        params.setdefault("max_iter", 60 if quick else 200)
+        params["n_components"] = n_components or (QUICK["n_components"] if quick else
+                                                  params.get("n_components", DEFAULT_COMPONENTS))
+        params.setdefault("max_iter", QUICK["max_iter"] if quick else DEFAULT_MAX_ITER)
     return MotilityPipeline(model, model_params=params, name=model, **opts)
 
 
@@ -292,7 +292,7 @@ def run_experiments(
             # without selection: the recorded validation choice, unless the caller gave its own variants
             default = fixed or (table[family][0][0] if variants else
                                 CHOSEN.get(exp, {}).get(family, table[family][0][0]))
-            cands = table[family][: (2 if quick else None)] if select and not fixed else [
+            cands = table[family][: (QUICK["candidates"] if quick else None)] if select and not fixed else [
                 next((c for c in table[family] if c[0] == default), table[family][0])]
             if select and not fixed and folds:  # a single candidate is scored too, for the record
                 scores = {}

@@ -13,6 +13,7 @@ import numpy as np
 from scipy.signal import savgol_coeffs, savgol_filter
 from sklearn.decomposition import PCA
 
+from .config import default_body_markers
 from .errors import ModelError, MocapFormatError
 from .trial import Trial
 
@@ -147,7 +148,7 @@ def body_layout(trials: Sequence[Trial], body_markers: list[str] | None = None) 
     layout=...)` to every trial, so all trials use the same body frame."""
     means, travel = [], np.zeros(2)
     for t in trials:
-        names = body_markers or [n for n in t.marker_names if n.lower().startswith("body")]
+        names = body_markers or default_body_markers(t.marker_names)
         mean, disp = _mean_config(t.markers[:, [t.marker_names.index(n) for n in names]], t.path)
         if means:  # express this trial's layout and travel in the first trial's snapshot frame
             g = kabsch(mean[None], means[0])[0]
@@ -196,7 +197,7 @@ def _poses(trial, body, body_markers, layout) -> tuple[np.ndarray, np.ndarray | 
         if body not in trial.bodies:
             raise MocapFormatError(trial.path, f"no 6D body {body!r} (have {sorted(trial.bodies)})")
         return trial.bodies[body], None
-    names = body_markers or [n for n in trial.marker_names if n.lower().startswith("body")]
+    names = body_markers or default_body_markers(trial.marker_names)
     if len(names) < 3:
         raise MocapFormatError(trial.path, f"need >= 3 body markers for a rigid fit, found {names}")
     idx = [trial.marker_names.index(n) for n in names]
@@ -306,7 +307,7 @@ def compute_kinematics(
     auto = isinstance(smooth_s, str)
     if auto and smooth_s != "auto":
         raise ModelError(f"smooth_s must be a number of seconds or 'auto', got {smooth_s!r}")
-    names = body_markers or [n for n in trial.marker_names if n.lower().startswith("body")]
+    names = body_markers or default_body_markers(trial.marker_names)
     shape_idx = [i for i, n in enumerate(trial.marker_names) if n not in names]
     if not shape_idx:
         raise MocapFormatError(trial.path, "no shape markers (every marker is a body marker)")

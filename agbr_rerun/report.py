@@ -21,6 +21,7 @@ from matplotlib.patches import Ellipse
 from scipy.stats import gaussian_kde
 
 from .atomic import atomic_open, atomic_path
+from .config import MODEL_NAMES as MODEL_ORDER
 from .errors import AgbrError, MocapFormatError
 from .npz import npz_problem
 from .evaluate import COORDS, integrate_body_velocity
@@ -28,7 +29,6 @@ from .pipeline import TrialPrediction
 
 EVALUATION_FILE = "evaluation.npz"
 FORMAT_VERSION = 2
-MODEL_ORDER = ("phase", "geometric", "gbr", "agbr")
 COLORS = {"truth": "black", "phase": "tab:blue", "geometric": "tab:orange", "gbr": "tab:green",
           "agbr": "tab:red", "mean": "0.45", "oracle": "tab:purple"}
 UNITS = {"x": "m", "y": "m", "theta": "rad"}

@@ -21,6 +21,7 @@ from scipy.spatial.transform import Rotation
 from rerun.encodings import Vec3DBatch
 
 from .atomic import atomic_path
+from .config import is_body_marker
 from .errors import AgbrError
 from .trial import Trial
 
@@ -351,7 +352,7 @@ def check_prediction(name: str, p: "TrialPrediction", n_frames: int) -> None:
 
 def _body_height(trial: Trial) -> float:
     """Median height (m) of the body markers (or of all markers), where the planar body frame is drawn."""
-    idx = [i for i, n in enumerate(trial.marker_names) if n.lower().startswith("body")] or slice(None)
+    idx = [i for i, n in enumerate(trial.marker_names) if is_body_marker(n)] or slice(None)
     z = trial.markers[:, idx, 2]
     return float(np.nanmedian(z)) if np.isfinite(z).any() else 0.0
 

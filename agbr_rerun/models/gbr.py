@@ -16,6 +16,7 @@ from scipy.stats import chi2
 from sklearn.mixture import GaussianMixture
 from threadpoolctl import threadpool_limits
 
+from ..config import DEFAULT_COMPONENTS, DEFAULT_MAX_ITER, PAPER_RECIPE
 from ..errors import ModelError
 from ._common import ModelBase, as_matrix
 from .store import register_persistable
@@ -24,8 +25,6 @@ _LOG_2PI = math.log(2.0 * math.pi)
 _CHUNK_FLOATS = 4_000_000  # rows per chunk so that (rows, K, D) temporaries stay ~32 MB
 
 
-PAPER_RECIPE = {"slope": "tls", "tls": "plain", "tls_max_gain": None, "scale": "std", "gamma": 1.0,
-                "guard": None, "evidence": "current"}
 
 
 @dataclass
@@ -168,10 +167,10 @@ class GBR(ModelBase):
     x0) is the further remedy for fast-changing outputs.
     """
 
-    def __init__(self, n_components: int = 60, slope: str = "tls", branching: bool = True, *,
+    def __init__(self, n_components: int = DEFAULT_COMPONENTS, slope: str = "tls", branching: bool = True, *,
                  tls: str = "rank", tls_floor: float = 1e-3, tls_max_gain: float | None = 3.0,
                  scale="noise", gamma: float = 1.0, guard: float | None = 0.999, evidence: str = "current",
-                 reg_covar: float = 1e-6, n_init: int = 1, max_iter: int = 200, tol: float = 1e-3,
+                 reg_covar: float = 1e-6, n_init: int = 1, max_iter: int = DEFAULT_MAX_ITER, tol: float = 1e-3,
                  random_state: int | None = 0):
         self.n_components = n_components
         self.slope = slope
@@ -464,13 +463,13 @@ class AGBR(GBR):
     counted on the first mixture, before a refit with refit_components).
     """
 
-    def __init__(self, n_components: int = 60, slope: str = "tls", branching: bool = True, *,
+    def __init__(self, n_components: int = DEFAULT_COMPONENTS, slope: str = "tls", branching: bool = True, *,
                  alpha: float = 1.0, beta: float = 1.2, c: int = 5, velocity_columns=None,
                  extrapolate: str = "paper", warm_start: bool = True, refit_components: int | None = None,
                  tls: str = "rank", tls_floor: float = 1e-3,
                  tls_max_gain: float | None = 3.0, scale="noise", gamma: float = 1.0,
                  guard: float | None = 0.999, evidence: str = "current", reg_covar: float = 1e-6,
-                 n_init: int = 1, max_iter: int = 200, tol: float = 1e-3, random_state: int | None = 0):
+                 n_init: int = 1, max_iter: int = DEFAULT_MAX_ITER, tol: float = 1e-3, random_state: int | None = 0):
         super().__init__(n_components, slope, branching, tls=tls, tls_floor=tls_floor,
                          tls_max_gain=tls_max_gain, scale=scale,
                          gamma=gamma, guard=guard, evidence=evidence, reg_covar=reg_covar, n_init=n_init,

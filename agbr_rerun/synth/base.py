@@ -6,6 +6,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ..config import is_body_marker
 from ..trial import Trial
 from .mocap import add_gaps, rigid_body_poses, to_world
 from .physics import contact_weight, integrate_se2, solve_body_velocity
@@ -107,7 +108,7 @@ def simulate(robot: PlanarRobot, gait: GaitFn, *, seconds: float, rate: float, o
                        mean_frames=gap_mean_frames, max_frames=gap_max_frames)
     bodies = {}
     if body_layout is not None:
-        body_idx = [i for i, m in enumerate(names) if m.startswith("body")]
+        body_idx = [i for i, m in enumerate(names) if is_body_marker(m)]
         bodies["body"] = rigid_body_poses(markers[:, body_idx], body_layout)
     trial = Trial(times=times, markers=markers, marker_names=names, rate=rate, bodies=bodies,
                   conditions=conditions, source={"path": None, "format": "synthetic", "header": {}})
