@@ -6,29 +6,9 @@ from collections.abc import Mapping
 import numpy as np
 
 from .errors import ModelError
+from .se2 import integrate_body_velocity, stride_batch
 
 COORDS = ("x", "y", "theta")
-
-
-def integrate_body_velocity(v: np.ndarray, dt: float) -> np.ndarray:
-    """Poses (..., L+1, 3) = (x, y, θ) from the identity, integrating body velocities v (..., L, 3)
-    (v_x, v_y m/s, ω rad/s), each held constant over its step of `dt` seconds (exact SE(2) exponential,
-    so a constant twist traces an exact circular arc)."""
-    v = np.asarray(v, float)
-    a = v[..., 2] * dt
-    small = np.abs(a) < 1e-8
-    a_safe = np.where(small, 1.0, a)
-    s = np.where(small, 1 - a**2 / 6, np.sin(a_safe) / a_safe)
-    c = np.where(small, a / 2, (1 - np.cos(a_safe)) / a_safe)
-    # step displacement in the frame at the start of the step
-    dx = (s * v[..., 0] - c * v[..., 1]) * dt
-    dy = (c * v[..., 0] + s * v[..., 1]) * dt
-    zero = np.zeros(v.shape[:-2] + (1,))
-    theta = np.concatenate([zero, np.cumsum(a, axis=-1)], axis=-1)
-    ct, st = np.cos(theta[..., :-1]), np.sin(theta[..., :-1])
-    x = np.concatenate([zero, np.cumsum(ct * dx - st * dy, axis=-1)], axis=-1)
-    y = np.concatenate([zero, np.cumsum(st * dx + ct * dy, axis=-1)], axis=-1)
-    return np.stack([x, y, theta], axis=-1)
 
 
 def stride_displacements(v: np.ndarray, stride_starts: np.ndarray, dt: float) -> np.ndarray:
@@ -39,16 +19,11 @@ def stride_displacements(v: np.ndarray, stride_starts: np.ndarray, dt: float) ->
     starts = np.asarray(stride_starts, int)
     if len(starts) < 2:
         return np.zeros((0, 3))
-    lengths = np.diff(starts)
-    if (lengths <= 0).any() or starts[0] < 0 or starts[-1] > len(v):
+    if (np.diff(starts) <= 0).any() or starts[0] < 0 or starts[-1] > len(v):
         raise ModelError(f"stride_starts must increase within [0, {len(v)}], got {starts.tolist()}")
-    L = lengths.max()
-    idx = starts[:-1, None] + np.arange(L)[None]
-    inside = np.arange(L)[None] < lengths[:, None]
-    seg = np.where(inside[..., None], v[np.minimum(idx, len(v) - 1)], 0.0)  # padding integrates to nothing
+    seg = stride_batch(starts).gather(v, fill=0.0)  # padding integrates to nothing
     disp = integrate_body_velocity(seg, dt)[:, -1]
-    bad = ~(np.isfinite(seg) | ~inside[..., None]).all(axis=(1, 2))
-    disp[bad] = np.nan
+    disp[~np.isfinite(seg).all(axis=(1, 2))] = np.nan
     return disp
 
 

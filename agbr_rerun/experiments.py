@@ -27,8 +27,9 @@ import numpy as np
 from .config import DEFAULT_COMPONENTS, DEFAULT_MAX_ITER, MIXTURES, MODEL_NAMES, PAPER_RECIPE, QUICK
 from .errors import MocapFormatError, ModelError
 from .evaluate import COORDS, residual_rms, stride_displacements, stride_loss
-from .kinematics import Kinematics, change_body_frame, rigid_offset
+from .kinematics import Kinematics
 from .pipeline import MotilityPipeline, TrialPrediction
+from .se2 import reexpress
 
 
 # Candidate variants per model: (label, pipeline options, model parameters). "paper" is the paper's exact
@@ -212,11 +213,11 @@ def _references(recs: Sequence[_Rec], preds: Sequence[TrialPrediction]) -> dict[
 def oracle_velocity(kin: Kinematics, truth: dict[str, np.ndarray]) -> np.ndarray:
     """True v_b (T, 3) expressed in the measured body frame. A marker-based frame sits at a fixed rigid
     offset from the simulator's body frame (origin at the markers' centroid, x along the training
-    travel); the offset is fitted on the trial's own truth pose (`kinematics.rigid_offset`), so the
+    travel); the offset is fitted on the trial's own truth pose (`se2.reexpress`), so the
     oracle measures the noise floor and not the choice of frame."""
     if "pose" not in truth:
         return truth["v_body"]
-    return change_body_frame(truth["v_body"], rigid_offset(kin.pose, truth["pose"]))
+    return reexpress(truth["v_body"], truth["pose"], kin.pose)
 
 
 def _folds(recs: Sequence[_Rec]) -> list[tuple[list[_Rec], list[_Rec]]]:

@@ -15,6 +15,7 @@ from sklearn.decomposition import PCA
 
 from .config import default_body_markers
 from .errors import ModelError, MocapFormatError
+from .se2 import kabsch, planar_pose, world_to_body
 from .trial import Trial
 
 
@@ -79,35 +80,6 @@ def runs(mask: np.ndarray, min_length: int = 1) -> list[tuple[int, int]]:
     return [(int(s), int(e)) for s, e in zip(edges[::2], edges[1::2]) if e - s >= min_length]
 
 
-def kabsch(points: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    """Rigid poses (T, 4, 4) that best map `reference` (B, 3) onto `points` (T, B, 3) (NaN = missing).
-
-    Least squares over the markers present in each frame; NaN poses where fewer than 3 are present.
-    """
-    w = np.isfinite(points).all(axis=2).astype(float)  # (T, B)
-    n = w.sum(axis=1)
-    p = np.where(w[..., None] > 0, points, 0.0)
-    safe_n = np.maximum(n, 1)[:, None]
-    cp = p.sum(axis=1) / safe_n  # (T, 3)
-    cq = (w @ reference) / safe_n
-    P = (p - cp[:, None]) * w[..., None]
-    Q = (reference[None] - cq[:, None]) * w[..., None]
-    H = np.einsum("tbi,tbj->tij", Q, P)  # reference → points
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(np.einsum("tij,tjk->tik", U, Vt)))
-    D = np.zeros((len(d), 3, 3))
-    D[:, 0, 0] = 1
-    D[:, 1, 1] = 1
-    D[:, 2, 2] = np.where(d == 0, 1, d)
-    R = np.einsum("tji,tjk,tlk->til", Vt, D, U)  # V D Uᵀ
-    g = np.zeros((len(n), 4, 4))
-    g[:, :3, :3] = R
-    g[:, :3, 3] = cp - np.einsum("tij,tj->ti", R, cq)
-    g[:, 3, 3] = 1
-    g[n < 3] = np.nan
-    return g
-
-
 def _mean_config(points: np.ndarray, path) -> tuple[np.ndarray, np.ndarray]:
     """Mean body-marker configuration (B, 3), centred, in the frame of a world-aligned snapshot (z up),
     and the summed horizontal body-frame displacement (2,) m of the trial in that frame."""
@@ -158,38 +130,6 @@ def body_layout(trials: Sequence[Trial], body_markers: list[str] | None = None) 
     return _along(np.mean(means, axis=0), travel, trials[0].path if trials else None)
 
 
-def rigid_offset(pose: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    """Fixed planar offset h = (x, y, δ) (m, m, rad) with pose ≈ reference · h, least squares over the
-    frames where both (T, 3) poses are finite: δ the circular mean heading difference, (x, y) the mean of
-    the position difference in the reference body frame."""
-    ok = np.isfinite(pose).all(axis=1) & np.isfinite(reference).all(axis=1)
-    if not ok.any():
-        raise ModelError("rigid_offset: no frame where both poses are known")
-    p, q = pose[ok], reference[ok]
-    delta = np.angle(np.mean(np.exp(1j * (p[:, 2] - q[:, 2]))))
-    c, s = np.cos(q[:, 2]), np.sin(q[:, 2])
-    d = p[:, :2] - q[:, :2]
-    return np.r_[np.mean(c * d[:, 0] + s * d[:, 1]), np.mean(-s * d[:, 0] + c * d[:, 1]), delta]
-
-
-def change_body_frame(v: np.ndarray, offset: np.ndarray) -> np.ndarray:
-    """Body velocities (..., 3) of frame g expressed in the frame g·h, h = `offset` (x, y, δ):
-    Ad_{h⁻¹} v = (R(−δ)(v_xy + ω·(−h_y, h_x)), ω)."""
-    v = np.asarray(v, float)
-    hx, hy, d = offset
-    ux, uy = v[..., 0] - v[..., 2] * hy, v[..., 1] + v[..., 2] * hx
-    c, s = np.cos(d), np.sin(d)
-    return np.stack([c * ux + s * uy, -s * ux + c * uy, v[..., 2]], axis=-1)
-
-
-def body_poses(trial: Trial, body: str | None = None, body_markers: list[str] | None = None,
-               layout: np.ndarray | None = None) -> np.ndarray:
-    """Body poses (T, 4, 4) in the world: the named (or only) 6D body, else a Kabsch fit of the body
-    markers (names starting with ``body`` by default) to `layout` (B, 3) or, without one, to the trial's
-    own mean configuration (see `body_layout`)."""
-    return _poses(trial, body, body_markers, layout)[0]
-
-
 def _poses(trial, body, body_markers, layout) -> tuple[np.ndarray, np.ndarray | None]:
     if body is None and len(trial.bodies) == 1 and body_markers is None:
         body = next(iter(trial.bodies))
@@ -206,16 +146,6 @@ def _poses(trial, body, body_markers, layout) -> tuple[np.ndarray, np.ndarray | 
         raise MocapFormatError(trial.path, f"body layout has shape {np.shape(layout)}, expected ({len(idx)}, 3)")
     layout = _reference_config(pts, trial.path) if layout is None else np.asarray(layout, float)
     return kabsch(pts, layout), layout
-
-
-def planar_pose(g: np.ndarray) -> np.ndarray:
-    """SE(2) projection (T, 3) = (x, y, θ) of poses (T, 4, 4); θ of the rotation about z closest to the
-    pose's rotation (least squares over its x-y block), unwrapped over
-    the finite frames."""
-    theta = np.arctan2(g[:, 1, 0] - g[:, 0, 1], g[:, 0, 0] + g[:, 1, 1])  # closest planar rotation
-    ok = np.isfinite(theta)
-    theta[ok] = np.unwrap(theta[ok])
-    return np.column_stack([g[:, 0, 3], g[:, 1, 3], theta])
 
 
 AUTO_RANGE_S = (0.05, 1.0)  # candidate windows of smooth_s="auto", s (the top bounds the frames lost at gaps)
@@ -235,15 +165,9 @@ def noise_std(a: np.ndarray, order: int, raw_ok: np.ndarray | None = None,
         d = np.where(win.all(axis=-1), d, np.nan)
     if heading is not None:
         th = heading[order // 2:len(heading) - (order + 1) // 2]
-        d = np.column_stack([_rotate(d[:, :3], th), d[:, 3:]])
+        d = np.column_stack([world_to_body(d[:, :3], th), d[:, 3:]])
     mad = np.nanmedian(np.abs(d - np.nanmedian(d, axis=0)), axis=0)
     return 1.4826 * mad / np.sqrt(comb(2 * order, order))
-
-
-def _rotate(d: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    """World-frame pose rates (N, 3) → body velocities (v_x, v_y, ω) with headings theta (N,)."""
-    c, s = np.cos(theta), np.sin(theta)
-    return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]])
 
 
 def auto_windows(pose: np.ndarray, segments: list[tuple[int, int]], rate: float, polyorder: int,
@@ -279,7 +203,7 @@ def auto_windows(pose: np.ndarray, segments: list[tuple[int, int]], rate: float,
         for s, e in use:
             d = [savgol_filter(pose[s:e], w, q, deriv=1, delta=dt, axis=0)[half:e - s - half]
                  for q in (polyorder, polyorder + 2)]
-            diff.append(_rotate(d[0] - d[1], pose[s + half:e - half, 2]))
+            diff.append(world_to_body(d[0] - d[1], pose[s + half:e - half, 2]))
         h = savgol_coeffs(w, polyorder, deriv=1, delta=dt)
         hp = savgol_coeffs(w, polyorder + 2, deriv=1, delta=dt)
         risk[i] = np.mean(np.concatenate(diff) ** 2, axis=0) + s2 * (h @ h - (h - hp) @ (h - hp))
@@ -338,7 +262,7 @@ def compute_kinematics(
     valid = np.zeros(T, bool)
     for s, e in segments:  # segments, not samples
         # the world-frame rates mix into v_x and v_y, so each body axis is rotated from its own window
-        rate_w = {w: _rotate(savgol_filter(pose[s:e], w, polyorder, deriv=1, delta=dt, axis=0), pose[s:e, 2])
+        rate_w = {w: world_to_body(savgol_filter(pose[s:e], w, polyorder, deriv=1, delta=dt, axis=0), pose[s:e, 2])
                   for w in set(w_v.tolist())}
         v[s:e] = np.column_stack([rate_w[w][:, c] for c, w in enumerate(w_v.tolist())])
         r[s:e] = savgol_filter(shape[s:e], w_shape, polyorder, axis=0)

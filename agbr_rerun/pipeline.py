@@ -13,6 +13,7 @@ from .evaluate import stride_displacements
 from .kinematics import Kinematics, ShapeReducer, body_layout, compute_kinematics
 from .models import GBR, MODELS, RolloutResult, load_objects, register_persistable, save_objects
 from .phase import PhaseEstimator, stride_starts
+from .se2 import stride_batch
 from .trial import Trial
 
 register_persistable(ShapeReducer)
@@ -191,19 +192,13 @@ class MotilityPipeline:
         weights = fired = None
         good = np.flatnonzero(valid) if S else np.zeros(0, int)
         if len(good):
-            lengths = np.diff(starts)[good]
-            L = int(lengths.max())
-            rows = starts[good, None] + np.minimum(np.arange(L)[None], lengths[:, None] - 1)
-            res = self.model.rollout(f.X[rows], k.v_body[starts[good] - 1], phase=f.phase[rows],
+            batch = stride_batch(starts, good)
+            res = self.model.rollout(batch.gather(f.X), k.v_body[starts[good] - 1], phase=batch.gather(f.phase),
                                      return_weights=True)
-            y = res.y if isinstance(res, RolloutResult) else res
-            inside = np.arange(L)[None] < lengths[:, None]
-            vr[rows[inside]] = y[inside]
+            vr = batch.scatter(res.y if isinstance(res, RolloutResult) else res, T)
             if isinstance(res, RolloutResult):
-                weights = np.full((T, res.weights.shape[-1]), np.nan)
-                weights[rows[inside]] = res.weights[inside]
-                fired = np.zeros(T, bool)
-                fired[rows[inside]] = res.guard_fired[inside]
+                weights = batch.scatter(res.weights, T)
+                fired = batch.scatter(res.guard_fired, T, fill=False)
         disp_true = stride_displacements(k.v_body, starts, dt)
         disp_pred = stride_displacements(vr, starts, dt)
         disp_true[~valid] = np.nan

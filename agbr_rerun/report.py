@@ -24,7 +24,8 @@ from .atomic import atomic_open, atomic_path
 from .config import MODEL_NAMES as MODEL_ORDER
 from .errors import AgbrError, MocapFormatError
 from .npz import npz_problem
-from .evaluate import COORDS, integrate_body_velocity
+from .evaluate import COORDS
+from .se2 import compose, integrate_body_velocity, reexpress, stride_batch
 from .pipeline import TrialPrediction
 
 EVALUATION_FILE = "evaluation.npz"
@@ -143,7 +144,6 @@ def _prediction(z, prefix: str, model: str, absent: Sequence[str]) -> TrialPredi
 def _truth_v_body(root: Path, entry: dict, pose: np.ndarray) -> np.ndarray | None:
     """True v_b (T, 3) expressed in the measured body frame (`pose` (T, 3), as the summary's map error
     and `experiments.oracle_velocity`: a marker-based frame sits at a fixed offset from the simulator's)."""
-    from .kinematics import change_body_frame, rigid_offset
     from .synth.truth import GroundTruth
 
     if not entry.get("truth"):
@@ -152,7 +152,7 @@ def _truth_v_body(root: Path, entry: dict, pose: np.ndarray) -> np.ndarray | Non
     truth = GroundTruth.load(path)
     if truth.v_body.shape != (len(pose), 3):
         raise MocapFormatError(path, f"true v_body has shape {truth.v_body.shape}, the trial has {len(pose)} frames")
-    return change_body_frame(truth.v_body, rigid_offset(pose, truth.pose))
+    return reexpress(truth.v_body, truth.pose, pose)
 
 
 def _json_default(obj):
@@ -174,24 +174,12 @@ def experiment_summary(summary: Mapping) -> dict:
 # ---- per-stride geometry ------------------------------------------------------------------------
 
 
-def _compose(g: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """SE(2) poses g ∘ d for (..., 3) arrays of (x, y, θ)."""
-    c, s = np.cos(g[..., 2]), np.sin(g[..., 2])
-    return np.stack([g[..., 0] + c * d[..., 0] - s * d[..., 1], g[..., 1] + s * d[..., 0] + c * d[..., 1],
-                     g[..., 2] + d[..., 2]], axis=-1)
-
-
 def _local_paths(pred: TrialPrediction, idx: np.ndarray) -> np.ndarray:
     """Paths (len(idx), L+1, 3) of strides `idx` integrated from the identity with the model's
     free-running v_rollout; shorter strides are padded by repeating their end pose."""
-    starts = np.asarray(pred.stride_starts, int)
     if not len(idx):
         return np.zeros((0, 1, 3))
-    lengths = np.diff(starts)[idx]
-    L = int(lengths.max())
-    inside = np.arange(L)[None] < lengths[:, None]
-    seg = np.where(inside[..., None], pred.v_rollout[np.minimum(starts[idx, None] + np.arange(L)[None],
-                                                                len(pred.v_rollout) - 1)], 0.0)
+    seg = stride_batch(pred.stride_starts, idx).gather(pred.v_rollout, fill=0.0)
     return integrate_body_velocity(seg, _dt(pred))  # zero padding integrates to nothing
 
 
@@ -233,8 +221,8 @@ def chained_paths(pred: TrialPrediction, window: np.ndarray) -> np.ndarray:
     g = np.empty((len(window), 3))
     g[0] = pred.pose[pred.stride_starts[window[0]]]
     for k in range(1, len(window)):  # a handful of strides; each step needs the previous pose
-        g[k] = _compose(g[k - 1], pred.disp_pred[window[k - 1]])
-    return _compose(g[:, None], local)
+        g[k] = compose(g[k - 1], pred.disp_pred[window[k - 1]])
+    return compose(g[:, None], local)
 
 
 def stride_table(es: EvalSet, windows: Mapping[int, np.ndarray] | None = None) -> list[dict]:
@@ -248,7 +236,7 @@ def stride_table(es: EvalSet, windows: Mapping[int, np.ndarray] | None = None) -
             starts = np.asarray(p.stride_starts, int)
             i = np.flatnonzero(_usable(p))
             g0 = p.pose[starts[i]]
-            end = _compose(g0, p.disp_pred[i])
+            end = compose(g0, p.disp_pred[i])
             chain = np.full((len(i), 3), np.nan)
             w = np.asarray(windows.get(t, np.zeros(0, int)), int)
             if len(w) and np.isin(w, i).all():

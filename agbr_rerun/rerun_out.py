@@ -23,6 +23,7 @@ from rerun.encodings import Vec3DBatch
 from .atomic import atomic_path
 from .config import is_body_marker
 from .errors import AgbrError
+from .se2 import compose, integrate_body_velocity, stride_batch
 from .trial import Trial
 
 if TYPE_CHECKING:
@@ -155,30 +156,16 @@ def log_stride_values(rec, path: str, times: np.ndarray, stride_starts: np.ndarr
     log_scalars(rec, path, times, s, values, COORDS_D, strides=np.arange(len(s)))
 
 
-def compose(start: np.ndarray, local: np.ndarray) -> np.ndarray:
-    """World poses (..., L, 3) of poses `local` (..., L, 3) given in the frames of `start` (..., 3)."""
-    c, s = np.cos(start[..., None, 2]), np.sin(start[..., None, 2])
-    x, y = local[..., 0], local[..., 1]
-    return np.stack([start[..., None, 0] + c * x - s * y, start[..., None, 1] + s * x + c * y,
-                     start[..., None, 2] + local[..., 2]], axis=-1)
-
-
 def predicted_paths(pose: np.ndarray, v: np.ndarray, stride_starts: np.ndarray, dt: float) -> list[np.ndarray]:
     """Per stride the planar path (L_i + 1, 3) obtained by integrating v (T, 3) over the stride from the
     true stride-start pose. Strides are padded to one batch (zero velocity adds nothing), then cut."""
-    from .evaluate import integrate_body_velocity
-
     s = np.asarray(stride_starts, np.int64)
-    lengths = np.diff(s)
-    if lengths.size == 0:
+    if len(s) < 2:
         return []
-    L = int(lengths.max())
-    k = s[:-1, None] + np.arange(L)[None]
-    inside = np.arange(L)[None] < lengths[:, None]
-    batch = np.where(inside[..., None], v[np.minimum(k, len(v) - 1)], 0.0)
-    local = integrate_body_velocity(batch, dt)
-    world = compose(pose[s[:-1]], local)
-    return [world[i, : lengths[i] + 1] for i in range(len(lengths))]
+    batch = stride_batch(s)
+    local = integrate_body_velocity(batch.gather(v, fill=0.0), dt)
+    world = compose(pose[s[:-1], None], local)
+    return [world[i, : n + 1] for i, n in enumerate(batch.lengths)]
 
 
 def true_paths(pose: np.ndarray, stride_starts: np.ndarray) -> list[np.ndarray]:

@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from agbr_rerun.errors import ModelError
-from agbr_rerun.evaluate import integrate_body_velocity, loss_table, stride_displacements, stride_loss
+from agbr_rerun.evaluate import loss_table, stride_displacements, stride_loss
+from agbr_rerun.se2 import integrate_body_velocity
 
 
 def test_constant_twist_traces_circular_arc():

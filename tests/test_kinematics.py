@@ -4,7 +4,8 @@ import pytest
 
 from _kin_helpers import BODY, rigid_walker
 from agbr_rerun.errors import ModelError, MocapFormatError
-from agbr_rerun.kinematics import ShapeReducer, compute_kinematics, fill_gaps, kabsch, runs
+from agbr_rerun.kinematics import ShapeReducer, compute_kinematics, fill_gaps, runs
+from agbr_rerun.se2 import kabsch
 
 
 def _corr(a, b):
@@ -198,7 +199,7 @@ def test_body_layout_axis_is_weighted_by_distance_travelled():
 
 
 def test_rigid_offset_recovers_a_known_frame_offset_and_maps_velocities():
-    from agbr_rerun.kinematics import change_body_frame, rigid_offset
+    from agbr_rerun.se2 import change_body_frame, rigid_offset
 
     trial, truth = rigid_walker()
     h = np.array([0.04, -0.03, 0.5])

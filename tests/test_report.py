@@ -19,7 +19,7 @@ from _env import child_env
 from agbr_rerun import report
 from agbr_rerun.errors import MocapFormatError
 from agbr_rerun.experiments import run_experiments
-from agbr_rerun.kinematics import change_body_frame, rigid_offset
+from agbr_rerun.se2 import change_body_frame, rigid_offset
 from agbr_rerun.synth.recordings import build_recordings, recording_plan
 
 AGBR = Path(sys.executable).with_name("agbr")
