@@ -1,35 +1,17 @@
-"""agbr-rerun: mocap → MCAP, A-GBR motility-map models, and Rerun recordings for legged locomotion."""
+"""agbr-rerun: mocap → MCAP, A-GBR motility-map models, and Rerun recordings for legged locomotion.
+
+The three calls most users need: `read_trial` (any supported mocap or MCAP file → `Trial`),
+`load_model` (a model file written by `agbr fit` → `MotilityPipeline`) and `annotate` (a trial and
+models → `Annotation`: polars tables, branch weights, `.save_rrd`).
+"""
 from __future__ import annotations
 
-from importlib.metadata import PackageNotFoundError, version
+from ._version import __version__
+from .annotation import Annotation, annotate
+from .errors import AgbrError, MocapFormatError, ModelError
+from .pipeline import MotilityPipeline, TrialPrediction, load_model
+from .readers import read_trial
+from .trial import Analog, Event, Trial
 
-from .errors import AgbrError, ModelError, MocapFormatError
-from .trial import Trial
-
-try:
-    __version__ = version("agbr-rerun")
-except PackageNotFoundError:  # running from a source tree without installation
-    __version__ = "0.0.0+unknown"
-
-__all__ = ["AgbrError", "ModelError", "MocapFormatError", "Trial", "__version__", "annotate", "load_model", "read_trial"]
-
-
-def read_trial(path, **options) -> Trial:
-    """Read one recording (Qualisys TSV, CSV, Multipod csv.gz or MCAP), chosen by content sniffing."""
-    from .readers import read_trial as _read
-
-    return _read(path, **options)
-
-
-def annotate(trial: Trial, models, **options):
-    """Annotate a trial with fitted models → `annotation.Annotation` (polars tables, weights, .rrd)."""
-    from .annotation import annotate as _annotate
-
-    return _annotate(trial, models, **options)
-
-
-def load_model(path):
-    """Load a saved `MotilityPipeline` (.npz written by `agbr fit` or `MotilityPipeline.save`)."""
-    from .pipeline import load_model as _load
-
-    return _load(path)
+__all__ = ["AgbrError", "Analog", "Annotation", "Event", "MocapFormatError", "ModelError", "MotilityPipeline", "Trial",
+           "TrialPrediction", "__version__", "annotate", "load_model", "read_trial"]

@@ -14,7 +14,8 @@ import polars as pl
 import polars.selectors as cs
 from scipy.stats import entropy
 
-from . import rerun_out as ro
+from .rrd import writer as ro
+from .rrd.blueprint import blueprint as rrd_blueprint
 from .errors import AgbrError, ModelError
 from .evaluate import COORDS, loss_table
 from .trial import Trial
@@ -51,7 +52,7 @@ class Annotation:
 
     def blueprint(self, prefix: str = ""):
         """The recording's default layout (rerun.blueprint.Blueprint)."""
-        return ro.blueprint(list(self.predictions), list(self.weights), prefix=prefix)
+        return rrd_blueprint(list(self.predictions), list(self.weights), prefix=prefix)
 
     def save_rrd(self, path: str | os.PathLike[str]) -> Path:
         """Write the annotated trial as one .rrd (atomic, deterministic, blueprint embedded)."""
@@ -184,7 +185,7 @@ def _fmt(v: Any) -> str:
 
 def summary_markdown(trial: Trial, losses: Sequence[Mapping[str, Any]], params: Mapping[str, Mapping[str, Any]]) -> str:
     """Markdown: per-model loss table, model parameters and the trial's provenance."""
-    from . import __version__
+    from ._version import __version__
 
     src = trial.source or {}
     lines = [f"# {Path(str(trial.path or 'trial')).name}", "",

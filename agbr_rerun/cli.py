@@ -235,7 +235,7 @@ def _add_annotate(sub) -> None:
 def _live_stream(args):
     if not (args.spawn or args.connect):
         return None
-    from . import rerun_out as ro
+    from .rrd import writer as ro
 
     def open_stream(trial):
         rec = ro.new_recording(trial)

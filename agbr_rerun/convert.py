@@ -121,7 +121,7 @@ def is_up_to_date(source: str | Path, output: str | Path, fingerprint: dict[str,
 
 def convert_one(source: str | Path, output: str | Path, force: bool = False, compression: str = "lz4") -> FileResult:
     """Convert one file (in this process). Reader and file-system errors become a "failed" result."""
-    from . import __version__
+    from ._version import __version__
     from .mcap_io import write_mcap
     from .readers import read_trial
 

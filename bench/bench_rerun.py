@@ -12,7 +12,7 @@ import rerun as rr
 from common import side_by_side
 
 from agbr_rerun import annotate
-from agbr_rerun import rerun_out as ro
+from agbr_rerun.rrd import writer as ro
 from agbr_rerun.pipeline import MotilityPipeline
 from agbr_rerun.synth.bigant import simulate_bigant
 

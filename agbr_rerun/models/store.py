@@ -34,7 +34,7 @@ def register_persistable(cls: type) -> type:
 
 
 def _version() -> str:
-    from .. import __version__
+    from .._version import __version__
 
     return __version__
 

@@ -1,4 +1,4 @@
-"""rerun_out: arrays → .rrd, read back with Rerun's own reader and checked against known geometry."""
+"""rrd.writer: arrays → .rrd, read back with Rerun's own reader and checked against known geometry."""
 from __future__ import annotations
 
 import os
@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from agbr_rerun import rerun_out as ro
+from agbr_rerun.rrd import writer as ro
 from agbr_rerun.errors import AgbrError
 from agbr_rerun.evaluate import stride_displacements
 from agbr_rerun.trial import Trial

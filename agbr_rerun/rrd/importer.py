@@ -22,9 +22,9 @@ def handles(path: str) -> bool:
     """True when the content of `path` sniffs as Qualisys TSV, Multipod csv.gz or a CSV whose header names
     marker columns (not any CSV: the viewer offers every file to every importer; not MCAP: Rerun imports
     our Foxglove-schema MCAP files itself)."""
-    from .errors import MocapFormatError
-    from .readers import sniff_format
-    from .readers.csv import has_marker_columns
+    from ..errors import MocapFormatError
+    from ..readers import sniff_format
+    from ..readers.csv import has_marker_columns
 
     if not os.path.isfile(path):
         return False
@@ -61,24 +61,25 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _run(args) -> int:
-    from . import read_trial
-    from .errors import AgbrError
-    from . import rerun_out as ro
+    from .. import read_trial
+    from ..errors import AgbrError
+    from . import writer
+    from .blueprint import blueprint
 
     model_path = os.environ.get("AGBR_MODEL")
     try:  # the content sniffed as mocap: a reading error is a real error, reported with file and line
         trial = read_trial(args.path)
         if model_path:
-            from . import annotate, load_model  # the lazy package-level functions
+            from .. import annotate, load_model
 
             ann = annotate(trial, [load_model(model_path)])
             preds, summary, pose, v = ann.predictions, ann.summary, None, None
         else:
-            from .annotation import summary_markdown
+            from ..annotation import summary_markdown
 
             preds, summary = {}, summary_markdown(trial, [], {})
             pose, v = _kinematics(trial)
-        rec = ro.new_recording(trial, application_id=args.application_id or ro.APP_ID,
+        rec = writer.new_recording(trial, application_id=args.application_id or writer.APP_ID,
                                recording_id=args.recording_id)
     except AgbrError as exc:  # includes RERUN=off: a message, not a traceback
         print(f"rerun-importer-agbr: {exc}", file=sys.stderr)
@@ -86,9 +87,9 @@ def _run(args) -> int:
     prefix = args.entity_path_prefix or ""
     # a blueprint only for a recording of our own; never override the layout of a recording being added to
     weighted = [n for n, p in preds.items() if p.weights is not None]
-    bp = None if args.opened_application_id else ro.blueprint(list(preds), weighted, prefix=prefix)
+    bp = None if args.opened_application_id else blueprint(list(preds), weighted, prefix=prefix)
     rec.stdout(default_blueprint=bp)
-    ro.log_annotated_trial(rec, trial, preds, summary=summary, pose=pose, v_body=v, prefix=prefix)
+    writer.log_annotated_trial(rec, trial, preds, summary=summary, pose=pose, v_body=v, prefix=prefix)
     rec.flush()
     rec.disconnect()
     return 0
@@ -96,8 +97,8 @@ def _run(args) -> int:
 
 def _kinematics(trial):
     """(pose, v_body) from the body frame, or (None, None) when the trial has no body to follow."""
-    from .errors import MocapFormatError
-    from .kinematics import compute_kinematics
+    from ..errors import MocapFormatError
+    from ..kinematics import compute_kinematics
 
     try:
         k = compute_kinematics(trial)

@@ -1,4 +1,4 @@
-"""Trial + per-frame / per-stride arrays → one Rerun recording (layout in docs/viewer.md), with blueprint.
+"""Trial + per-frame / per-stride arrays → one Rerun recording (layout in docs/viewer.md).
 
 Everything is logged columnar (`send_columns`), `log_time` is off and the recording id is derived from the
 trial's content, so the same inputs give the same data. Entity paths are relative to an optional prefix
@@ -6,7 +6,6 @@ trial's content, so the same inputs give the same data. Entity paths are relativ
 """
 from __future__ import annotations
 
-import functools
 import hashlib
 import uuid
 from collections.abc import Mapping, Sequence
@@ -16,22 +15,21 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pyarrow as pa
 import rerun as rr
-import rerun.blueprint as rrb
 from scipy.spatial.transform import Rotation
 from rerun.encodings import Vec3DBatch
 
-from .atomic import atomic_path
-from .config import is_body_marker
-from .errors import AgbrError
-from .se2 import compose, integrate_body_velocity, stride_batch
-from .trial import Trial
+from ..atomic import atomic_path
+from ..config import is_body_marker
+from ..errors import AgbrError
+from .blueprint import COORDS_D, COORDS_V, prefixed
+from ..se2 import compose, integrate_body_velocity, stride_batch
+from ..trial import Trial
+from .blueprint import shared_blueprint
 
 if TYPE_CHECKING:
-    from .pipeline import TrialPrediction
+    from ..pipeline import TrialPrediction
 
 APP_ID = "agbr_rerun"
-COORDS_V = ("vx", "vy", "omega")
-COORDS_D = ("x", "y", "theta")
 _STRIP_TYPE = rr.components.LineStrip3DBatch([]).as_arrow_array().type  # Arrow type of one LineStrip3D
 _NS = uuid.UUID("5b0f7e2c-3d8e-4d43-9a51-7f6c2b1a0e42")
 
@@ -61,15 +59,11 @@ def new_recording(
     return rec
 
 
-def _p(prefix: str, path: str) -> str:
-    return (prefix.rstrip("/") + path) if prefix else path
-
-
 def log_mocap(rec: rr.RecordingStream, trial: Trial, *, prefix: str = "") -> None:
     """Markers (Points3D per frame, class ids = marker index, labels via an AnnotationContext) and every
     6D body (Transform3D per frame at /world/bodies/<name>, lost frames skipped)."""
     T, M, _ = trial.markers.shape
-    path = _p(prefix, "/world/markers")
+    path = prefixed(prefix, "/world/markers")
     ok = _finite_rows(trial.markers)
     rec.log(
         path,
@@ -82,7 +76,7 @@ def log_mocap(rec: rr.RecordingStream, trial: Trial, *, prefix: str = "") -> Non
     )
     rec.send_columns(path, indexes=_index(trial.times, np.arange(T)), columns=cols.partition(ok.sum(axis=1)))
     for name, g in trial.bodies.items():
-        _log_transforms(rec, _p(prefix, f"/world/bodies/{name}"), trial.times, g[:, :3, 3], g[:, :3, :3])
+        _log_transforms(rec, prefixed(prefix, f"/world/bodies/{name}"), trial.times, g[:, :3, 3], g[:, :3, :3])
 
 
 def _log_transforms(rec, path: str, times: np.ndarray, t: np.ndarray, R: np.ndarray, axis_length: float = 0.1):
@@ -98,7 +92,7 @@ def log_body_pose(
     rec: rr.RecordingStream, times: np.ndarray, pose: np.ndarray, *, height: float = 0.0, prefix: str = ""
 ) -> None:
     """Planar body pose (T, 3) = (x, y, θ) as a Transform3D per frame at /world/body (z = `height` m)."""
-    path = _p(prefix, "/world/body")
+    path = prefixed(prefix, "/world/body")
     rec.log(path, rr.TransformAxes3D(0.1), static=True)
     ok = np.flatnonzero(_finite_rows(pose))
     if ok.size:
@@ -146,7 +140,7 @@ def log_scalars(
 
 def log_velocity(rec: rr.RecordingStream, source: str, times: np.ndarray, v: np.ndarray, *, prefix: str = "") -> None:
     """Per-frame body velocity (T, 3) at /velocity/<source>/{vx,vy,omega} (m/s, m/s, rad/s)."""
-    log_scalars(rec, _p(prefix, f"/velocity/{source}"), times, np.arange(len(times)), v, COORDS_V)
+    log_scalars(rec, prefixed(prefix, f"/velocity/{source}"), times, np.arange(len(times)), v, COORDS_V)
 
 
 def log_stride_values(rec, path: str, times: np.ndarray, stride_starts: np.ndarray, values: np.ndarray) -> None:
@@ -236,41 +230,7 @@ def stride_mean(values: np.ndarray, stride_starts: np.ndarray) -> np.ndarray:
 
 def log_summary(rec, markdown: str, *, prefix: str = "") -> None:
     """Static markdown TextDocument at /summary."""
-    rec.log(_p(prefix, "/summary"), rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN), static=True)
-
-
-def blueprint(model_names: Sequence[str] = (), weight_models: Sequence[str] = (), *, prefix: str = "") -> rrb.Blueprint:
-    """3D view (markers, body, current stride's paths), all strides' paths, velocity / per-stride /
-    residual plots, branch weights per model, and the summary."""
-    P = lambda s: _p(prefix, s)  # noqa: E731
-    all_time = [rrb.VisibleTimeRange(t, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative())
-                for t in ("stride", "frame", "time")]
-    # query expressions support `/**` only as a suffix, so every series is listed explicitly
-    def series(root: str, sources: Sequence[str], c: str, title: str):
-        return rrb.TimeSeriesView(origin=P(root), contents=[f"+ $origin/{s}/{c}" for s in sources], name=f"{title} {c}")
-
-    sources = ["truth", *model_names]
-    plots = [series("/velocity", sources, c, "velocity") for c in COORDS_V]
-    strides = [series("/stride", sources, c, "stride") for c in COORDS_D]
-    resid = [series("/residual", model_names, c, "residual") for c in COORDS_D]
-    branch = [rrb.Vertical(rrb.TimeSeriesView(origin=P(f"/branch/{m}/weights"), name=f"{m} weights"),
-                           rrb.TimeSeriesView(origin=P(f"/branch/{m}"), contents=["$origin/dominant", "$origin/entropy"],
-                                              name=f"{m} dominant / entropy"),
-                           name=f"{m} branches")
-              for m in weight_models]
-    spatial = rrb.Vertical(
-        rrb.Spatial3DView(origin=P("/world"), name="3D (current stride)"),
-        rrb.Spatial3DView(origin=P("/world"), contents=["$origin/path/**", "$origin/body/**"],
-                          name="paths (all strides)", time_ranges=all_time),
-    )
-    right = rrb.Tabs(
-        rrb.Vertical(*plots, name="velocity"),
-        *([rrb.Vertical(*resid, name="residuals")] if model_names else []),
-        rrb.Vertical(*strides, name="strides"),
-        *branch,
-        rrb.TextDocumentView(origin=P("/summary"), name="summary"),
-    )
-    return rrb.Blueprint(rrb.Horizontal(spatial, right, column_shares=[1, 1]), collapse_panels=False)
+    rec.log(prefixed(prefix, "/summary"), rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN), static=True)
 
 
 def log_annotated_trial(
@@ -308,15 +268,15 @@ def log_annotated_trial(
             # a segmentation not logged yet (the first model's is plain "truth") gets its own truth entity
             tname = "truth" if not logged_segmentations else f"truth_{name}"
             logged_segmentations.append(starts)
-            log_stride_values(rec, _p(prefix, f"/stride/{tname}"), times, starts, p.disp_true)
-            log_paths(rec, _p(prefix, f"/world/path/{tname}"), times, starts, true_paths(p.pose, starts))
-        log_stride_values(rec, _p(prefix, f"/stride/{name}"), times, starts, p.disp_pred)
+            log_stride_values(rec, prefixed(prefix, f"/stride/{tname}"), times, starts, p.disp_true)
+            log_paths(rec, prefixed(prefix, f"/world/path/{tname}"), times, starts, true_paths(p.pose, starts))
+        log_stride_values(rec, prefixed(prefix, f"/stride/{name}"), times, starts, p.disp_pred)
         resid = np.asarray(p.disp_pred) - np.asarray(p.disp_true)
-        log_stride_values(rec, _p(prefix, f"/residual/{name}"), times, starts, resid)
+        log_stride_values(rec, prefixed(prefix, f"/residual/{name}"), times, starts, resid)
         paths = predicted_paths(p.pose, p.v_rollout, starts, 1.0 / trial.rate)
-        log_paths(rec, _p(prefix, f"/world/path/{name}"), times, starts, paths)
+        log_paths(rec, prefixed(prefix, f"/world/path/{name}"), times, starts, paths)
         if p.weights is not None:
-            log_weights(rec, _p(prefix, f"/branch/{name}"), times, p.weights, starts)
+            log_weights(rec, prefixed(prefix, f"/branch/{name}"), times, p.weights, starts)
     if summary is not None:
         log_summary(rec, summary, prefix=prefix)
 
@@ -344,12 +304,6 @@ def _body_height(trial: Trial) -> float:
     return float(np.nanmedian(z)) if np.isfinite(z).any() else 0.0
 
 
-@functools.lru_cache(maxsize=8)
-def _shared_blueprint(model_names: tuple[str, ...], weight_models: tuple[str, ...]) -> rrb.Blueprint:
-    # a batch of files with the same models shares one (never mutated) blueprint: building it is ~0.6 ms
-    return blueprint(model_names, weight_models)
-
-
 def write_rrd(
     path: str | Path,
     trial: Trial,
@@ -361,7 +315,7 @@ def write_rrd(
 ) -> Path:
     """Write one trial's annotated recording to `path` (atomically) with the embedded blueprint."""
     preds = dict(predictions) if isinstance(predictions, Mapping) else {p.model_name: p for p in predictions}
-    bp = _shared_blueprint(tuple(preds), tuple(n for n, p in preds.items() if p.weights is not None))
+    bp = shared_blueprint(tuple(preds), tuple(n for n, p in preds.items() if p.weights is not None))
     rec = new_recording(trial)
     with atomic_path(path) as tmp:
         rec.save(str(tmp), default_blueprint=bp)
