@@ -11,6 +11,11 @@ MIXTURES: tuple[str, ...] = ("gbr", "agbr")
 #: display names of the models
 MODEL_LABELS: dict[str, str] = {"phase": "Phase", "geometric": "Geometric", "gbr": "GBR", "agbr": "A-GBR"}
 
+#: one colour per model in every figure and recording view (matplotlib's tab10: blue, orange, green, red)
+MODEL_COLORS: dict[str, str] = {"phase": "#1f77b4", "geometric": "#ff7f0e", "gbr": "#2ca02c", "agbr": "#d62728"}
+#: colours of what the models are compared with: the measured truth and the reference rows
+REFERENCE_COLORS: dict[str, str] = {"truth": "#000000", "mean": "#737373", "oracle": "#9467bd"}
+
 #: mixture components K when nothing else is said
 DEFAULT_COMPONENTS = 60
 #: EM iterations of a mixture fit
