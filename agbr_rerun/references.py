@@ -58,7 +58,7 @@ class StrideRidge:
     def __init__(self, alpha: float = 1.0):
         self.alpha = alpha
 
-    def fit(self, features: np.ndarray, disp: np.ndarray) -> "StrideRidge":
+    def fit(self, features: np.ndarray, disp: np.ndarray) -> StrideRidge:
         F, Y = np.asarray(features, float), np.asarray(disp, float)
         ok = np.isfinite(F).all(axis=1) & np.isfinite(Y).all(axis=1)
         if ok.sum() < 2:
