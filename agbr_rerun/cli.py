@@ -316,10 +316,6 @@ def _run_demo(args) -> int:
                 log(msg)
 
             summary = run_demo(recordings, args.out, quick=args.quick, convert=args.mcap, say=say)
-            from .report import write_report
-
-            say("drawing the figures and report.md")
-            figs = write_report(summary["paths"]["evaluation"], f"{args.out}/report")
     except AgbrError as exc:
         return _fail("demo", exc)
     out = _console()
@@ -328,7 +324,7 @@ def _run_demo(args) -> int:
     paths = summary["paths"]
     print(f"wrote {len(paths['mcap'])} MCAP files, {len(paths['models'])} models, {len(paths['rrd'])} recordings, "
           f"{paths['summary']} in {summary['seconds']:.1f} s")
-    print(f"report: {args.out}/report/report.md ({len(figs)} figures)")
+    print(f"report: {paths['report']} ({len(paths['figures'])} figures)")
     print("open the annotated test trials with:\n  rerun " + " ".join(_quote(p) for p in paths["rrd"]))
     if paths["rrd"]:
         from pathlib import Path
@@ -337,7 +333,7 @@ def _run_demo(args) -> int:
     return 0
 
 
-# --- evaluate (issue 4: the paper's experiments) ------------------------------------------------
+# --- evaluate: the paper's experiments --------------------------------------------------------
 
 
 @command
@@ -345,8 +341,9 @@ def _add_evaluate(sub) -> None:
     p = sub.add_parser("evaluate", help="run the paper's two extrapolation experiments on recordings/ and "
                                         "write a JSON summary and a loss table")
     p.add_argument("--recordings", default=None, help="folder with manifest.json (default: the shipped one)")
-    p.add_argument("--config", help="JSON file with any of: models, experiments, quick, select, "
-                                    "n_components, seeds, variants ({model: [[label, pipeline opts, params], ...]})")
+    p.add_argument("--config", help="JSON file with any of: models, experiments, quick, select, n_components, seeds, "
+                                    "examples, protocol (an experiments data file), variants ({model: [variant, "
+                                    "...]}, each [label, pipeline opts, params] or an object as in the data file)")
     p.add_argument("--models", nargs="+", metavar="MODEL",
                    help="phase geometric gbr agbr (default: all four); FAMILY:VARIANT adds one fixed variant, "
                         "e.g. agbr:paper for the paper's exact recipe")
@@ -364,40 +361,19 @@ def _add_evaluate(sub) -> None:
 
 
 def _run_evaluate(args) -> int:
-    import json
-    from pathlib import Path
-
-    from .atomic import atomic_open
     from .errors import AgbrError
-    from .experiments import markdown_table, rich_table, run_experiments
+    from .experiments import rich_table, run_experiments, run_options
+    from .report import save_evaluation
 
-    try:
-        cfg = json.loads(Path(args.config).read_text(encoding="utf-8")) if args.config else {}
-    except (OSError, json.JSONDecodeError) as exc:
-        return _fail("evaluate", ValueError(f"{args.config}: cannot read the config ({exc})"))
-    for key, value in (("models", args.models), ("experiments", args.experiments),
-                       ("n_components", args.components), ("seeds", args.seeds)):
-        if value is not None:
-            cfg[key] = value
-    cfg["quick"] = args.quick or cfg.get("quick", False)
-    cfg["select"] = args.select or cfg.get("select", False)
-    if "variants" in cfg:
-        cfg["variants"] = {m: [tuple(v) for v in vs] for m, vs in cfg["variants"].items()}
     err = _console(stderr=True, log_path=False)
     recordings = args.recordings or _default_recordings()
     try:
+        cfg = run_options(args.config, models=args.models, experiments=args.experiments,
+                          n_components=args.components, seeds=args.seeds, quick=args.quick, select=args.select)
         result = run_experiments(recordings, progress=_log_lines(err), **cfg)
-        with atomic_open(args.output, "w", encoding="utf-8") as fh:
-            json.dump(result.summary, fh, indent=1)
-            fh.write("\n")
-        from .report import EVALUATION_FILE, Evaluation  # the arrays `agbr report` draws from
-
-        Evaluation.from_result(result, recordings).save(Path(args.output).parent / EVALUATION_FILE)
-    except (AgbrError, TypeError) as exc:
+        save_evaluation(result, args.output, markdown=args.markdown)
+    except AgbrError as exc:
         return _fail("evaluate", exc)
-    if args.markdown:
-        with atomic_open(args.markdown, "w", encoding="utf-8") as fh:
-            fh.write(markdown_table(result.summary) + "\n")
     out = _console()
     out.width = max(out.width, 110)
     out.print(rich_table(result.summary))
@@ -405,7 +381,7 @@ def _run_evaluate(args) -> int:
     return 0
 
 
-# --- report (issue 7: the paper's figures) ---------------------------------------------------------
+# --- report: the paper's figures ---------------------------------------------------------------
 
 
 @command

@@ -49,8 +49,14 @@ def test_summary_json(demo):
         assert rows["oracle"]["loss"] < 0.5 * rows["mean"]["loss"]
     paths = s["paths"]
     assert len(paths["models"]) == 4 and len(paths["rrd"]) == 2
-    assert all(Path(p).is_file() for key in ("models", "rrd", "mcap") for p in paths[key])
+    assert all(Path(p).is_file() for key in ("models", "rrd", "mcap", "figures") for p in paths[key])
     assert len(paths["mcap"]) >= 3
+    # the report, drawn from the evaluation file: 3 figures per test set, the loss and the branching example
+    assert Path(paths["report"]) == demo["out"] / "report" / "report.md" and Path(paths["report"]).is_file()
+    assert sorted(Path(p).name for p in paths["figures"]) == sorted(
+        [f"{kind}_bigant_{ts}.png" for kind in ("trajectories", "distributions", "motility") for ts in sets]
+        + ["loss.png", "branching.png"])
+    assert f"report: {paths['report']} (8 figures)" in demo["res"].stdout
 
 
 def test_stdout_has_table_and_exact_rerun_command(demo):
@@ -62,8 +68,11 @@ def test_stdout_has_table_and_exact_rerun_command(demo):
 
 
 def test_rrd_residuals_match_summary(demo):
-    """One trial per test set: the RMS of the residuals stored in each .rrd equals summary.json's."""
+    """One trial per test set: the RMS of the residuals stored in each .rrd equals summary.json's, and
+    each .rrd is named after its own trial."""
     manifest = json.loads((demo["rec"] / "manifest.json").read_text())
+    assert [Path(p).name for p in demo["summary"]["paths"]["rrd"]] == [
+        Path(e["file"]).name.removesuffix(".tsv") + ".rrd" for e in manifest if e["split"] == "test"]
     for entry in (e for e in manifest if e["split"] == "test"):
         rrd = demo["out"] / "rrd" / (Path(entry["file"]).name.removesuffix(".tsv") + ".rrd")
         assert verify(rrd).returncode == 0

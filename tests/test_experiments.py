@@ -6,8 +6,19 @@ import numpy as np
 import pytest
 
 from agbr_rerun.cli import main
+from agbr_rerun.config import DEFAULT_COMPONENTS, PAPER_RECIPE
 from agbr_rerun.errors import MocapFormatError, ModelError
-from agbr_rerun.experiments import _folds, load_manifest, markdown_table, run_experiments
+from agbr_rerun.experiments import (
+    CHOSEN,
+    PROTOCOL_FILE,
+    VARIANTS,
+    load_manifest,
+    load_protocol,
+    markdown_table,
+    run_experiments,
+    run_options,
+)
+from agbr_rerun.experiments.runner import _folds, _make
 
 ROOT = Path(__file__).resolve().parents[1] / "recordings"
 
@@ -41,14 +52,68 @@ def test_summary_has_every_model_and_reference_rows(quick_bigant):
 
 def test_predictions_and_pipelines_match_the_manifest(quick_bigant):
     entries = [e for e in load_manifest(ROOT) if e["experiment"] == "bigant" and e["split"] == "test"]
+    assert list(quick_bigant.test_sets) == [("bigant", "lower"), ("bigant", "higher")]
     for ts in ("lower", "higher"):
         mine = [e for e in entries if e["test_set"] == ts]
-        preds = quick_bigant.predictions[("bigant", ts, "agbr")]
-        assert len(preds) == len(mine)
-        for p, e in zip(preds, mine):
-            assert len(p.times) == e["n_frames"]
-            assert abs((len(p.stride_starts) - 1) - e["n_strides"]) <= 1
+        trials = quick_bigant.test_sets[("bigant", ts)]
+        # every prediction keeps its trial's identity: the manifest entry it was made for
+        assert [t.entry for t in trials] == mine and [t.name for t in trials] == [e["file"] for e in mine]
+        for t, e in zip(trials, mine):
+            assert list(t.predictions) == ["phase", "geometric", "gbr", "agbr"]
+            with np.load(ROOT / e["truth"]) as z:
+                assert t.truth_v_body.shape == z["v_body"].shape
+            for p in t.predictions.values():
+                assert len(p.times) == e["n_frames"]
+                assert abs((len(p.stride_starts) - 1) - e["n_strides"]) <= 1
+        assert [t.predictions["agbr"] for t in trials] == quick_bigant.predictions[("bigant", ts, "agbr")]
     assert quick_bigant.pipelines[("bigant", "gbr")].model.n_components == 20
+    assert quick_bigant.examples == {}  # the branching example only when asked for
+
+
+def test_paper_variant_is_the_papers_recipe():
+    # the data file names the recipe; the runner expands it from config.PAPER_RECIPE and adds the paper's K
+    data = json.loads(PROTOCOL_FILE.read_text(encoding="utf-8"))
+    for family, extra in (("gbr", {}), ("agbr", {"warm_start": False})):
+        (raw,) = [v for v in data["variants"][family] if v["label"] == "paper"]
+        assert raw["recipe"] == "paper" and raw["params"] == {"n_components": 60, **extra} and "pipeline" not in raw
+        (variant,) = [v for v in VARIANTS[family] if v.label == "paper"]
+        assert variant.pipeline == {}
+        assert variant.params == {**PAPER_RECIPE, "n_components": DEFAULT_COMPONENTS, **extra}
+        model = _make(family, variant, quick=False, n_components=None).model.get_params()
+        assert {k: model[k] for k in PAPER_RECIPE} == PAPER_RECIPE, family
+        assert model["n_components"] == 60 == DEFAULT_COMPONENTS and model["tls_max_gain"] is None
+        if family == "agbr":
+            assert model["warm_start"] is False and (model["alpha"], model["beta"], model["c"]) == (1.0, 1.2, 5)
+
+
+def test_protocol_file_is_the_tables_and_is_checked(tmp_path):
+    proto = load_protocol()
+    assert proto.variants == VARIANTS and proto.chosen == CHOSEN and proto.path == PROTOCOL_FILE
+    assert set(CHOSEN) == {"bigant", "multipod"}
+    assert CHOSEN["multipod"] == {"geometric": "d12", "gbr": "cond-eiv-K10-classic-d12",
+                                  "agbr": "cond-eiv-K10-classic-d12-linear"}
+    assert {f: len(v) for f, v in VARIANTS.items()} == {"phase": 1, "geometric": 3, "gbr": 35, "agbr": 51}
+    label, opts, params = proto.variant("agbr", "cond-eiv-K10-classic-d8-refitK20")  # still a 3-tuple
+    assert opts == {"feature_scale": "eiv", "shape_dims": 8}
+    assert params == {"slope": "conditional", "n_components": 10, "branching": False, "refit_components": 20}
+    data = json.loads(PROTOCOL_FILE.read_text(encoding="utf-8"))
+    bad = {
+        "format": ({**data, "version": 99}, "version 1"),
+        "recipe": ({**data, "variants": {**data["variants"], "gbr": [{"label": "x", "recipe": "nope"}]}},
+                   "unknown recipe 'nope'"),
+        "dup": ({**data, "variants": {**data["variants"], "phase": [{"label": "a"}, {"label": "a"}]}},
+                "duplicate phase variant labels"),
+        "chosen": ({**data, "experiments": {"bigant": {"chosen": {"gbr": "nope"}}}}, "gbr has no variant 'nope'"),
+        "key": ({**data, "variants": {"phase": [{"label": "a", "parms": {}}]}}, "unknown variant keys"),
+        "family": ({**data, "variants": {"gpr": [{"label": "a"}]}}, "unknown model family 'gpr'"),
+        "type": ({**data, "variants": {"phase": [{"label": "a", "params": [1]}]}}, "params must be an object"),
+    }
+    for name, (obj, msg) in bad.items():
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps(obj))
+        with pytest.raises(MocapFormatError, match=msg) as err:
+            load_protocol(path)
+        assert str(path) in str(err.value)
 
 
 def test_validation_folds_never_use_test_trials_and_selection_picks_lowest():
@@ -72,18 +137,45 @@ def test_validation_folds_never_use_test_trials_and_selection_picks_lowest():
 def test_cli_evaluate_writes_summary(tmp_path, capsys):
     out = tmp_path / "e.json"
     md = tmp_path / "e.md"
-    rc = main(["evaluate", "--recordings", str(ROOT), "--models", "phase", "geometric",
+    # a --config with a variant in the data file's form: Phase with 0 harmonics (a constant v_b)
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text(json.dumps({"variants": {"phase": [{"label": "h0", "params": {"n_harmonics": 0}}]},
+                               "examples": []}))
+    rc = main(["evaluate", "--recordings", str(ROOT), "--models", "phase", "geometric", "--config", str(cfg),
                "--experiments", "bigant", "-o", str(out), "--markdown", str(md)])
     assert rc == 0
     s = json.loads(out.read_text())
     rows = s["experiments"]["bigant"]["test_sets"]["higher"]
     assert set(rows) == {"phase", "geometric", "mean", "oracle"}
+    chosen = s["experiments"]["bigant"]["chosen"]
+    assert chosen["phase"]["variant"] == "h0" and chosen["phase"]["params"]["n_harmonics"] == 0
+    assert chosen["geometric"]["variant"] == CHOSEN["bigant"]["geometric"]  # the protocol's choice
     assert "| bigant | higher | geometric |" in md.read_text()
     from agbr_rerun.report import Evaluation
 
     ev = Evaluation.load(tmp_path / "evaluation.npz")
-    assert ("bigant", "higher") in ev.sets
+    es = ev.sets[("bigant", "higher")]
+    assert es.trials == [e["file"] for e in load_manifest(ROOT) if e["split"] == "test" and e["test_set"] == "higher"
+                         and e["experiment"] == "bigant"]
+    assert ev.examples == {} and ev.summary == s
     assert "wrote" in capsys.readouterr().out
+
+
+def test_run_options_merge_the_config_and_reject_bad_keys(tmp_path, capsys):
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text(json.dumps({"models": ["gbr"], "quick": True, "seeds": 3}))
+    assert run_options(cfg, models=None, seeds=5, quick=False, select=False) == {
+        "models": ["gbr"], "quick": True, "seeds": 5, "select": False, "examples": ["branching"]}
+    for text, msg in (('{"model": ["gbr"]}', "unknown keys \\['model'\\]"), ("[1]", "must be a JSON object"),
+                      ('{"variants": {"phase": [["a", {}]]}}', "\\[label, pipeline options, params\\]"),
+                      ("{", "cannot read")):
+        cfg.write_text(text)
+        with pytest.raises(MocapFormatError, match=msg):
+            run_options(cfg)
+        assert main(["evaluate", "--recordings", str(ROOT), "--config", str(cfg), "-o", str(tmp_path / "o.json")]) == 1
+        err = capsys.readouterr().err
+        assert "agbr evaluate: error:" in err and "cfg.json" in err
+    assert not (tmp_path / "o.json").exists()
 
 
 def test_bad_inputs(tmp_path):
@@ -99,6 +191,24 @@ def test_bad_inputs(tmp_path):
     assert main(["evaluate", "--recordings", str(tmp_path), "-o", str(tmp_path / "o.json")]) == 1
 
 
+def test_recordings_without_ground_truth(tmp_path):
+    # recorded data have no truth: no map error and no oracle row, the rest as usual; the evaluation
+    # file keeps the missing truth as None
+    from agbr_rerun.report import Evaluation, motility_data
+
+    entries = [dict(e, truth=None, file=str(ROOT / e["file"]), bodies_file=str(ROOT / e["bodies_file"]))
+               for e in load_manifest(ROOT) if e["experiment"] == "bigant" and e["seed"] % 10 == 1]
+    (tmp_path / "manifest.json").write_text(json.dumps(entries))
+    res = run_experiments(tmp_path, models=["phase"])
+    rows = res.summary["experiments"]["bigant"]["test_sets"]["lower"]
+    assert set(rows) == {"phase", "mean"} and "map_error" not in rows["phase"] and rows["phase"]["n_strides"] > 25
+    assert abs(rows["mean"]["loss"] - 3 / np.sqrt(2)) < 1e-9
+    assert all(t.truth_v_body is None for ts in res.test_sets.values() for t in ts)
+    ev = Evaluation.from_result(res)
+    ev = Evaluation.load(ev.save(tmp_path / "evaluation.npz"))
+    assert ev.sets[("bigant", "lower")].truth_v_body == [None] and motility_data(ev.sets[("bigant", "lower")]) is None
+
+
 def test_fixed_variant_rows_and_unknown_variant():
     res = run_experiments(ROOT, models=["geometric", "gbr:paper"], experiments=["bigant"], quick=True)
     rows = res.summary["experiments"]["bigant"]["test_sets"]["lower"]
@@ -106,6 +216,8 @@ def test_fixed_variant_rows_and_unknown_variant():
     assert res.pipelines[("bigant", "gbr:paper")].model.get_params()["tls"] == "plain"
     with pytest.raises(ModelError, match="unknown models"):
         run_experiments(ROOT, models=["gbr:nope"])
+    with pytest.raises(ModelError, match="variant phase:h: .*n_harm"):  # a parameter the model does not take
+        run_experiments(ROOT, models=["phase"], experiments=["bigant"], variants={"phase": [("h", {}, {"n_harm": 1})]})
 
 
 def test_bigant_extrapolation_ordering_of_the_paper(quick_bigant):
@@ -121,15 +233,16 @@ def test_bigant_extrapolation_ordering_of_the_paper(quick_bigant):
 @pytest.mark.parametrize("exp", ["bigant", "multipod"])
 def test_oracle_is_the_noise_floor_on_both_robots(exp):
     from agbr_rerun.evaluate import stride_displacements, stride_loss
-    from agbr_rerun.experiments import _load_all, oracle_velocity
+    from agbr_rerun.experiments import load_recordings, oracle_velocity
     from agbr_rerun.pipeline import MotilityPipeline
 
-    recs = _load_all(ROOT, [e for e in load_manifest(ROOT) if e["experiment"] == exp], MotilityPipeline("phase"))
+    recs = load_recordings(ROOT, [e for e in load_manifest(ROOT) if e["experiment"] == exp], MotilityPipeline("phase"))
     meas, orc, raw = [], [], []
     for r in recs:
         starts, dt = r.truth["stride_starts"], 1.0 / r.kin.rate
         meas.append(stride_displacements(r.kin.v_body, starts, dt))
         orc.append(stride_displacements(oracle_velocity(r.kin, r.truth), starts, dt))
+        np.testing.assert_array_equal(r.truth_v_body, oracle_velocity(r.kin, r.truth))
         raw.append(stride_displacements(r.truth["v_body"], starts, dt))
     meas, orc, raw = map(np.concatenate, (meas, orc, raw))
     # 0.3 mm marker noise through the Savitzky–Golay derivative: measured 0.03–0.05 (BigANT, 6D body)

@@ -1,6 +1,7 @@
 """`agbr report` on a quick run of the BigANT experiment (one trial per condition): every figure is a
 real PNG, the report references it, and each figure's saved data is recomputed here from the evaluation
-objects (`run_experiments`' predictions, the `.truth.npz` files, the branching example)."""
+objects (`run_experiments`' predictions, the `.truth.npz` files, the branching example). The report
+draws from the evaluation file alone: it never imports the simulator or the examples."""
 from __future__ import annotations
 
 import json
@@ -36,12 +37,14 @@ def run(tmp_path_factory):
     base = tmp_path_factory.mktemp("report")
     plan = [p for p in recording_plan() if p["robot"] == "bigant" and p["seed"] % 10 == 1]
     build_recordings(base / "rec", plan)
-    result = run_experiments(base / "rec", quick=True)
+    result = run_experiments(base / "rec", quick=True, examples=["branching"])
     ev_dir = base / "eval"
-    report.Evaluation.from_result(result).save(ev_dir / report.EVALUATION_FILE)
-    (ev_dir / "summary.json").write_text(json.dumps(result.summary, default=report._json_default))
-    res = subprocess.run([str(AGBR), "report", str(ev_dir), "-o", str(base / "out")], capture_output=True,
-                         text=True, env=_env(), timeout=300)
+    report.save_evaluation(result, ev_dir / "summary.json")
+    # `agbr report` in a fresh interpreter, which then lists the package modules it imported
+    code = ("import sys; from agbr_rerun.cli import main; rc = main(sys.argv[1:]); "
+            "print('MODULES', sorted(m for m in sys.modules if m.startswith('agbr_rerun'))); sys.exit(rc)")
+    res = subprocess.run([sys.executable, "-c", code, "report", str(ev_dir), "-o", str(base / "out")],
+                         capture_output=True, text=True, env=_env(), timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     index = json.loads((base / "out" / "report.json").read_text())
     manifest = json.loads((base / "rec" / "manifest.json").read_text())
@@ -69,6 +72,12 @@ def test_every_figure_is_a_sensible_png(run):
         assert png.stat().st_size > 20_000  # a drawn figure, not an empty canvas
         assert (run["out"] / f["data"]).stat().st_size > 100
     assert "wrote 8 figures" in run["res"].stdout
+
+
+def test_the_report_needs_neither_the_simulator_nor_the_examples(run):
+    modules = json.loads(run["res"].stdout.split("MODULES ", 1)[1].replace("'", '"'))
+    assert "agbr_rerun.report.figures" in modules
+    assert not [m for m in modules if m.startswith(("agbr_rerun.synth", "agbr_rerun.examples"))], modules
 
 
 def test_report_references_every_figure_and_its_data(run):
@@ -166,6 +175,7 @@ def test_branching_data_matches_the_example(run):
     from agbr_rerun.examples import branching as br
 
     d = json.loads((run["out"] / "branching.json").read_text())
+    assert d == run["result"].examples["branching"]  # computed by the runner, carried by the evaluation file
     prm = d["params"]
     x, y = br.sample(prm["n"], prm["sigma"], prm["seed"])
     np.testing.assert_array_equal(d["samples"]["x"], x)
@@ -208,6 +218,13 @@ def test_motility_data_matches_the_true_motility_map(run, ts):
 
 def test_evaluation_file_round_trips(run):
     ev = report.Evaluation.load(run["ev"] / report.EVALUATION_FILE)
+    assert ev.examples == run["result"].examples and set(ev.examples) == {"branching"}
+    assert ev.summary == json.loads((run["ev"] / "summary.json").read_text()) == run["result"].summary
+    for (exp, ts), trials in run["result"].test_sets.items():
+        es = ev.sets[(exp, ts)]
+        assert es.trials == [t.name for t in trials] == [t.entry["file"] for t in trials]
+        for got, t in zip(es.truth_v_body, trials, strict=True):
+            np.testing.assert_array_equal(got, t.truth_v_body)
     for (exp, ts, model), preds in run["result"].predictions.items():
         (q,) = ev.sets[(exp, ts)].predictions[model]
         for name in ("times", "pose", "v_body", "phase", "v_onestep", "v_rollout", "stride_starts", "disp_true",
@@ -241,13 +258,21 @@ def test_bad_sources_are_typed_errors(tmp_path):
 def test_summary_alone_gives_the_loss_figure_without_a_display(run, tmp_path):
     (tmp_path / "summary.json").write_text((run["ev"] / "summary.json").read_text())
     code = ("import sys; from agbr_rerun.report import write_report; "
-            f"f = write_report({str(tmp_path / 'summary.json')!r}, {str(tmp_path / 'out')!r}, branching=False); "
+            f"f = write_report({str(tmp_path / 'summary.json')!r}, {str(tmp_path / 'out')!r}); "
             "assert 'matplotlib.pyplot' not in sys.modules; print([x.name for x in f])")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=_env(), timeout=120)
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.strip() == "['loss']"
     assert "no `evaluation.npz`" in (tmp_path / "out" / "report.md").read_text()
     assert pl.read_csv(tmp_path / "out" / "loss.csv").equals(pl.read_csv(run["out"] / "loss.csv"))
+
+
+def test_no_branching_and_an_evaluation_without_the_example(run, tmp_path):
+    ev = report.Evaluation.load(run["ev"] / report.EVALUATION_FILE)
+    ev.sets = {}
+    assert [f.name for f in report.write_report(ev, tmp_path / "a", branching=False)] == ["loss"]
+    ev.examples = {}
+    assert [f.name for f in report.write_report(ev, tmp_path / "b")] == ["loss"]
 
 
 def test_a_model_without_predictions_leaves_the_others_drawn(run):

@@ -1,0 +1,335 @@
+"""The paper's two extrapolation experiments on `recordings/` (manifest-driven), with reference rows.
+
+For each experiment (BigANT-like: train s = 0.5, test 0.25 / 0.75; Multipod-like: train Δφ ∈
+{1.05, 1.1, 1.15}π, test the lower and higher groups) every model is fitted on the training trials and
+evaluated per stride on each test set (loss, residual RMS per coordinate, stride count) and per frame
+(motility-map error: one-step v_b from observed inputs vs the true v_b of the `.truth.npz`). Reference
+rows (`references.REFERENCES`): `mean` (each test stride predicted as the test set's mean displacement,
+loss 3/√2) and `oracle` (the true v_b, expressed in the measured body frame, integrated over each stride
+vs the measured displacement: the measurement-noise floor).
+
+Variants come from the protocol (`protocol.VARIANTS`, `protocol.CHOSEN`, read from `variants.json`).
+`select=True` fits each candidate variant on a validation split of the *training* conditions only
+(BigANT: one training trial predicts the other, both ways; Multipod: train on two training conditions,
+validate on the third outer one, both ways) and keeps the variant with the lowest validation loss. Test
+trials are never looked at before the final fit.
+"""
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..config import DEFAULT_COMPONENTS, DEFAULT_MAX_ITER, MIXTURES, MODEL_NAMES, QUICK
+from ..errors import MocapFormatError, ModelError
+from ..evaluate import COORDS, residual_rms, stride_loss
+from ..pipeline import MotilityPipeline, TrialPrediction
+from .protocol import PROTOCOL, Protocol, Variant, load_protocol, parse_variants
+from .recordings import Recording, load_manifest, load_recordings
+from .references import REFERENCES
+
+
+@dataclass
+class TrialResult:
+    """One test trial of one experiment: its manifest `entry` (identity: `entry["file"]`, also `name`),
+    the true v_b (T, 3) in the measured body frame (None without ground truth) and every model's
+    prediction {model: TrialPrediction}."""
+
+    entry: dict[str, Any]
+    truth_v_body: np.ndarray | None
+    predictions: dict[str, TrialPrediction] = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        return str(self.entry["file"])
+
+
+@dataclass
+class ExperimentResult:
+    """What `run_experiments` returns.
+
+    summary: the JSON-able summary; recordings: the recordings folder; pipelines {(experiment, model):
+    fitted MotilityPipeline}; test_sets {(experiment, test set): [TrialResult per test trial, manifest
+    order]}; examples {name: figure data} of the illustrative examples asked for (`EXAMPLES`).
+    """
+
+    summary: dict[str, Any]
+    recordings: Path | None = None
+    pipelines: dict[tuple[str, str], MotilityPipeline] = field(default_factory=dict)
+    test_sets: dict[tuple[str, str], list[TrialResult]] = field(default_factory=dict)
+    examples: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    @property
+    def predictions(self) -> dict[tuple[str, str, str], list[TrialPrediction]]:
+        """{(experiment, test set, model): [TrialPrediction per test trial]}, in `test_sets` order."""
+        out: dict[tuple[str, str, str], list[TrialPrediction]] = {}
+        for (exp, ts), trials in self.test_sets.items():
+            for model in trials[0].predictions if trials else ():
+                out[(exp, ts, model)] = [t.predictions[model] for t in trials]
+        return out
+
+
+def _branching_example() -> dict[str, Any]:
+    from .branching import branching_example
+
+    return branching_example()
+
+
+#: illustrative examples `run_experiments(examples=...)` can add: name → function returning figure data
+EXAMPLES: dict[str, Callable[[], dict[str, Any]]] = {"branching": _branching_example}
+
+
+def _condition(entry: dict) -> float:
+    c = entry["conditions"]
+    return float(c.get("steer", c.get("phase_offset", 0.0)))
+
+
+def _make(model: str, variant: Variant, quick: bool, n_components: int | None,
+          random_state: int | None = None) -> MotilityPipeline:
+    params, opts = dict(variant.params), dict(variant.pipeline)
+    if random_state is not None:
+        params["random_state"] = random_state
+    if quick:
+        opts.setdefault("train_every", QUICK["train_every"])
+    if model in MIXTURES:
+        params["n_components"] = n_components or (QUICK["n_components"] if quick else
+                                                  params.get("n_components", DEFAULT_COMPONENTS))
+        params.setdefault("max_iter", QUICK["max_iter"] if quick else DEFAULT_MAX_ITER)
+    try:
+        return MotilityPipeline(model, model_params=params, name=model, **opts)
+    except TypeError as exc:  # an option or parameter the pipeline or model does not take
+        raise ModelError(f"variant {model}:{variant.label}: {exc}") from None
+
+
+def _evaluate(p: MotilityPipeline, recs: Sequence[Recording]) -> tuple[dict, list[TrialPrediction]]:
+    preds = [p.predict_trial(feats=p.features_from(r.kin)) for r in recs]
+    row = _loss_row(np.concatenate([q.disp_pred for q in preds]), np.concatenate([q.disp_true for q in preds]))
+    if all(r.truth_v_body is not None for r in recs):
+        v1 = np.concatenate([q.v_onestep for q in preds])
+        tv = np.concatenate([r.truth_v_body for r in recs])
+        ok = np.isfinite(v1).all(axis=1) & np.isfinite(tv).all(axis=1)
+        map_err = np.sqrt(np.mean((v1[ok] - tv[ok]) ** 2, axis=0)) / tv[ok].std(axis=0)
+        row.update({"map_error": float(map_err.mean()), **{f"map_error_{c}": float(m) for c, m in zip(COORDS, map_err)}})
+    fired = [q.guard_fired for q in preds if q.guard_fired is not None]
+    inside = [np.isfinite(q.v_rollout).all(axis=1) for q in preds if q.guard_fired is not None]
+    if fired:
+        row["guard_rate"] = float(np.concatenate(fired)[np.concatenate(inside)].mean())
+    return row, preds
+
+
+def _loss_row(pred: np.ndarray, truth: np.ndarray) -> dict:
+    ok = np.isfinite(pred).all(axis=1) & np.isfinite(truth).all(axis=1)
+    rms = residual_rms(pred, truth) if ok.any() else np.full(3, np.nan)
+    return {"loss": stride_loss(pred, truth), **{f"rms_{c}": float(r) for c, r in zip(COORDS, rms)},
+            "n_strides": int(ok.sum())}
+
+
+def _folds(recs: Sequence[Recording]) -> list[tuple[list[Recording], list[Recording]]]:
+    """Validation folds inside the training trials: with one training condition, each trial predicts
+    the others; with several, the outermost conditions are held out in turn (extrapolation-like)."""
+    conds = sorted({_condition(r.entry) for r in recs})
+    if len(conds) == 1:
+        return [([r for r in recs if r is not v], [v]) for v in recs] if len(recs) > 1 else []
+    return [([r for r in recs if _condition(r.entry) != c], [r for r in recs if _condition(r.entry) == c])
+            for c in (conds[0], conds[-1])]
+
+
+def _variant_table(protocol: Protocol, variants: Mapping | None) -> tuple[dict[str, list[Variant]], set[str]]:
+    """The candidates per family: the protocol's, with the families in `variants` replaced; and the
+    replaced families (they start from their first variant, not the protocol's choice)."""
+    if not variants:
+        return protocol.variants, set()
+    try:
+        given = parse_variants(variants, "variants")
+    except (TypeError, ValueError) as exc:
+        raise ModelError(str(exc)) from None
+    return {**protocol.variants, **given}, set(given)
+
+
+def _check_models(models: Sequence[str], table: Mapping[str, list[Variant]]) -> None:
+    """`models` are families or "family:variant" rows of one fixed variant (e.g. "agbr:paper")."""
+    unknown = set()
+    for m in models:
+        family, sep, label = m.partition(":")
+        if family not in MODEL_NAMES or (sep and label not in {v.label for v in table.get(family, [])}):
+            unknown.add(m)
+    if unknown or not models:
+        raise ModelError(f"unknown models {sorted(unknown)}; choose from {MODEL_NAMES} "
+                         "(or FAMILY:VARIANT with a variant label of the protocol)")
+
+
+def run_experiments(
+    recordings_dir: str | Path = "recordings",
+    models: Sequence[str] = MODEL_NAMES,
+    quick: bool = False,
+    *,
+    experiments: Sequence[str] | None = None,
+    select: bool = False,
+    variants: Mapping[str, Sequence] | None = None,
+    n_components: int | None = None,
+    seeds: int = 1,
+    protocol: Protocol | str | Path | None = None,
+    examples: Sequence[str] = (),
+    progress: Callable[[str], None] | None = None,
+) -> ExperimentResult:
+    """Run the paper's experiments on the manifest in `recordings_dir` (see module docstring).
+
+    models: families ("phase", "geometric", "gbr", "agbr"), or "family:variant" for a row of one fixed
+    variant that is never selected (e.g. "agbr:paper").
+    quick: K = 20 components, every 6th frame, fewer EM iterations and, with `select`, only the first
+    two variants.
+    select=False uses the protocol's choice for the experiment (`CHOSEN`), else each family's first variant.
+    select: choose each model's variant on the validation folds of the training trials.
+    variants: {family: [Variant | (label, pipeline options, params) | data-file object, ...]} replacing
+    those families' candidates; they then start from their first variant.
+    seeds: refit each model that has a `random_state` (GBR, A-GBR) with random_state r₀ … r₀ + seeds − 1
+    (r₀ its variant's, 0 by default) and add each test row's `seed_losses`, `loss_mean` and `loss_se`
+    (standard error of the mean); `loss` stays r₀'s. Selection always uses r₀ only.
+    protocol: a `Protocol` or the path of an experiments data file (default: the shipped `variants.json`).
+    examples: names in `EXAMPLES` whose figure data go to `ExperimentResult.examples`.
+    """
+    if not (isinstance(seeds, int) and seeds >= 1):
+        raise ModelError(f"seeds must be a positive integer, got {seeds!r}")
+    unknown_examples = sorted(set(examples) - set(EXAMPLES))
+    if unknown_examples:
+        raise ModelError(f"unknown examples {unknown_examples}; choose from {sorted(EXAMPLES)}")
+    t0 = time.perf_counter()
+    say = progress or (lambda msg: None)
+    proto = protocol if isinstance(protocol, Protocol) else PROTOCOL if protocol is None else load_protocol(protocol)
+    table, replaced = _variant_table(proto, variants)
+    _check_models(models, table)
+    root = Path(recordings_dir)
+    entries = load_manifest(root)
+    frontend = MotilityPipeline("phase")
+    exps = experiments or sorted({e["experiment"] for e in entries})
+    summary: dict[str, Any] = {"recordings": str(root), "quick": quick, "select": select, "seeds": seeds,
+                               "experiments": {}}
+    result = ExperimentResult(summary, recordings=root)
+    for exp in exps:
+        mine = [e for e in entries if e["experiment"] == exp]
+        if not mine:
+            raise MocapFormatError(root / "manifest.json", f"no entries for experiment {exp!r}")
+        say(f"{exp}: reading {len(mine)} recordings")
+        recs = load_recordings(root, mine, frontend)
+        train = [r for r in recs if r.entry["split"] == "train"]
+        tests: dict[str, list[Recording]] = {}
+        for r in recs:
+            if r.entry["split"] == "test":
+                tests.setdefault(str(r.entry["test_set"]), []).append(r)
+        if not train or not tests:
+            raise MocapFormatError(root / "manifest.json", f"experiment {exp!r} needs train and test entries")
+        es: dict[str, Any] = {"train": [r.name for r in train],
+                              "train_conditions": sorted({_condition(r.entry) for r in train}),
+                              "test_conditions": {k: sorted({_condition(r.entry) for r in v}) for k, v in tests.items()},
+                              "variants": {}, "chosen": {}, "test_sets": {k: {} for k in tests}}
+        for ts, trecs in tests.items():
+            result.test_sets[(exp, ts)] = [TrialResult(r.entry, r.truth_v_body) for r in trecs]
+        folds = _folds(train)
+        for model in models:
+            family = model.partition(":")[0]
+            variant = _choose(exp, model, table, proto.chosen if family not in replaced else {}, select, quick,
+                              n_components, folds, es, say)
+            t1 = time.perf_counter()
+            p = _make(family, variant, quick, n_components).fit(None, kins=[r.kin for r in train])
+            p.name = model
+            params = {k: v.tolist() if isinstance(v, np.ndarray) else v
+                      for k, v in p.model.get_params(deep=False).items()}
+            es["chosen"][model] = {"variant": variant.label, "pipeline": dict(variant.pipeline), "params": params}
+            result.pipelines[(exp, model)] = p
+            for ts, trecs in tests.items():
+                row, preds = _evaluate(p, trecs)
+                es["test_sets"][ts][model] = row
+                for tr, q in zip(result.test_sets[(exp, ts)], preds):
+                    tr.predictions[model] = q
+                say(f"{exp}/{ts}/{model} ({variant.label}): loss {row['loss']:.3f}"
+                    + (f", map error {row['map_error']:.3f}" if "map_error" in row else ""))
+            r0 = params.get("random_state")
+            if seeds > 1 and isinstance(r0, int):  # the spread over EM / augmentation seeds, test sets only
+                extra = [_make(family, variant, quick, n_components, random_state=r0 + k)
+                         .fit(None, kins=[r.kin for r in train]) for k in range(1, seeds)]
+                for ts, trecs in tests.items():
+                    row = es["test_sets"][ts][model]
+                    losses = [row["loss"]] + [_evaluate(q, trecs)[0]["loss"] for q in extra]
+                    row |= {"seed_losses": losses, "loss_mean": float(np.mean(losses)),
+                            "loss_se": float(np.std(losses, ddof=1) / np.sqrt(seeds))}
+                    say(f"{exp}/{ts}/{model}: loss over {seeds} seeds {row['loss_mean']:.3f} ± {row['loss_se']:.3f}")
+            es["chosen"][model]["seconds"] = round(time.perf_counter() - t1, 2)
+        for ts, trecs in tests.items():
+            first = [tr.predictions[models[0]] for tr in result.test_sets[(exp, ts)]]
+            truth = np.concatenate([q.disp_true for q in first])
+            for name, reference in REFERENCES.items():
+                pred = reference(train, trecs, first)
+                if pred is not None:
+                    es["test_sets"][ts][name] = _loss_row(pred, truth)
+        summary["experiments"][exp] = es
+    for name in examples:
+        say(f"computing the {name} example")
+        result.examples[name] = EXAMPLES[name]()
+    summary["seconds"] = round(time.perf_counter() - t0, 2)
+    return result
+
+
+def _choose(exp: str, model: str, table: Mapping[str, list[Variant]], chosen: Mapping[str, Mapping[str, str]],
+            select: bool, quick: bool, n_components: int | None, folds, es: dict, say) -> Variant:
+    """The variant `model` runs with: a fixed "family:variant"; else with `select` the candidate with the
+    lowest mean validation loss over `folds` (scores go to `es["variants"]`); else the protocol's choice
+    for `exp`, or the family's first variant."""
+    family, _, fixed = model.partition(":")
+    cands = table[family]
+    if fixed:
+        return next(v for v in cands if v.label == fixed)
+    if not select:
+        label = chosen.get(exp, {}).get(family)
+        return next((v for v in cands if v.label == label), cands[0])
+    cands = cands[: QUICK["candidates"] if quick else None]
+    if not folds:
+        return cands[0]
+    scores = {}
+    for v in cands:  # a single candidate is scored too, for the record
+        losses = [_evaluate(_make(family, v, quick, n_components).fit(None, kins=[r.kin for r in fit_recs]),
+                            val_recs)[0]["loss"] for fit_recs, val_recs in folds]
+        scores[v.label] = float(np.mean(losses))
+        say(f"{exp}/{model}/{v.label}: validation loss {scores[v.label]:.3f}")
+    es["variants"][model] = scores
+    finite = {k: s for k, s in scores.items() if np.isfinite(s)}
+    best = min(finite, key=finite.get) if finite else cands[0].label
+    return next(v for v in cands if v.label == best)
+
+
+#: keys of an `agbr evaluate --config` file: keyword options of `run_experiments`
+RUN_OPTIONS = ("models", "experiments", "quick", "select", "variants", "n_components", "seeds", "protocol", "examples")
+
+
+def run_options(config: str | Path | None = None, **overrides: Any) -> dict[str, Any]:
+    """Keyword options for `run_experiments` from a JSON `config` file (an object with any of
+    `RUN_OPTIONS`; MocapFormatError naming the file otherwise) with `overrides` on top: a None override
+    is left out, and `quick` / `select` are on when either says so. `examples` defaults to the branching
+    example, which the report draws from the evaluation file."""
+    cfg: dict[str, Any] = {}
+    if config is not None:
+        try:
+            cfg = json.loads(Path(config).read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise MocapFormatError(config, f"cannot read the evaluation config ({exc})") from exc
+        if not isinstance(cfg, dict):
+            raise MocapFormatError(config, "an evaluation config must be a JSON object")
+        unknown = sorted(set(cfg) - set(RUN_OPTIONS))
+        if unknown:
+            raise MocapFormatError(config, f"unknown keys {unknown}; allowed {list(RUN_OPTIONS)}")
+        if "variants" in cfg:
+            try:
+                parse_variants(cfg["variants"], "variants")
+            except (TypeError, ValueError) as exc:
+                raise MocapFormatError(config, str(exc)) from None
+    for key, value in overrides.items():
+        if key in ("quick", "select"):
+            cfg[key] = bool(value) or bool(cfg.get(key, False))
+        elif value is not None:
+            cfg[key] = value
+    cfg.setdefault("examples", ["branching"])
+    return cfg
