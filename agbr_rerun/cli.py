@@ -284,7 +284,8 @@ def _quote(path) -> str:
 
 @command
 def _add_demo(sub) -> None:
-    p = sub.add_parser("demo", help="the shipped recordings end to end: MCAP, four models, annotated .rrd, summary.json")
+    p = sub.add_parser("demo", help="the shipped recordings end to end: MCAP, four models, annotated .rrd, "
+                                    "summary.json, report")
     p.add_argument("--out", default="out", help="output folder (default: out)")
     p.add_argument("--recordings", default=None, help="recordings folder with manifest.json (default: the shipped one)")
     p.add_argument("--quick", action="store_true", help="smaller mixtures and fewer EM iterations (for tests)")

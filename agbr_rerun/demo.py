@@ -68,7 +68,7 @@ def run_demo(
         pipe.save(path)
         models.append(str(path))
     rrds = []
-    for (exp, ts), trials in result.test_sets.items():
+    for (exp, _), trials in result.test_sets.items():
         chosen = {m: c.get("params", {}) for m, c in result.summary["experiments"][exp].get("chosen", {}).items()}
         for tr in trials:
             trial = read_recording(root, tr.entry)

@@ -11,11 +11,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from _env import child_env
-from agbr_rerun.synth.recordings import build_recordings, recording_plan
-
 from _rrd import read_rrd, scalars, verify
+
+from agbr_rerun.synth.recordings import build_recordings, recording_plan
 
 AGBR = Path(sys.executable).with_name("agbr")
 README = Path(__file__).resolve().parent.parent / "README.md"

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 import pytest
+from _env import child_env
 from scipy.stats import gaussian_kde
 
-from _env import child_env
 from agbr_rerun import report
 from agbr_rerun.errors import MocapFormatError
 from agbr_rerun.experiments import run_experiments
@@ -110,7 +110,8 @@ def test_trajectory_data_matches_the_predictions(run, ts):
         starts = p.stride_starts[s]
         np.testing.assert_allclose(rows.select("true_x", "true_y", "true_theta").to_numpy(), p.disp_true[s], rtol=1e-12)
         np.testing.assert_allclose(rows.select("pred_x", "pred_y", "pred_theta").to_numpy(), p.disp_pred[s], rtol=1e-12)
-        np.testing.assert_allclose(rows.select("start_x", "start_y", "start_theta").to_numpy(), p.pose[starts], rtol=1e-12)
+        np.testing.assert_allclose(rows.select("start_x", "start_y", "start_theta").to_numpy(), p.pose[starts],
+                                   rtol=1e-12)
         ends = np.array([_pose(_se2(p.pose[a]) @ _se2(dp)) for a, dp in zip(starts, p.disp_pred[s])])
         got = rows.select("end_x", "end_y", "end_theta").to_numpy()
         np.testing.assert_allclose(got[:, :2], ends[:, :2], atol=1e-9)
@@ -150,7 +151,8 @@ def test_distribution_data_is_the_kde_of_the_strides(run, ts):
             dens = np.asarray(block[key]["sources"]["truth" if key == "values" else "truth - mean"]["density"])
             assert 0.9 < np.trapezoid(dens, grid) < 1.01
         (p,) = _preds(run, ts, "agbr")
-        assert sorted(block["observed"]["agbr"]) == pytest.approx(sorted(p.disp_pred[np.isfinite(p.disp_pred).all(1), k]))
+        finite = p.disp_pred[np.isfinite(p.disp_pred).all(1), k]
+        assert sorted(block["observed"]["agbr"]) == pytest.approx(sorted(finite))
 
 
 def test_loss_data_matches_the_evaluation(run):

@@ -1,10 +1,11 @@
 """Reference rows of the loss tables: what a model-free or all-knowing predictor scores on the same strides.
 
-Each reference maps (training recordings, test recordings, the test predictions of the first model) to
-predicted per-stride displacements (S, 3), stacked over the test trials in the order of the predictions'
-`disp_true`, or None when it cannot be formed (e.g. no ground truth). Every model shares the shape basis,
-phase and strides of one experiment (same training trials), so the first model's strides are every
-model's. `REFERENCES` lists them in table order.
+Each reference maps (the first model's fitted pipeline, the training recordings, the test recordings, the
+first model's test predictions) to predicted per-stride displacements (S, 3), stacked over the test trials
+in the order of the predictions' `disp_true`, or None when it cannot be formed (e.g. no ground truth). Every
+model shares the shape basis, phase and strides of one experiment (same training trials), so the first
+model's strides are every model's; the pipeline gives a reference that learns from the training strides
+their features and strides (`pipeline.features_from(rec.kin)`). `REFERENCES` lists them in table order.
 """
 from __future__ import annotations
 
@@ -13,14 +14,15 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from ..evaluate import stride_displacements
-from ..pipeline import TrialPrediction
+from ..pipeline import MotilityPipeline, TrialPrediction
 from .recordings import Recording
 
-Reference = Callable[[Sequence[Recording], Sequence[Recording], Sequence[TrialPrediction]], "np.ndarray | None"]
+Reference = Callable[[MotilityPipeline, Sequence[Recording], Sequence[Recording], Sequence[TrialPrediction]],
+                     "np.ndarray | None"]
 
 
-def mean_of_test_set(train: Sequence[Recording], tests: Sequence[Recording],
-                  preds: Sequence[TrialPrediction]) -> np.ndarray:
+def mean_of_test_set(pipeline: MotilityPipeline, train: Sequence[Recording], tests: Sequence[Recording],
+                     preds: Sequence[TrialPrediction]) -> np.ndarray:
     """Every test stride predicted as the test set's own mean displacement (uses the test data; its
     loss is 3/√2 by construction)."""
     dt = np.concatenate([q.disp_true for q in preds])
@@ -28,7 +30,7 @@ def mean_of_test_set(train: Sequence[Recording], tests: Sequence[Recording],
     return np.where(ok[:, None], np.nanmean(dt, axis=0), np.nan)
 
 
-def oracle(train: Sequence[Recording], tests: Sequence[Recording],
+def oracle(pipeline: MotilityPipeline, train: Sequence[Recording], tests: Sequence[Recording],
            preds: Sequence[TrialPrediction]) -> np.ndarray | None:
     """The true v_b (in the measured body frame) integrated over each measured stride: the
     measurement-noise floor. None when a test trial has no ground truth."""

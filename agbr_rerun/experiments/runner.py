@@ -114,7 +114,8 @@ def _evaluate(p: MotilityPipeline, recs: Sequence[Recording]) -> tuple[dict, lis
         tv = np.concatenate([r.truth_v_body for r in recs])
         ok = np.isfinite(v1).all(axis=1) & np.isfinite(tv).all(axis=1)
         map_err = np.sqrt(np.mean((v1[ok] - tv[ok]) ** 2, axis=0)) / tv[ok].std(axis=0)
-        row.update({"map_error": float(map_err.mean()), **{f"map_error_{c}": float(m) for c, m in zip(COORDS, map_err)}})
+        row["map_error"] = float(map_err.mean())
+        row.update({f"map_error_{c}": float(m) for c, m in zip(COORDS, map_err)})
     fired = [q.guard_fired for q in preds if q.guard_fired is not None]
     inside = [np.isfinite(q.v_rollout).all(axis=1) for q in preds if q.guard_fired is not None]
     if fired:
@@ -223,10 +224,10 @@ def run_experiments(
                 tests.setdefault(str(r.entry["test_set"]), []).append(r)
         if not train or not tests:
             raise MocapFormatError(root / "manifest.json", f"experiment {exp!r} needs train and test entries")
-        es: dict[str, Any] = {"train": [r.name for r in train],
-                              "train_conditions": sorted({_condition(r.entry) for r in train}),
-                              "test_conditions": {k: sorted({_condition(r.entry) for r in v}) for k, v in tests.items()},
-                              "variants": {}, "chosen": {}, "test_sets": {k: {} for k in tests}}
+        es: dict[str, Any] = {
+            "train": [r.name for r in train], "train_conditions": sorted({_condition(r.entry) for r in train}),
+            "test_conditions": {k: sorted({_condition(r.entry) for r in v}) for k, v in tests.items()},
+            "variants": {}, "chosen": {}, "test_sets": {k: {} for k in tests}}
         for ts, trecs in tests.items():
             result.test_sets[(exp, ts)] = [TrialResult(r.entry, r.truth_v_body) for r in trecs]
         folds = _folds(train)
@@ -263,7 +264,7 @@ def run_experiments(
             first = [tr.predictions[models[0]] for tr in result.test_sets[(exp, ts)]]
             truth = np.concatenate([q.disp_true for q in first])
             for name, reference in REFERENCES.items():
-                pred = reference(train, trecs, first)
+                pred = reference(result.pipelines[(exp, models[0])], train, trecs, first)
                 if pred is not None:
                     es["test_sets"][ts][name] = _loss_row(pred, truth)
         summary["experiments"][exp] = es

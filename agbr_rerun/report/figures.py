@@ -130,7 +130,8 @@ def loss_figure(summary: Mapping) -> tuple[Figure, list[dict]]:
         for i, g in enumerate(groups):
             y = get.get((g[0], g[1], ref))
             if y is not None and np.isfinite(y):
-                ax.hlines(y, i - 0.45, i + 0.45, colors=COLORS[ref], linestyles=ls, lw=1.5, label=ref if i == 0 else None)
+                ax.hlines(y, i - 0.45, i + 0.45, colors=COLORS[ref], linestyles=ls, lw=1.5,
+                          label=ref if i == 0 else None)
     if log:
         ax.set_yscale("log")
     ax.set_xticks(np.arange(len(groups)), [f"{e}\n{t}" for e, t in groups])
