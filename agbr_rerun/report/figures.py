@@ -10,13 +10,13 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Ellipse
 
+from ..config import MODEL_COLORS, REFERENCE_COLORS
 from ..config import MODEL_NAMES as MODEL_ORDER
 from ..evaluate import COORDS
 from .data import chained_paths, distribution_data, loss_rows, motility_data, stride_table, stride_window
 from .evaluation import EvalSet
 
-COLORS = {"truth": "black", "phase": "tab:blue", "geometric": "tab:orange", "gbr": "tab:green",
-          "agbr": "tab:red", "mean": "0.45", "oracle": "tab:purple"}
+COLORS = {**MODEL_COLORS, **REFERENCE_COLORS}
 UNITS = {"x": "m", "y": "m", "theta": "rad"}
 
 _MARKERS = {"truth": "^", "phase": "o", "geometric": "o", "gbr": "D", "agbr": "D"}
