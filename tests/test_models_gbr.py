@@ -8,7 +8,8 @@ import pytest
 
 from agbr_rerun.errors import ModelError
 from agbr_rerun.examples import motility
-from agbr_rerun.models import AGBR, GBR, conditional_slopes, eiv_slopes, noise_scale, tls_slopes
+from agbr_rerun.models import (AGBR, GBR, GeometricModel, PhaseModel, conditional_slopes, eiv_slopes, noise_scale,
+                               tls_slopes)
 
 
 def random_mixture(rng, K=4, D=5, spread=2.0):
@@ -481,6 +482,38 @@ def test_bad_inputs_raise_model_errors(gait_data):
         failed.predict(collapsed)
     with pytest.raises(ModelError, match="positive definite"):
         GBR.from_gmm([1.0], [[0.0, 0.0]], [[[1.0, 2.0], [2.0, 1.0]]], 1)
+
+
+def test_every_parameter_has_a_constraint():
+    for cls in (GBR, AGBR, PhaseModel, GeometricModel):
+        assert set(cls._parameter_constraints) == set(cls().get_params()), cls.__name__
+
+
+@pytest.mark.parametrize(("model", "message"), [
+    (GBR(slope="x"), "GBR: slope must be one of 'tls', 'conditional', 'eiv', got 'x'"),
+    (GBR(n_components=0), "GBR: n_components must be an integer >= 1, got 0"),
+    (GBR(n_components=2.0), "GBR: n_components must be an integer >= 1, got 2.0"),
+    (GBR(guard=1.0), "GBR: guard must be None or a number in (0, 1), got 1.0"),
+    (GBR(scale="mad"), "GBR: scale must be one of 'noise', 'std', 'none' or an array (D,) of positive column "
+                       "scales, got 'mad'"),
+    (GBR(branching="yes"), "GBR: branching must be True or False, got 'yes'"),
+    (GBR(tls_max_gain=0), "GBR: tls_max_gain must be None or a number > 0, got 0"),
+    (GBR(evidence="next"), "GBR: evidence must be one of 'current', 'previous', got 'next'"),
+    (GBR(slope="eiv", scale="none"), "GBR: slope='eiv' needs noise-scaled coordinates"),
+    (AGBR(alpha=0), "AGBR: alpha must be a number > 0, got 0"),
+    (AGBR(c=2.5), "AGBR: c must be an integer >= 1, got 2.5"),
+    (AGBR(extrapolate="r"), "AGBR: extrapolate must be one of 'paper', 'all', 'linear', got 'r'"),
+    (AGBR(velocity_columns=[1.5]), "AGBR: velocity_columns must be None or an array of column indices into X"),
+    (AGBR(slope="ols"), "AGBR: slope must be one of"),
+    (PhaseModel(n_harmonics=-1), "PhaseModel: n_harmonics must be an integer >= 0, got -1"),
+    (GeometricModel(n_bins=0), "GeometricModel: n_bins must be an integer >= 1, got 0"),
+    (GeometricModel(ridge=float("nan")), "GeometricModel: ridge must be a number >= 0, got nan"),
+])
+def test_bad_parameters_are_named_before_any_work(model, message):
+    X, y = np.zeros((5, 4)), np.zeros((5, 3))  # far too few rows: the parameters are checked first
+    with pytest.raises(ModelError) as err:
+        model.fit(X, y, phase=np.zeros(5))
+    assert str(err.value).startswith(message)
 
 
 @pytest.mark.parametrize("scale", ["std", "noise"])

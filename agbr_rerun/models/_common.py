@@ -1,8 +1,13 @@
-"""Input checks and the save/load mixin shared by the four models."""
+"""What the four models share: input checks, the declarative parameter checks, the rollout result,
+and the save/load mixin."""
 from __future__ import annotations
 
+import math
+import numbers
 import os
-from typing import Any
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 from sklearn.base import BaseEstimator
@@ -40,8 +45,139 @@ def as_phase(phase, n_rows: int | tuple, owner: str) -> np.ndarray:
     return ph
 
 
+# ---- parameter constraints ------------------------------------------------------------------------
+class Options:
+    """A parameter that must be one of the given strings."""
+
+    def __init__(self, *values: str):
+        self.values = values
+
+    def accepts(self, value) -> bool:
+        return isinstance(value, str) and value in self.values
+
+    def __str__(self) -> str:
+        return "one of " + ", ".join(map(repr, self.values))
+
+
+class Interval:
+    """A parameter that must be a finite number of `kind` (int or float; bool is neither) in the interval
+    from `low` to `high` (None: unbounded), `closed` "both", "left", "right" or "neither"."""
+
+    def __init__(self, kind: type, low: float | None, high: float | None, closed: str = "both"):
+        if kind not in (int, float) or closed not in ("both", "left", "right", "neither"):
+            raise TypeError(f"Interval({kind!r}, closed={closed!r}): kind int or float, closed both/left/right/neither")
+        self.kind, self.low, self.high, self.closed = kind, low, high, closed
+
+    def accepts(self, value) -> bool:
+        types = numbers.Integral if self.kind is int else numbers.Real
+        if isinstance(value, bool) or not isinstance(value, types) or not math.isfinite(value):
+            return False
+        if self.low is not None and (value < self.low or (value == self.low and self.closed in ("right", "neither"))):
+            return False
+        return self.high is None or not (value > self.high or (value == self.high and self.closed in ("left",
+                                                                                                        "neither")))
+
+    def __str__(self) -> str:
+        what = "an integer" if self.kind is int else "a number"
+        lo_in, hi_in = self.closed in ("both", "left"), self.closed in ("both", "right")
+        if self.low is not None and self.high is not None:
+            return f"{what} in {'[' if lo_in else '('}{self.low}, {self.high}{']' if hi_in else ')'}"
+        if self.low is not None:
+            return f"{what} {'>=' if lo_in else '>'} {self.low}"
+        if self.high is not None:
+            return f"{what} {'<=' if hi_in else '<'} {self.high}"
+        return what
+
+
+class Boolean:
+    """A parameter that must be True or False (numpy's bool too)."""
+
+    def accepts(self, value) -> bool:
+        return isinstance(value, (bool, np.bool_))
+
+    def __str__(self) -> str:
+        return "True or False"
+
+
+class NumberArray:
+    """A parameter that must be a non-empty 1-D array-like of finite numbers (`integer`: of integers; an
+    empty one is allowed then); its shape against the data is checked where the data are known."""
+
+    def __init__(self, what: str = "an array of numbers", integer: bool = False):
+        self.what, self.integer = what, integer
+
+    def accepts(self, value) -> bool:
+        if isinstance(value, (str, bytes, Mapping)) or not isinstance(value, (list, tuple, np.ndarray)):
+            return False
+        try:
+            arr = np.asarray(value)
+        except ValueError:  # ragged
+            return False
+        if arr.ndim != 1 or (arr.size == 0 and not self.integer):
+            return False
+        if self.integer:
+            return arr.size == 0 or arr.dtype.kind in "iu"
+        return arr.dtype.kind in "iuf" and bool(np.isfinite(arr).all())
+
+    def __str__(self) -> str:
+        return self.what
+
+
+#: a constraint, or a tuple of them of which one must hold (None in the tuple allows None)
+Constraint = Any
+#: a rule over several parameters: (holds(params) -> bool, what it requires)
+Rule = tuple[Callable[[dict[str, Any]], bool], str]
+
+
+def check_params(owner: str, params: Mapping[str, Any], constraints: Mapping[str, Constraint],
+                 rules: tuple[Rule, ...] = ()) -> None:
+    """Check `params` against the table `constraints` {name: constraint or tuple of alternatives} and
+    the cross-parameter `rules`; ModelError "<owner>: <name> must be <what>, got <value>" for the first
+    parameter that breaks its constraint. Every parameter needs an entry (TypeError otherwise: a
+    parameter the table forgot is a programming error)."""
+    if missing := set(params) - set(constraints):
+        raise TypeError(f"{owner}: no constraint for parameter(s) {sorted(missing)}")
+    for name, value in params.items():
+        allowed = constraints[name] if isinstance(constraints[name], tuple) else (constraints[name],)
+        if value is None and None in allowed:
+            continue
+        if not any(c is not None and c.accepts(value) for c in allowed):
+            what = " or ".join("None" if c is None else str(c) for c in allowed)
+            raise ModelError(f"{owner}: {name} must be {what}, got {value!r}")
+    for holds, requirement in rules:
+        if not holds(params):
+            raise ModelError(f"{owner}: {requirement}")
+
+
+@dataclass
+class RolloutResult:
+    """Free-running rollout of S strides of L steps: predictions and the weights that made them."""
+
+    y: np.ndarray  # (S, L, n_out) predicted outputs, data units
+    weights: np.ndarray  # (S, L, K) branch weights (rows sum to 1)
+    guard_fired: np.ndarray  # (S, L) bool: the rollout guard replaced the weights by classic ones
+
+    @property
+    def guard_rate(self) -> float:
+        """Fraction of steps at which the guard fired."""
+        return float(self.guard_fired.mean()) if self.guard_fired.size else 0.0
+
+
 class ModelBase(BaseEstimator):
-    """scikit-learn parameter handling plus `save(path)` / `load(path)` through `models.store`."""
+    """scikit-learn parameter handling, the parameter table check, and `save(path)` / `load(path)` through
+    `models.store`.
+
+    Subclasses declare `_parameter_constraints` {parameter: constraint} (see `check_params`) and may add
+    `_parameter_rules` for conditions over several parameters.
+    """
+
+    _parameter_constraints: ClassVar[dict[str, Constraint]] = {}
+    _parameter_rules: ClassVar[tuple[Rule, ...]] = ()
+
+    def _validate_params(self) -> None:
+        """ModelError unless every parameter satisfies the class's table."""
+        check_params(type(self).__name__, self.get_params(deep=False), self._parameter_constraints,
+                     self._parameter_rules)
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "n_features_in_"):

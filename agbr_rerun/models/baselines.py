@@ -2,10 +2,12 @@
 (Bittner et al. 2018: per phase bin a mean and a first-order correction in (r, ṙ), Fourier-interpolated)."""
 from __future__ import annotations
 
+from typing import Any, ClassVar
+
 import numpy as np
 
 from ..errors import ModelError
-from ._common import ModelBase, as_matrix, as_phase
+from ._common import Interval, ModelBase, as_matrix, as_phase
 from .store import register_persistable
 
 
@@ -21,8 +23,6 @@ def fourier_basis(phase: np.ndarray, n_harmonics: int) -> np.ndarray:
 
 class _PhaseBase(ModelBase):
     def _check_H(self, n_points: int, what: str) -> None:
-        if not (isinstance(self.n_harmonics, (int, np.integer)) and self.n_harmonics >= 0):
-            raise ModelError(f"{type(self).__name__}: n_harmonics must be a non-negative integer")
         if n_points < 2 * self.n_harmonics + 1:
             raise ModelError(f"{type(self).__name__}.fit: {n_points} {what} are too few for "
                              f"{self.n_harmonics} harmonics (need {2 * self.n_harmonics + 1})")
@@ -56,6 +56,7 @@ class PhaseModel(_PhaseBase):
     """v_b(φ) as a Fourier series with `n_harmonics` harmonics, least squares (ridge `ridge` per sample)."""
 
     _arrays = ("coef_",)
+    _parameter_constraints: ClassVar[dict[str, Any]] = {"n_harmonics": Interval(int, 0, None), "ridge": Interval(float, 0, None)}
 
     def __init__(self, n_harmonics: int = 5, ridge: float = 1e-6):
         self.n_harmonics = n_harmonics
@@ -63,6 +64,7 @@ class PhaseModel(_PhaseBase):
 
     def fit(self, X, y, phase=None):
         """X (N, n_in) (only its width is used), y (N, n_out), phase (N,) rad. Returns self."""
+        self._validate_params()
         X, y = self._check_fit_xy(X, y)
         ph = as_phase(phase, len(X), "PhaseModel.fit")
         self._check_H(len(X), "samples")
@@ -84,6 +86,8 @@ class GeometricModel(_PhaseBase):
     bin counts). `ridge` is per sample on inputs scaled by their overall std."""
 
     _arrays = ("coef_", "x_scale_")
+    _parameter_constraints: ClassVar[dict[str, Any]] = {"n_bins": Interval(int, 1, None), "n_harmonics": Interval(int, 0, None),
+                              "ridge": Interval(float, 0, None)}
 
     def __init__(self, n_bins: int = 20, n_harmonics: int = 4, ridge: float = 1e-2):
         self.n_bins = n_bins
@@ -92,9 +96,10 @@ class GeometricModel(_PhaseBase):
 
     def fit(self, X, y, phase=None):
         """X (N, n_in), y (N, n_out), phase (N,) rad. Returns self."""
+        self._validate_params()
         X, y = self._check_fit_xy(X, y)
         ph = np.mod(as_phase(phase, len(X), "GeometricModel.fit"), 2 * np.pi)
-        (N, d), n = X.shape, y.shape[1]
+        d, n = X.shape[1], y.shape[1]
         sd = X.std(axis=0)
         self.x_scale_ = np.where(sd > 0, sd, 1.0)
         Xs = X / self.x_scale_
