@@ -109,12 +109,14 @@ def _run_convert(args) -> int:
 def _add_simulate(sub) -> None:
     p = sub.add_parser("simulate", help="simulate synthetic robots into real-format recordings + ground truth; "
                                         "`simulate recordings` regenerates the shipped set and its manifest")
-    p.add_argument("robot", choices=["bigant", "multipod", "recordings"])
+    p.add_argument("robot", choices=["bigant", "multipod", "patchant", "recordings"],
+                   help="patchant: the BigANT-like hexapod on alternating ground patches (a multi-valued map)")
     p.add_argument("--out", required=True, help="output folder (files go to <out>/<robot>/...)")
-    p.add_argument("--steer", type=float, nargs="+", default=[0.5], help="BigANT steering s in [0, 1]")
+    p.add_argument("--steer", type=float, nargs="+", default=[0.5], help="BigANT/patchant steering s in [0, 1]")
     p.add_argument("--phase-offset", type=float, nargs="+", default=[1.1],
                    help="Multipod phase offset between segments, in units of π")
-    p.add_argument("--seconds", type=float, help="trial length, s (default 33 BigANT, 24 Multipod)")
+    p.add_argument("--stride-freq", type=float, default=1.0, help="stride frequency, Hz (default 1)")
+    p.add_argument("--seconds", type=float, help="trial length, s (default 33 BigANT/patchant, 24 Multipod)")
     p.add_argument("--trials", type=int, default=1, help="trials per condition (seeds seed, seed+1, ...)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_run_simulate)
@@ -131,12 +133,12 @@ def _run_simulate(args) -> int:
             entries = rec.build_recordings(args.out)
             print(f"wrote {len(entries)} recordings and {Path(args.out) / 'manifest.json'}")
             return 0
-        conds = args.steer if args.robot == "bigant" else args.phase_offset
-        seconds = args.seconds or (rec.BIGANT_SECONDS if args.robot == "bigant" else rec.MULTIPOD_SECONDS)
+        conds = args.phase_offset if args.robot == "multipod" else args.steer
+        seconds = args.seconds or rec.DEFAULT_SECONDS[args.robot]
         for cond in conds:
             for seed in range(args.seed, args.seed + args.trials):
-                sim = rec.simulate_entry(args.robot, cond, seed, seconds)
-                name = rec.bigant_name(cond, seed) if args.robot == "bigant" else rec.multipod_name(cond, seed)
+                sim = rec.simulate_entry(args.robot, cond, seed, seconds, args.stride_freq)
+                name = rec.recording_name(args.robot, cond, seed, args.stride_freq)
                 files = rec.write_simulation(sim, Path(args.out) / name)
                 print(f"wrote {files[0]} ({sim.truth.n_strides} strides)")
     except (AgbrError, ValueError) as exc:

@@ -45,14 +45,15 @@ class PlanarRobot:
         return contact_weight(local[..., 2] + self.body_height, self.contact_height, self.contact_width,
                               self.contact_floor)
 
-    def body_velocity(self, shape: np.ndarray, shape_vel: np.ndarray, friction: np.ndarray | None = None
-                      ) -> np.ndarray:
+    def body_velocity(self, shape: np.ndarray, shape_vel: np.ndarray, friction: np.ndarray | None = None,
+                      lateral: np.ndarray | None = None) -> np.ndarray:
         """The true motility map: body twist (N, 3) (v_x, v_y m/s, ω rad/s) for shape (N, n), ṙ (N, n) rad/s.
 
         `friction`: per-foot coefficients (F,) or (N, F); None uses the nominal `mu`.
+        `lateral`: per-foot ratio of sideways to fore-aft friction (F,) or (N, F); None is isotropic (1).
         """
         p, pdot, c = self.balance_inputs(shape, shape_vel, friction)
-        return solve_body_velocity(p, pdot, c, self.eps)
+        return solve_body_velocity(p, pdot, c, self.eps, lateral=lateral)
 
     def balance_inputs(self, shape: np.ndarray, shape_vel: np.ndarray, friction: np.ndarray | None = None):
         """(p (N, F, 2), ṗ (N, F, 2), c = μ·w (N, F)) of the balance problem at (shape, shape_vel)."""
@@ -73,14 +74,16 @@ class PlanarRobot:
         return shape
 
 
-GaitFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
+GaitFn = Callable[[np.ndarray], tuple[np.ndarray, ...]]
 
 
 def simulate(robot: PlanarRobot, gait: GaitFn, *, seconds: float, rate: float, oversample: int,
              noise: float, gaps_per_minute: float, gap_mean_frames: float, gap_max_frames: int,
              rng_mocap: np.random.Generator, rng_gaps: np.random.Generator, pose0: tuple[float, float, float],
              conditions: dict[str, Any], body_layout: np.ndarray | None, meta: dict[str, Any]) -> Simulation:
-    """Run `gait` (t → shape, shape_vel, friction (·, F), phase Φ unwrapped) through the robot to a trial.
+    """Run `gait` (t → shape, shape_vel, friction (·, F), phase Φ unwrapped[, lateral (·, F)]) through the
+    robot to a trial; a gait that returns `lateral` (per-foot sideways/fore-aft friction ratio) gets it into
+    the balance and into `truth.lateral`.
 
     The balance is solved and the pose integrated on a grid `oversample` times finer than `rate`; the
     truth and the markers are sampled at `rate`. `body_layout` (M_b, 3): when given, the `body_*` markers'
@@ -88,18 +91,21 @@ def simulate(robot: PlanarRobot, gait: GaitFn, *, seconds: float, rate: float, o
     """
     n = int(round(seconds * rate))
     t_fine = np.arange((n - 1) * oversample + 1) / (rate * oversample)
-    shape, shape_vel, friction, Phi = gait(t_fine)
-    v = robot.body_velocity(shape, shape_vel, friction)
+    shape, shape_vel, friction, Phi, *extra = gait(t_fine)
+    lateral = extra[0] if extra else None
+    v = robot.body_velocity(shape, shape_vel, friction, lateral)
     pose = integrate_se2(v, 1.0 / (rate * oversample), pose0)[::oversample]
     sl = slice(None, None, oversample)
     shape, shape_vel, friction, Phi, v = shape[sl], shape_vel[sl], friction[sl], Phi[sl], v[sl]
+    if lateral is not None:
+        lateral = np.ascontiguousarray(lateral[sl])
     times = np.arange(n) / rate
     cycle = np.floor(Phi / (2 * np.pi))
     stride_starts = np.flatnonzero(np.diff(cycle) > 0) + 1
     truth = GroundTruth(times=times, pose=pose, v_body=v, phase=np.mod(Phi, 2 * np.pi),
                         stride_starts=stride_starts.astype(np.int64), shape=robot.wrap_shape(shape),
                         shape_vel=shape_vel, friction=np.ascontiguousarray(friction), contact=robot.contact(shape),
-                        meta=meta)
+                        meta=meta, lateral=lateral)
     names, local = robot.marker_layout(shape)
     clean = to_world(pose, local, robot.body_height)
     markers = clean + noise * rng_mocap.standard_normal(clean.shape)

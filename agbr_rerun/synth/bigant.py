@@ -79,6 +79,42 @@ def buehler_clock(psi: np.ndarray, half_sweep: np.ndarray) -> tuple[np.ndarray, 
     return q, dq_dpsi, dq_drho * 0.5 / np.cos(half_sweep / 2.0) ** 2
 
 
+def tripod_gait(steer: float, seconds: float, rng: np.random.Generator, *, mu: float, stride_freq: float,
+                half_sweep: float, steer_gain: float, freq_jitter: float, sweep_jitter: float, phase_jitter: float,
+                friction_jitter: float):
+    """The jittered tripod gait: t → (crank angles q (T, 6), q̇ (T, 6), per-foot μ (T, 6), phase Φ (T,)).
+
+    Draws, in this order from `rng`, the stride clock, per-stride half-sweeps, clock phases and frictions.
+    """
+    clock = StrideClock.random(seconds, stride_freq, freq_jitter, rng)
+    k = len(clock.knots) + 1
+    nominal = half_sweep * (1.0 - steer_gain * steer * _SIDE)
+    sweeps = np.clip(stride_parameters(nominal, k, sweep_jitter, 0.0, rng), 0.05, 2.5)
+    phases = stride_parameters(np.zeros(6), k, 0.0, phase_jitter, rng)
+    frictions = stride_parameters(np.full(6, mu), k, friction_jitter, 0.0, rng)
+
+    def gait(t):
+        Phi, dPhi = clock.phase(t), clock.phase_rate(t)
+        a, da = smooth_in_phase(sweeps, Phi)
+        d, dd = smooth_in_phase(phases, Phi)
+        mu_t, _ = smooth_in_phase(frictions, Phi)
+        psi = Phi[:, None] + _TRIPOD_OFFSET + d
+        q, dq_dpsi, dq_da = buehler_clock(psi, a)
+        qdot = dPhi[:, None] * (dq_dpsi * (1.0 + dd) + dq_da * da)
+        return q, qdot, mu_t, Phi
+
+    return gait
+
+
+def check_bigant_args(steer: float, seconds: float, rate: float, stride_freq: float) -> None:
+    if not 0.0 <= steer <= 1.0:
+        raise ValueError(f"steer must be in [0, 1], got {steer}")
+    if not seconds * rate >= 2:
+        raise ValueError(f"a trial needs at least two frames, got {seconds} s at {rate} Hz")
+    if not 0.0 < stride_freq <= 10.0:
+        raise ValueError(f"stride_freq must be in (0, 10] Hz, got {stride_freq}")
+
+
 def simulate_bigant(steer: float = 0.5, seconds: float = 33.0, seed: int = 0, *, rate: float = 120.0,
                     stride_freq: float = 1.0, half_sweep: float = 0.6, steer_gain: float = 0.6,
                     freq_jitter: float = 0.10, sweep_jitter: float = 0.15, phase_jitter: float = 0.15,
@@ -89,39 +125,24 @@ def simulate_bigant(steer: float = 0.5, seconds: float = 33.0, seed: int = 0, *,
 
     Per stride and leg the half-sweep is jittered by `sweep_jitter` (relative) and the clock phase by
     `phase_jitter` rad, the stride frequency by `freq_jitter`; the hidden part is the per-stride, per-foot
-    friction jitter. Markers: `noise` m Gaussian, foot occlusions as NaN. Units: s, Hz, rad, m.
+    friction jitter. `stride_freq` (Hz) sets the speed: the gait is the same function of phase at every
+    frequency, so with `seconds · stride_freq` held fixed a seed draws the same strides, only faster or
+    slower. Markers: `noise` m Gaussian, foot occlusions as NaN. Units: s, Hz, rad, m.
     """
-    if not 0.0 <= steer <= 1.0:
-        raise ValueError(f"steer must be in [0, 1], got {steer}")
-    if not seconds * rate >= 2:
-        raise ValueError(f"a trial needs at least two frames, got {seconds} s at {rate} Hz")
+    check_bigant_args(steer, seconds, rate, stride_freq)
     robot = BigAnt(**robot_params)
     seeds = np.random.SeedSequence(seed).spawn(4)
     rng_gait, rng_mocap, rng_gaps, rng_pose = (np.random.default_rng(s) for s in seeds)
-    clock = StrideClock.random(seconds, stride_freq, freq_jitter, rng_gait)
-    k = len(clock.knots) + 1
-    nominal = half_sweep * (1.0 - steer_gain * steer * _SIDE)
-    sweeps = np.clip(stride_parameters(nominal, k, sweep_jitter, 0.0, rng_gait), 0.05, 2.5)
-    phases = stride_parameters(np.zeros(6), k, 0.0, phase_jitter, rng_gait)
-    frictions = stride_parameters(np.full(6, robot.mu), k, friction_jitter, 0.0, rng_gait)
-
-    def gait(t):
-        Phi, dPhi = clock.phase(t), clock.phase_rate(t)
-        a, da = smooth_in_phase(sweeps, Phi)
-        d, dd = smooth_in_phase(phases, Phi)
-        mu, _ = smooth_in_phase(frictions, Phi)
-        psi = Phi[:, None] + _TRIPOD_OFFSET + d
-        q, dq_dpsi, dq_da = buehler_clock(psi, a)
-        qdot = dPhi[:, None] * (dq_dpsi * (1.0 + dd) + dq_da * da)
-        return q, qdot, mu, Phi
-
+    gait_params = {"stride_freq": stride_freq, "half_sweep": half_sweep, "steer_gain": steer_gain,
+                   "freq_jitter": freq_jitter, "sweep_jitter": sweep_jitter, "phase_jitter": phase_jitter,
+                   "friction_jitter": friction_jitter}
+    gait = tripod_gait(steer, seconds, rng_gait, mu=robot.mu, **gait_params)
     pose0 = (rng_pose.uniform(-0.5, 0.5), rng_pose.uniform(-0.5, 0.5), rng_pose.uniform(-np.pi, np.pi))
     conditions = {"robot": "bigant", "steer": float(steer), "seed": int(seed)}
+    if stride_freq != 1.0:
+        conditions["stride_freq"] = float(stride_freq)
     meta = {"robot": "bigant", "robot_params": robot.get_params(), "steer": float(steer), "seed": int(seed),
-            "gait": {"stride_freq": stride_freq, "half_sweep": half_sweep, "steer_gain": steer_gain,
-                     "freq_jitter": freq_jitter, "sweep_jitter": sweep_jitter, "phase_jitter": phase_jitter,
-                     "friction_jitter": friction_jitter},
-            "mocap": {"rate": rate, "noise": noise, "gaps_per_minute": gaps_per_minute}}
+            "gait": gait_params, "mocap": {"rate": rate, "noise": noise, "gaps_per_minute": gaps_per_minute}}
     return simulate(robot, gait, seconds=seconds, rate=rate, oversample=oversample, noise=noise,
                     gaps_per_minute=gaps_per_minute, gap_mean_frames=gap_mean_frames,
                     gap_max_frames=gap_max_frames, rng_mocap=rng_mocap, rng_gaps=rng_gaps, pose0=pose0,

@@ -108,6 +108,8 @@ def simulate_multipod(phase_offset: float = 1.1 * np.pi, seconds: float = 24.0, 
         raise ValueError(f"phase_offset must be in (0, 2π) rad, got {phase_offset}")
     if not seconds * rate >= 2:
         raise ValueError(f"a trial needs at least two frames, got {seconds} s at {rate} Hz")
+    if not 0.0 < stride_freq <= 10.0:
+        raise ValueError(f"stride_freq must be in (0, 10] Hz, got {stride_freq}")
     robot = Multipod(**robot_params)
     seeds = np.random.SeedSequence(seed).spawn(4)
     rng_gait, rng_mocap, rng_gaps, rng_pose = (np.random.default_rng(s) for s in seeds)
@@ -134,6 +136,8 @@ def simulate_multipod(phase_offset: float = 1.1 * np.pi, seconds: float = 24.0, 
     ratio = float(phase_offset / np.pi)
     conditions = {"robot": "multipod", "phase_offset": float(phase_offset), "phase_offset_pi": round(ratio, 6),
                   "seed": int(seed)}
+    if stride_freq != 1.0:
+        conditions["stride_freq"] = float(stride_freq)
     meta = {"robot": "multipod", "robot_params": robot.get_params(), "phase_offset": float(phase_offset),
             "seed": int(seed),
             "gait": {"stride_freq": stride_freq, "yaw_amplitude": yaw_amplitude, "roll_amplitude": roll_amplitude,

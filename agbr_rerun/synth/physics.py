@@ -24,28 +24,59 @@ def _lever(p: np.ndarray) -> np.ndarray:
     return B
 
 
-def viscous_body_velocity(p: np.ndarray, pdot: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """(N, 3) body twist of the viscous limit ε → ∞ (forces −c u): a weighted least-squares solve."""
+def _scale(p: np.ndarray, lateral: np.ndarray) -> np.ndarray:
+    """(N, F, 2) diagonal of S = diag(1, k) per foot for lateral friction ratios k (N, F) or (F,)."""
+    k = np.broadcast_to(np.asarray(lateral, dtype=np.float64), p.shape[:-1])
+    return np.stack([np.ones_like(k), k], axis=-1)
+
+
+def _slip_maps(p: np.ndarray, pdot: np.ndarray, lateral: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """(B (N, F, 2, 3), ṗ (N, F, 2)) in scaled slip coordinates S u = S B v + S ṗ, S = diag(1, k) per foot.
+
+    With `lateral` k (or None: k = 1) the friction potential c √(|S u|² + ε²) is anisotropic: a foot
+    slipping sideways (body y) meets k times the friction of one slipping fore-aft (body x).
+    """
     B = _lever(p)
+    if lateral is None:
+        return B, pdot
+    scale = _scale(p, lateral)
+    return B * scale[..., None], pdot * scale
+
+
+def viscous_body_velocity(p: np.ndarray, pdot: np.ndarray, c: np.ndarray, lateral: np.ndarray | None = None
+                          ) -> np.ndarray:
+    """(N, 3) body twist of the viscous limit ε → ∞ (forces −c S²u): a weighted least-squares solve."""
+    B, pdot = _slip_maps(p, pdot, lateral)
+    return _viscous(B, pdot, c)
+
+
+def _viscous(B: np.ndarray, pdot: np.ndarray, c: np.ndarray) -> np.ndarray:
     H = np.einsum("nf,nfai,nfaj->nij", c, B, B)
     rhs = -np.einsum("nf,nfai,nfa->ni", c, B, pdot)
     return np.linalg.solve(H, rhs[..., None])[..., 0]
 
 
-def friction_forces(v: np.ndarray, p: np.ndarray, pdot: np.ndarray, c: np.ndarray, eps: float) -> np.ndarray:
-    """(N, F, 2) regularised Coulomb forces −c u/√(|u|²+ε²) (per unit normal load) on each foot."""
-    u = np.einsum("nfai,ni->nfa", _lever(p), v) + pdot
+def friction_forces(v: np.ndarray, p: np.ndarray, pdot: np.ndarray, c: np.ndarray, eps: float,
+                    lateral: np.ndarray | None = None) -> np.ndarray:
+    """(N, F, 2) regularised Coulomb forces −c S²u/√(|S u|²+ε²) (per unit normal load) on each foot.
+
+    S = diag(1, k) with k = `lateral` (N, F) (None: isotropic, S = I); body-frame components.
+    """
+    B, sp = _slip_maps(p, pdot, lateral)
+    su = np.einsum("nfai,ni->nfa", B, v) + sp  # S u (u itself when isotropic)
+    s2u = su if lateral is None else su * _scale(p, lateral)
     if np.isinf(eps):
-        return -c[..., None] * u
-    return -c[..., None] * u / np.sqrt(np.sum(u * u, axis=-1, keepdims=True) + eps * eps)
+        return -c[..., None] * s2u
+    return -c[..., None] * s2u / np.sqrt(np.sum(su * su, axis=-1, keepdims=True) + eps * eps)
 
 
-def balance_residual(v: np.ndarray, p: np.ndarray, pdot: np.ndarray, c: np.ndarray, eps: float) -> np.ndarray:
+def balance_residual(v: np.ndarray, p: np.ndarray, pdot: np.ndarray, c: np.ndarray, eps: float,
+                     lateral: np.ndarray | None = None) -> np.ndarray:
     """(N, 3) relative residual of horizontal force and moment balance.
 
     Force components are divided by Σ c_i (the largest total friction possible), the moment by Σ c_i |p_i|.
     """
-    F = friction_forces(v, p, pdot, c, eps)
+    F = friction_forces(v, p, pdot, c, eps, lateral)
     net = F.sum(axis=1)
     moment = np.sum(p[..., 0] * F[..., 1] - p[..., 1] * F[..., 0], axis=1)
     scale_f = c.sum(axis=1)
@@ -61,6 +92,7 @@ def solve_body_velocity(
     *,
     tol: float = 1e-13,
     max_iter: int = 60,
+    lateral: np.ndarray | None = None,
 ) -> np.ndarray:
     """Body twist (N, 3) (v_x, v_y m/s; ω rad/s) at which the feet's friction forces balance.
 
@@ -68,13 +100,14 @@ def solve_body_velocity(
     c: (N, F) friction coefficient × contact weight, all > 0. eps: regularising slip speed (m/s); np.inf
     gives the viscous limit. Minimises the convex Σ c_i √(|u_i|² + ε²), u_i = B_i v + ṗ_i, by Newton steps
     with a backtracking (Armijo) line search, batched over frames; its gradient is minus the net force
-    and moment, so the minimiser is the balance.
+    and moment, so the minimiser is the balance. `lateral` (N, F) or (F,): per-foot ratio k of lateral
+    (body y) to fore-aft friction; the potential is then Σ c_i √(|S_i u_i|² + ε²), S_i = diag(1, k_i).
     """
     p, pdot, c = (np.asarray(a, dtype=np.float64) for a in (p, pdot, c))
-    v = viscous_body_velocity(p, pdot, c)
+    B, pdot = _slip_maps(p, pdot, lateral)
+    v = _viscous(B, pdot, c)
     if np.isinf(eps):
         return v
-    B = _lever(p)
     e2 = eps * eps
 
     def objective(v_try: np.ndarray, rows) -> np.ndarray:

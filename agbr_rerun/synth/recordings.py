@@ -11,6 +11,7 @@ from ..errors import AgbrError
 from ..readers import write_multipod_csv_gz, write_qualisys_3d, write_qualisys_6d
 from .bigant import simulate_bigant
 from .multipod import simulate_multipod
+from .patchant import simulate_patchant
 from .truth import Simulation
 
 BIGANT_STEERS = {0.25: "lower", 0.5: None, 0.75: "higher"}
@@ -18,7 +19,10 @@ BIGANT_SECONDS = 33.0  # ≥ 30 whole strides at 1 Hz ± 10 % (checked when buil
 MULTIPOD_OFFSETS = (0.85, 0.9, 0.95, 0.97, 1.0, 1.05, 1.1, 1.15, 1.2, 1.25, 1.3, 1.35, 1.4)  # × π
 MULTIPOD_TRAIN = (1.05, 1.1, 1.15)
 MULTIPOD_SECONDS = 24.0  # ≥ 20 whole strides at 1 Hz ± 10 % (checked when built)
-MIN_STRIDES = {"bigant": 30, "multipod": 20}
+MIN_STRIDES = {"bigant": 30, "multipod": 20, "patchant": 30}
+PATCHANT_SECONDS = 33.0
+#: trial length (s) at the nominal 1 Hz stride frequency, per robot
+DEFAULT_SECONDS = {"bigant": BIGANT_SECONDS, "multipod": MULTIPOD_SECONDS, "patchant": PATCHANT_SECONDS}
 
 
 def truth_path(recording: str | Path) -> Path:
@@ -28,14 +32,20 @@ def truth_path(recording: str | Path) -> Path:
     return p.with_name(stem + ".truth.npz")
 
 
-def bigant_name(steer: float, seed: int) -> str:
-    return f"bigant/bigant_steer_{round(steer * 100):03d}_seed_{seed}.tsv"
+def _freq_code(freq: float) -> str:
+    return f"{freq:g}".replace(".", "p")
+
+
+def bigant_name(steer: float, seed: int, freq: float = 1.0, robot: str = "bigant") -> str:
+    """`bigant/bigant_steer_050_seed_9.tsv`; a stride frequency other than 1 Hz adds `_freq_0p6`."""
+    f = "" if freq == 1.0 else f"_freq_{_freq_code(freq)}"
+    return f"{robot}/{robot}_steer_{round(steer * 100):03d}{f}_seed_{seed}.tsv"
 
 
 def multipod_name(ratio: float, seed: int, freq: float = 1.0) -> str:
     """Multipod dataset style: gait parameters in folder and file names (`..._Phase_Difference_110_PI_...`)."""
     code = f"{round(ratio * 100):03d}"
-    f = f"{freq:g}".replace(".", "p")
+    f = _freq_code(freq)
     return (f"multipod/3_Segments_Phase_Difference_{code}_PI/"
             f"Multipod_3_Segments_Phase_Difference_{code}_PI_Freq_{f}_Hz_Trial_{seed}.csv.gz")
 
@@ -58,9 +68,19 @@ def write_simulation(sim: Simulation, path: str | Path) -> list[Path]:
     return written
 
 
-def simulate_command(robot: str, condition: float, seed: int, seconds: float) -> str:
-    flag = "--steer" if robot == "bigant" else "--phase-offset"
-    return f"agbr simulate {robot} --out recordings {flag} {condition:g} --seconds {seconds:g} --seed {seed}"
+def recording_name(robot: str, condition: float, seed: int, freq: float = 1.0) -> str:
+    """The file name (relative to the recordings folder) of one trial of `robot` at `condition`."""
+    if robot == "multipod":
+        return multipod_name(condition, seed, freq)
+    if robot in ("bigant", "patchant"):
+        return bigant_name(condition, seed, freq, robot)
+    raise ValueError(f"unknown robot {robot!r} (bigant, multipod or patchant)")
+
+
+def simulate_command(robot: str, condition: float, seed: int, seconds: float, stride_freq: float = 1.0) -> str:
+    flag = "--phase-offset" if robot == "multipod" else "--steer"
+    freq = "" if stride_freq == 1.0 else f" --stride-freq {stride_freq:g}"
+    return f"agbr simulate {robot} --out recordings {flag} {condition:g} --seconds {seconds:g}{freq} --seed {seed}"
 
 
 def recording_plan() -> list[dict[str, Any]]:
@@ -81,21 +101,32 @@ def recording_plan() -> list[dict[str, Any]]:
     return plan
 
 
-def simulate_entry(robot: str, condition: float, seed: int, seconds: float) -> Simulation:
-    """One plan entry's simulation (BigANT: condition = steer; Multipod: condition = Δφ/π)."""
+def simulate_entry(robot: str, condition: float, seed: int, seconds: float, stride_freq: float = 1.0,
+                   **params: Any) -> Simulation:
+    """One plan entry's simulation (BigANT-like and patchy-ground: condition = steer; Multipod: Δφ/π).
+
+    `stride_freq` (Hz) and `params` (any keyword of the robot's simulate function) pass through.
+    """
     if robot == "bigant":
-        return simulate_bigant(steer=condition, seconds=seconds, seed=seed)
+        return simulate_bigant(steer=condition, seconds=seconds, seed=seed, stride_freq=stride_freq, **params)
+    if robot == "patchant":
+        return simulate_patchant(steer=condition, seconds=seconds, seed=seed, stride_freq=stride_freq, **params)
     if robot == "multipod":
-        return simulate_multipod(phase_offset=condition * math.pi, seconds=seconds, seed=seed)
-    raise ValueError(f"unknown robot {robot!r} (bigant or multipod)")
+        return simulate_multipod(phase_offset=condition * math.pi, seconds=seconds, seed=seed,
+                                 stride_freq=stride_freq, **params)
+    raise ValueError(f"unknown robot {robot!r} (bigant, multipod or patchant)")
 
 
 def build_recordings(out_dir: str | Path, plan: list[dict[str, Any]] | None = None) -> list[dict[str, Any]]:
-    """Simulate and write every plan entry under `out_dir`, then `out_dir/manifest.json`; returns entries."""
+    """Simulate and write every plan entry under `out_dir`, then `out_dir/manifest.json`; returns entries.
+
+    A plan entry may carry `stride_freq` (Hz, default 1).
+    """
     out_dir = Path(out_dir)
     manifest = []
     for item in plan if plan is not None else recording_plan():
-        sim = simulate_entry(item["robot"], item["condition"], item["seed"], item["seconds"])
+        freq = item.get("stride_freq", 1.0)
+        sim = simulate_entry(item["robot"], item["condition"], item["seed"], item["seconds"], freq)
         if sim.truth.n_strides < MIN_STRIDES[item["robot"]]:
             raise AgbrError(f"{item['file']}: {sim.truth.n_strides} strides, the shipped set needs "
                             f"{MIN_STRIDES[item['robot']]}; lengthen its seconds")
@@ -103,7 +134,7 @@ def build_recordings(out_dir: str | Path, plan: list[dict[str, Any]] | None = No
         entry = {"file": item["file"], "truth": str(truth_path(Path(item["file"]))), "robot": item["robot"],
                  "conditions": sim.trial.conditions, "split": item["split"], "experiment": item["experiment"],
                  "test_set": item["test_set"], "seed": item["seed"],
-                 "command": simulate_command(item["robot"], item["condition"], item["seed"], item["seconds"]),
+                 "command": simulate_command(item["robot"], item["condition"], item["seed"], item["seconds"], freq),
                  "n_strides": sim.truth.n_strides, "n_frames": sim.trial.n_frames, "rate": sim.trial.rate}
         if len(files) == 3:
             entry["bodies_file"] = str(Path(item["file"]).with_name(Path(item["file"]).stem + "_6D.tsv"))

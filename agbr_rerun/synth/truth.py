@@ -16,10 +16,13 @@ from ..npz import npz_problem
 from ..trial import Trial
 
 _ARRAYS = ("times", "pose", "v_body", "phase", "stride_starts", "shape", "shape_vel", "friction", "contact")
+# Present only for robots on anisotropic / patchy ground; files without them load with None.
+_OPTIONAL = ("lateral", "patch")
 _FIXED_DATE = (1980, 1, 1, 0, 0, 0)
 # Stored narrower to keep the shipped recordings small: measured markers carry 0.3 mm noise, far above
 # float32 rounding; pose, v_body, phase and times stay float64.
-_STORED_AS = {"shape": np.float32, "shape_vel": np.float32, "friction": np.float32, "contact": np.float16}
+_STORED_AS = {"shape": np.float32, "shape_vel": np.float32, "friction": np.float32, "contact": np.float16,
+              "lateral": np.float32, "patch": np.float32}
 
 
 def write_npz_deterministic(path: str | os.PathLike[str], arrays: dict[str, np.ndarray]) -> None:
@@ -49,6 +52,9 @@ class GroundTruth:
     where the phase wraps (stride i spans [starts[i], starts[i+1])); shape (T, n) joint angles rad;
     shape_vel (T, n) rad/s; friction (T, F) true per-foot friction coefficients; contact (T, F) contact
     weights; meta: robot name and parameters (JSON) so that `synth.robot_from_truth` rebuilds the robot.
+    Optional (None unless the ground is anisotropic): lateral (T, F) per-foot ratio of sideways (body y)
+    to fore-aft friction; patch (T,) in [0, 1] the contact-weighted share of the load on ground patch B
+    (0: every foot on patch A, 1: every foot on B) — the hidden branch of a multi-valued map.
     """
 
     times: np.ndarray
@@ -61,6 +67,8 @@ class GroundTruth:
     friction: np.ndarray
     contact: np.ndarray
     meta: dict[str, Any] = field(default_factory=dict)
+    lateral: np.ndarray | None = None
+    patch: np.ndarray | None = None
 
     @property
     def n_strides(self) -> int:
@@ -69,9 +77,11 @@ class GroundTruth:
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write `<recording>.truth.npz` deterministically (same truth → same bytes).
 
-        shape, shape_vel and friction are stored as float32, contact as float16 (see `_STORED_AS`).
+        shape, shape_vel, friction, lateral and patch are stored as float32, contact as float16 (see
+        `_STORED_AS`); lateral and patch only when present.
         """
-        arrays = {name: np.asarray(getattr(self, name), dtype=_STORED_AS.get(name)) for name in _ARRAYS}
+        names = [*_ARRAYS, *(n for n in _OPTIONAL if getattr(self, n) is not None)]
+        arrays = {name: np.asarray(getattr(self, name), dtype=_STORED_AS.get(name)) for name in names}
         arrays["meta_json"] = np.array(json.dumps(self.meta, sort_keys=True))
         write_npz_deterministic(path, arrays)
 
@@ -85,7 +95,8 @@ class GroundTruth:
                 missing = [n for n in (*_ARRAYS, "meta_json") if n not in data.files]
                 if missing:
                     raise MocapFormatError(path, f"truth file lacks arrays {missing}")
-                arrays = {n: data[n].astype(np.int64 if n == "stride_starts" else np.float64) for n in _ARRAYS}
+                names = [*_ARRAYS, *(n for n in _OPTIONAL if n in data.files)]
+                arrays = {n: data[n].astype(np.int64 if n == "stride_starts" else np.float64) for n in names}
                 meta = json.loads(str(data["meta_json"].reshape(-1)[0]))
         except (zipfile.BadZipFile, ValueError, OSError, KeyError) as exc:
             if isinstance(exc, MocapFormatError):
@@ -96,10 +107,13 @@ class GroundTruth:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, GroundTruth):
             return NotImplemented
+        def same(a, b) -> bool:
+            if a is None or b is None:
+                return a is None and b is None
+            return np.array_equal(a, b, equal_nan=True)
+
         return self.meta == other.meta and all(
-            np.array_equal(getattr(self, f.name), getattr(other, f.name), equal_nan=True)
-            for f in fields(self) if f.name != "meta"
-        )
+            same(getattr(self, f.name), getattr(other, f.name)) for f in fields(self) if f.name != "meta")
 
 
 @dataclass(eq=False)
