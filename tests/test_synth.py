@@ -56,7 +56,7 @@ def test_newton_matches_a_generic_minimiser():
     eps = 0.01
     v = solve_body_velocity(p, pdot, c, eps)
     for n in range(5):
-        def f(x):
+        def f(x, n=n):
             u = np.stack([x[0] - x[2] * p[n, :, 1], x[1] + x[2] * p[n, :, 0]], -1) + pdot[n]
             return np.sum(c[n] * np.sqrt(np.sum(u * u, -1) + eps**2))
         ref = minimize(f, np.zeros(3), method="Nelder-Mead", options={"xatol": 1e-11, "fatol": 1e-14,
@@ -188,7 +188,8 @@ def test_buehler_clock_sweeps_stance_in_half_a_cycle():
     assert np.all(np.diff(q) > 0)  # the crank never reverses
     np.testing.assert_allclose(np.gradient(q, psi)[1:-1], dq[1:-1], rtol=1e-3, atol=1e-4)
     h = 1e-6
-    fd = (buehler_clock(psi, np.full_like(psi, 0.5 + h))[0] - buehler_clock(psi, np.full_like(psi, 0.5 - h))[0]) / (2 * h)
+    up, down = buehler_clock(psi, np.full_like(psi, 0.5 + h))[0], buehler_clock(psi, np.full_like(psi, 0.5 - h))[0]
+    fd = (up - down) / (2 * h)
     np.testing.assert_allclose(fd, dqa, atol=1e-6)
 
 

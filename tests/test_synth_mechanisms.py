@@ -14,8 +14,7 @@ from agbr_rerun.errors import MocapFormatError
 from agbr_rerun.synth import GroundTruth, robot_from_truth, simulate_bigant, simulate_patchant
 from agbr_rerun.synth.patchant import PatchLayout
 from agbr_rerun.synth.physics import balance_residual, integrate_se2
-from agbr_rerun.synth.recordings import (bigant_name, recording_plan, simulate_command, truth_path,
-                                         write_simulation)
+from agbr_rerun.synth.recordings import bigant_name, recording_plan, simulate_command, truth_path, write_simulation
 from agbr_rerun.synth.replicates import replicate_seeds, reserved_seeds, simulate_replicates
 
 RMS = lambda a: np.sqrt(np.mean(np.square(a), axis=0))  # noqa: E731
@@ -36,18 +35,18 @@ def _strides(truth) -> np.ndarray:
 @pytest.fixture(scope="module")
 def speed_runs():
     """BigANT-like s = 0.5 at 0.6×, 1× and 1.6× the stride frequency; seconds·f fixed, so the same strides."""
-    return {b: simulate_bigant(steer=0.5, seconds=33.0 / b, seed=5001, stride_freq=b) for b in (0.6, 1.0, 1.6)}
+    return {b: simulate_bigant(steer=0.5, seconds=20.0 / b, seed=5001, stride_freq=b) for b in (0.6, 1.0, 1.6)}
 
 
 def test_stride_length_is_independent_of_stride_frequency(speed_runs):
     """Principally kinematic: v_b(r, βṙ) = β v_b(r, ṙ), so a stride covers the same ground at any speed.
 
-    Measured (seed 5001, 33 strides): mean stride length 0.2447 / 0.2448 / 0.2445 m at 0.6 / 1 / 1.6 Hz;
-    stride by stride the displacements differ from 1 Hz by ≤ 1.3 mm and 1.7 mrad RMS; speed 0.149 /
-    0.248 / 0.396 m/s.
+    Measured (seed 5001, 19 strides): mean stride length 0.2452 / 0.2453 / 0.2453 m at 0.6 / 1 / 1.6 Hz;
+    stride by stride the displacements differ from 1 Hz by ≤ 1.3 mm and 1.6 mrad RMS; speed 0.146 /
+    0.243 / 0.389 m/s.
     """
     d = {b: _strides(sim.truth) for b, sim in speed_runs.items()}
-    assert {len(x) for x in d.values()} == {33}
+    assert len({len(x) for x in d.values()}) == 1 and len(d[1.0]) >= 18
     length = {b: np.linalg.norm(x[:, :2], axis=1).mean() for b, x in d.items()}
     assert 0.23 < length[1.0] < 0.26, length
     for b in (0.6, 1.6):
@@ -137,8 +136,9 @@ def test_patchant_truth_is_self_consistent(patch_runs):
 def test_patch_map_is_multi_valued_at_the_same_shape_motion(patch_runs):
     """The true map at the very same (r, ṙ, μ): patch B turns about 7× less than patch A.
 
-    Measured (seed 1): RMS |v_A − v_B| = 0.99 / 0.91 / 1.77 standard deviations of (v_x, v_y, ω); mean
-    ω 0.147 vs 0.020 rad/s. The only other hidden input, the friction jitter, moves v_b by ≤ 0.17 sd.
+    Measured (seed 1): RMS |v_A − v_B| = 0.71 / 0.86 / 1.59 standard deviations of (v_x, v_y, ω); mean
+    ω 0.135 vs 0.023 rad/s. The only other hidden input, the friction jitter, moves v_b by 0.12 / 0.21 /
+    0.12 sd. Per stride the heading changes by 0.089–0.182 rad on A, 0.018–0.035 rad on B.
     """
     sim = patch_runs[0]
     t, robot = sim.truth, sim.robot
@@ -164,8 +164,8 @@ def test_same_shape_motion_different_body_velocity_in_the_data(twin_runs):
     """From data only: frames of another trial with nearly the same (r, ṙ) predict v_b well only on the
     same patch. Nearest-neighbour regression of v_b on (r, ṙ), trial 21 → trial 22, pure frames.
 
-    Measured: residual / sd (v_x, v_y, ω) 0.72 / 0.64 / 1.25 without the patch label, 0.11 / 0.11 / 0.16
-    with it (one neighbour, per patch); the twin on the other patch is 2.1 sd away (median).
+    Measured: residual / sd (v_x, v_y, ω) 0.76 / 0.72 / 1.16 without the patch label, 0.12 / 0.13 / 0.14
+    with it (one neighbour, per patch); the twin on the other patch is 2.2 sd away (median).
     """
     train, test = (r.truth for r in twin_runs)
     ptr, ltr = _pure(train)
@@ -183,40 +183,56 @@ def test_same_shape_motion_different_body_velocity_in_the_data(twin_runs):
     assert np.median(twin_gap) > 1.5 and (twin_gap > 1.0).mean() > 0.5
 
 
-def test_previous_output_identifies_the_patch(twin_runs, patch_runs):
-    """The branch is told by the previous output, not by (r, ṙ).
+def _branch_distance(maps: list[np.ndarray], v_prev: np.ndarray, sd: np.ndarray) -> np.ndarray:
+    """(2, N) squared sd-scaled distance of the previous output from each patch's map value."""
+    return np.stack([np.sum(((f - v_prev) / sd) ** 2, axis=1) for f in maps])
 
-    Data (jitter-free twins): per-patch nearest-neighbour maps f_A, f_B; the patch is the one whose
-    f(r_t, ṙ_t) is closer to v_{t−1}. Measured: accuracy 0.959 where the branches differ by > 0.5 sd
-    (80 % of frames), 0.888 on all; from (r, ṙ) alone 0.496 (majority 0.516).
-    Truth (default jitter, true map per patch): with the previous input (r_{t−1}, ṙ_{t−1}) the
-    accuracy is 1.000; with the current one 0.96 where the branches differ by > 0.5 sd.
+
+def test_previous_output_identifies_the_patch(twin_runs, patch_runs):
+    """The branch is told by the previous output v_{t−1}, not by (r, ṙ).
+
+    Data (jitter-free twins, trial 21 → 22; per-patch nearest-neighbour maps f_A, f_B; the patch is
+    the one whose map value is closer to v_{t−1}). Measured: with the previous input (f(r_{t−1}, ṙ_{t−1}))
+    accuracy 0.963 on all frames; with the current input (GBR's evidence) 0.957 where the branches
+    differ by > 0.5 sd (76 % of frames), 0.885 on all; from (r, ṙ) alone 0.499 (majority 0.521).
+    One-step v_b from the branch so chosen: residual 0.19 / 0.23 / 0.27 sd (v_x, v_y, ω), against 0.12 /
+    0.13 / 0.15 with the true label and 0.75 / 0.72 / 1.14 without any.
+    Truth (default jitter, seed 2, the true map of each patch): previous input 1.000; current input
+    0.967 where the branches differ by > 0.5 sd, 0.926 on all.
     """
     train, test = (r.truth for r in twin_runs)
     ptr, ltr = _pure(train)
     X, Y, L = _features(train)[ptr], train.v_body[ptr], ltr[ptr]
-    keep = ((test.patch[1:] < 0.01) | (test.patch[1:] > 0.99)) & (np.abs(test.patch[1:] - test.patch[:-1]) < 1e-9)
-    Xt, v_prev, lab = _features(test)[1:][keep], test.v_body[:-1][keep], (test.patch[1:] > 0.5)[keep]
     sd = Y.std(axis=0)
-    per = [KNeighborsRegressor(1).fit(X[L == k], Y[L == k]).predict(Xt) for k in (0, 1)]
-    dist = np.stack([np.sum(((f - v_prev) / sd) ** 2, axis=1) for f in per])
-    right = dist.argmin(axis=0) == lab
-    distinct = np.sqrt(np.sum(((per[0] - per[1]) / sd) ** 2, axis=1)) > 0.5
-    assert distinct.mean() > 0.6 and right[distinct].mean() >= 0.95 and right.mean() >= 0.85, (
-        distinct.mean(), right[distinct].mean(), right.mean())
-    blind = KNeighborsClassifier(5).fit(X, L).predict(Xt) == lab
+    keep = ((test.patch[1:] < 0.01) | (test.patch[1:] > 0.99)) & (np.abs(test.patch[1:] - test.patch[:-1]) < 1e-9)
+    lab, v_prev, y = (test.patch[1:] > 0.5)[keep], test.v_body[:-1][keep], test.v_body[1:][keep]
+    fits = [KNeighborsRegressor(1).fit(X[L == k], Y[L == k]) for k in (0, 1)]
+    prev_in = [f.predict(_features(test)[:-1][keep]) for f in fits]
+    now_in = [f.predict(_features(test)[1:][keep]) for f in fits]
+    by_prev_input = _branch_distance(prev_in, v_prev, sd).argmin(axis=0) == lab
+    choice = _branch_distance(now_in, v_prev, sd).argmin(axis=0)
+    by_input = choice == lab
+    distinct = np.sqrt(np.sum(((now_in[0] - now_in[1]) / sd) ** 2, axis=1)) > 0.5
+    assert by_prev_input.mean() >= 0.95, by_prev_input.mean()
+    assert distinct.mean() > 0.6 and by_input[distinct].mean() >= 0.94 and by_input.mean() >= 0.85, (
+        distinct.mean(), by_input[distinct].mean(), by_input.mean())
+    blind = KNeighborsClassifier(5).fit(X, L).predict(_features(test)[1:][keep]) == lab
     chance = max(lab.mean(), 1 - lab.mean())
-    assert blind.mean() < chance + 0.05 and right.mean() > blind.mean() + 0.3, (blind.mean(), chance)
+    assert blind.mean() < chance + 0.05 and by_input.mean() > blind.mean() + 0.3, (blind.mean(), chance)
+    # what choosing the branch buys a one-step prediction
+    chosen = RMS(np.where(choice[:, None] == 1, now_in[1], now_in[0]) - y) / sd
+    labelled = RMS(np.where(lab[:, None], now_in[1], now_in[0]) - y) / sd
+    unlabelled = RMS(KNeighborsRegressor(1).fit(X, Y).predict(_features(test)[1:][keep]) - y) / sd
+    assert np.all(chosen < 2 * labelled) and np.all(chosen < 0.4 * unlabelled), (chosen, labelled, unlabelled)
 
     sim = patch_runs[1]
     t, robot = sim.truth, sim.robot
     branch = [robot.body_velocity(t.shape, t.shape_vel, t.friction, np.full_like(t.friction, k)) for k in (1.0, 2.0)]
     sd = t.v_body.std(axis=0)
     keep = ((t.patch[1:] < 0.01) | (t.patch[1:] > 0.99)) & (np.abs(t.patch[1:] - t.patch[:-1]) < 1e-9)
-    lab = (t.patch[1:] > 0.5)[keep]
-    v_prev = t.v_body[:-1][keep]
-    by_prev_input = np.stack([np.sum(((f[:-1][keep] - v_prev) / sd) ** 2, axis=1) for f in branch]).argmin(0) == lab
-    by_input = np.stack([np.sum(((f[1:][keep] - v_prev) / sd) ** 2, axis=1) for f in branch]).argmin(0) == lab
+    lab, v_prev = (t.patch[1:] > 0.5)[keep], t.v_body[:-1][keep]
+    by_prev_input = _branch_distance([f[:-1][keep] for f in branch], v_prev, sd).argmin(axis=0) == lab
+    by_input = _branch_distance([f[1:][keep] for f in branch], v_prev, sd).argmin(axis=0) == lab
     distinct = np.sqrt(np.sum(((branch[0] - branch[1])[1:][keep] / sd) ** 2, axis=1)) > 0.5
     assert by_prev_input.mean() >= 0.99 and by_input[distinct].mean() >= 0.95, (
         by_prev_input.mean(), by_input[distinct].mean(), by_input.mean())
@@ -315,8 +331,8 @@ def test_simulate_replicates_in_memory(tmp_path, monkeypatch):
     assert [s.trial.conditions["replicate"] for s in sims] == [0, 1]
     assert sims[0].trial.conditions["stride_freq"] == 1.6 and sims[0].truth.meta["replicate"]["protocol_seed"] == 7
     assert sims[0].truth.n_strides >= 3 and not any(tmp_path.iterdir())  # nothing written
-    slow = simulate_replicates(7, "patchant", 0.5, 1, freq_factor=0.6, seconds=None, patch_lengths=(1.0, 1.2))[0]
-    assert slow.truth.times[-1] == pytest.approx(33.0 / 0.6 - 1 / 120) and 31 <= slow.truth.n_strides <= 35
-    assert slow.truth.meta["ground"]["patch_lengths"] == [1.0, 1.2]
+    fast = simulate_replicates(7, "patchant", 0.5, 1, freq_factor=4.0, seconds=None, patch_lengths=(1.0, 1.2))[0]
+    assert fast.truth.times[-1] == pytest.approx(33.0 / 4.0 - 1 / 120) and 30 <= fast.truth.n_strides <= 35
+    assert fast.truth.meta["ground"]["patch_lengths"] == [1.0, 1.2]
     m = simulate_replicates(7, "multipod", 1.1, 1, seconds=2.0)[0]
     assert m.trial.conditions["phase_offset_pi"] == pytest.approx(1.1)

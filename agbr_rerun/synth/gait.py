@@ -30,7 +30,7 @@ class StrideClock:
         return self._rate(t)
 
     @classmethod
-    def random(cls, seconds: float, freq: float, jitter: float, rng: np.random.Generator) -> "StrideClock":
+    def random(cls, seconds: float, freq: float, jitter: float, rng: np.random.Generator) -> StrideClock:
         """Clock covering [0, seconds] with stride frequencies freq·(1 + jitter·N(0,1)) (clipped at ±2.5σ)."""
         n = int(np.ceil(seconds * freq * 1.6)) + 4
         periods = 1.0 / (freq * (1.0 + jitter * np.clip(rng.standard_normal(n), -2.5, 2.5)))

@@ -38,7 +38,7 @@ class Multipod(PlanarRobot):
         """Per segment: (rotation (N, 2, 2), joint (2,), centre (N, 2)) in the body frame."""
         h = self.spacing / 2.0
         out = []
-        for j, (yaw, joint, arm) in enumerate([(shape[:, 0], h, h), (None, 0.0, 0.0), (shape[:, 1], -h, -h)]):
+        for yaw, joint, arm in [(shape[:, 0], h, h), (None, 0.0, 0.0), (shape[:, 1], -h, -h)]:
             if yaw is None:
                 R = np.broadcast_to(np.eye(2), (shape.shape[0], 2, 2))
             else:
@@ -69,7 +69,7 @@ class Multipod(PlanarRobot):
     def marker_layout(self, shape: np.ndarray) -> tuple[list[str], np.ndarray]:
         feet, _ = self.foot_kinematics(shape)
         N = feet.shape[0]
-        h, w = self.spacing / 2.0, 0.06
+        w = 0.06
         segs = self._segments(np.atleast_2d(shape))
         names, pts = [], []
         body = _BODY_LAYOUT

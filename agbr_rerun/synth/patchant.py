@@ -67,7 +67,7 @@ class PatchLayout:
 
     @classmethod
     def random(cls, extent: float, lengths: tuple[float, float], edge_width: float,
-               rng: np.random.Generator) -> "PatchLayout":
+               rng: np.random.Generator) -> PatchLayout:
         """Patches of lengths uniform in `lengths` (m) covering [0, extent]; 0 falls inside the first one."""
         lo, hi = lengths
         n = int(np.ceil(extent / lo)) + 2

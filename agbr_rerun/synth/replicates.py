@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from ..errors import MocapFormatError
 from .recordings import DEFAULT_SECONDS, recording_plan, simulate_entry

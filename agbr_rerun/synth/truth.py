@@ -86,7 +86,7 @@ class GroundTruth:
         write_npz_deterministic(path, arrays)
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> "GroundTruth":
+    def load(cls, path: str | os.PathLike[str]) -> GroundTruth:
         """Read a `.truth.npz` (no pickle); raise `MocapFormatError` when members are missing."""
         try:
             if problem := npz_problem(path):
