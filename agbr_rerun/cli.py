@@ -155,8 +155,9 @@ def _progress():
 
 
 def _fail(cmd: str, exc: Exception) -> int:
+    """One line naming what is wrong; exit status 2 (unusable input)."""
     print(f"agbr {cmd}: error: {exc}", file=sys.stderr)
-    return 1
+    return 2
 
 
 def _json_value(text: str):
@@ -183,8 +184,47 @@ def _add_fit(sub) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="any other model parameter (JSON value), repeatable")
     p.add_argument("--shape-dims", type=int, help="shape PCA components kept (pipeline option)")
-    p.add_argument("--body", help="name of the 6D body defining the body frame")
+    _add_body_options(p)
     p.set_defaults(func=_run_fit)
+
+
+def _add_body_options(p) -> None:
+    """Options that say which markers are the body and the shape, and how the trial moves."""
+    g = p.add_argument_group("body and shape (default: the only 6D body, else markers named body*, "
+                             "else the steadiest rigid marker cluster)")
+    one = g.add_mutually_exclusive_group()
+    one.add_argument("--body", metavar="NAME", help="the 6D (rigid) body of the file that defines the body frame")
+    one.add_argument("--body-markers", metavar="A,B,C", help="comma-separated body markers (>= 3, rigid together)")
+    g.add_argument("--markers", metavar="FILE", help="TOML marker map: body / body_name, shape, up, [rename]")
+    g.add_argument("--treadmill", metavar="auto|SPEED[,AXIS]",
+                   help="treadmill trial: add the belt motion (m/s along a file axis, default x; auto: from the "
+                        "feet in stance) so body velocity is relative to the ground")
+
+
+def _body_options(args) -> dict:
+    """Pipeline options from `_add_body_options`; MocapFormatError / ValueError for a bad map or value."""
+    from .markers import MarkerRoles, Treadmill
+
+    opts: dict = {}
+    if args.markers:
+        roles = MarkerRoles.load(args.markers)
+        if args.body or args.body_markers:
+            from dataclasses import replace
+
+            roles = replace(roles, body_name=args.body, body=None) if args.body else \
+                replace(roles, body_name=None, body=tuple(n.strip() for n in args.body_markers.split(",")))
+        opts["markers"] = roles
+    elif args.body:
+        opts["body"] = args.body
+    elif args.body_markers:
+        names = [n.strip() for n in args.body_markers.split(",") if n.strip()]
+        if len(names) < 3:
+            raise ValueError(f"--body-markers needs >= 3 comma-separated names, got {args.body_markers!r}")
+        opts["body_markers"] = names
+    if args.treadmill:
+        belt = Treadmill.parse(args.treadmill)
+        opts["treadmill"] = belt if belt == "auto" else [belt.speed, belt.axis]
+    return opts
 
 
 def _run_fit(args) -> int:
@@ -199,8 +239,9 @@ def _run_fit(args) -> int:
         if not sep:
             return _fail("fit", ValueError(f"--set expects KEY=VALUE, got {item!r}"))
         params[key] = _json_value(value)
-    opts = {k: v for k, v in (("shape_dims", args.shape_dims), ("body", args.body)) if v is not None}
     try:
+        opts = {"shape_dims": args.shape_dims} if args.shape_dims is not None else {}
+        opts.update(_body_options(args))
         with _progress() as bar:
             task = bar.add_task("reading", total=len(args.train))
             trials = []
@@ -214,8 +255,11 @@ def _run_fit(args) -> int:
                 raise ModelError(f"model {args.model!r}: {exc}") from None
             pipe.fit(trials)
             pipe.save(args.output)
-    except AgbrError as exc:
+    except (AgbrError, ValueError) as exc:
         return _fail("fit", exc)
+    choice = pipe.body_choice_
+    what = f"6D body {choice['body_name']}" if choice["body_name"] else ", ".join(choice["body"])
+    print(f"body: {what} ({choice['reason']}); {len(choice['shape'])} shape markers, up axis {choice['up']}")
     print(f"wrote {args.output} ({args.model}, {len(trials)} training trials)")
     return 0
 

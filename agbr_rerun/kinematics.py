@@ -15,6 +15,7 @@ from sklearn.decomposition import PCA
 
 from .config import default_body_markers
 from .errors import ModelError, MocapFormatError
+from .markers import BodyChoice, Treadmill
 from .se2 import kabsch, planar_pose, world_to_body
 from .trial import Trial
 
@@ -43,6 +44,9 @@ class Kinematics:
     noise: dict[str, np.ndarray] | None = None
     layout: np.ndarray | None = None  # body-marker layout of the rigid fit (None with a 6D body)
     windows: dict[str, int] | None = None  # Savitzky–Golay windows (frames): v_x, v_y, omega, shape
+    body: BodyChoice | None = None  # the body and shape markers used, and why (pipelines set it)
+    up: str | None = None  # the file's axis made vertical (pipelines set it)
+    belt: Treadmill | None = None  # treadmill belt motion added to the markers (pipelines set it)
 
 
 def savgol_window(rate: float, seconds: float, polyorder: int) -> int:

@@ -11,6 +11,8 @@ import numpy as np
 from .errors import ModelError
 from .evaluate import stride_displacements
 from .kinematics import Kinematics, ShapeReducer, body_layout, compute_kinematics
+from .markers import (BodyChoice, MarkerRoles, Treadmill, add_belt_travel, choose_body, detect_up, estimate_belt,
+                      make_z_up, rename_markers, select_markers)
 from .models import GBR, MODELS, RolloutResult, load_objects, register_persistable, save_objects
 from .phase import PhaseEstimator, stride_starts
 from .se2 import stride_batch
@@ -58,9 +60,14 @@ class MotilityPipeline:
     """Kinematics → shape reduction → phase → one motility-map model.
 
     model: a fitted-or-not model object, or a name in `models.MODELS` ("phase", "geometric", "gbr",
-    "agbr") built with `model_params`. Kinematics options: `body` (6D body name), `body_markers`
-    (default: names starting with ``body``), `max_gap` (frames interpolated), `smooth_s` (Savitzky–Golay
-    window, s), `polyorder`. Shape: PCA keeping `shape_variance` of the variance, at most `shape_dims`
+    "agbr") built with `model_params`. Which markers are what (`markers.choose_body`): `body` (6D body
+    name) or `body_markers`, `shape_markers` (default: every other marker with data), `rename` (file
+    label → layout name), `up` (the file's vertical axis, "auto" detects it), `treadmill` (None, "auto"
+    or (speed m/s, axis): belt motion added so v_b is relative to the ground); or `markers`, a
+    `markers.MarkerRoles` (e.g. from a TOML marker map) that sets the first four. With nothing named,
+    the trial's only 6D body, else markers named ``body*``, else the steadiest rigid marker cluster; the
+    choice made on the training trials (`body_choice_`) is kept for every later trial and saved.
+    Kinematics: `max_gap` (frames interpolated), `smooth_s` (Savitzky–Golay window, s), `polyorder`. Shape: PCA keeping `shape_variance` of the variance, at most `shape_dims`
     components. Phase: `phase_signals` leading shape signals, Fourier `phase_order`.
     Model fit: every `train_every`-th valid frame (120 Hz frames are strongly correlated);
     `feature_scale` = "model" (the model's own `scale` option) or "eiv" (errors-in-variables scaling for
@@ -70,7 +77,9 @@ class MotilityPipeline:
     """
 
     def __init__(self, model="agbr", *, model_params: dict | None = None, name: str | None = None,
-                 body: str | None = None, body_markers: Sequence[str] | None = None, max_gap: int = 12,
+                 body: str | None = None, body_markers: Sequence[str] | None = None,
+                 shape_markers: Sequence[str] | None = None, rename: dict[str, str] | None = None, up: str = "auto",
+                 treadmill=None, markers: MarkerRoles | None = None, max_gap: int = 12,
                  smooth_s: float = 0.12, polyorder: int = 3, shape_variance: float = 0.99,
                  shape_dims: int | None = 4, phase_signals: int | None = 4, phase_order: int = 8,
                  train_every: int = 3, feature_scale: str = "model"):
@@ -81,8 +90,17 @@ class MotilityPipeline:
             model = MODELS[model](**(model_params or {}))
         self.model = model
         self.name = name or type(model).__name__.lower()
+        if markers is not None:
+            body, body_markers, shape_markers = markers.body_name, markers.body, markers.shape
+            rename, up = markers.rename, markers.up or up
         self.body = body
         self.body_markers = list(body_markers) if body_markers else None
+        self.shape_markers = list(shape_markers) if shape_markers else None
+        self.rename = dict(rename or {})
+        self.up = up
+        if isinstance(treadmill, Treadmill):
+            treadmill = [treadmill.speed, treadmill.axis]
+        self.treadmill = treadmill
         self.max_gap = max_gap
         self.smooth_s = smooth_s
         self.polyorder = polyorder
@@ -95,17 +113,59 @@ class MotilityPipeline:
         if feature_scale not in ("model", "eiv"):
             raise ModelError(f"feature_scale must be 'model' or 'eiv', got {feature_scale!r}")
 
+    def roles(self) -> MarkerRoles:
+        """The marker roles in force: the choice made on the training trials once fitted, else the options."""
+        c = getattr(self, "body_choice_", None)
+        if c is not None:
+            return MarkerRoles(body_name=c["body_name"], body=None if c["body"] is None else tuple(c["body"]),
+                               shape=tuple(c["shape"]), rename=self.rename, up=c["up"])
+        return MarkerRoles(body_name=self.body, body=None if self.body_markers is None else tuple(self.body_markers),
+                           shape=None if self.shape_markers is None else tuple(self.shape_markers), rename=self.rename,
+                           up=None if self.up == "auto" else self.up)
+
+    def prepare(self, trial: Trial) -> tuple[Trial, BodyChoice, str, Treadmill | None]:
+        """The trial as kinematics sees it: renamed, z up, belt travel added, only body and shape markers;
+        with the body choice, the up axis and the treadmill belt used."""
+        roles = self.roles()
+        trial = rename_markers(trial, roles.rename)
+        choice = choose_body(trial, roles)
+        up = roles.up or (detect_up(trial, choice.body) if choice.body else "z")
+        belt = None
+        if self.treadmill == "auto":
+            belt = estimate_belt(trial, choice.body or [], up)
+        elif self.treadmill is not None:
+            belt = Treadmill(float(self.treadmill[0]), str(self.treadmill[1]))
+        if belt is not None:
+            trial = add_belt_travel(trial, belt)
+        trial = make_z_up(trial, up)
+        return select_markers(trial, (choice.body or choice.on_body) + choice.shape), choice, up, belt
+
     def kinematics(self, trial: Trial) -> Kinematics:
         """Kinematics of a trial with this pipeline's options (and the body layout fitted on training)."""
-        return compute_kinematics(trial, body=self.body, body_markers=self.body_markers,
-                                  layout=getattr(self, "body_layout_", None), max_gap=self.max_gap,
-                                  smooth_s=self.smooth_s, polyorder=self.polyorder)
+        prepared, choice, up, belt = self.prepare(trial)
+        kin = compute_kinematics(prepared, body=choice.body_name, body_markers=choice.body or choice.on_body or None,
+                                 layout=getattr(self, "body_layout_", None), max_gap=self.max_gap,
+                                 smooth_s=self.smooth_s, polyorder=self.polyorder)
+        kin.body, kin.up, kin.belt = choice, up, belt
+        return kin
 
     def fit_layout(self, trials: Sequence[Trial]) -> "MotilityPipeline":
-        """Fix the body-marker layout (shared body frame) from training trials without a 6D body."""
+        """Choose the body on the training trials and, without a 6D body, fix the body-marker layout
+        (shared body frame) from them."""
+        self.body_choice_ = None
+        prepared = [self.prepare(t) for t in trials]
+        if not prepared:
+            raise ModelError("MotilityPipeline.fit needs at least one training trial")
+        _, choice, up, _ = prepared[0]
+        for (_, c, u, _), t in zip(prepared[1:], trials[1:]):
+            if (c.body_name, c.body, c.shape, u) != (choice.body_name, choice.body, choice.shape, up):
+                raise ModelError(f"{t.path or 'trial'}: its body/shape markers ({c.describe()}, up {u}) differ from "
+                                 f"the first training trial's ({choice.describe()}, up {up}); name them with a marker map")
         self.body_layout_ = None
-        if self.body is None and not all(len(t.bodies) == 1 for t in trials):
-            self.body_layout_ = body_layout(trials, self.body_markers)
+        if choice.body_name is None:
+            self.body_layout_ = body_layout([p[0] for p in prepared], choice.body)
+        self.body_choice_ = {"body_name": choice.body_name, "body": choice.body, "shape": choice.shape, "up": up,
+                             "reason": choice.reason}
         return self
 
     def fit_frontend(self, kins: Sequence[Kinematics]) -> "MotilityPipeline":
@@ -128,6 +188,10 @@ class MotilityPipeline:
         else:
             kins = list(kins)
             self.body_layout_ = kins[0].layout
+            if kins[0].body is not None and getattr(self, "body_choice_", None) is None:
+                c = kins[0].body
+                self.body_choice_ = {"body_name": c.body_name, "body": c.body, "shape": c.shape,
+                                     "up": kins[0].up or "z", "reason": c.reason}
         self.fit_frontend(kins)
         feats = [self.features_from(k) for k in kins]
         X, y, ph = self.training_arrays(feats)
@@ -211,12 +275,15 @@ class MotilityPipeline:
         if not hasattr(self, "reducer_"):
             raise ModelError("MotilityPipeline is not fitted")
         meta = {key: getattr(self, key) for key in _SAVED_OPTIONS} | {"rate": self.rate_}
+        if getattr(self, "body_choice_", None) is not None:
+            meta["body_choice"] = self.body_choice_
         arrays = {} if self.body_layout_ is None else {"body_layout": self.body_layout_}
         return arrays, meta
 
     @classmethod
     def from_state(cls, arrays, meta) -> "MotilityPipeline":
-        unknown = set(meta) - set(_SAVED_OPTIONS) - {"rate"}
+        meta = {**_OPTIONAL_DEFAULTS, **meta}
+        unknown = set(meta) - set(_SAVED_OPTIONS) - {"rate", "body_choice"}
         missing = set(_SAVED_OPTIONS) - set(meta)
         if unknown or missing or "rate" not in meta:
             raise ModelError(f"pipeline metadata does not match this version: unknown {sorted(unknown)}, "
@@ -225,6 +292,7 @@ class MotilityPipeline:
         for key in _SAVED_OPTIONS:
             setattr(self, key, meta[key])
         self.rate_ = meta["rate"]
+        self.body_choice_ = meta.get("body_choice")
         self.body_layout_ = arrays.get("body_layout")
         return self
 
@@ -234,8 +302,11 @@ class MotilityPipeline:
                                    "phase": self.phase_}, {"kind": "MotilityPipeline", "model": self.name})
 
 
-_SAVED_OPTIONS = ("name", "body", "body_markers", "max_gap", "smooth_s", "polyorder", "shape_variance",
-                  "shape_dims", "phase_signals", "phase_order", "train_every", "feature_scale")
+_SAVED_OPTIONS = ("name", "body", "body_markers", "shape_markers", "rename", "up", "treadmill", "max_gap", "smooth_s",
+                  "polyorder", "shape_variance", "shape_dims", "phase_signals", "phase_order", "train_every",
+                  "feature_scale")
+# options a model file written before they existed does not carry, with the value that meant then
+_OPTIONAL_DEFAULTS = {"shape_markers": None, "rename": {}, "up": "z", "treadmill": None}
 
 
 def load_model(path: str | os.PathLike[str]) -> MotilityPipeline:

@@ -165,9 +165,9 @@ def test_cli_fit_and_annotate(fitted, tmp_path):
     res = run("fit", *train, "--model", "agbr", "-K", "6", "--set", "max_iter=50", "-o", tmp_path / "agbr.npz")
     assert res.returncode == 0, res.stderr
     bad = run("fit", *train, "--model", "phase", "-K", "6", "-o", tmp_path / "x.npz")
-    assert bad.returncode == 1 and "n_components" in bad.stderr and not (tmp_path / "x.npz").exists()
+    assert bad.returncode == 2 and "n_components" in bad.stderr and not (tmp_path / "x.npz").exists()
     missing = run("fit", tmp_path / "nope.tsv", "--model", "phase", "-o", tmp_path / "x.npz")
-    assert missing.returncode == 1 and "nope.tsv" in missing.stderr
+    assert missing.returncode == 2 and "nope.tsv" in missing.stderr
     res = run("annotate", test_tsv, tmp_path / "walk.mcap", "--model", tmp_path / "geo.npz", tmp_path / "agbr.npz",
               "-o", tmp_path / "rrd")
     assert res.returncode == 0, res.stderr
