@@ -1,6 +1,8 @@
 """`rerun-importer-agbr`: an external Rerun importer, so `rerun trial.tsv` (and `rec.log_file_from_path`)
 shows a Qualisys TSV, CSV or Multipod csv.gz mocap file: markers, 6D bodies, body pose and velocity; with
 `AGBR_MODEL=path/to/model.npz` also that model's per-stride predictions, residuals and branch weights.
+Without a model the body is chosen as `agbr fit` chooses it; `AGBR_MARKERS=map.toml` (a marker map) and
+`AGBR_TREADMILL=auto|SPEED[,AXIS]` say what `--markers` and `--treadmill` say on the command line.
 
 Protocol (Rerun 0.41): the file path is the only positional argument; the RRD stream goes to stdout and
 nothing else does; exit code 66 means "not a file for this importer" (MCAP is left to Rerun's own importer).
@@ -98,13 +100,19 @@ def _run(args) -> int:
 def _kinematics(trial):
     """(pose, v_body) from the body frame, or (None, None) when the trial has no body to follow."""
     from ..errors import MocapFormatError
-    from ..kinematics import compute_kinematics
+    from ..markers import MarkerRoles, Treadmill
+    from ..pipeline import MotilityPipeline
 
     try:
-        k = compute_kinematics(trial)
-    except MocapFormatError as exc:
-        print(f"rerun-importer-agbr: no body pose ({exc.problem}); showing markers only", file=sys.stderr)
+        roles = MarkerRoles.load(os.environ["AGBR_MARKERS"]) if os.environ.get("AGBR_MARKERS") else None
+        belt = Treadmill.parse(os.environ["AGBR_TREADMILL"]) if os.environ.get("AGBR_TREADMILL") else None
+        frontend = MotilityPipeline("phase", markers=roles,
+                                    treadmill=belt if belt in (None, "auto") else [belt.speed, belt.axis])
+        k = frontend.fit_layout([trial]).kinematics(trial)
+    except (MocapFormatError, ValueError) as exc:
+        print(f"rerun-importer-agbr: no body pose ({getattr(exc, 'problem', exc)}); showing markers only", file=sys.stderr)
         return None, None
+    print(f"rerun-importer-agbr: {k.body.describe()}", file=sys.stderr)
     return k.pose, k.v_body
 
 
