@@ -172,7 +172,7 @@ def test_run_options_merge_the_config_and_reject_bad_keys(tmp_path, capsys):
         cfg.write_text(text)
         with pytest.raises(MocapFormatError, match=msg):
             run_options(cfg)
-        assert main(["evaluate", "--recordings", str(ROOT), "--config", str(cfg), "-o", str(tmp_path / "o.json")]) == 1
+        assert main(["evaluate", "--recordings", str(ROOT), "--config", str(cfg), "-o", str(tmp_path / "o.json")]) == 2
         err = capsys.readouterr().err
         assert "agbr evaluate: error:" in err and "cfg.json" in err
     assert not (tmp_path / "o.json").exists()
@@ -188,7 +188,7 @@ def test_bad_inputs(tmp_path):
     (tmp_path / "manifest.json").write_text(json.dumps([{"file": "x.tsv"}]))
     with pytest.raises(MocapFormatError, match="lacks"):
         run_experiments(tmp_path)
-    assert main(["evaluate", "--recordings", str(tmp_path), "-o", str(tmp_path / "o.json")]) == 1
+    assert main(["evaluate", "--recordings", str(tmp_path), "-o", str(tmp_path / "o.json")]) == 2
 
 
 def test_recordings_without_ground_truth(tmp_path):

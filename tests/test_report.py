@@ -254,7 +254,7 @@ def test_bad_sources_are_typed_errors(tmp_path):
         report.write_report(tmp_path / "s.json", tmp_path / "out")
     res = subprocess.run([str(AGBR), "report", str(tmp_path / "missing.json"), "-o", str(tmp_path / "o")],
                          capture_output=True, text=True, env=_env(), timeout=60)
-    assert res.returncode == 1 and "missing.json" in res.stderr and "Traceback" not in res.stderr
+    assert res.returncode == 2 and "missing.json" in res.stderr and "Traceback" not in res.stderr
 
 
 def test_summary_alone_gives_the_loss_figure_without_a_display(run, tmp_path):
