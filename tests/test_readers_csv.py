@@ -11,7 +11,7 @@ from _mocap_fixtures import make_trial
 from agbr_rerun import read_trial
 from agbr_rerun.errors import MocapFormatError
 from agbr_rerun.readers import read_csv, write_csv, write_multipod_csv_gz
-from agbr_rerun.readers.csv import conditions_from_name
+from agbr_rerun.readers.multipod import conditions_from_name
 
 
 def test_generic_csv_round_trip_is_bit_exact(tmp_path):
@@ -46,7 +46,8 @@ def test_generic_csv_time_column_gives_rate(tmp_path):
     path = tmp_path / "t.csv"
     path.write_text("# units: m\ntime,a_x,a_y,a_z\n10.0,1,2,3\n10.004,1,2,3\n10.008,1,2,3\n")
     trial = read_trial(path)
-    assert trial.rate == pytest.approx(250.0) and np.allclose(trial.times, [0, 0.004, 0.008])
+    # times are the file's clock (not shifted to 0); the rate is the time column's mean rate
+    assert trial.rate == pytest.approx(250.0) and np.allclose(trial.times, [10.0, 10.004, 10.008], rtol=0, atol=1e-12)
 
 
 def test_generic_csv_bad_columns(tmp_path):

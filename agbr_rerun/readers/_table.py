@@ -1,13 +1,16 @@
-"""Text-table machinery shared by the readers: header lines in Python, the data block in polars.
+"""Text-table machinery shared by the readers: header lines in Python, the data block in polars, and the
+checks every reader applies to what it read (cell values, frame times, units, time stamps).
 
 Cells are counted per line with NumPy (one pass over the bytes), so a row with too few or too many cells
 is named by its line number without a Python loop; a cell polars cannot parse is located only after the
-fast parse has failed.
+fast parse has failed, by parsing halves of the block until one line is left (about twice one parse).
 """
 from __future__ import annotations
 
+import datetime as _dt
 import gzip
 import zlib
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +21,14 @@ from ..errors import MocapFormatError
 
 GZIP_MAGIC = b"\x1f\x8b"
 NULL_VALUES = ("null", "NULL", "NaN", "nan", "")
+UNITS = {"m": 1.0, "cm": 100.0, "mm": 1000.0}
+# Plausibility bound of a position: a coordinate farther than 100 km from the lab origin is not a
+# measurement (it is a corrupt or mis-scaled cell, e.g. `1e300`), so reading it is an error naming the cell.
+MAX_COORDINATE_M = 1e5
 _BATCH_BYTES = 32 << 20  # text parsed per polars call
+_UNIT_WORDS = {"m": "m", "meter": "m", "meters": "m", "metre": "m", "metres": "m", "cm": "cm", "centimeter": "cm",
+               "centimeters": "cm", "centimetres": "cm", "mm": "mm", "millimeter": "mm", "millimeters": "mm",
+               "millimetres": "mm"}
 
 
 def read_bytes(path: str | Path) -> bytes:
@@ -32,7 +42,7 @@ def read_bytes(path: str | Path) -> bytes:
             raw = gzip.decompress(raw)
         except (EOFError, OSError, zlib.error) as exc:
             raise MocapFormatError(path, f"gzip stream cut short or corrupt ({exc})") from exc
-    if raw.startswith(b"\xef\xbb\xbf"):  # UTF-8 byte-order mark (Excel-saved CSV)
+    if raw.startswith(b"\xef\xbb\xbf"):  # UTF-8 byte-order mark (Excel-saved CSV, Motive)
         raw = raw[3:]
     if not raw or raw.isspace():
         raise MocapFormatError(path, "empty file", line=1)
@@ -42,10 +52,10 @@ def read_bytes(path: str | Path) -> bytes:
 
 
 def header_lines(
-    raw: bytes, path, is_header, *, sep: str = "\t", max_lines: int = 100_000, start: int = 0
+    raw: bytes, path, is_header, *, sep: str = "\t", max_lines: int = 100_000, start: int = 0, first_line: int = 1
 ) -> tuple[list[list[str]], int]:
     """Split lines from byte `start` while `is_header(cells, text)` holds: ([cells per line], byte offset
-    after them)."""
+    after them). `first_line` is the line number of the line at `start` (for errors)."""
     out: list[list[str]] = []
     pos = start
     while pos < len(raw) and len(out) < max_lines:
@@ -54,13 +64,18 @@ def header_lines(
         try:
             text = raw[pos:end].rstrip(b"\r").decode("utf-8")
         except UnicodeDecodeError as exc:
-            raise MocapFormatError(path, f"not UTF-8 text ({exc.reason})", line=len(out) + 1) from exc
+            raise MocapFormatError(path, f"not UTF-8 text ({exc.reason})", line=first_line + len(out)) from exc
         cells = text.split(sep)
         if not is_header(cells, text):
             break
         out.append(cells)
         pos = end + 1
     return out, pos
+
+
+def line_at(raw: bytes, offset: int) -> int:
+    """1-based line number of byte `offset` of `raw`."""
+    return raw.count(b"\n", 0, offset) + 1
 
 
 def check_names(names: list[str], forbidden: str, path, what: str = "marker") -> None:
@@ -72,10 +87,39 @@ def check_names(names: list[str], forbidden: str, path, what: str = "marker") ->
         raise MocapFormatError(path, f"{what} names {bad} cannot be written (empty, line break or {forbidden!r})")
 
 
+def check_unique(names: Sequence[str], path, what: str, line: int | None) -> None:
+    """Raise when `names` has an empty or a repeated entry."""
+    if any(not n for n in names):
+        raise MocapFormatError(path, f"empty {what} name", line=line)
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise MocapFormatError(path, f"duplicate {what} names: {dup}", line=line)
+
+
 def strip_trailing_empty(cells: list[str]) -> list[str]:
     while cells and cells[-1].strip() == "":
         cells = cells[:-1]
     return cells
+
+
+def unit_scale(units: str, path, line=None) -> float:
+    """File units per metre for a unit word ("mm", "Millimeters", "m", ...); `MocapFormatError` otherwise."""
+    word = _UNIT_WORDS.get(str(units).strip().lower())
+    if word is None:
+        raise MocapFormatError(path, f"unknown length units {units!r} (m, cm or mm)", line=line)
+    return UNITS[word]
+
+
+def stated_units(in_file: str | None, given: str | None, path, line=None) -> float:
+    """Scale (file units per metre) from the units the file states or, when it states none, the `units=`
+    the caller gives. There is no default: neither → error; both and different → error."""
+    if in_file is not None and given is not None and unit_scale(in_file, path, line) != unit_scale(given, path):
+        raise MocapFormatError(path, f"the file states units {in_file!r} but units={given!r} was given", line=line)
+    if in_file is not None:
+        return unit_scale(in_file, path, line)
+    if given is None:
+        raise MocapFormatError(path, "units not declared in the file: pass units='m', 'cm' or 'mm'", line=line)
+    return unit_scale(given, path)
 
 
 def parse_block(
@@ -87,14 +131,15 @@ def parse_block(
     *,
     sep: str = "\t",
     allow_truncated: bool = False,
+    end: int | None = None,
 ) -> pl.DataFrame:
-    """Parse `raw[offset:]` as rows of exactly `n_cols` numeric cells → Float64 frame `c0..c{n-1}`.
+    """Parse `raw[offset:end]` as rows of exactly `n_cols` numeric cells → Float64 frame `c0..c{n-1}`.
 
     One trailing separator at the end of a row is accepted (Qualisys writes one). `first_line` is the
     1-based line number of the first row, used in errors. With `allow_truncated`, a short last row (an
     export cut mid-row) is dropped instead of raising.
     """
-    end = len(raw)
+    end = len(raw) if end is None else end
     while end > offset and raw[end - 1] in b"\r\n":
         end -= 1
     if end <= offset:
@@ -119,25 +164,28 @@ def parse_block(
     schema = {f"c{j}": pl.Float64 for j in range(n_schema)}
     try:
         if data is not None:
-            df = pl.read_csv(data, has_header=False, separator=sep, schema=schema, quote_char=None,
-                             null_values=list(NULL_VALUES), eol_char="\n")
+            df = _read(data, schema, sep)
         else:
             parts, a = [], offset
             while a < end:
                 b = raw.find(b"\n", min(a + _BATCH_BYTES, end))
                 b = end if b < 0 or b >= end else b + 1
-                parts.append(pl.read_csv(raw[a:b], has_header=False, separator=sep, schema=schema, quote_char=None,
-                                         null_values=list(NULL_VALUES), eol_char="\n"))
+                parts.append(_read(raw[a:b], schema, sep))
                 a = b
             df = pl.concat(parts, rechunk=False)
     except (PolarsError, PanicException) as exc:
         data = raw[offset:end] if data is None else data
         _check_cells(data, first_line, n_cols, path, sep, False)
-        raise _locate_bad_cell(data, n_schema, first_line, path, sep, exc) from exc
+        raise _locate_bad_cell(data, schema, first_line, path, sep, exc) from exc
     if df.height != n_lines or (n_schema > n_cols and df[f"c{n_cols}"].null_count() != df.height):
         _check_cells(raw[offset:end] if data is None else data, first_line, n_cols, path, sep, False)
         raise MocapFormatError(path, f"parsed {df.height} rows from {n_lines} lines", line=first_line)
     return df.select(schema_cols(n_cols))
+
+
+def _read(data: bytes, schema: dict, sep: str) -> pl.DataFrame:
+    return pl.read_csv(data, has_header=False, separator=sep, schema=schema, quote_char=None,
+                       null_values=list(NULL_VALUES), eol_char="\n")
 
 
 def _empty(n_cols: int) -> pl.DataFrame:
@@ -177,8 +225,8 @@ def _check_cells(data: bytes, first_line: int, n_cols: int, path, sep: str, allo
 
 
 def triplets(flat: np.ndarray, scale: float, zero_is_gap: bool) -> np.ndarray:
-    """(T, 3M) x,y,z cells → (T, M, 3) divided by `scale`, in place; a triplet with any NaN (or, for
-    Qualisys, all three zero) → NaN."""
+    """(T, 3M) x,y,z cells → (T, M, 3) divided by `scale`, in place; a triplet with any NaN (or, with
+    `zero_is_gap`, all three exactly zero) → NaN."""
     shape = (flat.shape[0], flat.shape[1] // 3, 3)
     nan = np.isnan(flat).reshape(shape)
     gap = nan[..., 0] | nan[..., 1] | nan[..., 2]
@@ -194,26 +242,128 @@ def schema_cols(n: int) -> list[str]:
     return [f"c{j}" for j in range(n)]
 
 
-def _locate_bad_cell(data: bytes, n_schema: int, first_line: int, path, sep: str, exc) -> MocapFormatError:
-    """Find the first cell that is not a number (slow path, only after the fast parse failed)."""
-    try:
-        df = pl.read_csv(
-            data, has_header=False, separator=sep, quote_char=None, eol_char="\n",
-            schema={f"c{j}": pl.String for j in range(n_schema)},
-        )
-        best = None
-        for j, name in enumerate(df.columns):
-            s = df[name].str.strip_chars("\r")
-            bad = s.is_not_null() & ~s.is_in(list(NULL_VALUES)) & s.cast(pl.Float64, strict=False).is_null()
-            idx = bad.arg_true()
-            if idx.len() and (best is None or idx[0] < best[0]):
-                best = (int(idx[0]), j, s[int(idx[0])])
-    except (PolarsError, PanicException):
-        best = None
-    if best is None:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        return MocapFormatError(path, f"unparseable data ({first})", line=first_line)
-    row, col, text = best
-    return MocapFormatError(
-        path, f"non-numeric cell {text[:40]!r} in column {col + 1}", line=first_line + row
-    )
+def check_values(path, values: np.ndarray, first_line: int, label, *, limit: float | None = None,
+                 what: str = "value", unit: str = "") -> None:
+    """Raise `MocapFormatError` at the first cell (in file order) that is infinite or, with `limit`,
+    farther than `limit` from 0. NaN is a gap and passes.
+
+    values: (R, C) as read, in file units; row r is line `first_line + r`. label(c) → str names column c
+    for the message, e.g. "column 5 (marker 'hip' Y)".
+    """
+    if values.size == 0:
+        return
+    bad = np.abs(values) > limit if limit is not None else np.isinf(values)
+    if not bad.any():
+        return
+    r, c = np.unravel_index(int(np.argmax(bad)), bad.shape)
+    v = float(values[r, c])
+    if np.isinf(v):
+        why, beyond = "infinite", ""
+    elif what == "coordinate":
+        why, beyond = "implausible", f" (farther than {MAX_COORDINATE_M:g} m from the origin)"
+    else:
+        why, beyond = "out-of-range", ""
+    raise MocapFormatError(path, f"{why} {what} {v:g}{' ' + unit if unit else ''} in {label(int(c))}{beyond}",
+                           line=first_line + int(r))
+
+
+def check_increasing(path, t: np.ndarray, first_line: int, what: str = "the time column") -> None:
+    """Raise at the first row whose value is not finite or does not increase strictly."""
+    bad = np.flatnonzero(~np.isfinite(t) | np.r_[False, np.diff(t) <= 0])
+    if bad.size:
+        raise MocapFormatError(path, f"{what} must be finite and increase strictly", line=first_line + int(bad[0]))
+
+
+def frame_times(
+    path,
+    n: int,
+    rate: float,
+    first_line: int,
+    *,
+    time: np.ndarray | None = None,
+    frame: np.ndarray | None = None,
+    frame_origin: int = 1,
+    time_label: str = "Time",
+) -> tuple[np.ndarray, int]:
+    """Frame times of an export with a stated frame rate → (times (n,), frame index of the first row).
+
+    times = (k0 + arange(n)) / rate: exact multiples of the frame period, from the capture's frame 0.
+    The first row's frame index k0 comes from the first Time value (rounded to the nearest frame), else
+    from the first Frame number minus `frame_origin` (the number of the capture's first frame), else 0.
+    Checks, each an error naming the line: Frame numbers are whole and increase by exactly 1 (a jump is
+    a dropped frame, which the uniform `times` cannot hold); each Time value lies within half a frame
+    period (or 0.5 ms, the rounding of a 3-decimal Time column) of its frame's time.
+    """
+    if frame is not None and n:
+        bad = np.flatnonzero(~np.isfinite(frame) | (frame != np.round(frame)) | np.r_[False, np.diff(frame) != 1])
+        if bad.size:
+            i = int(bad[0])
+            prev = f" after {frame[i - 1]:g}" if i else ""
+            raise MocapFormatError(path, f"frame number {frame[i]:g}{prev}: frame numbers must be whole and "
+                                         "increase by 1 (a dropped or repeated frame?)", line=first_line + i)
+    if time is not None and n:
+        if not np.isfinite(time[0]):
+            raise MocapFormatError(path, f"{time_label} is not a finite number", line=first_line)
+        k0 = int(np.round(time[0] * rate))
+    elif frame is not None and n:
+        k0 = int(frame[0]) - frame_origin
+    else:
+        k0 = 0
+    times = (k0 + np.arange(n)) / rate
+    if time is not None and n:
+        off = ~(np.abs(time - times) <= max(0.5 / rate, 5e-4) + 1e-9)
+        if off.any():
+            i = int(np.argmax(off))
+            raise MocapFormatError(
+                path, f"{time_label} {time[i]:g} s does not match frame {k0 + i} at {rate:g} Hz ({times[i]:g} s)",
+                line=first_line + i)
+    return times, k0
+
+
+def parse_local_time(text: str, formats: Sequence[str]) -> float | None:
+    """POSIX seconds of a wall-clock time stamp written without a time zone, read as UTC (the exporters
+    write the lab computer's local time and do not say which zone that is); None when no format fits."""
+    text = text.strip()
+    for fmt in formats:
+        try:
+            stamp = _dt.datetime.strptime(text, fmt)
+        except ValueError:
+            continue
+        return stamp.replace(tzinfo=_dt.timezone.utc).timestamp()
+    return None
+
+
+def _locate_bad_cell(data: bytes, schema: dict, first_line: int, path, sep: str, exc) -> MocapFormatError:
+    """The first line polars cannot parse, and in it the first cell (slow path, only after the fast parse
+    failed): halve the block, keep the half that fails, until one line is left."""
+    buf = np.frombuffer(data, np.uint8)
+    starts = np.concatenate(([0], np.flatnonzero(buf == 10) + 1))
+    starts = starts[starts < len(data)]
+    bounds = np.append(starts, len(data))
+
+    def fails(a: int, b: int) -> bool:
+        try:
+            _read(data[bounds[a]:bounds[b]], schema, sep)
+        except (PolarsError, PanicException):
+            return True
+        return False
+
+    lo, hi = 0, len(starts)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if fails(lo, mid):
+            hi = mid
+        else:
+            lo = mid
+    line = first_line + lo
+    cells = data[bounds[lo]:bounds[lo + 1]].rstrip(b"\r\n").split(sep.encode())
+    for j, cell in enumerate(cells):
+        if cell.strip(b"\r").decode("utf-8", "replace") in NULL_VALUES:
+            continue
+        try:
+            _read(cell + b"\n", {"c0": pl.Float64}, sep)
+        except (PolarsError, PanicException):
+            text = cell.decode("utf-8", "replace")
+            return MocapFormatError(path, f"non-numeric cell {text[:40]!r} in column {j + 1}", line=line)
+    first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return MocapFormatError(path, f"unparseable data ({first[:200]})", line=line)
