@@ -68,8 +68,8 @@ def _stem(name: str) -> str:
 
 def plan(inputs: Iterable[str | Path], out_dir: str | Path) -> list[tuple[Path, Path]]:
     """(source, output) pairs. A folder contributes its mocap files recursively under `out_dir/<folder
-    name>/...`; a file goes to `out_dir/<stem>.mcap`. In a folder, `X_6D.tsv` beside `X.tsv` is not
-    converted on its own: the 3D reader attaches its bodies to `X.mcap`."""
+    name>/...`; a file goes to `out_dir/<stem>.mcap`. In a folder, `X_6D.tsv` beside `X.tsv` (or `X_3D.tsv`)
+    is not converted on its own: the 3D reader attaches its bodies to that file's MCAP."""
     out_dir = Path(out_dir)
     pairs: list[tuple[Path, Path]] = []
     for item in map(Path, inputs):
@@ -78,7 +78,8 @@ def plan(inputs: Iterable[str | Path], out_dir: str | Path) -> list[tuple[Path, 
                 rel = src.relative_to(item)
                 if any(part.startswith(".") for part in rel.parts) or not src.name.lower().endswith(MOCAP_SUFFIXES):
                     continue
-                if src.name.endswith("_6D.tsv") and src.with_name(src.name[: -len("_6D.tsv")] + ".tsv").is_file():
+                if src.name.endswith("_6D.tsv") and any(
+                        src.with_name(src.name[: -len("_6D.tsv")] + s).is_file() for s in (".tsv", "_3D.tsv")):
                     continue
                 pairs.append((src, out_dir / item.resolve().name / rel.parent / (_stem(src.name) + ".mcap")))
         else:
@@ -96,8 +97,10 @@ def source_fingerprint(path: str | Path) -> dict[str, str]:
     `X.tsv` has an `X_6D.tsv` whose bodies the reader attaches."""
     path = Path(path)
     out = {"source_size": str(path.stat().st_size), "source_sha256": _sha256(path)}
-    sibling = path.with_name(path.stem + "_6D.tsv")
-    if path.suffix == ".tsv" and sibling.is_file():
+    from .readers.qualisys import twin_6d
+
+    sibling = twin_6d(path) if path.suffix == ".tsv" else None
+    if sibling is not None:
         out["sibling_6d_sha256"] = _sha256(sibling)
     return out
 

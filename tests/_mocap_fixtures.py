@@ -1,6 +1,7 @@
 """Synthetic trials with known values, shared by the reader, MCAP and convert tests; the real exports'
 location; small writers of vendor layouts (Motive, Vicon, TRC), built by hand from the format docs so the
 readers are tested on text they did not write."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -23,8 +24,9 @@ def real_file(name: str) -> Path:
     return path
 
 
-def make_trial(n_frames: int = 50, n_markers: int = 4, rate: float = 120.0, seed: int = 0,
-               bodies: bool = True, gaps: bool = True) -> Trial:
+def make_trial(
+    n_frames: int = 50, n_markers: int = 4, rate: float = 120.0, seed: int = 0, bodies: bool = True, gaps: bool = True
+) -> Trial:
     """Markers on a smooth path (metres, 1 µm grid so mm/3-decimal files hold them exactly) with gaps."""
     rng = np.random.default_rng(seed)
     t = np.arange(n_frames) / rate
@@ -51,16 +53,33 @@ def _cells(values: np.ndarray, fmt: str) -> np.ndarray:
     return out
 
 
-def motive_text(trial: Trial, *, version: str = "1.23", units: str | None = "Meters", rotation: str = "Quaternion",
-                first_frame: int = 0, constraints: bool = True, extra_meta: str = "", bones: bool = False,
-                newline: str = "\r\n") -> str:
+def motive_text(
+    trial: Trial,
+    *,
+    version: str = "1.23",
+    units: str | None = "Meters",
+    rotation: str = "Quaternion",
+    first_frame: int = 0,
+    constraints: bool = True,
+    extra_meta: str = "",
+    bones: bool = False,
+    newline: str = "\r\n",
+) -> str:
     """A Motive CSV export of `trial` (its bodies as Rigid Bodies, or skeleton Bones; its markers as Marker
     columns, plus constraint markers equal to the markers), laid out as Motive 2.x/3.x writes it."""
     scale = {"Meters": 1.0, "Millimeters": 1000.0, "Centimeters": 100.0, None: 1.0}[units]
     n = trial.n_frames
-    meta = [f"Format Version,{version}", "Take Name,Take 1", "Take Notes,", f"Capture Frame Rate,{trial.rate:.6f}",
-            f"Export Frame Rate,{trial.rate:.6f}", "Capture Start Time,2021-05-04 01.02.03.456 PM",
-            f"Total Frames in Take,{n}", f"Total Exported Frames,{n}", f"Rotation Type,{rotation}"]
+    meta = [
+        f"Format Version,{version}",
+        "Take Name,Take 1",
+        "Take Notes,",
+        f"Capture Frame Rate,{trial.rate:.6f}",
+        f"Export Frame Rate,{trial.rate:.6f}",
+        "Capture Start Time,2021-05-04 01.02.03.456 PM",
+        f"Total Frames in Take,{n}",
+        f"Total Exported Frames,{n}",
+        f"Rotation Type,{rotation}",
+    ]
     if units is not None:
         meta.append(f"Length Units,{units}")
     meta.append("Coordinate Space,Global")
@@ -96,14 +115,28 @@ def motive_text(trial: Trial, *, version: str = "1.23", units: str | None = "Met
                 cols.append(_cells(np.ones(n), "%.6f"))
     frames = np.arange(first_frame, first_frame + n)
     lead = [np.char.mod("%d", frames), np.char.mod("%.6f", frames / trial.rate)]
-    rows = [",".join(r) for r in zip(*(lead + cols))]
-    lines = [header, "", ",Type," + ",".join(types), ",Name," + ",".join(f'"{x}"' for x in names),
-             ",ID," + ",".join(ids), ",," + ",".join(subs), "Frame,Time (Seconds)," + ",".join(axes)] + rows
+    rows = [",".join(r) for r in zip(*(lead + cols), strict=True)]
+    lines = [
+        header,
+        "",
+        ",Type," + ",".join(types),
+        ",Name," + ",".join(f'"{x}"' for x in names),
+        ",ID," + ",".join(ids),
+        ",," + ",".join(subs),
+        "Frame,Time (Seconds)," + ",".join(axes),
+    ] + rows
     return newline.join(lines) + newline
 
 
-def vicon_text(trial: Trial, *, subject: str = "S", blocks_before: bool = False, units_row: str | None = "mm",
-               first_frame: int = 1, newline: str = "\r\n") -> str:
+def vicon_text(
+    trial: Trial,
+    *,
+    subject: str = "S",
+    blocks_before: bool = False,
+    units_row: str | None = "mm",
+    first_frame: int = 1,
+    newline: str = "\r\n",
+) -> str:
     """A Vicon Nexus CSV of `trial`'s markers (a Trajectories block; optionally Devices and Model Outputs
     blocks before it, as Nexus writes them)."""
     scale = {"mm": 1000.0, "m": 1.0, None: 1000.0}[units_row]
@@ -114,32 +147,43 @@ def vicon_text(trial: Trial, *, subject: str = "S", blocks_before: bool = False,
     if blocks_before:
         out += ["Devices" + pad, "1000" + pad, ",,Force Plate 1 - Force,,", "Frame,Sub Frame,Fx,Fy,Fz", ",,N,N,N"]
         out += [f"{f},{s},1.0,2.0,3.0" for f in range(1, 3) for s in range(10)] + [""]
-        out += ["Model Outputs" + pad, f"{trial.rate:g}" + pad, f",,{subject}:LKneeAngles,,",
-                "Frame,Sub Frame,X,Y,Z", ",,deg,deg,deg", "1,0,10.0,20.0,30.0", ""]
-    out += ["Trajectories" + pad, f"{trial.rate:g}" + pad,
-            ",," + ",".join(f"{subject}:{name},," for name in trial.marker_names).rstrip(","),
-            "Frame,Sub Frame," + ",".join("X,Y,Z" for _ in range(m))]
+        out += [
+            "Model Outputs" + pad,
+            f"{trial.rate:g}" + pad,
+            f",,{subject}:LKneeAngles,,",
+            "Frame,Sub Frame,X,Y,Z",
+            ",,deg,deg,deg",
+            "1,0,10.0,20.0,30.0",
+            "",
+        ]
+    out += [
+        "Trajectories" + pad,
+        f"{trial.rate:g}" + pad,
+        ",," + ",".join(f"{subject}:{name},," for name in trial.marker_names).rstrip(","),
+        "Frame,Sub Frame," + ",".join("X,Y,Z" for _ in range(m)),
+    ]
     if units_row is not None:
         out.append(",," + ",".join([units_row] * (3 * m)))
     flat = _cells(trial.markers.reshape(n, -1) * scale, "%.5f")
     frames = np.arange(first_frame, first_frame + n)
-    out += [f"{f},0," + ",".join(r) for f, r in zip(frames, flat)]
+    out += [f"{f},0," + ",".join(r) for f, r in zip(frames, flat, strict=True)]
     return newline.join(out) + newline
 
 
-def trc_text(trial: Trial, *, units: str = "mm", blank_line: bool = True, newline: str = "\n",
-             gap: str = "") -> str:
+def trc_text(trial: Trial, *, units: str = "mm", blank_line: bool = True, newline: str = "\n", gap: str = "") -> str:
     """An OpenSim TRC (PathFileType 4) of `trial`'s markers, with the trailing TAB OpenSim writes."""
     scale = {"mm": 1000.0, "m": 1.0}[units]
     n, m = trial.n_frames, len(trial.marker_names)
-    head = ["PathFileType\t4\t(X/Y/Z)\ttrial.trc",
-            "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
-            f"{trial.rate:g}\t{trial.rate:g}\t{n}\t{m}\t{units}\t{trial.rate:g}\t1\t{n}",
-            "Frame#\tTime\t" + "\t".join(f"{name}\t\t" for name in trial.marker_names),
-            "\t\t" + "\t".join(f"X{i}\tY{i}\tZ{i}" for i in range(1, m + 1)) + "\t"]
+    head = [
+        "PathFileType\t4\t(X/Y/Z)\ttrial.trc",
+        "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
+        f"{trial.rate:g}\t{trial.rate:g}\t{n}\t{m}\t{units}\t{trial.rate:g}\t1\t{n}",
+        "Frame#\tTime\t" + "\t".join(f"{name}\t\t" for name in trial.marker_names),
+        "\t\t" + "\t".join(f"X{i}\tY{i}\tZ{i}" for i in range(1, m + 1)) + "\t",
+    ]
     if blank_line:
         head.append("")
     flat = np.char.mod("%.6f", trial.markers.reshape(n, -1) * scale)
     flat[np.isnan(trial.markers.reshape(n, -1))] = gap
-    rows = [f"{i + 1}\t{t:.6f}\t" + "\t".join(r) + "\t" for i, (t, r) in enumerate(zip(trial.times, flat))]
+    rows = [f"{i + 1}\t{t:.6f}\t" + "\t".join(r) + "\t" for i, (t, r) in enumerate(zip(trial.times, flat, strict=True))]
     return newline.join(head + rows) + newline

@@ -1,19 +1,22 @@
 """Bad inputs: each gives `MocapFormatError` naming the file, the line and the problem; fuzzing never
 gets anything else out of the readers."""
+
 from __future__ import annotations
 
 import gzip
+import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
+from _mocap_fixtures import SHARED_DATA, make_trial, motive_text, trc_text, vicon_text
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from _mocap_fixtures import make_trial
 from agbr_rerun import read_trial
 from agbr_rerun.errors import MocapFormatError
 from agbr_rerun.mcap_io import write_mcap
-from agbr_rerun.readers import write_csv, write_multipod_csv_gz, write_qualisys_3d, write_qualisys_6d
+from agbr_rerun.readers import sniff_format, write_csv, write_multipod_csv_gz, write_qualisys_3d, write_qualisys_6d
 
 HEADER_LINES = 12  # FILE_VERSION .. TRAJECTORY_TYPES; the column row is line 13
 
@@ -28,6 +31,9 @@ def good(tmp_path_factory):
         "csv": write_csv(trial, d / "g.csv").read_bytes(),
         "gz": write_multipod_csv_gz(trial, d / "g.csv.gz").read_bytes(),
         "mcap": write_mcap(trial, d / "g.mcap").read_bytes(),
+        "motive": motive_text(make_trial(n_frames=16, n_markers=2)).encode(),
+        "vicon": vicon_text(make_trial(n_frames=16, n_markers=3, bodies=False), blocks_before=True).encode(),
+        "trc": trc_text(make_trial(n_frames=16, n_markers=3, bodies=False)).encode(),
     }
 
 
@@ -74,12 +80,15 @@ def test_rows_cut_at_a_line_boundary_disagree_with_no_of_frames(tmp_path, good):
     assert read_trial(tmp_path / "bad.tsv", allow_truncated=True).n_frames == 6
 
 
-@pytest.mark.parametrize("change,problem", [
-    (lambda row: row.rsplit(b"\t", 1)[0], "10 cells, expected 11"),
-    (lambda row: row + b"\t1.000", "12 cells, expected 11"),
-    (lambda row: row + b"\t1.000\t2.000", "13 cells, expected 11"),
-    (lambda row: b"", "an empty line"),
-])
+@pytest.mark.parametrize(
+    "change,problem",
+    [
+        (lambda row: row.rsplit(b"\t", 1)[0], "10 cells, expected 11"),
+        (lambda row: row + b"\t1.000", "12 cells, expected 11"),
+        (lambda row: row + b"\t1.000\t2.000", "13 cells, expected 11"),
+        (lambda row: b"", "an empty line"),
+    ],
+)
 def test_row_with_wrong_cell_count(tmp_path, good, change, problem):
     lines = _lines(good["tsv"])
     lines[HEADER_LINES + 4] = change(lines[HEADER_LINES + 4])  # data row of frame 4
@@ -154,25 +163,44 @@ def _mutate(data: bytes, ops) -> bytes:
     return bytes(buf)
 
 
-_OPS = st.lists(st.tuples(st.integers(0, 3), st.integers(0, 10**6), st.sampled_from(
-    [0, 9, 10, 13, 32, 44, 45, 46, 48, 49, 65, 110, 255])), min_size=1, max_size=6)
-_FUZZ = settings(max_examples=60, deadline=3000, suppress_health_check=[HealthCheck.function_scoped_fixture],
-                 derandomize=True)
+_OPS = st.lists(
+    st.tuples(
+        st.integers(0, 3), st.integers(0, 10**6), st.sampled_from([0, 9, 10, 13, 32, 44, 45, 46, 48, 49, 65, 110, 255])
+    ),
+    min_size=1,
+    max_size=6,
+)
+_FUZZ = settings(
+    max_examples=60, deadline=3000, suppress_health_check=[HealthCheck.function_scoped_fixture], derandomize=True
+)
 
 
-def _only_typed_errors(tmp_path, data: bytes, name: str) -> None:
+def _only_typed_errors(tmp_path, data: bytes, name: str, **options) -> None:
     path = tmp_path / name
     path.write_bytes(data)
     try:
-        trial = read_trial(path)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # skipped blocks, unknown types: warned about, not errors
+            trial = read_trial(path, **options)
     except MocapFormatError as exc:
         assert str(path) in str(exc)
     else:
         assert trial.markers.shape[0] == trial.times.shape[0]
 
 
-@pytest.mark.parametrize("kind,name", [("tsv", "f.tsv"), ("6d", "f_6D.tsv"), ("csv", "f.csv"),
-                                       ("gz", "f.csv.gz"), ("mcap", "f.mcap")])
+@pytest.mark.parametrize(
+    "kind,name",
+    [
+        ("tsv", "f.tsv"),
+        ("6d", "f_6D.tsv"),
+        ("csv", "f.csv"),
+        ("gz", "f.csv.gz"),
+        ("mcap", "f.mcap"),
+        ("motive", "f.csv"),
+        ("vicon", "v.csv"),
+        ("trc", "f.trc"),
+    ],
+)
 @_FUZZ
 @given(ops=_OPS)
 def test_fuzz_mutated_files_raise_only_typed_errors(tmp_path, good, kind, name, ops):
@@ -188,3 +216,125 @@ def test_fuzz_mutated_files_raise_only_typed_errors(tmp_path, good, kind, name, 
 @given(data=st.binary(max_size=2000))
 def test_fuzz_random_bytes_raise_only_typed_errors(tmp_path, data):
     _only_typed_errors(tmp_path, data, "r.tsv")
+
+
+def test_cell_polars_cannot_parse_is_reported_at_its_own_line(tmp_path):
+    lines = write_qualisys_3d(make_trial(n_frames=200, bodies=False), tmp_path / "a.tsv").read_bytes().split(b"\r\n")
+    cells = lines[112].split(b"\t")
+    cells[4] = b"\xff\xfe"  # not UTF-8: the fast parse fails without saying where
+    lines[112] = b"\t".join(cells)
+    e = _err(tmp_path, b"\r\n".join(lines))
+    assert e.line == 113 and "column 5" in e.problem
+
+
+@pytest.mark.parametrize(
+    "text,name,hint",
+    [
+        (
+            b"Format Version,1.1,Take Name,x\r\n\r\nFrame,Time\r\n",
+            "old.csv",
+            "it looks like an OptiTrack Motive CSV, format version 1.1 (read: 1.2 and later)",
+        ),
+        (b"PathFileType,4,(X/Y/Z)\n", "t.trc", "it looks like an OpenSim TRC file, but not tab-separated"),
+        (b'{"frames": []}', "f.json", "it looks like JSON"),
+        (b"\x02\x50" + bytes(510) + b"\x00", "x.c3d", "it looks like a C3D file"),
+        (b"hello world\nthis is text\n", "notes.tsv", "unknown format. Formats read:"),
+    ],
+)
+def test_unknown_file_names_the_formats_and_what_it_looks_like(tmp_path, text, name, hint):
+    e = _err(tmp_path, text, name=name)
+    assert hint in e.problem and e.line == 1
+    for title in (
+        "Qualisys TSV",
+        "OptiTrack Motive CSV",
+        "Vicon Nexus CSV",
+        "OpenSim TRC",
+        "Multipod csv.gz",
+        "marker table",
+    ):
+        assert title in e.problem
+
+
+def test_vicon_without_trajectories_says_what_it_is(tmp_path):
+    e = _err(
+        tmp_path, b"Devices,,,\r\n1000,,,\r\n,,Force Plate 1 - Force,,\r\nFrame,Sub Frame,Fx,Fy,Fz\r\n", name="v.csv"
+    )
+    assert "a Vicon Nexus CSV without a Trajectories block (blocks: Devices)" in e.problem
+
+
+def test_options_a_reader_does_not_take_are_left_out_and_typos_are_refused(tmp_path, good):
+    path = tmp_path / "g.tsv"
+    path.write_bytes(good["tsv"])
+    assert read_trial(path, units="mm", rate=50).rate == 120.0  # the TSV states its rate and units
+    with pytest.raises(TypeError, match="unexpected options \\['unit'\\]"):
+        read_trial(path, unit="mm")
+    assert sniff_format(path) == "qualisys"
+
+
+def _real_head(name: str, rows: int) -> tuple[bytes, dict]:
+    """The header and first `rows` data lines of a real export, its frame count edited to match."""
+    path = SHARED_DATA / name
+    if not path.is_file():
+        pytest.skip(f"real export {name} not found under {SHARED_DATA}")
+    raw = path.read_bytes()
+    options = {"units": "mm"} if name.endswith(".txt") else {}
+    n_head = {
+        "real/reiv_m1.tsv": 12,
+        "real/stand_6D.tsv": 11,
+        "real/stand_3D.tsv": 10,
+        "real/motive123.csv": 7,
+        "real/vicon_markers.csv": 5,
+        "gait/opensim_subject02_running.trc": 6,
+        "gait/fukuchi_RBDS0041_runT45.txt": 1,
+    }[name]
+    lines = raw.split(b"\n")
+    text = b"\n".join(lines[: n_head + rows]) + b"\n"
+    for old, new in (
+        (b"NO_OF_FRAMES\t2000", b"NO_OF_FRAMES\t%d" % rows),
+        (b"NO_OF_FRAMES\t513", b"NO_OF_FRAMES\t%d" % rows),
+        (b"Total Exported Frames,712", b"Total Exported Frames,%d" % rows),
+        (b"60\t60\t600\t41", b"60\t60\t%d\t41" % rows),
+    ):
+        text = text.replace(old, new)
+    return text, options
+
+
+_REAL = [
+    "real/reiv_m1.tsv",
+    "real/stand_6D.tsv",
+    "real/stand_3D.tsv",
+    "real/motive123.csv",
+    "real/vicon_markers.csv",
+    "gait/opensim_subject02_running.trc",
+    "gait/fukuchi_RBDS0041_runT45.txt",
+]
+
+
+@pytest.mark.parametrize("name", _REAL)
+def test_real_heads_read_cleanly(tmp_path, name):
+    data, options = _real_head(name, 30)
+    path = tmp_path / Path(name).name
+    path.write_bytes(data)
+    assert read_trial(path, merge_6d=False, **options).n_frames == 30
+
+
+@pytest.mark.parametrize("name", _REAL)
+@_FUZZ
+@given(ops=_OPS)
+def test_fuzz_mutated_real_files_raise_only_typed_errors(tmp_path, name, ops):
+    data, options = _real_head(name, 30)
+    _only_typed_errors(tmp_path, _mutate(data, ops), Path(name).name, merge_6d=False, **options)
+
+
+@pytest.mark.parametrize("cell", [b"1e999", b"1e300", b"-inf"])
+@pytest.mark.parametrize("name", _REAL)
+def test_absurd_cell_in_a_real_file_names_its_line(tmp_path, name, cell):
+    data, options = _real_head(name, 30)
+    lines = data.split(b"\n")
+    row = len(lines) - 10  # a data line near the end
+    sep = b"," if name.endswith(".csv") else b"\t"
+    cells = lines[row].split(sep)
+    cells[-5 if name != "real/stand_6D.tsv" else 1] = cell  # a coordinate (the 6D body's Y)
+    lines[row] = sep.join(cells)
+    e = _err(tmp_path, b"\n".join(lines), name=Path(name).name, merge_6d=False, **options)
+    assert e.line == row + 1 and ("infinite" in e.problem or "implausible" in e.problem)

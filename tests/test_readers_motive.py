@@ -1,19 +1,20 @@
 """OptiTrack Motive CSV: the real Motive 1.23 export (values typed from its text) and hand-laid files for
 each quirk: quaternion and Euler rotations, mm, BOM, skeleton bones, constraint markers, unknown types."""
+
 from __future__ import annotations
 
 import datetime as dt
 
 import numpy as np
 import pytest
+from _mocap_fixtures import make_trial, motive_text, real_file
 from scipy.spatial.transform import Rotation
 
-from _mocap_fixtures import make_trial, motive_text, real_file
 from agbr_rerun import read_trial
 from agbr_rerun.errors import MocapFormatError
 from agbr_rerun.readers import read_motive, sniff_format
 
-UTC = dt.timezone.utc
+UTC = dt.UTC
 
 
 def test_real_motive_123_export():
@@ -53,8 +54,9 @@ def test_rotation_types_give_the_same_poses(tmp_path, rotation):
     ok = ~np.isnan(want[:, 0, 0])
     assert np.abs(got[ok] - want[ok]).max() < 1e-7
     if rotation != "Quaternion":  # a wrong (extrinsic) order would be far off for these 3-axis rotations
-        wrong = Rotation.from_euler(rotation.lower(), Rotation.from_matrix(want[ok, :3, :3]).as_euler(
-            rotation, degrees=True), degrees=True).as_matrix()
+        wrong = Rotation.from_euler(
+            rotation.lower(), Rotation.from_matrix(want[ok, :3, :3]).as_euler(rotation, degrees=True), degrees=True
+        ).as_matrix()
         assert np.abs(wrong - want[ok, :3, :3]).max() > 0.01
 
 
@@ -110,21 +112,40 @@ def _cell(line: str, j: int, text: str) -> str:
     return ",".join(cells)
 
 
-@pytest.mark.parametrize("change,problem,line", [
-    (lambda ls: [ls[0].replace("Format Version,1.23", "Format Version,1.1")] + ls[1:],
-     "looks like an OptiTrack Motive CSV, format version 1.1", 1),
-    (lambda ls: [ls[0].replace("Rotation Type,Quaternion", "Rotation Type,Matrix")] + ls[1:],
-     "Rotation Type 'Matrix'", 1),
-    (lambda ls: [ls[0].replace("Coordinate Space,Global", "Coordinate Space,Local")] + ls[1:],
-     "Coordinate Space 'Local'", 1),
-    (lambda ls: ls[:6] + [ls[6].replace("X,Y,Z,W", "X,Y,Q,W", 1)] + ls[7:], "Rotation Q is not understood", 7),
-    (lambda ls: ls[:9] + [_cell(ls[9], 3, "1e999")] + ls[10:], "infinite value inf in column 4 ('robot' rotation)", 10),
-    (lambda ls: ls[:2] + ls[3:], "no 'Type' row", 6),
-    (lambda ls: [ls[0].replace("Total Exported Frames,8", "Total Exported Frames,9")] + ls[1:],
-     "Total Exported Frames says 9 but the file has 8", 1),
-    (lambda ls: ls[:8] + [_cell(ls[8], 1, "0.0133")] + ls[9:], "Time (Seconds) 0.0133 s does not match frame 1", 9),
-    (lambda ls: ls[:9] + [_cell(ls[9], 0, "3")] + ls[10:], "frame number 3 after 1", 10),
-])
+@pytest.mark.parametrize(
+    "change,problem,line",
+    [
+        (
+            lambda ls: [ls[0].replace("Format Version,1.23", "Format Version,1.1")] + ls[1:],
+            "looks like an OptiTrack Motive CSV, format version 1.1",
+            1,
+        ),
+        (
+            lambda ls: [ls[0].replace("Rotation Type,Quaternion", "Rotation Type,Matrix")] + ls[1:],
+            "Rotation Type 'Matrix'",
+            1,
+        ),
+        (
+            lambda ls: [ls[0].replace("Coordinate Space,Global", "Coordinate Space,Local")] + ls[1:],
+            "Coordinate Space 'Local'",
+            1,
+        ),
+        (lambda ls: ls[:6] + [ls[6].replace("X,Y,Z,W", "X,Y,Q,W", 1)] + ls[7:], "Rotation Q is not understood", 7),
+        (
+            lambda ls: ls[:9] + [_cell(ls[9], 3, "1e999")] + ls[10:],
+            "infinite value inf in column 4 ('robot' rotation)",
+            10,
+        ),
+        (lambda ls: ls[:2] + ls[3:], "no 'Type' row", 6),
+        (
+            lambda ls: [ls[0].replace("Total Exported Frames,8", "Total Exported Frames,9")] + ls[1:],
+            "Total Exported Frames says 9 but the file has 8",
+            1,
+        ),
+        (lambda ls: ls[:8] + [_cell(ls[8], 1, "0.0133")] + ls[9:], "Time (Seconds) 0.0133 s does not match frame 1", 9),
+        (lambda ls: ls[:9] + [_cell(ls[9], 0, "3")] + ls[10:], "frame number 3 after 1", 10),
+    ],
+)
 def test_bad_motive_files_name_the_line(tmp_path, change, problem, line):
     lines = motive_text(make_trial(n_frames=8, gaps=False)).split("\r\n")
     path = tmp_path / "bad.csv"
@@ -141,6 +162,8 @@ def test_implausible_position_names_the_cell(tmp_path):
     lines[12] = ",".join(cells)
     path = tmp_path / "far.csv"
     path.write_text("\r\n".join(lines), newline="")
-    with pytest.raises(MocapFormatError, match=r"implausible coordinate 1e\+300 in column 8 \('robot' position\) \(farther than") as err:
+    with pytest.raises(
+        MocapFormatError, match=r"implausible coordinate 1e\+300 m in column 8 \('robot' position\) \(farther than"
+    ) as err:
         read_trial(path)
     assert err.value.line == 13

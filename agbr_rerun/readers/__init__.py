@@ -4,6 +4,7 @@ One module per format: `qualisys` (QTM TSV 3D/6D), `motive` (OptiTrack Motive CS
 CSV), `trc` (OpenSim TRC), `multipod` (the Multipod dataset's csv.gz), `csv` (generic marker tables, comma-
 or tab-separated); `_table` holds what they share. MCAP is read by `mcap_io`.
 """
+
 from __future__ import annotations
 
 import gzip
@@ -27,9 +28,22 @@ from .vicon import read_vicon
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _HEAD_BYTES = 65536
 
-__all__ = ["Format", "read_trial", "sniff_format", "read_qualisys", "read_motive", "read_vicon", "read_trc",
-           "read_csv", "read_multipod_csv_gz", "write_qualisys_3d", "write_qualisys_6d", "write_csv",
-           "write_multipod_csv_gz", "MULTIPOD_TAG"]
+__all__ = [
+    "MULTIPOD_TAG",
+    "Format",
+    "read_csv",
+    "read_motive",
+    "read_multipod_csv_gz",
+    "read_qualisys",
+    "read_trc",
+    "read_trial",
+    "read_vicon",
+    "sniff_format",
+    "write_csv",
+    "write_multipod_csv_gz",
+    "write_qualisys_3d",
+    "write_qualisys_6d",
+]
 
 
 @dataclass(frozen=True)
@@ -60,8 +74,13 @@ _SNIFFERS: list[Format] = [
     # C3D: Format("c3d", "C3D", c3d.sniff, c3d.read_c3d, binary=True) belongs here, among the binary formats.
     Format("multipod", "Multipod csv.gz", multipod.sniff, read_multipod_csv_gz),
     Format("qualisys", "Qualisys TSV (3D, 6D)", qualisys.sniff, read_qualisys),
-    Format("motive", f"OptiTrack Motive CSV (format {motive.MIN_VERSION}+)", motive.sniff, read_motive,
-           looks_like=motive.looks_like),
+    Format(
+        "motive",
+        f"OptiTrack Motive CSV (format {motive.MIN_VERSION}+)",
+        motive.sniff,
+        read_motive,
+        looks_like=motive.looks_like,
+    ),
     Format("vicon", "Vicon Nexus CSV (Trajectories)", vicon.sniff, read_vicon),
     Format("trc", "OpenSim TRC", trc.sniff, read_trc, looks_like=trc.looks_like),
     Format("csv", "marker table (CSV or TSV: time, <marker>_x/_y/_z)", _csv.sniff, read_csv),

@@ -5,10 +5,13 @@ Cells are counted per line with NumPy (one pass over the bytes), so a row with t
 is named by its line number without a Python loop; a cell polars cannot parse is located only after the
 fast parse has failed, by parsing halves of the block until one line is left (about twice one parse).
 """
+
 from __future__ import annotations
 
+import csv as _csv
 import datetime as _dt
 import gzip
+import io
 import zlib
 from collections.abc import Sequence
 from pathlib import Path
@@ -26,9 +29,21 @@ UNITS = {"m": 1.0, "cm": 100.0, "mm": 1000.0}
 # measurement (it is a corrupt or mis-scaled cell, e.g. `1e300`), so reading it is an error naming the cell.
 MAX_COORDINATE_M = 1e5
 _BATCH_BYTES = 32 << 20  # text parsed per polars call
-_UNIT_WORDS = {"m": "m", "meter": "m", "meters": "m", "metre": "m", "metres": "m", "cm": "cm", "centimeter": "cm",
-               "centimeters": "cm", "centimetres": "cm", "mm": "mm", "millimeter": "mm", "millimeters": "mm",
-               "millimetres": "mm"}
+_UNIT_WORDS = {
+    "m": "m",
+    "meter": "m",
+    "meters": "m",
+    "metre": "m",
+    "metres": "m",
+    "cm": "cm",
+    "centimeter": "cm",
+    "centimeters": "cm",
+    "centimetres": "cm",
+    "mm": "mm",
+    "millimeter": "mm",
+    "millimeters": "mm",
+    "millimetres": "mm",
+}
 
 
 def read_bytes(path: str | Path) -> bytes:
@@ -73,6 +88,14 @@ def header_lines(
     return out, pos
 
 
+def csv_cells(text: str, path, line: int) -> list[str]:
+    """Cells of one comma-separated header line, with quoted cells (`"RigidBody:Marker1"`) unquoted."""
+    try:
+        return next(_csv.reader(io.StringIO(text)), [])
+    except _csv.Error as exc:
+        raise MocapFormatError(path, f"not a CSV line ({exc})", line=line) from None
+
+
 def line_at(raw: bytes, offset: int) -> int:
     """1-based line number of byte `offset` of `raw`."""
     return raw.count(b"\n", 0, offset) + 1
@@ -100,6 +123,11 @@ def strip_trailing_empty(cells: list[str]) -> list[str]:
     while cells and cells[-1].strip() == "":
         cells = cells[:-1]
     return cells
+
+
+def unit_name(scale: float) -> str:
+    """ "m", "cm" or "mm" for a scale of `UNITS`."""
+    return next(k for k, v in UNITS.items() if v == scale)
 
 
 def unit_scale(units: str, path, line=None) -> float:
@@ -146,13 +174,10 @@ def parse_block(
         return _empty(n_cols)
     # Fast path: separator and line totals fit "every row n_cols cells" (± one trailing separator each).
     # That is exact: any row with more cells than the schema makes polars fail, so no short row can hide.
-    # Counted and parsed in row batches straight from `raw`, so no second copy of the text and no
-    # file-sized temporaries exist (peak memory of a one-hour recording).
-    buf = np.frombuffer(raw, np.uint8, count=end - offset, offset=offset)
-    n_lines, n_sep = 1, 0
-    for i in range(0, buf.size, _BATCH_BYTES):
-        n_lines += np.count_nonzero(buf[i:i + _BATCH_BYTES] == 10)
-        n_sep += np.count_nonzero(buf[i:i + _BATCH_BYTES] == ord(sep))
+    # Counted in place and parsed in row batches straight from `raw`, so no second copy of the text and
+    # no file-sized temporaries exist (peak memory of a one-hour recording).
+    n_lines = raw.count(b"\n", offset, end) + 1  # bytes.count: no copy, no temporaries
+    n_sep = raw.count(sep.encode(), offset, end)
     if n_sep == n_lines * (n_cols - 1):
         n_schema, data = n_cols, None
     elif n_sep == n_lines * n_cols:
@@ -162,17 +187,25 @@ def parse_block(
         if not data:
             return _empty(n_cols)
     schema = {f"c{j}": pl.Float64 for j in range(n_schema)}
-    try:
+
+    def parse(nulls: bool) -> pl.DataFrame:
         if data is not None:
-            df = _read(data, schema, sep)
-        else:
-            parts, a = [], offset
-            while a < end:
-                b = raw.find(b"\n", min(a + _BATCH_BYTES, end))
-                b = end if b < 0 or b >= end else b + 1
-                parts.append(_read(raw[a:b], schema, sep))
-                a = b
-            df = pl.concat(parts, rechunk=False)
+            return _read(data, schema, sep, nulls)
+        parts, a = [], offset
+        while a < end:
+            b = raw.find(b"\n", min(a + _BATCH_BYTES, end))
+            b = end if b < 0 or b >= end else b + 1
+            parts.append(_read(raw[a:b], schema, sep, nulls))
+            a = b
+        return pl.concat(parts, rechunk=False)
+
+    try:
+        # without null tokens first: matching every cell against them costs ~70 % of the parse, and
+        # only some Qualisys exports write `null` (empty cells are null and NaN is NaN either way)
+        try:
+            df = parse(nulls=False)
+        except (PolarsError, PanicException):
+            df = parse(nulls=True)
     except (PolarsError, PanicException) as exc:
         data = raw[offset:end] if data is None else data
         _check_cells(data, first_line, n_cols, path, sep, False)
@@ -183,9 +216,17 @@ def parse_block(
     return df.select(schema_cols(n_cols))
 
 
-def _read(data: bytes, schema: dict, sep: str) -> pl.DataFrame:
-    return pl.read_csv(data, has_header=False, separator=sep, schema=schema, quote_char=None,
-                       null_values=list(NULL_VALUES), eol_char="\n")
+def _read(data: bytes, schema: dict, sep: str, nulls: bool = True) -> pl.DataFrame:
+    """Float64 columns of `schema`; empty cells are null, `NaN` is NaN, and with `nulls` `null`/`NULL` too."""
+    return pl.read_csv(
+        data,
+        has_header=False,
+        separator=sep,
+        schema=schema,
+        quote_char=None,
+        null_values=list(NULL_VALUES) if nulls else None,
+        eol_char="\n",
+    )
 
 
 def _empty(n_cols: int) -> pl.DataFrame:
@@ -242,8 +283,9 @@ def schema_cols(n: int) -> list[str]:
     return [f"c{j}" for j in range(n)]
 
 
-def check_values(path, values: np.ndarray, first_line: int, label, *, limit: float | None = None,
-                 what: str = "value", unit: str = "") -> None:
+def check_values(
+    path, values: np.ndarray, first_line: int, label, *, limit: float | None = None, what: str = "value", unit: str = ""
+) -> None:
     """Raise `MocapFormatError` at the first cell (in file order) that is infinite or, with `limit`,
     farther than `limit` from 0. NaN is a gap and passes.
 
@@ -252,9 +294,12 @@ def check_values(path, values: np.ndarray, first_line: int, label, *, limit: flo
     """
     if values.size == 0:
         return
-    bad = np.abs(values) > limit if limit is not None else np.isinf(values)
-    if not bad.any():
+    bound = np.inf if limit is None else limit
+    if -bound < np.fmin.reduce(values, axis=None) and np.fmax.reduce(values, axis=None) < bound:
+        return  # the common case, in two passes without temporaries (fmin/fmax skip NaN)
+    if np.isnan(values).all():
         return
+    bad = np.abs(values) > limit if limit is not None else np.isinf(values)
     r, c = np.unravel_index(int(np.argmax(bad)), bad.shape)
     v = float(values[r, c])
     if np.isinf(v):
@@ -263,8 +308,9 @@ def check_values(path, values: np.ndarray, first_line: int, label, *, limit: flo
         why, beyond = "implausible", f" (farther than {MAX_COORDINATE_M:g} m from the origin)"
     else:
         why, beyond = "out-of-range", ""
-    raise MocapFormatError(path, f"{why} {what} {v:g}{' ' + unit if unit else ''} in {label(int(c))}{beyond}",
-                           line=first_line + int(r))
+    raise MocapFormatError(
+        path, f"{why} {what} {v:g}{' ' + unit if unit else ''} in {label(int(c))}{beyond}", line=first_line + int(r)
+    )
 
 
 def check_increasing(path, t: np.ndarray, first_line: int, what: str = "the time column") -> None:
@@ -299,8 +345,12 @@ def frame_times(
         if bad.size:
             i = int(bad[0])
             prev = f" after {frame[i - 1]:g}" if i else ""
-            raise MocapFormatError(path, f"frame number {frame[i]:g}{prev}: frame numbers must be whole and "
-                                         "increase by 1 (a dropped or repeated frame?)", line=first_line + i)
+            raise MocapFormatError(
+                path,
+                f"frame number {frame[i]:g}{prev}: frame numbers must be whole and "
+                "increase by 1 (a dropped or repeated frame?)",
+                line=first_line + i,
+            )
     if time is not None and n:
         if not np.isfinite(time[0]):
             raise MocapFormatError(path, f"{time_label} is not a finite number", line=first_line)
@@ -315,8 +365,10 @@ def frame_times(
         if off.any():
             i = int(np.argmax(off))
             raise MocapFormatError(
-                path, f"{time_label} {time[i]:g} s does not match frame {k0 + i} at {rate:g} Hz ({times[i]:g} s)",
-                line=first_line + i)
+                path,
+                f"{time_label} {time[i]:g} s does not match frame {k0 + i} at {rate:g} Hz ({times[i]:g} s)",
+                line=first_line + i,
+            )
     return times, k0
 
 
@@ -329,7 +381,7 @@ def parse_local_time(text: str, formats: Sequence[str]) -> float | None:
             stamp = _dt.datetime.strptime(text, fmt)
         except ValueError:
             continue
-        return stamp.replace(tzinfo=_dt.timezone.utc).timestamp()
+        return stamp.replace(tzinfo=_dt.UTC).timestamp()
     return None
 
 
@@ -343,7 +395,7 @@ def _locate_bad_cell(data: bytes, schema: dict, first_line: int, path, sep: str,
 
     def fails(a: int, b: int) -> bool:
         try:
-            _read(data[bounds[a]:bounds[b]], schema, sep)
+            _read(data[bounds[a] : bounds[b]], schema, sep)
         except (PolarsError, PanicException):
             return True
         return False
@@ -356,7 +408,7 @@ def _locate_bad_cell(data: bytes, schema: dict, first_line: int, path, sep: str,
         else:
             lo = mid
     line = first_line + lo
-    cells = data[bounds[lo]:bounds[lo + 1]].rstrip(b"\r\n").split(sep.encode())
+    cells = data[bounds[lo] : bounds[lo + 1]].rstrip(b"\r\n").split(sep.encode())
     for j, cell in enumerate(cells):
         if cell.strip(b"\r").decode("utf-8", "replace") in NULL_VALUES:
             continue

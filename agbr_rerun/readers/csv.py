@@ -10,6 +10,7 @@ Units: a table rarely says them, and a wrong guess scales every value by 1000, s
 the file's `# units:` line or the caller's `units=` ("m", "cm", "mm"); neither is an error that quotes
 the largest coordinate, to help choose.
 """
+
 from __future__ import annotations
 
 import gzip
@@ -23,14 +24,27 @@ import polars as pl
 from ..atomic import atomic_open
 from ..errors import MocapFormatError
 from ..trial import Trial
-from ._table import (MAX_COORDINATE_M, UNITS, check_increasing, check_names, check_values, header_lines,
-                     parse_block, read_bytes, stated_units, strip_trailing_empty, take, triplets)
+from ._table import (
+    MAX_COORDINATE_M,
+    UNITS,
+    check_increasing,
+    check_names,
+    check_values,
+    header_lines,
+    parse_block,
+    read_bytes,
+    stated_units,
+    strip_trailing_empty,
+    take,
+    triplets,
+    unit_name,
+)
 
 WRITER_TAG = "# agbr-rerun marker csv"
 _TIME_NAMES = ("time", "t", "time_s", "time (s)", "time (seconds)", "timestamp")
 _FRAME_NAMES = ("frame", "frame_number", "frame#")
-_AXIS = re.compile(r"(.+?)(?:_| )([xyzXYZ])\Z")        # hip_x, hip X
-_AXIS_BARE = re.compile(r"(.+?)([XYZ])\Z")              # R.ASISX (upper-case axis letter right after the name)
+_AXIS = re.compile(r"(.+?)(?:_| )([xyzXYZ])\Z")  # hip_x, hip X
+_AXIS_BARE = re.compile(r"(.+?)([XYZ])\Z")  # R.ASISX (upper-case axis letter right after the name)
 _RATE_TOLERANCE = 0.01  # a stated rate may differ from the time column's mean rate by 1 %
 
 
@@ -141,8 +155,9 @@ def read_csv(
         if value:
             meta[key.strip().lower()] = value.strip()
     hline = len(comments) + 1
-    head, data_at = header_lines(raw, path, lambda _c, _t: True, sep="\u0000", max_lines=1, start=offset,
-                                 first_line=hline)
+    head, data_at = header_lines(
+        raw, path, lambda _c, _t: True, sep="\u0000", max_lines=1, start=offset, first_line=hline
+    )
     if not head:
         raise MocapFormatError(path, "no header row", line=hline)
     columns, sep = _split(head[0][0])
@@ -165,8 +180,15 @@ def read_csv(
         if "not declared" not in exc.problem:
             raise
         raise MocapFormatError(path, exc.problem + _units_hint(flat), line=exc.line) from None
-    check_values(path, flat, hline + 1, lambda c: f"column {idx[c] + 1} ({names[c // 3]!r} {'xyz'[c % 3]})",
-                 limit=MAX_COORDINATE_M * scale, what="coordinate")
+    check_values(
+        path,
+        flat,
+        hline + 1,
+        lambda c: f"column {idx[c] + 1} ({names[c // 3]!r} {'xyz'[c % 3]})",
+        limit=MAX_COORDINATE_M * scale,
+        what="coordinate",
+        unit=unit_name(scale),
+    )
     try:
         given = float(rate if rate is not None else meta["rate"]) if (rate is not None or "rate" in meta) else None
     except ValueError:
@@ -180,8 +202,12 @@ def read_csv(
         if given is None and mean_rate is None:
             raise MocapFormatError(path, "cannot infer a rate from fewer than 2 rows; pass rate=")
         if given is not None and mean_rate is not None and abs(mean_rate / given - 1) > _RATE_TOLERANCE:
-            raise MocapFormatError(path, f"rate {given:g} Hz, but the time column advances at {mean_rate:.6g} Hz "
-                                         "on average (leave out rate= to use the time column's)", line=hline)
+            raise MocapFormatError(
+                path,
+                f"rate {given:g} Hz, but the time column advances at {mean_rate:.6g} Hz "
+                "on average (leave out rate= to use the time column's)",
+                line=hline,
+            )
         rate = given if given is not None else mean_rate
     elif given is None:
         raise MocapFormatError(path, "no time column and no rate: pass rate= (Hz)", line=hline)
@@ -195,18 +221,27 @@ def read_csv(
     except json.JSONDecodeError as exc:
         raise MocapFormatError(path, f"conditions comment is not JSON ({exc.msg})") from exc
     empty = [m for i, m in enumerate(names) if n and np.isnan(markers[:, i, 0]).all()]
-    source = {"path": str(path), "format": "csv", "header": {"comments": meta, "columns": columns},
-              "empty_markers": empty}
-    return Trial(times, markers, names, rate, conditions=conditions if isinstance(conditions, dict) else {},
-                 source=source)
+    source = {
+        "path": str(path),
+        "format": "csv",
+        "header": {"comments": meta, "columns": columns},
+        "empty_markers": empty,
+    }
+    return Trial(
+        times, markers, names, rate, conditions=conditions if isinstance(conditions, dict) else {}, source=source
+    )
 
 
 def write_csv(trial: Trial, path: str | Path, *, units: str = "m") -> Path:
     """Write `trial.markers` as a generic CSV (`time,<name>_x,...`), full float precision, empty = gap."""
     scale = UNITS[units]
     check_names(trial.marker_names, ",", path)
-    lines = [WRITER_TAG, f"# units: {units}", f"# rate: {trial.rate!r}",
-             f"# conditions: {json.dumps(trial.conditions, sort_keys=True)}"]
+    lines = [
+        WRITER_TAG,
+        f"# units: {units}",
+        f"# rate: {trial.rate!r}",
+        f"# conditions: {json.dumps(trial.conditions, sort_keys=True)}",
+    ]
     cols = {"time": trial.times}
     flat = trial.markers.reshape(trial.n_frames, -1) * scale
     cols |= {f"{n}_{a}": flat[:, 3 * i + k] for i, n in enumerate(trial.marker_names) for k, a in enumerate("xyz")}

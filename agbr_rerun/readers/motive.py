@@ -14,10 +14,9 @@ solved asset expects its markers) → markers named `<name> (constraint)` (`cons
 leaves them out). Quality and error columns are skipped; columns of another type are skipped with a
 warning. Capture Start Time → `Trial.start_time` (local time without zone, read as UTC).
 """
+
 from __future__ import annotations
 
-import csv
-import io
 import re
 import warnings
 from pathlib import Path
@@ -26,8 +25,20 @@ import numpy as np
 
 from ..errors import MocapFormatError
 from ..trial import Trial
-from ._table import (MAX_COORDINATE_M, check_unique, check_values, frame_times, parse_block, parse_local_time,
-                     read_bytes, stated_units, take, triplets)
+from ._table import (
+    MAX_COORDINATE_M,
+    check_unique,
+    check_values,
+    csv_cells,
+    frame_times,
+    parse_block,
+    parse_local_time,
+    read_bytes,
+    stated_units,
+    take,
+    triplets,
+    unit_name,
+)
 
 MIN_VERSION = 1.2
 _TAG = b"Format Version,"
@@ -35,8 +46,14 @@ _MARKER_TYPES = {"Marker": "", "Rigid Body Marker": " (constraint)", "Bone Marke
 _BODY_TYPES = ("Rigid Body", "Bone")
 _SKIPPED_SUBS = {"Mean Marker Error", "Marker Quality", "Mean Marker Quality"}
 _EULER = {"XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"}
-_STAMP_FORMATS = ("%Y-%m-%d %I.%M.%S.%f %p", "%Y-%m-%d %I.%M.%S %p", "%Y-%m-%d %H.%M.%S.%f", "%Y-%m-%d %H.%M.%S",
-                  "%Y-%m-%d %H:%M:%S.%f", "%Y-%m-%d %H:%M:%S")
+_STAMP_FORMATS = (
+    "%Y-%m-%d %I.%M.%S.%f %p",
+    "%Y-%m-%d %I.%M.%S %p",
+    "%Y-%m-%d %H.%M.%S.%f",
+    "%Y-%m-%d %H.%M.%S",
+    "%Y-%m-%d %H:%M:%S.%f",
+    "%Y-%m-%d %H:%M:%S",
+)
 _QUAT_TOLERANCE = 1e-2  # |‖q‖ − 1| allowed (6 decimals in the file)
 _MAX_HEADER_LINES = 20
 
@@ -79,7 +96,7 @@ def _rows(raw: bytes, path) -> tuple[list[list[str]], int, int]:
             text = raw[pos:end].rstrip(b"\r").decode("utf-8")
         except UnicodeDecodeError as exc:
             raise MocapFormatError(path, f"not UTF-8 text ({exc.reason})", line=len(rows) + 1) from exc
-        rows.append(next(csv.reader(io.StringIO(text))) if text else [])
+        rows.append(csv_cells(text, path, len(rows) + 1) if text else [])
         pos = end + 1
         if rows[-1][:1] == ["Frame"]:
             return rows, pos, len(rows) + 1
@@ -105,17 +122,22 @@ def read_motive(
     meta = {first[i].strip(): first[i + 1].strip() for i in range(0, len(first) - 1, 2)}
     version = meta.get("Format Version", "")
     if not _version_ok(version):
-        raise MocapFormatError(path, f"Motive CSV format version {version!r} is not read ({MIN_VERSION} and later)",
-                               line=1)
+        raise MocapFormatError(
+            path, f"Motive CSV format version {version!r} is not read ({MIN_VERSION} and later)", line=1
+        )
     labelled = {r[1].strip(): (i + 1, r) for i, r in enumerate(rows[1:-1], start=1) if len(r) > 1 and r[1].strip()}
-    sub_rows = [(i + 1, r) for i, r in enumerate(rows[1:-1], start=1) if len(r) > 2 and not r[0] and not r[1]
-                and any(c.strip() for c in r)]
+    sub_rows = [
+        (i + 1, r)
+        for i, r in enumerate(rows[1:-1], start=1)
+        if len(r) > 2 and not r[0] and not r[1] and any(c.strip() for c in r)
+    ]
     for need in ("Type", "Name"):
         if need not in labelled:
             raise MocapFormatError(path, f"no {need!r} row in the header of this Motive CSV", line=line0 - 1)
     if len(sub_rows) != 1:
-        raise MocapFormatError(path, "expected one row saying Rotation / Position per column, found "
-                                     f"{len(sub_rows)}", line=line0 - 1)
+        raise MocapFormatError(
+            path, f"expected one row saying Rotation / Position per column, found {len(sub_rows)}", line=line0 - 1
+        )
     type_line, types = labelled["Type"]
     axis = rows[-1]
     n_cols = max(len(types), len(axis))
@@ -132,10 +154,16 @@ def read_motive(
     scale = stated_units(meta.get("Length Units"), units, path, 1)
     rate = _number(meta, ("Export Frame Rate", "Capture Frame Rate"), path)
     rotation_type = meta.get("Rotation Type", "Quaternion")
-    if rotation_type.lower() != "quaternion" and rotation_type.upper() not in _EULER and any(
-            t in _BODY_TYPES for t in types):
-        raise MocapFormatError(path, f"Rotation Type {rotation_type!r} is not Quaternion or an Euler order "
-                                     f"({', '.join(sorted(_EULER))})", line=1)
+    if (
+        rotation_type.lower() != "quaternion"
+        and rotation_type.upper() not in _EULER
+        and any(t in _BODY_TYPES for t in types)
+    ):
+        raise MocapFormatError(
+            path,
+            f"Rotation Type {rotation_type!r} is not Quaternion or an Euler order ({', '.join(sorted(_EULER))})",
+            line=1,
+        )
     # objects: runs of columns with the same type, name and ID
     objects: list[tuple[str, str, list[int]]] = []
     for j in range(2, n_cols):
@@ -159,11 +187,18 @@ def read_motive(
         else:
             skipped.append(f"{kind or '(no type)'} {name!r}")
     if skipped:
-        warnings.warn(f"{path}: columns of {', '.join(skipped)} skipped (types read: Marker, Rigid Body, "
-                      "Rigid Body Marker, Bone, Bone Marker)", stacklevel=2)
+        warnings.warn(
+            f"{path}: columns of {', '.join(skipped)} skipped (types read: Marker, Rigid Body, "
+            "Rigid Body Marker, Bone, Bone Marker)",
+            stacklevel=2,
+        )
     if bodies_cols and meta.get("Coordinate Space", "Global").lower() != "global":
-        raise MocapFormatError(path, f"Coordinate Space {meta['Coordinate Space']!r}: bone poses relative to their "
-                                     "parent are not read; export with Global coordinates", line=1)
+        raise MocapFormatError(
+            path,
+            f"Coordinate Space {meta['Coordinate Space']!r}: bone poses relative to their "
+            "parent are not read; export with Global coordinates",
+            line=1,
+        )
     check_unique(marker_names, path, "marker", labelled["Name"][0])
     check_unique([b[0] for b in bodies_cols], path, "rigid body / bone", labelled["Name"][0])
     if not marker_names and not bodies_cols:
@@ -174,24 +209,48 @@ def read_motive(
     n = df.height
     total = meta.get("Total Exported Frames")
     if total is not None and total.isdigit() and int(total) != n and not (allow_truncated and n < int(total)):
-        raise MocapFormatError(path, f"Total Exported Frames says {total} but the file has {n} data rows"
-                                     + (" (truncated export?)" if n < int(total) else ""), line=1)
-    times, _k0 = frame_times(path, n, rate, line0, time=take(df, [1])[:, 0], frame=take(df, [0])[:, 0],
-                             frame_origin=0, time_label="Time (Seconds)")
-    flat = take(df, marker_cols)
-    check_values(path, flat, line0, lambda c: f"column {marker_cols[c] + 1} ({marker_names[c // 3]!r} "
-                                              f"{'XYZ'[c % 3]})", limit=MAX_COORDINATE_M * scale, what="coordinate")
+        raise MocapFormatError(
+            path,
+            f"Total Exported Frames says {total} but the file has {n} data rows"
+            + (" (truncated export?)" if n < int(total) else ""),
+            line=1,
+        )
+    data = take(df, range(n_cols))  # one conversion of the whole frame; columns are sliced from it
+    del df
+    times, _k0 = frame_times(
+        path, n, rate, line0, time=data[:, 1], frame=data[:, 0], frame_origin=0, time_label="Time (Seconds)"
+    )
+    flat = data[:, marker_cols]
+    check_values(
+        path,
+        flat,
+        line0,
+        lambda c: f"column {marker_cols[c] + 1} ({marker_names[c // 3]!r} {'XYZ'[c % 3]})",
+        limit=MAX_COORDINATE_M * scale,
+        what="coordinate",
+        unit=unit_name(scale),
+    )
     markers = triplets(flat, scale, zero_is_gap=True)
-    bodies = {name: _pose(df, name, rc, pc, scale, rotation_type, path, line0) for name, rc, pc in bodies_cols}
+    bodies = {name: _pose(data, name, rc, pc, scale, rotation_type, path, line0) for name, rc, pc in bodies_cols}
     start = None
     if "Capture Start Time" in meta:
         start = parse_local_time(meta["Capture Start Time"], _STAMP_FORMATS)
         if start is None:
-            warnings.warn(f"{path}:1: Capture Start Time {meta['Capture Start Time']!r} not understood; the "
-                          "start time is unknown", stacklevel=2)
+            warnings.warn(
+                f"{path}:1: Capture Start Time {meta['Capture Start Time']!r} not understood; the "
+                "start time is unknown",
+                stacklevel=2,
+            )
     header = {"meta": meta, "skipped": skipped}
-    return Trial(times, markers, marker_names, rate, bodies=bodies, start_time=start,
-                 source={"path": str(path), "format": f"motive-csv-{version}", "header": header})
+    return Trial(
+        times,
+        markers,
+        marker_names,
+        rate,
+        bodies=bodies,
+        start_time=start,
+        source={"path": str(path), "format": f"motive-csv-{version}", "header": header},
+    )
 
 
 def _number(meta: dict, keys, path) -> float:
@@ -214,30 +273,45 @@ def _parts(cols, subs, axis, want: dict[str, str], path, line0, kind, name) -> d
         if subs[j] in _SKIPPED_SUBS:
             continue
         if subs[j] not in want or axis[j] not in want[subs[j]] or axis[j] in found.get(subs[j], {}):
-            raise MocapFormatError(path, f"column {j + 1} ({kind} {name!r}): {subs[j] or '(empty)'} "
-                                         f"{axis[j] or '(empty)'} is not understood", line=line0 - 1)
+            raise MocapFormatError(
+                path,
+                f"column {j + 1} ({kind} {name!r}): {subs[j] or '(empty)'} {axis[j] or '(empty)'} is not understood",
+                line=line0 - 1,
+            )
         found.setdefault(subs[j], {})[axis[j]] = j
     out = {}
     for part, axes in want.items():
         got = found.get(part, {})
         if set(got) != set(axes):
-            raise MocapFormatError(path, f"{kind} {name!r}: {part} needs columns {', '.join(axes)}, found "
-                                         f"{', '.join(got) or 'none'}", line=line0 - 1)
+            raise MocapFormatError(
+                path,
+                f"{kind} {name!r}: {part} needs columns {', '.join(axes)}, found {', '.join(got) or 'none'}",
+                line=line0 - 1,
+            )
         out[part] = [got[a] for a in axes]
     return out
 
 
-def _pose(df, name, rot_cols, pos_cols, scale, rotation_type, path, line0) -> np.ndarray:
+def _pose(data, name, rot_cols, pos_cols, scale, rotation_type, path, line0) -> np.ndarray:
+    """(T, 4, 4) poses of one body from its rotation and position columns of `data`; NaN when lost."""
     from scipy.spatial.transform import Rotation  # lazy: scipy costs start-up time in conversion workers
 
-    rot, pos = take(df, rot_cols), take(df, pos_cols)
+    rot, pos = data[:, rot_cols], data[:, pos_cols]
 
     def label(cols, what):
         return lambda c: f"column {cols[c] + 1} ({name!r} {what})"
 
-    check_values(path, pos, line0, label(pos_cols, "position"), limit=MAX_COORDINATE_M * scale, what="coordinate")
+    check_values(
+        path,
+        pos,
+        line0,
+        label(pos_cols, "position"),
+        limit=MAX_COORDINATE_M * scale,
+        what="coordinate",
+        unit=unit_name(scale),
+    )
     check_values(path, rot, line0, label(rot_cols, "rotation"))
-    n = df.height
+    n = data.shape[0]
     ok = ~(np.isnan(rot).any(axis=1) | np.isnan(pos).any(axis=1))
     pose = np.full((n, 4, 4), np.nan)
     if ok.any():
@@ -246,8 +320,9 @@ def _pose(df, name, rot_cols, pos_cols, scale, rotation_type, path, line0) -> np
             bad = np.flatnonzero(np.abs(norm - 1.0) > _QUAT_TOLERANCE)
             if bad.size:
                 i = int(np.flatnonzero(ok)[bad[0]])
-                raise MocapFormatError(path, f"rigid body {name!r}: quaternion of norm {norm[bad[0]]:g}, not a "
-                                             "rotation", line=line0 + i)
+                raise MocapFormatError(
+                    path, f"rigid body {name!r}: quaternion of norm {norm[bad[0]]:g}, not a rotation", line=line0 + i
+                )
             matrix = Rotation.from_quat(rot[ok]).as_matrix()  # X, Y, Z, W: scalar last
         else:
             order = rotation_type.upper()

@@ -5,6 +5,7 @@
 `coordinates,x,y,z`, the column row; then comma-separated x,y,z per marker (mm). Gait parameters also
 come from folder and file names (`Phase_Difference_110_PI` = 1.10π rad).
 """
+
 from __future__ import annotations
 
 import gzip
@@ -20,18 +21,42 @@ import polars as pl
 from ..atomic import atomic_open
 from ..errors import MocapFormatError
 from ..trial import Trial
-from ._table import (MAX_COORDINATE_M, check_names, check_values, header_lines, parse_block, read_bytes,
-                     strip_trailing_empty, take, triplets, unit_scale)
+from ._table import (
+    MAX_COORDINATE_M,
+    check_names,
+    check_values,
+    header_lines,
+    parse_block,
+    read_bytes,
+    strip_trailing_empty,
+    take,
+    triplets,
+    unit_name,
+    unit_scale,
+)
 
 MULTIPOD_TAG = "MULTIPOD_CSV"
-_MULTIPOD_KEYS = ("trial", "frequency_hz", "n_frames", "n_markers", "units", "marker_names",
-                  "conditions", "description", "coordinates")
+_MULTIPOD_KEYS = (
+    "trial",
+    "frequency_hz",
+    "n_frames",
+    "n_markers",
+    "units",
+    "marker_names",
+    "conditions",
+    "description",
+    "coordinates",
+)
 # name pattern -> (condition key, converter); matched case-insensitively on every path part
 _NAME_RULES = [
-    (re.compile(r"Phase_Difference_(\d+)_PI", re.I), "phase_offset", lambda s: int(s) / 100 * math.pi),
-    (re.compile(r"Freq(?:uency)?_(\d+(?:p\d+)?)_?Hz", re.I), "frequency", lambda s: float(s.replace("p", "."))),
-    (re.compile(r"(\d+)_?Seg(?:ment)?s?(?![a-z])", re.I), "n_segments", int),
-    (re.compile(r"Trial_?(\d+)", re.I), "trial", int),
+    (re.compile(r"Phase_Difference_(\d+)_PI", re.IGNORECASE), "phase_offset", lambda s: int(s) / 100 * math.pi),
+    (
+        re.compile(r"Freq(?:uency)?_(\d+(?:p\d+)?)_?Hz", re.IGNORECASE),
+        "frequency",
+        lambda s: float(s.replace("p", ".")),
+    ),
+    (re.compile(r"(\d+)_?Seg(?:ment)?s?(?![a-z])", re.IGNORECASE), "n_segments", int),
+    (re.compile(r"Trial_?(\d+)", re.IGNORECASE), "trial", int),
 ]
 
 
@@ -71,7 +96,11 @@ def read_multipod_csv_gz(path: str | Path, *, allow_truncated: bool = False) -> 
         except (ValueError, IndexError):
             raise MocapFormatError(path, f"{key} is not a number: {meta[key]}", line=line) from None
 
-    rate, n_frames, n_markers = number("frequency_hz", float, 3), number("n_frames", int, 4), number("n_markers", int, 5)
+    rate, n_frames, n_markers = (
+        number("frequency_hz", float, 3),
+        number("n_frames", int, 4),
+        number("n_markers", int, 5),
+    )
     if not meta["units"] or not meta["units"][0].strip():
         raise MocapFormatError(path, "units not declared (m, cm or mm)", line=6)
     scale = unit_scale(meta["units"][0], path, 6)
@@ -94,13 +123,26 @@ def read_multipod_csv_gz(path: str | Path, *, allow_truncated: bool = False) -> 
     if n != n_frames and not (allow_truncated and n < n_frames):
         raise MocapFormatError(path, f"n_frames says {n_frames} but the file has {n} data rows", line=4)
     data = take(df, range(3 * n_markers))
-    check_values(path, data, 12, lambda c: f"column {c + 1} ({names[c // 3]!r} {'xyz'[c % 3]})",
-                 limit=MAX_COORDINATE_M * scale, what="coordinate")
+    check_values(
+        path,
+        data,
+        12,
+        lambda c: f"column {c + 1} ({names[c // 3]!r} {'xyz'[c % 3]})",
+        limit=MAX_COORDINATE_M * scale,
+        what="coordinate",
+        unit=unit_name(scale),
+    )
     markers = triplets(data, scale, zero_is_gap=False)
     conditions = {"robot": "multipod", **conditions_from_name(path), **conditions}
     header = {k: ",".join(v) for k, v in meta.items()}
-    return Trial(np.arange(n) / rate, markers, names, rate, conditions=conditions,
-                 source={"path": str(path), "format": "multipod-csv-gz", "header": header})
+    return Trial(
+        np.arange(n) / rate,
+        markers,
+        names,
+        rate,
+        conditions=conditions,
+        source={"path": str(path), "format": "multipod-csv-gz", "header": header},
+    )
 
 
 def write_multipod_csv_gz(trial: Trial, path: str | Path, *, decimals: int = 3) -> Path:
@@ -109,11 +151,16 @@ def write_multipod_csv_gz(trial: Trial, path: str | Path, *, decimals: int = 3) 
     old = trial.source.get("header", {}) if trial.source.get("format") == "multipod-csv-gz" else {}
     stem = Path(path).name.removesuffix(".gz").removesuffix(".csv")
     lines = [
-        f"{MULTIPOD_TAG},1", f"trial,{old.get('trial', stem)}", f"frequency_hz,{trial.rate!r}",
-        f"n_frames,{trial.n_frames}", f"n_markers,{len(trial.marker_names)}", "units,mm",
+        f"{MULTIPOD_TAG},1",
+        f"trial,{old.get('trial', stem)}",
+        f"frequency_hz,{trial.rate!r}",
+        f"n_frames,{trial.n_frames}",
+        f"n_markers,{len(trial.marker_names)}",
+        "units,mm",
         "marker_names," + ",".join(trial.marker_names),
         "conditions," + json.dumps(trial.conditions, sort_keys=True),
-        f"description,{old.get('description', 'agbr-rerun export')}", "coordinates,x,y,z",
+        f"description,{old.get('description', 'agbr-rerun export')}",
+        "coordinates,x,y,z",
         ",".join(f"{n}_{a}" for n in trial.marker_names for a in "xyz"),
     ]
     flat = trial.markers.reshape(trial.n_frames, -1) * 1000.0
@@ -121,6 +168,9 @@ def write_multipod_csv_gz(trial: Trial, path: str | Path, *, decimals: int = 3) 
         None, include_header=False, float_precision=decimals, line_terminator="\n", quote_style="never"
     )
     text = ("\n".join(lines) + "\n" + body).encode("utf-8")
-    with atomic_open(path, "wb") as fh, gzip.GzipFile(filename="", mode="wb", fileobj=fh, mtime=0, compresslevel=6) as gz:
+    with (
+        atomic_open(path, "wb") as fh,
+        gzip.GzipFile(filename="", mode="wb", fileobj=fh, mtime=0, compresslevel=6) as gz,
+    ):
         gz.write(text)
     return Path(path)

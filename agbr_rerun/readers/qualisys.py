@@ -7,6 +7,7 @@ zero triplets / empty cells / `null`, millimetres, `FREQUENCY EXT` (times from t
 `Rot[0..8]` column-major, residual −1 = body lost, the 2010 6D layout (one 16-name column row without
 body names and an empty cell between bodies), the `X.tsv` / `X_3D.tsv` + `X_6D.tsv` twins.
 """
+
 from __future__ import annotations
 
 import re
@@ -20,8 +21,20 @@ import polars as pl
 from ..atomic import atomic_open
 from ..errors import MocapFormatError
 from ..trial import Event, Trial
-from ._table import (MAX_COORDINATE_M, check_increasing, check_names, check_values, frame_times, header_lines,
-                     parse_block, parse_local_time, read_bytes, strip_trailing_empty, take, triplets)
+from ._table import (
+    MAX_COORDINATE_M,
+    check_increasing,
+    check_names,
+    check_values,
+    frame_times,
+    header_lines,
+    parse_block,
+    parse_local_time,
+    read_bytes,
+    strip_trailing_empty,
+    take,
+    triplets,
+)
 
 _KEY = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
 _NOT_KEYS = {"null", "nan", "inf", "infinity"}  # cells polars reads as numbers or gaps: data, not header keys
@@ -45,8 +58,9 @@ def sniff(head: bytes) -> bool:
 
 def _body_columns(cells: list[str]) -> bool:
     """True when 16 stripped cells are one 6D body's columns (X Y Z, three angles, Residual, Rot[0..8])."""
-    return (len(cells) == 16 and cells[:3] == ["X", "Y", "Z"] and set(cells[3:6]) == _ANGLES
-            and cells[6:] == _BODY_COLS[6:])
+    return (
+        len(cells) == 16 and cells[:3] == ["X", "Y", "Z"] and set(cells[3:6]) == _ANGLES and cells[6:] == _BODY_COLS[6:]
+    )
 
 
 def _is_column_row(cells: list[str]) -> bool:
@@ -111,9 +125,7 @@ def _names(header, where, key, count_key, path, first_line) -> list[str]:
         raise MocapFormatError(path, f"duplicate names in {key}: {dup}", line=where[key])
     count = _int(header, where, count_key, path)
     if count is not None and count != len(names):
-        raise MocapFormatError(
-            path, f"{count_key} says {count} but {key} lists {len(names)}", line=where[count_key]
-        )
+        raise MocapFormatError(path, f"{count_key} says {count} but {key} lists {len(names)}", line=where[count_key])
     return names
 
 
@@ -135,10 +147,14 @@ def _lead_3d(raw, offset, column_row, column_line, names, first_line, path) -> l
                 path, f"column row has {len(cells)} columns for {per_row} data columns", line=column_line
             )
         want = [f"{m} {a}" for m in names for a in "XYZ"]
-        bad = next((j for j, (got, w) in enumerate(zip(cells[n_lead:], want)) if got != w), None)
+        bad = next((j for j, (got, w) in enumerate(zip(cells[n_lead:], want, strict=True)) if got != w), None)
         if bad is not None:
-            raise MocapFormatError(path, f"column {n_lead + bad + 1} of the column row is {cells[n_lead + bad]!r}, "
-                                         f"MARKER_NAMES says {want[bad]!r}", line=column_line)
+            raise MocapFormatError(
+                path,
+                f"column {n_lead + bad + 1} of the column row is {cells[n_lead + bad]!r}, "
+                f"MARKER_NAMES says {want[bad]!r}",
+                line=column_line,
+            )
         return lead
     cells, trailing = _first_row_cells(raw, offset)
     n = len(cells)
@@ -162,13 +178,18 @@ def _layout_6d(raw, offset, column_row, column_line, names, first_line, path) ->
             n_lead = next((j for j, c in enumerate(cells) if c not in ("Frame", "Time")), len(cells))
             lead, rest = cells[:n_lead], cells[n_lead:]
             if n_lead > 2 or len(rest) != 16 * nb:
-                raise MocapFormatError(path, f"column row has {len(cells)} columns for {nb} bodies of 16", line=column_line)
+                raise MocapFormatError(
+                    path, f"column row has {len(cells)} columns for {nb} bodies of 16", line=column_line
+                )
             for b, name in enumerate(names):
                 got = rest[16 * b : 16 * (b + 1)]
                 if got[0] not in (name, f"{name} X") or not _body_columns(["X"] + got[1:]):
-                    raise MocapFormatError(path, f"column row: the columns of body {b + 1} ({name!r}) are {got}, "
-                                                 f"expected '{name} X' Y Z Roll Pitch Yaw Residual Rot[0..8]",
-                                           line=column_line)
+                    raise MocapFormatError(
+                        path,
+                        f"column row: the columns of body {b + 1} ({name!r}) are {got}, "
+                        f"expected '{name} X' Y Z Roll Pitch Yaw Residual Rot[0..8]",
+                        line=column_line,
+                    )
             candidates = [(lead, 16)]
     else:
         candidates = [([], 16), (["Frame", "Time"], 16), ([], 17), (["Frame", "Time"], 17)]
@@ -188,8 +209,9 @@ def _layout_6d(raw, offset, column_row, column_line, names, first_line, path) ->
         return [], 16  # no data rows at all
     if not fits:
         want = sorted({len(lead) + stride * nb - (stride == 17) for lead, stride in candidates})
-        raise MocapFormatError(path, f"row has {n} cells, expected {' or '.join(map(str, want))} for {nb} bodies",
-                               line=first_line)
+        raise MocapFormatError(
+            path, f"row has {n} cells, expected {' or '.join(map(str, want))} for {nb} bodies", line=first_line
+        )
     return fits[0]
 
 
@@ -208,11 +230,14 @@ def _times_rate(header, where, df, lead, n_rows, path, first_line) -> tuple[np.n
         times, k0 = frame_times(path, n_rows, rate, first_line, time=time, frame=frame, frame_origin=1)
         return times, rate, k0
     if time is None:
-        raise MocapFormatError(path, f"FREQUENCY {freq or '(missing)'} needs a Time column", line=where.get("FREQUENCY"))
+        raise MocapFormatError(
+            path, f"FREQUENCY {freq or '(missing)'} needs a Time column", line=where.get("FREQUENCY")
+        )
     check_increasing(path, time, first_line, "the Time column")
     if n_rows < 2:
-        raise MocapFormatError(path, f"FREQUENCY {freq}: the Time column must increase strictly over 2+ rows",
-                               line=first_line)
+        raise MocapFormatError(
+            path, f"FREQUENCY {freq}: the Time column must increase strictly over 2+ rows", line=first_line
+        )
     if frame is not None:
         frame_times(path, n_rows, 1.0, first_line, frame=frame)  # the frame-number checks only
     return time.copy(), float((n_rows - 1) / (time[-1] - time[0])), None
@@ -222,8 +247,10 @@ def _check_frames(header, where, n_rows, path, allow_truncated) -> None:
     n = _int(header, where, "NO_OF_FRAMES", path)
     if n is not None and n != n_rows and not (allow_truncated and n_rows < n):
         raise MocapFormatError(
-            path, f"NO_OF_FRAMES says {n} but the file has {n_rows} data rows"
-            + (" (truncated export?)" if n_rows < n else ""), line=where["NO_OF_FRAMES"],
+            path,
+            f"NO_OF_FRAMES says {n} but the file has {n_rows} data rows"
+            + (" (truncated export?)" if n_rows < n else ""),
+            line=where["NO_OF_FRAMES"],
         )
 
 
@@ -235,8 +262,10 @@ def _start_time(header, where, path) -> float | None:
     text = header["TIME_STAMP"].split("\t")[0]
     stamp = parse_local_time(text, _STAMP_FORMATS)
     if stamp is None:
-        warnings.warn(f"{path}:{where['TIME_STAMP']}: TIME_STAMP {text!r} is not a date and time; "
-                      "the start time is unknown", stacklevel=3)
+        warnings.warn(
+            f"{path}:{where['TIME_STAMP']}: TIME_STAMP {text!r} is not a date and time; the start time is unknown",
+            stacklevel=3,
+        )
     return stamp
 
 
@@ -249,14 +278,19 @@ def _events(header, where, times, rate, k0, path) -> list[Event]:
         try:
             name, number, time = cells[0], int(cells[1]), float(cells[2])
         except (IndexError, ValueError):
-            raise MocapFormatError(path, f"EVENT line needs a name, a frame number and a time, got {cells}",
-                                   line=line) from None
+            raise MocapFormatError(
+                path, f"EVENT line needs a name, a frame number and a time, got {cells}", line=line
+            ) from None
         if not np.isfinite(time):
             raise MocapFormatError(path, f"EVENT {name!r}: time {cells[2]!r} is not finite", line=line)
         if k0 is not None:
             if abs(time - (number - 1) / rate) > max(0.5 / rate, 5e-4) + 1e-9:
-                raise MocapFormatError(path, f"EVENT {name!r}: frame {number} is at {(number - 1) / rate:g} s "
-                                             f"at {rate:g} Hz, but its time says {time:g} s", line=line)
+                raise MocapFormatError(
+                    path,
+                    f"EVENT {name!r}: frame {number} is at {(number - 1) / rate:g} s "
+                    f"at {rate:g} Hz, but its time says {time:g} s",
+                    line=line,
+                )
             index = number - 1 - k0
         else:
             index = int(np.argmin(np.abs(times - time))) if len(times) else 0
@@ -287,8 +321,11 @@ def read_qualisys(path: str | Path, *, allow_truncated: bool = False, merge_6d: 
     header, where, column_row, column_line, offset, line0 = _parse_header(raw, path)
     kind = str(header.get("DATA_INCLUDED", "6D" if "BODY_NAMES" in header else "3D")).strip()
     if kind.upper() not in SUPPORTED_TYPES:
-        raise MocapFormatError(path, f"QTM export of type {kind or '(empty)'} is not supported (supported: "
-                                     f"{', '.join(SUPPORTED_TYPES)})", line=where.get("DATA_INCLUDED"))
+        raise MocapFormatError(
+            path,
+            f"QTM export of type {kind or '(empty)'} is not supported (supported: {', '.join(SUPPORTED_TYPES)})",
+            line=where.get("DATA_INCLUDED"),
+        )
     kind = kind.upper()
     key, count_key = ("MARKER_NAMES", "NO_OF_MARKERS") if kind == "3D" else ("BODY_NAMES", "NO_OF_BODIES")
     names = _names(header, where, key, count_key, path, max(where.values(), default=0) + 1)
@@ -304,12 +341,22 @@ def read_qualisys(path: str | Path, *, allow_truncated: bool = False, merge_6d: 
     _check_frames(header, where, n, path, allow_truncated)
     times, rate, k0 = _times_rate(header, where, df, lead, n, path, line0)
     source = {"path": str(path), "format": f"qualisys-{kind.lower()}", "header": header}
-    common = {"source": source, "start_time": _start_time(header, where, path),
-              "events": _events(header, where, times, rate, k0, path)}
+    common = {
+        "source": source,
+        "start_time": _start_time(header, where, path),
+        "events": _events(header, where, times, rate, k0, path),
+    }
     if kind == "3D":
         data = take(df, range(len(lead), n_cols))
-        check_values(path, data, line0, lambda c: f"column {len(lead) + c + 1} ({names[c // 3]!r} {'XYZ'[c % 3]})",
-                     limit=MAX_COORDINATE_M * 1000.0, what="coordinate")
+        check_values(
+            path,
+            data,
+            line0,
+            lambda c: f"column {len(lead) + c + 1} ({names[c // 3]!r} {'XYZ'[c % 3]})",
+            limit=MAX_COORDINATE_M * 1000.0,
+            what="coordinate",
+            unit="mm",
+        )
         markers = triplets(data, 1000.0, zero_is_gap=True)
         bodies = {}
         twin = twin_6d(path) if merge_6d else None
@@ -317,8 +364,11 @@ def read_qualisys(path: str | Path, *, allow_truncated: bool = False, merge_6d: 
             try:
                 six = read_qualisys(twin, allow_truncated=allow_truncated, merge_6d=False)
                 if six.n_frames != n or not np.array_equal(six.times, times):
-                    raise MocapFormatError(twin, f"{six.n_frames} frames from {six.times[0] if len(six.times) else 0:g} s, "
-                                                 f"the 3D export has {n} from {times[0] if n else 0:g} s")
+                    raise MocapFormatError(
+                        twin,
+                        f"{six.n_frames} frames from {six.times[0] if len(six.times) else 0:g} s, "
+                        f"the 3D export has {n} from {times[0] if n else 0:g} s",
+                    )
                 bodies = six.bodies
                 source["bodies_from"] = str(twin)
             except MocapFormatError as exc:
@@ -328,15 +378,20 @@ def read_qualisys(path: str | Path, *, allow_truncated: bool = False, merge_6d: 
     return Trial(times, np.empty((n, 0, 3)), [], rate, bodies=_bodies(df, lead, stride, names, line0, path), **common)
 
 
-def _bodies(df: pl.DataFrame, lead: list[str], stride: int, names: list[str], line0: int, path) -> dict[str, np.ndarray]:
+def _bodies(
+    df: pl.DataFrame, lead: list[str], stride: int, names: list[str], line0: int, path
+) -> dict[str, np.ndarray]:
     n = df.height
     if stride == 17:
         for b in range(len(names) - 1):
             col = df[f"c{17 * b + 16}"]
             if col.null_count() != n:
                 row = int(col.is_not_null().arg_true()[0])
-                raise MocapFormatError(path, f"column {17 * b + 17} should be the empty cell between bodies "
-                                             f"{names[b]!r} and {names[b + 1]!r}", line=line0 + row)
+                raise MocapFormatError(
+                    path,
+                    f"column {17 * b + 17} should be the empty cell between bodies {names[b]!r} and {names[b + 1]!r}",
+                    line=line0 + row,
+                )
     bodies = {}
     for b, name in enumerate(names):
         c0 = len(lead) + stride * b
@@ -345,7 +400,7 @@ def _bodies(df: pl.DataFrame, lead: list[str], stride: int, names: list[str], li
         def label(c, c0=c0, name=name):
             return f"column {c0 + c + 1} (body {name!r} {_BODY_COLS[c] if c not in (3, 4, 5) else 'angle'})"
 
-        check_values(path, d[:, :3], line0, label, limit=MAX_COORDINATE_M * 1000.0, what="coordinate")
+        check_values(path, d[:, :3], line0, label, limit=MAX_COORDINATE_M * 1000.0, what="coordinate", unit="mm")
         check_values(path, d[:, 3:], line0, lambda c, label=label: label(c + 3))
         rot = d[:, 7:16].reshape(n, 3, 3).transpose(0, 2, 1)  # Rot[] is column-major
         lost = (d[:, 6] == -1.0) | np.any(np.isnan(d[:, [0, 1, 2, 7, 8, 9, 10, 11, 12, 13, 14, 15]]), axis=1)
@@ -357,8 +412,11 @@ def _bodies(df: pl.DataFrame, lead: list[str], stride: int, names: list[str], li
             bad = np.flatnonzero((err > _ROT_TOLERANCE) | (np.linalg.det(r) < 0))
             if bad.size:
                 i = int(ok[bad[0]])
-                raise MocapFormatError(path, f"body {name!r}: Rot[0..8] is not a rotation matrix "
-                                             f"(columns {c0 + 8}-{c0 + 16})", line=line0 + i)
+                raise MocapFormatError(
+                    path,
+                    f"body {name!r}: Rot[0..8] is not a rotation matrix (columns {c0 + 8}-{c0 + 16})",
+                    line=line0 + i,
+                )
         pose = np.zeros((n, 4, 4))
         pose[:, :3, :3] = rot
         pose[:, :3, 3] = d[:, 0:3] / 1000.0
@@ -436,8 +494,13 @@ def write_qualisys_3d(
         0, pl.Series("Frame", np.arange(1, trial.n_frames + 1))
     )
     body = frame.write_csv(
-        None, include_header=False, separator="\t", line_terminator=newline, float_precision=3,
-        null_value="null" if gap == "null" else "", quote_style="never",
+        None,
+        include_header=False,
+        separator="\t",
+        line_terminator=newline,
+        float_precision=3,
+        null_value="null" if gap == "null" else "",
+        quote_style="never",
     )
     with atomic_open(path, "wb") as fh:
         fh.write((newline.join(lines) + newline + body).encode("utf-8"))
@@ -476,7 +539,9 @@ def write_qualisys_6d(
         residual = np.where(ok, 0.0, -1.0)[:, None]
         columns += list(_fmt(pos, 3).T) + list(_fmt(euler, 3).T) + list(_fmt(residual, 3).T) + list(rot.T)
     columns.append(np.full(n, "", dtype=object))
-    frame = pl.DataFrame({f"c{j}": c for j, c in enumerate(columns)}, schema={f"c{j}": pl.String for j in range(len(columns))})
+    frame = pl.DataFrame(
+        {f"c{j}": c for j, c in enumerate(columns)}, schema={f"c{j}": pl.String for j in range(len(columns))}
+    )
     body = frame.write_csv(None, include_header=False, separator="\t", line_terminator=newline, quote_style="never")
     with atomic_open(path, "wb") as fh:
         fh.write((newline.join(lines) + newline + body).encode("utf-8"))

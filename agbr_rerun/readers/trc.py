@@ -6,6 +6,7 @@ Layout (tab-separated): `PathFileType 4 (X/Y/Z) <file name>`; a row of keys and 
 optional blank line; then one row per frame. Units mm or m (also cm). Gaps are empty cells, `NaN`, or an
 exact (0, 0, 0) triplet. Times are frame multiples of 1 / DataRate, checked against the Time column.
 """
+
 from __future__ import annotations
 
 import re
@@ -15,8 +16,20 @@ import numpy as np
 
 from ..errors import MocapFormatError
 from ..trial import Trial
-from ._table import (MAX_COORDINATE_M, check_unique, check_values, frame_times, header_lines, parse_block,
-                     read_bytes, stated_units, strip_trailing_empty, take, triplets)
+from ._table import (
+    MAX_COORDINATE_M,
+    check_unique,
+    check_values,
+    frame_times,
+    header_lines,
+    parse_block,
+    read_bytes,
+    stated_units,
+    strip_trailing_empty,
+    take,
+    triplets,
+    unit_name,
+)
 
 _AXIS = re.compile(r"([XYZ])(\d*)\Z")
 
@@ -47,17 +60,20 @@ def read_trc(path: str | Path, *, units: str | None = None, allow_truncated: boo
         raise MocapFormatError(path, f"PathFileType {' '.join(kind)} is not read (only 4 (X/Y/Z))", line=1)
     keys = [c.strip() for c in strip_trailing_empty(lines[1])]
     values = [c.strip() for c in lines[2]] + [""] * len(keys)
-    meta = dict(zip(keys, values))
+    meta = dict(zip(keys, values, strict=False))  # values padded with ""
     for need in ("DataRate", "NumFrames", "NumMarkers"):
         if need not in meta:
             raise MocapFormatError(path, f"no {need} in the header", line=2)
     try:
         rate, n_frames, n_markers = float(meta["DataRate"]), int(meta["NumFrames"]), int(meta["NumMarkers"])
     except ValueError:
-        raise MocapFormatError(path, f"DataRate, NumFrames or NumMarkers is not a number: {values[:4]}", line=3) from None
+        raise MocapFormatError(
+            path, f"DataRate, NumFrames or NumMarkers is not a number: {values[:4]}", line=3
+        ) from None
     if not (np.isfinite(rate) and rate > 0) or n_markers <= 0 or n_frames < 0:
-        raise MocapFormatError(path, f"DataRate {meta['DataRate']}, NumMarkers {n_markers}, NumFrames {n_frames}: "
-                                     "out of range", line=3)
+        raise MocapFormatError(
+            path, f"DataRate {meta['DataRate']}, NumMarkers {n_markers}, NumFrames {n_frames}: out of range", line=3
+        )
     scale = stated_units(meta.get("Units") or None, units, path, 3)
     name_row, axis_row = lines[3], lines[4]
     if [c.strip() for c in name_row[:2]] != ["Frame#", "Time"]:
@@ -66,16 +82,25 @@ def read_trc(path: str | Path, *, units: str | None = None, allow_truncated: boo
     gaps = [c.strip() for j, c in enumerate(name_row[2:]) if j % 3]
     if len(names) != n_markers or any(gaps) or len([c for c in name_row[2:] if c.strip()]) != n_markers:
         found = [c.strip() for c in name_row[2:] if c.strip()]
-        raise MocapFormatError(path, f"NumMarkers says {n_markers}, the name row has {len(found)} names "
-                                     "(one every three columns)", line=4)
+        raise MocapFormatError(
+            path, f"NumMarkers says {n_markers}, the name row has {len(found)} names (one every three columns)", line=4
+        )
     check_unique(names, path, "marker", 4)
-    labels = [c.strip() for c in axis_row[2:2 + 3 * n_markers]]
+    labels = [c.strip() for c in axis_row[2 : 2 + 3 * n_markers]]
     for i in range(n_markers):
-        got = [_AXIS.match(c) for c in labels[3 * i:3 * i + 3]]
-        if (len(got) != 3 or not all(got) or [m.group(1) for m in got] != ["X", "Y", "Z"]
-                or len({m.group(2) for m in got}) != 1):
-            raise MocapFormatError(path, f"columns {3 * i + 3}-{3 * i + 5} of marker {names[i]!r} are "
-                                         f"{labels[3 * i:3 * i + 3]}, expected X{i + 1} Y{i + 1} Z{i + 1}", line=5)
+        got = [_AXIS.match(c) for c in labels[3 * i : 3 * i + 3]]
+        if (
+            len(got) != 3
+            or not all(got)
+            or [m.group(1) for m in got] != ["X", "Y", "Z"]
+            or len({m.group(2) for m in got}) != 1
+        ):
+            raise MocapFormatError(
+                path,
+                f"columns {3 * i + 3}-{3 * i + 5} of marker {names[i]!r} are "
+                f"{labels[3 * i : 3 * i + 3]}, expected X{i + 1} Y{i + 1} Z{i + 1}",
+                line=5,
+            )
     line0 = 6
     while (end := raw.find(b"\n", offset)) >= 0 and not raw[offset:end].strip():  # blank lines before the data
         offset, line0 = end + 1, line0 + 1
@@ -84,11 +109,22 @@ def read_trc(path: str | Path, *, units: str | None = None, allow_truncated: boo
     del raw
     n = df.height
     if n != n_frames and not (allow_truncated and n < n_frames):
-        raise MocapFormatError(path, f"NumFrames says {n_frames} but the file has {n} data rows"
-                                     + (" (truncated export?)" if n < n_frames else ""), line=3)
+        raise MocapFormatError(
+            path,
+            f"NumFrames says {n_frames} but the file has {n} data rows"
+            + (" (truncated export?)" if n < n_frames else ""),
+            line=3,
+        )
     times, _k0 = frame_times(path, n, rate, line0, time=take(df, [1])[:, 0], frame=take(df, [0])[:, 0])
     flat = take(df, range(2, n_cols))
-    check_values(path, flat, line0, lambda c: f"column {c + 3} ({names[c // 3]!r} {'XYZ'[c % 3]})",
-                 limit=MAX_COORDINATE_M * scale, what="coordinate")
+    check_values(
+        path,
+        flat,
+        line0,
+        lambda c: f"column {c + 3} ({names[c // 3]!r} {'XYZ'[c % 3]})",
+        limit=MAX_COORDINATE_M * scale,
+        what="coordinate",
+        unit=unit_name(scale),
+    )
     markers = triplets(flat, scale, zero_is_gap=True)
     return Trial(times, markers, names, rate, source={"path": str(path), "format": "trc", "header": meta})
