@@ -1,4 +1,4 @@
-"""OptiTrack Motive CSV exports (format versions 1.2 and later, Motive 1.10 to 3.x): reader.
+"""OptiTrack Motive CSV exports (CSV format versions 1.2 and later): reader.
 
 Layout: line 1 holds `key,value` pairs (`Format Version`, `Capture Frame Rate`, `Export Frame Rate`,
 `Capture Start Time`, `Total Exported Frames`, `Rotation Type`, `Length Units`, `Coordinate Space`, ...);
