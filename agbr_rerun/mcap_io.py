@@ -2,9 +2,11 @@
 
 `/mocap/markers`: one `foxglove.PointCloud` per frame (FLOAT64 x, y, z; NaN for a gap), so Rerun and
 Foxglove show the markers as points. `/mocap/bodies/<name>`: one `foxglove.FrameTransform` per tracked
-frame of a 6D body. Metadata record `agbr.trial`: names, rate, units, conditions, source header (JSON).
-Attachments carry the exact float64 times and body poses, which nanosecond timestamps and quaternions
-cannot hold bit for bit.
+frame of a 6D body. `/mocap/analog`: one `agbr.AnalogBlock` (protobuf) per block of analog samples.
+Metadata record `agbr.trial`: names, rate, units, conditions, source header, and when the trial has
+them its start time, events and analog channel list (JSON). Attachments carry the exact float64 times,
+body poses and analog times, which nanosecond timestamps and quaternions cannot hold bit for bit.
+Log times are the capture's own clock when the trial knows its start: start_time + times, in ns.
 
 Messages are serialised with NumPy in one block (field order is free in protobuf, so a constant prefix
 from the official serializer, then the data, then the timestamp); only `add_message` runs per frame.
@@ -13,6 +15,8 @@ from __future__ import annotations
 
 import json
 import struct
+from fractions import Fraction
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +24,7 @@ import numpy as np
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
 from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory, timestamp_pb2
 from google.protobuf.message import DecodeError
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
@@ -29,10 +34,13 @@ from zstandard import ZstdError
 
 from .atomic import atomic_open
 from .errors import MocapFormatError
-from .trial import Trial
+from .trial import Analog, Event, Trial
 
 MARKERS_TOPIC = "/mocap/markers"
 BODY_TOPIC = "/mocap/bodies/"
+ANALOG_TOPIC = "/mocap/analog"
+ANALOG_SCHEMA = "agbr.AnalogBlock"
+ANALOG_BLOCK = 1024  # analog samples per message
 METADATA_NAME = "agbr.trial"
 LAYOUT_VERSION = "1"
 WORLD = "world"
@@ -96,6 +104,57 @@ def _time_ns(times: np.ndarray) -> np.ndarray:
     return np.round(times * 1e9).astype(np.int64)
 
 
+def _origin_ns(start_time: float | None) -> int:
+    """Log time (ns) of `times == 0`: the start time's exact float value in ns, rounded; 0 when unknown."""
+    return 0 if start_time is None else round(Fraction(start_time) * 10**9)
+
+
+_ANALOG_FIELDS = [  # (name, number, type, repeated, message type)
+    ("timestamp", 1, "TYPE_MESSAGE", False, ".google.protobuf.Timestamp"),  # time of the first sample
+    ("first_sample", 2, "TYPE_UINT64", False, None),  # index of the first sample in the recording
+    ("n_samples", 3, "TYPE_UINT32", False, None),
+    ("n_channels", 4, "TYPE_UINT32", False, None),
+    ("rate", 5, "TYPE_DOUBLE", False, None),  # samples per second
+    ("names", 6, "TYPE_STRING", True, None),
+    ("units", 7, "TYPE_STRING", True, None),
+    ("values", 8, "TYPE_DOUBLE", True, None),  # n_samples × n_channels, sample-major (packed float64)
+]
+
+
+@cache
+def analog_block_class() -> type:
+    """The protobuf message class of `/mocap/analog` (built from a descriptor: no generated module)."""
+    fdp = descriptor_pb2.FileDescriptorProto(name="agbr/AnalogBlock.proto", package="agbr", syntax="proto3",
+                                             dependency=["google/protobuf/timestamp.proto"])
+    msg = fdp.message_type.add(name="AnalogBlock")
+    fd = descriptor_pb2.FieldDescriptorProto
+    for name, number, kind, repeated, type_name in _ANALOG_FIELDS:
+        field = msg.field.add(name=name, number=number, type=getattr(fd, kind),
+                              label=fd.LABEL_REPEATED if repeated else fd.LABEL_OPTIONAL)
+        if type_name:
+            field.type_name = type_name
+    pool = descriptor_pool.DescriptorPool()
+    pool.AddSerializedFile(timestamp_pb2.DESCRIPTOR.serialized_pb)
+    pool.Add(fdp)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(ANALOG_SCHEMA))
+
+
+def _analog_messages(analog: Analog, ns: np.ndarray) -> list[tuple[int, int, bytes]]:
+    """(sample index, log time, message) per block of ANALOG_BLOCK samples. The values field is the block's
+    float64 bytes as they are (a packed repeated double is exactly that), after the small fields."""
+    cls = analog_block_class()
+    out = []
+    n_ch = len(analog.names)
+    for s in range(0, analog.values.shape[0], ANALOG_BLOCK):
+        block = np.ascontiguousarray(analog.values[s:s + ANALOG_BLOCK], "<f8")
+        t = int(ns[s])
+        head = cls(first_sample=s, n_samples=block.shape[0], n_channels=n_ch, rate=analog.rate,
+                   names=analog.names, units=analog.units)
+        head.timestamp.seconds, head.timestamp.nanos = divmod(t, 1_000_000_000)
+        out.append((s, t, head.SerializeToString() + b"\x42" + _varint(block.nbytes) + block.tobytes()))
+    return out
+
+
 _FRAME_BATCH = 4096  # frames per message-assembly batch (~5 MB for 50 markers)
 
 
@@ -141,18 +200,31 @@ def write_mcap(
     """Write `trial` as MCAP (atomically). `extra_metadata` values (JSON-able) join the `agbr.trial` record.
 
     compression: "lz4" (default: fast, ~15 % smaller than none), "zstd" (~30 % smaller, slower) or "none".
-    exact_copies: attach the float64 times and body poses so the round trip is bit-exact (without them
-    times come from nanosecond log times, poses from quaternions).
+    exact_copies: attach the float64 times, body poses and analog times so the round trip is bit-exact
+    (without them times come from nanosecond log times, poses from quaternions).
+    Log times are `start_time + times` in ns when `trial.start_time` is known, else `times` in ns.
     """
-    if trial.n_frames and not (np.all(np.isfinite(trial.times)) and trial.times.min() >= 0):
-        raise MocapFormatError(trial.path, "MCAP log times need finite, non-negative trial times")
-    ns = _time_ns(trial.times)
+    origin = _origin_ns(trial.start_time)
+    analog = trial.analog
+    for what, t in (("trial", trial.times), ("analog", analog.times if analog is not None else trial.times[:0])):
+        if t.size and not (np.all(np.isfinite(t)) and origin + round(float(t.min()) * 1e9) >= 0
+                           and origin + round(float(t.max()) * 1e9) < 2**63):
+            raise MocapFormatError(trial.path, f"MCAP log times need finite {what} times at or after "
+                                               f"{'the start time' if trial.start_time is not None else '0'}")
+    ns = origin + _time_ns(trial.times)
     meta = {
         "layout_version": LAYOUT_VERSION, "units": "m", "rate": repr(trial.rate), "n_frames": str(trial.n_frames),
         "marker_names": json.dumps(trial.marker_names), "bodies": json.dumps(list(trial.bodies)),
         "conditions": json.dumps(trial.conditions, sort_keys=True),
         "source": json.dumps(trial.source, sort_keys=True, default=str),
     }
+    if trial.start_time is not None:
+        meta["start_time"] = repr(trial.start_time)
+    if trial.events:
+        meta["events"] = json.dumps([list(e) for e in trial.events])
+    if analog is not None:
+        meta["analog"] = json.dumps({"rate": analog.rate, "names": analog.names, "units": analog.units,
+                                     "n_samples": int(analog.values.shape[0])})
     meta |= {str(k): _jsonable(v) for k, v in (extra_metadata or {}).items()}
     with atomic_open(path, "wb") as fh:
         writer = Writer(fh, compression=_COMPRESSION[compression], chunk_size=4 * 1024 * 1024)
@@ -172,11 +244,21 @@ def write_mcap(
                 idx, msgs = _transform_messages(name, pose, ns)
                 for i, t, msg in zip(idx.tolist(), ns[idx].tolist(), msgs):
                     writer.add_message(channel, t, msg, t, i)
+        if analog is not None:
+            schema = writer.register_schema(ANALOG_SCHEMA, "protobuf",
+                                            build_file_descriptor_set(analog_block_class()).SerializeToString())
+            channel = writer.register_channel(ANALOG_TOPIC, "protobuf", schema, metadata={
+                "rate": repr(analog.rate), "names": json.dumps(analog.names), "units": json.dumps(analog.units)})
+            for k, (_s, t, msg) in enumerate(_analog_messages(analog, origin + _time_ns(analog.times))):
+                writer.add_message(channel, t, msg, t, k)
         writer.add_metadata(METADATA_NAME, meta)
         if exact_copies:
             writer.add_attachment(0, 0, "agbr/times.f64", "application/octet-stream", trial.times.astype("<f8").tobytes())
         for name, pose in trial.bodies.items() if exact_copies else ():
             writer.add_attachment(0, 0, f"agbr/bodies/{name}.f64", "application/octet-stream", pose.astype("<f8").tobytes())
+        if exact_copies and analog is not None:
+            writer.add_attachment(0, 0, "agbr/analog/times.f64", "application/octet-stream",
+                                  analog.times.astype("<f8").tobytes())
         writer.finish()
     return Path(path)
 
@@ -215,8 +297,42 @@ def _points(msg: PointCloud, n_markers: int, path, frame: int) -> bytes:
     return data
 
 
+def _trial_fields(meta: dict[str, str], path) -> tuple[float | None, list[Event], dict[str, Any] | None]:
+    """start_time, events and the analog channel list from the metadata (absent in older files)."""
+    try:
+        start = float(meta["start_time"]) if "start_time" in meta else None
+        events = [Event(str(e[0]), float(e[1]), int(e[2]), str(e[3])) for e in json.loads(meta.get("events", "[]"))]
+        analog = json.loads(meta["analog"]) if "analog" in meta else None
+        if analog is not None:
+            analog = {"rate": float(analog["rate"]), "names": [str(n) for n in analog["names"]],
+                      "units": [str(u) for u in analog["units"]], "n_samples": int(analog["n_samples"])}
+    except (KeyError, ValueError, TypeError, IndexError) as exc:
+        raise MocapFormatError(path, f"bad {METADATA_NAME} metadata: start_time, events or analog "
+                                     f"({type(exc).__name__}: {exc})") from exc
+    return start, events, analog
+
+
+def _analog(path, spec: dict[str, Any], blocks: dict[int, tuple[int, np.ndarray]], times_blob: bytes | None,
+            origin: int) -> Analog:
+    n, n_ch = spec["n_samples"], len(spec["names"])
+    starts = sorted(blocks)
+    if n == 0:
+        values, times = np.zeros((0, n_ch)), np.zeros(0)
+    else:
+        ends = [s + len(blocks[s][1]) for s in starts]
+        if not starts or starts[0] != 0 or ends[-1] != n or any(e != s for e, s in zip(ends, starts[1:])):
+            raise MocapFormatError(path, f"{ANALOG_TOPIC}: blocks cover samples {list(zip(starts, ends))[:5]}..., "
+                                         f"expected 0..{n} without gaps or overlaps")
+        values = np.concatenate([blocks[s][1] for s in starts])
+        times = np.concatenate([(blocks[s][0] - origin) / 1e9 + np.arange(len(blocks[s][1])) / spec["rate"]
+                                for s in starts])
+    return Analog(spec["rate"], values, spec["names"], spec["units"], _exact(times_blob, (n,), times))
+
+
 def read_mcap(path: str | Path) -> Trial:
-    """Read an MCAP written by `write_mcap` → the same `Trial` (bit-exact values, names, rate, conditions)."""
+    """Read an MCAP written by `write_mcap` → the same `Trial` (bit-exact values, names, rate, conditions,
+    start time, events, analog channels). Files written before start time, events and analog were stored
+    read as before (no start time, no events, no analog)."""
     meta = read_mcap_metadata(path)
     try:
         names = json.loads(meta["marker_names"])
@@ -228,9 +344,11 @@ def read_mcap(path: str | Path) -> Trial:
             raise ValueError("fields of the wrong type")
     except (KeyError, ValueError) as exc:
         raise MocapFormatError(path, f"bad {METADATA_NAME} metadata ({type(exc).__name__}: {exc})") from exc
+    start_time, events, analog_spec = _trial_fields(meta, path)
     frames: dict[int, bytes] = {}
     log_ns: dict[int, int] = {}
     tracked: dict[str, dict[int, tuple[float, ...]]] = {b: {} for b in body_names}
+    blocks: dict[int, tuple[int, np.ndarray]] = {}
     attachments: dict[str, bytes] = {}
     try:
         with open(path, "rb") as fh:
@@ -243,6 +361,15 @@ def read_mcap(path: str | Path) -> Trial:
                     tf = FrameTransform.FromString(message.data)
                     t, q = tf.translation, tf.rotation
                     tracked[channel.topic[len(BODY_TOPIC):]][i] = (t.x, t.y, t.z, q.x, q.y, q.z, q.w)
+                elif channel.topic == ANALOG_TOPIC and analog_spec is not None:
+                    block = analog_block_class().FromString(message.data)
+                    n_ch = len(analog_spec["names"])
+                    if block.n_channels != n_ch or len(block.values) != block.n_samples * n_ch:
+                        raise MocapFormatError(path, f"{ANALOG_TOPIC} message {i}: {len(block.values)} values for "
+                                                     f"{block.n_samples} samples of {block.n_channels} channels, "
+                                                     f"expected {n_ch} channels")
+                    stamp = block.timestamp.seconds * 1_000_000_000 + block.timestamp.nanos
+                    blocks[block.first_sample] = (stamp, np.array(block.values).reshape(block.n_samples, n_ch))
             fh.seek(0)
             for att in make_reader(fh).iter_attachments():
                 attachments[att.name] = att.data
@@ -258,7 +385,9 @@ def read_mcap(path: str | Path) -> Trial:
                                frame=missing[0] if missing else None)
     markers = np.frombuffer(b"".join(frames[i] for i in range(n)), "<f8").reshape(n, len(names), 3).copy()
     ns = np.array([log_ns[i] for i in range(n)], np.int64)
-    times = _exact(attachments.get("agbr/times.f64"), (n,), (ns - (ns[0] if n else 0)) / 1e9)
+    # our files: log time = origin + times; another writer's: times from its first frame
+    origin = _origin_ns(start_time) if "layout_version" in meta else (int(ns[0]) if n else 0)
+    times = _exact(attachments.get("agbr/times.f64"), (n,), (ns - origin) / 1e9)
     bodies = {}
     for b, seen in tracked.items():
         if any(not 0 <= i < n for i in seen):
@@ -273,8 +402,12 @@ def read_mcap(path: str | Path) -> Trial:
                 pose = np.zeros((len(v), 4, 4))
                 pose[:, :3, :3], pose[:, :3, 3], pose[:, 3, 3] = Rotation.from_quat(v[:, 3:]).as_matrix(), v[:, :3], 1.0
                 bodies[b][list(seen)] = pose
+    analog = None
+    if analog_spec is not None:
+        analog = _analog(path, analog_spec, blocks, attachments.get("agbr/analog/times.f64"), origin)
     source = {**source, "mcap": str(path)}
-    return Trial(times, markers, names, rate, bodies=bodies, conditions=conditions, source=source)
+    return Trial(times, markers, names, rate, bodies=bodies, conditions=conditions, source=source,
+                 start_time=start_time, events=events, analog=analog)
 
 
 def _exact(blob: bytes | None, shape: tuple[int, ...], fallback: np.ndarray | None) -> np.ndarray | None:

@@ -1,6 +1,7 @@
 """MCAP store: bit-exact round trips, official decoders, and Rerun's own MCAP importer."""
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -18,6 +19,7 @@ from agbr_rerun import read_trial
 from agbr_rerun.errors import MocapFormatError
 from agbr_rerun.mcap_io import read_mcap, read_mcap_metadata, write_mcap
 from agbr_rerun.readers import write_qualisys_3d, write_qualisys_6d
+from agbr_rerun.trial import Analog, Event, Trial
 
 RERUN = Path(sys.executable).with_name("rerun")
 
@@ -164,3 +166,184 @@ def test_timestamps_of_long_recordings_decode_exactly(tmp_path):
         cloud = PointCloud.FromString(msg)
         assert cloud.timestamp.seconds * 10**9 + cloud.timestamp.nanos == ns[i]
         assert np.array_equal(np.frombuffer(cloud.data, "<f8").reshape(2, 3), markers[i])
+
+
+# ------------------------------------------------------------------ start time, events, analog channels
+
+FIXTURES = Path(__file__).resolve().parent / "fixtures"
+GAIT = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "gait"
+C3D_FILES = [GAIT / "ric_20140515T133244_run.c3d", GAIT / "fukuchi2018_WBDS01_walkT01.c3d"]
+START = 1767225600.089  # 2026-01-01 00:00:00.089 UTC
+
+
+def _full_trial(n_frames=60, n_samples=2500, start_time=START) -> Trial:
+    """make_trial plus a start time, events (with and without context) and 3 analog channels at 1 kHz."""
+    base = make_trial(n_frames=n_frames)
+    rng = np.random.default_rng(1)
+    values = rng.normal(size=(n_samples, 3))
+    values[7, 1] = np.nan
+    analog = Analog(1000.0, values, ["Fz", "EMG 1", "trigger"], ["N", "mV", ""], np.arange(n_samples) / 1000.0)
+    events = [Event("Foot Strike", 0.1, 12, "Left"), Event("start", 0.0, 0), Event("Foot Off", 0.3125, 38, "Right")]
+    return Trial(base.times, base.markers, base.marker_names, base.rate, bodies=base.bodies,
+                 conditions=base.conditions, source={"path": "walk.c3d", "format": "c3d", "header": {"a": [1, 2]}},
+                 start_time=start_time, events=events, analog=analog)
+
+
+def _assert_same(back: Trial, trial: Trial) -> None:
+    assert np.array_equal(back.markers, trial.markers, equal_nan=True)
+    assert np.array_equal(back.times, trial.times) and back.rate == trial.rate
+    assert back.marker_names == trial.marker_names and back.conditions == trial.conditions
+    assert back.start_time == trial.start_time and back.events == trial.events
+    assert back.source == {**trial.source, "mcap": back.source["mcap"]}
+    assert back.bodies.keys() == trial.bodies.keys()
+    for name in trial.bodies:
+        assert np.array_equal(back.bodies[name], trial.bodies[name], equal_nan=True)
+    if trial.analog is None:
+        assert back.analog is None
+    else:
+        a, b = trial.analog, back.analog
+        assert (b.rate, b.names, b.units) == (a.rate, a.names, a.units)
+        assert np.array_equal(b.values, a.values, equal_nan=True) and np.array_equal(b.times, a.times)
+
+
+def test_start_time_events_and_analog_round_trip_bit_exact(tmp_path):
+    trial = _full_trial()
+    for compression in ("lz4", "zstd", "none"):
+        _assert_same(read_mcap(write_mcap(trial, tmp_path / f"full.{compression}.mcap", compression=compression)),
+                     trial)
+    meta = read_mcap_metadata(tmp_path / "full.lz4.mcap")
+    assert meta["start_time"] == "1767225600.089" and meta["layout_version"] == "1"
+    assert json.loads(meta["events"])[0] == ["start", 0.0, 0, ""]
+    assert json.loads(meta["analog"]) == {"rate": 1000.0, "names": ["Fz", "EMG 1", "trigger"],
+                                          "units": ["N", "mV", ""], "n_samples": 2500}
+
+
+def test_log_times_are_the_capture_clock_when_the_start_time_is_known(tmp_path):
+    trial = _full_trial()
+    msgs = _decoded(write_mcap(trial, tmp_path / "clock.mcap"))
+    clouds = [m.log_time for _s, c, m, _d in msgs if c.topic == "/mocap/markers"]
+    # 2026-01-01 00:00:00.089 UTC in ns, to the float64 start time's resolution (256 ns at 1.7e9 s)
+    assert abs(clouds[0] - 1_767_225_600_089_000_000) <= 256
+    assert [t - clouds[0] for t in clouds] == [round(t * 1e9) for t in trial.times]
+    tfs = [m.log_time for _s, c, m, _d in msgs if c.topic == "/mocap/bodies/robot"]
+    assert tfs[0] == clouds[0]
+    # without the exact copies, times and analog times come back from the log times, relative to the start
+    back = read_mcap(write_mcap(trial, tmp_path / "inexact.mcap", exact_copies=False))
+    assert back.start_time == START and np.max(np.abs(back.times - trial.times)) < 1e-9
+    assert np.max(np.abs(back.analog.times - trial.analog.times)) < 1e-9
+    assert np.array_equal(back.analog.values, trial.analog.values, equal_nan=True)
+    # no start time: log times are the trial times, as before
+    plain = _full_trial(start_time=None)
+    msgs = _decoded(write_mcap(plain, tmp_path / "plain.mcap"))
+    assert [m.log_time for _s, c, m, _d in msgs if c.topic == "/mocap/markers"] == [round(t * 1e9) for t in plain.times]
+
+
+def test_times_before_the_start_are_allowed_only_with_a_start_time(tmp_path):
+    trial = _full_trial(n_frames=20, n_samples=30)
+    trial.times = trial.times - 0.05
+    _assert_same(read_mcap(write_mcap(trial, tmp_path / "early.mcap")), trial)
+    trial.start_time = None
+    with pytest.raises(MocapFormatError, match="MCAP log times need finite trial times at or after 0"):
+        write_mcap(trial, tmp_path / "bad.mcap")
+
+
+def test_analog_channel_decodes_with_the_official_reader_in_blocks(tmp_path):
+    trial = _full_trial()
+    path = write_mcap(trial, tmp_path / "analog.mcap")
+    with open(path, "rb") as fh:  # CRCs of every chunk and attachment checked
+        reader = make_reader(fh, validate_crcs=True, decoder_factories=[DecoderFactory()])
+        blocks = [(c, m, d) for _s, c, m, d in reader.iter_decoded_messages() if c.topic == "/mocap/analog"]
+        assert len(list(reader.iter_attachments())) == 3  # times, robot pose, analog times
+        summary = reader.get_summary()
+    assert len(blocks) == 3  # 2500 samples in blocks of 1024: one message per block, not per sample
+    assert summary.schemas[blocks[0][0].schema_id].name == "agbr.AnalogBlock"
+    assert json.loads(blocks[0][0].metadata["names"]) == ["Fz", "EMG 1", "trigger"]
+    got = np.concatenate([np.array(d.values).reshape(d.n_samples, d.n_channels) for _c, _m, d in blocks])
+    assert np.array_equal(got, trial.analog.values, equal_nan=True)
+    assert [d.first_sample for _c, _m, d in blocks] == [0, 1024, 2048]
+    assert [d.n_samples for _c, _m, d in blocks] == [1024, 1024, 452]
+    assert list(blocks[1][2].names) == ["Fz", "EMG 1", "trigger"] and list(blocks[1][2].units) == ["N", "mV", ""]
+    for _c, m, d in blocks:
+        assert d.timestamp.seconds * 10**9 + d.timestamp.nanos == m.log_time == blocks[0][1].log_time + round(
+            d.first_sample / 1000.0 * 1e9)
+
+
+def test_rerun_converts_a_file_with_analog_and_events(tmp_path):
+    from rerun.chunk import RrdReader
+
+    trial = _full_trial()
+    path = write_mcap(trial, tmp_path / "full.mcap")
+    rrd = tmp_path / "full.rrd"
+    done = subprocess.run([str(RERUN), "mcap", "convert", str(path), "-o", str(rrd)], env=child_env(),
+                          capture_output=True, timeout=120, check=False)
+    assert done.returncode == 0, done.stderr.decode()[-2000:]
+    analog_rows, points = 0, 0
+    for chunk in RrdReader(str(rrd)).stream():
+        batch = chunk.to_record_batch()
+        if chunk.entity_path == "/mocap/analog" and "agbr.AnalogBlock:message" in batch.schema.names:
+            for row in batch.column("agbr.AnalogBlock:message").to_pylist():
+                analog_rows += len(row)
+                assert all(r["n_channels"] == 3 for r in row)
+        if chunk.entity_path == "/mocap/markers" and "Points3D:positions" in batch.schema.names:
+            points += batch.num_rows
+    assert analog_rows == 3 and points == trial.n_frames
+
+
+def test_damaged_analog_blocks_or_metadata_are_typed_errors(tmp_path):
+    trial = _full_trial(n_samples=1500)
+    path = write_mcap(trial, tmp_path / "a.mcap")
+    # rewrite the file without the second analog block
+    cut = tmp_path / "missing_block.mcap"
+    with open(path, "rb") as src, open(cut, "wb") as dst:
+        reader = make_reader(src)
+        w = Writer(dst)
+        w.start()
+        schemas, channels = {}, {}
+        for schema, channel, message in reader.iter_messages():
+            if schema.id not in schemas:
+                schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = w.register_channel(channel.topic, channel.message_encoding,
+                                                          schemas[schema.id], channel.metadata)
+            if not (channel.topic == "/mocap/analog" and message.sequence == 1):
+                w.add_message(channels[channel.id], message.log_time, message.data, message.publish_time,
+                              message.sequence)
+        src.seek(0)
+        for record in make_reader(src).iter_metadata():
+            w.add_metadata(record.name, dict(record.metadata))
+        w.finish()
+    with pytest.raises(MocapFormatError, match=r"missing_block.mcap: /mocap/analog: blocks cover samples"):
+        read_mcap(cut)
+    bad = tmp_path / "bad_meta.mcap"
+    write_mcap(make_trial(n_frames=20), bad, {"events": "[[1]]"})
+    with pytest.raises(MocapFormatError, match="bad_meta.mcap: bad agbr.trial metadata: start_time, events"):
+        read_mcap(bad)
+
+
+def test_files_written_before_start_time_events_and_analog_still_read():
+    """`layout1_trial.mcap` was written by the writer that `agbr demo` used before these fields existed:
+    make_trial(n_frames=10, n_markers=3), extra metadata source_sha256 and converter."""
+    back = read_mcap(FIXTURES / "layout1_trial.mcap")
+    expected = make_trial(n_frames=10, n_markers=3)
+    assert back.start_time is None and back.events == [] and back.analog is None
+    assert np.array_equal(back.markers, expected.markers, equal_nan=True) and np.isnan(back.markers).any()
+    assert np.array_equal(back.times, expected.times) and back.marker_names == expected.marker_names
+    assert np.array_equal(back.bodies["robot"], expected.bodies["robot"], equal_nan=True)
+    assert back.conditions == expected.conditions and back.rate == expected.rate
+    assert read_mcap_metadata(FIXTURES / "layout1_trial.mcap")["source_sha256"] == "ab" * 32
+
+
+@pytest.mark.skipif(not all(p.exists() for p in C3D_FILES), reason="../shared/data/gait not present")
+@pytest.mark.parametrize("path", C3D_FILES, ids=lambda p: p.stem)
+def test_real_c3d_trials_round_trip_bit_exact(tmp_path, path):
+    import warnings
+
+    from agbr_rerun.readers.c3d import read_c3d
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the RIC file's empty POINT:UNITS
+        trial = read_c3d(path)
+    back = read_mcap(write_mcap(trial, tmp_path / f"{path.stem}.mcap"))
+    _assert_same(back, trial)
+    trial.start_time = START
+    _assert_same(read_mcap(write_mcap(trial, tmp_path / f"{path.stem}.start.mcap")), trial)
