@@ -8,7 +8,7 @@ What is read (rules in docs/formats.md, "C3D"):
   does not make a gap (a gap-filled sample has residual 0 and no cameras, and is still a value).
 - POINTs that POINT:ANGLES / FORCES / MOMENTS / POWERS / SCALARS / REACTIONS list are model outputs,
   not markers: they are left out and named in `trial.source["header"]["model_outputs"]`.
-- Duplicate POINTs, in this order: a point whose samples are bit-identical to an earlier point's (the
+- Duplicate POINTs, in this order: a point whose samples are identical to an earlier point's (the
   same marker under two label sets, e.g. `LASI` and `Bob:LASI`; an all-gap point is never a duplicate)
   is dropped and recorded in `duplicates` as a [dropped label, kept label] pair; a label used again for different
   data gets a suffix, `name (2)`, `name (3)`, ... (recorded in `renamed`). File order decides: the
@@ -327,33 +327,39 @@ def _trial(path, layout: _Layout, n_frames: int, params, points: np.ndarray, res
     outputs = {g: names for g, names in outputs.items() if names}
     model = {lb for names in outputs.values() for lb in names}
     keep = [i for i, lb in enumerate(labels) if lb not in model or not lb]
-    # (3, K, T) in file units, as ezc3d stores them; gaps: residual < 0, any NaN, exact zero triplet
-    x = points[:3] if len(keep) == m else points[:3, keep]
-    gap = np.isnan(x).any(axis=0) | (x == 0.0).all(axis=0)
+    # ezc3d's (4, M, T) → (T, K, 3) metres; gaps: residual < 0, any NaN, exact zero triplet
+    sel = slice(None) if len(keep) == m else keep
+    p0, p1, p2 = points[0, sel], points[1, sel], points[2, sel]
+    gap = np.isnan(p0) | np.isnan(p1) | np.isnan(p2) | ((p0 == 0.0) & (p1 == 0.0) & (p2 == 0.0))  # (K, T)
     if residuals.size:
-        gap |= (residuals[0] if len(keep) == m else residuals[0, keep]) < 0
-    x = np.where(gap, np.nan, x)
-    bad = (np.abs(x) > MAX_COORDINATE_M * UNITS[unit]).any(axis=0)  # inf too; NaN (a gap) is not
-    if bad.any():
-        j, f = np.argwhere(bad)[0]
-        raise MocapFormatError(path, f"point {labels[keep[j]]!r} is at {x[:, j, f].tolist()} {unit}: not a position "
-                                     f"(non-finite or farther than {MAX_COORDINATE_M:g} m)", frame=int(f))
-    # duplicates: bit-identical samples (with data) → dropped; repeated labels → suffixed
-    seen: dict[bytes, int] = {}
+        gap |= residuals[0, sel] < 0
+    xyz = np.empty((n_frames, len(keep), 3))
+    np.divide(points[:3, sel].transpose(2, 1, 0), UNITS[unit], out=xyz)
+    xyz[gap.T] = np.nan
+    if xyz.size and max(np.fmax.reduce(xyz, axis=None), -np.fmin.reduce(xyz, axis=None)) > MAX_COORDINATE_M:
+        bad = ~(np.abs(xyz) <= MAX_COORDINATE_M) & ~gap.T[..., None]  # inf too; NaN (a gap) is not
+        f, j, _ = np.argwhere(bad)[0]
+        raise MocapFormatError(path, f"point {labels[keep[j]]!r} is at {(xyz[f, j] * UNITS[unit]).tolist()} {unit}: "
+                                     f"not a position (non-finite or farther than {MAX_COORDINATE_M:g} m)",
+                               frame=int(f))
+    # duplicates: identical samples (with data) → dropped; repeated labels → suffixed. Candidates share the
+    # values at a few frames and the gap count; only those are compared in full.
+    probe = xyz[np.linspace(0, n_frames - 1, min(n_frames, 8)).astype(int)]
+    counts = gap.sum(axis=1)
+    seen: dict[bytes, list[int]] = {}
     duplicates: list[list[str]] = []
     cols = []
-    empty = gap.all(axis=1)
     for j in range(len(keep)):
-        if not empty[j]:
-            key = x[:, j].tobytes()
-            if key in seen:
-                duplicates.append([labels[keep[j]], labels[keep[seen[key]]]])
+        if counts[j] < n_frames:
+            key = probe[:, j].tobytes() + counts[j].tobytes()
+            same = next((k for k in seen.get(key, ()) if np.array_equal(xyz[:, k], xyz[:, j], equal_nan=True)), None)
+            if same is not None:
+                duplicates.append([labels[keep[j]], labels[keep[same]]])
                 continue
-            seen[key] = j
+            seen.setdefault(key, []).append(j)
         cols.append(j)
     names, renamed = _unique([labels[keep[j]] for j in cols], "point")
-    markers = np.empty((n_frames, len(cols), 3))
-    np.divide((x if len(cols) == len(keep) else x[:, cols]).transpose(2, 1, 0), UNITS[unit], out=markers)
+    markers = xyz if len(cols) == len(keep) else xyz[:, cols]
     first0 = max(layout.first_frame - 1, 0)
     times = (first0 + np.arange(n_frames)) / rate
     # analog channels at their own rate
