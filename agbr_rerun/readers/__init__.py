@@ -1,6 +1,6 @@
 """Mocap readers and writers; `read_trial` picks the reader by sniffing the content, not the suffix.
 
-One module per format: `qualisys` (QTM TSV 3D/6D), `motive` (OptiTrack Motive CSV), `vicon` (Vicon Nexus
+One module per format: `c3d` (C3D, with ezc3d), `qualisys` (QTM TSV 3D/6D), `motive` (OptiTrack Motive CSV), `vicon` (Vicon Nexus
 CSV), `trc` (OpenSim TRC), `multipod` (the Multipod dataset's csv.gz), `csv` (generic marker tables, comma-
 or tab-separated); `_table` holds what they share. MCAP is read by `mcap_io`.
 """
@@ -17,7 +17,8 @@ from pathlib import Path
 from ..errors import MocapFormatError
 from ..trial import Trial
 from . import csv as _csv
-from . import motive, multipod, qualisys, trc, vicon
+from . import c3d, motive, multipod, qualisys, trc, vicon
+from .c3d import read_c3d
 from .csv import read_csv, write_csv
 from .motive import read_motive
 from .multipod import MULTIPOD_TAG, read_multipod_csv_gz, write_multipod_csv_gz
@@ -31,6 +32,7 @@ _HEAD_BYTES = 65536
 __all__ = [
     "MULTIPOD_TAG",
     "Format",
+    "read_c3d",
     "read_csv",
     "read_motive",
     "read_multipod_csv_gz",
@@ -71,7 +73,7 @@ def _read_mcap(path, **options) -> Trial:
 # raw bytes first, then text formats on the (gunzipped) text; the generic table comes last.
 _SNIFFERS: list[Format] = [
     Format("mcap", "MCAP (this package's store)", lambda head: head.startswith(MCAP_MAGIC), _read_mcap, binary=True),
-    # C3D: Format("c3d", "C3D", c3d.sniff, c3d.read_c3d, binary=True) belongs here, among the binary formats.
+    Format("c3d", "C3D (ezc3d)", c3d.looks_like_c3d, c3d.read_c3d, binary=True),
     Format("multipod", "Multipod csv.gz", multipod.sniff, read_multipod_csv_gz),
     Format("qualisys", "Qualisys TSV (3D, 6D)", qualisys.sniff, read_qualisys),
     Format(
