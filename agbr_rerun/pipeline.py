@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ModelError
-from .evaluate import stride_displacements
+from .evaluate import stride_displacement_cov, stride_displacements
 from .kinematics import Kinematics, ShapeReducer, body_layout, compute_kinematics
 from .models import GBR, MODELS, RolloutResult, load_objects, register_persistable, save_objects
 from .phase import PhaseEstimator, stride_starts
@@ -24,7 +24,11 @@ register_persistable(PhaseEstimator)
 class TrialPrediction:
     """A model applied to one trial (contract in docs/architecture.md). T frames, S strides, K components.
 
-    stride_valid (S,) is an addition: False for a stride that spans a gap (its displacements are NaN).
+    stride_valid (S,): False for a stride that spans a gap (its displacements are NaN).
+    disp_cov (S, 3, 3): covariance of disp_pred, propagated from the rollout's per-step predictive
+    covariances (`evaluate.stride_displacement_cov`) and scaled by the model's `disp_cov_scale_` when it
+    has one; NaN for invalid strides; None when the model cannot predict covariances (a Phase/Geometric
+    model saved without them).
     """
 
     model_name: str
@@ -40,6 +44,7 @@ class TrialPrediction:
     weights: np.ndarray | None = None
     guard_fired: np.ndarray | None = None
     stride_valid: np.ndarray | None = None
+    disp_cov: np.ndarray | None = None
 
 
 @dataclass
@@ -175,8 +180,11 @@ class MotilityPipeline:
         starts, valid = stride_starts(phase, kin.segments)
         return TrialFeatures(kin, X, phase, starts, valid)
 
-    def predict_trial(self, trial: Trial | None = None, feats: TrialFeatures | None = None) -> TrialPrediction:
-        """One-step and per-stride free-running predictions of one trial (see `TrialPrediction`)."""
+    def predict_trial(self, trial: Trial | None = None, feats: TrialFeatures | None = None, *,
+                      correlation: float = 1.0) -> TrialPrediction:
+        """One-step and per-stride free-running predictions of one trial (see `TrialPrediction`), with the
+        stride displacements' covariances (`correlation`: of the velocity errors within a stride, see
+        `evaluate.stride_displacement_cov`)."""
         f = feats if feats is not None else self.features(trial)
         k, T = f.kin, len(f.kin.times)
         dt = 1.0 / k.rate
@@ -190,21 +198,31 @@ class MotilityPipeline:
         S = max(len(starts) - 1, 0)
         vr = np.full((T, 3), np.nan)
         weights = fired = None
+        with_cov = getattr(self.model, "can_predict_cov", False)
+        disp_cov = np.full((S, 3, 3), np.nan) if with_cov else None
         good = np.flatnonzero(valid) if S else np.zeros(0, int)
         if len(good):
             batch = stride_batch(starts, good)
             res = self.model.rollout(batch.gather(f.X), k.v_body[starts[good] - 1], phase=batch.gather(f.phase),
-                                     return_weights=True)
-            vr = batch.scatter(res.y if isinstance(res, RolloutResult) else res, T)
+                                     return_weights=True, return_cov=with_cov)
             if isinstance(res, RolloutResult):
+                y, cov = res.y, res.cov
                 weights = batch.scatter(res.weights, T)
                 fired = batch.scatter(res.guard_fired, T, fill=False)
+            else:
+                y, cov = res if with_cov else (res, None)
+            vr = batch.scatter(y, T)
+            if with_cov:
+                disp_cov[good] = stride_displacement_cov(y, cov, batch.inside, dt, correlation)
+                s = getattr(self.model, "disp_cov_scale_", None)
+                if s is not None:
+                    disp_cov[good] *= s[:, None] * s[None, :]
         disp_true = stride_displacements(k.v_body, starts, dt)
         disp_pred = stride_displacements(vr, starts, dt)
         disp_true[~valid] = np.nan
         disp_pred[~valid] = np.nan
         return TrialPrediction(self.name, k.times, k.pose, k.v_body, f.phase, v1, starts, vr, disp_true,
-                               disp_pred, weights, fired, valid)
+                               disp_pred, weights, fired, valid, disp_cov)
 
     # -- persistence ----------------------------------------------------------------------------
     def get_state(self):

@@ -1,5 +1,7 @@
 """Models, rows 1–3: GBR prediction vs the `gmr` package, batched vs per-stride rollout, A-GBR fit vs one
-scikit-learn GaussianMixture fit. Also the machine's float64 matmul rate, to judge the rollout's FLOP rate.
+scikit-learn GaussianMixture fit; and the rollout with per-step predictive covariances and their
+propagation to the stride displacement vs the plain rollout. Also the machine's float64 matmul rate, to
+judge the rollout's FLOP rate.
 
 Run: `python bench/bench_models.py [--quick]` (or `make bench`).
 """
@@ -109,6 +111,38 @@ def row_rollout(quick: bool, gflops: float, gflops_1: float) -> list[dict]:
     return [row]
 
 
+def row_rollout_uncertainty(quick: bool) -> list[dict]:
+    """Rollout with per-step covariances + `evaluate.stride_displacement_cov` vs the plain rollout and
+    `stride_displacements`, batched, same strides (strides of different lengths, as in `predict_trial`)."""
+    from agbr_rerun.evaluate import stride_displacement_cov, stride_displacements
+    from agbr_rerun.se2 import stride_batch
+
+    K, D, n = 60, 30, 3
+    S_, L = (40, 60) if quick else (200, 120)
+    w, mu, S = random_mixture(K, D)
+    model = GBR.from_gmm(w, mu, S, n, slope="conditional", branching=True)  # default guard on
+    rng = np.random.default_rng(4)
+    starts = np.r_[0, np.cumsum(rng.integers(int(0.8 * L), L + 1, size=S_))]
+    batch = stride_batch(starts)
+    Z = sample(w, mu, S, int(starts[-1]), seed=5)
+    X, y0, dt = batch.gather(Z[:, n:]), Z[starts[:-1], :n], 1 / 120
+
+    def plain():
+        v = model.rollout(X, y0)
+        return stride_displacements(batch.scatter(v, int(starts[-1])), starts, dt)
+
+    def with_cov():
+        v, cov = model.rollout(X, y0, return_cov=True)
+        return (stride_displacements(batch.scatter(v, int(starts[-1])), starts, dt),
+                stride_displacement_cov(v, cov, batch.inside, dt))
+
+    diff = float(np.abs(plain() - with_cov()[0]).max())
+    row = side_by_side("GBR rollout + stride displacement, with covariances vs without", with_cov, plain,
+                       target="ratio ≤ 2.5", repeats=3, peer_name="ours, rollout without covariances",
+                       params={"strides": S_, "max_steps": L, "components": K, "dims": D, "max_abs_diff_mean": diff})
+    return [row]
+
+
 def _gait_features(quick: bool):
     """(X, y) of the shipped BigANT training trials through the package's own front end (every 3rd frame)."""
     from agbr_rerun.experiments import load_manifest
@@ -155,6 +189,7 @@ def run(quick: bool = False) -> list[dict]:
              "params": {"gflops": round(gflops, 2), "gflops_1_thread": round(gflops_1, 2)}}]
     rows += row_predict(quick)
     rows += row_rollout(quick, gflops, gflops_1)
+    rows += row_rollout_uncertainty(quick)
     rows += row_agbr_fit(quick)
     return rows
 

@@ -1,15 +1,22 @@
 """GBR / A-GBR against constructed ground truth and against the independent `gmr` package."""
 from __future__ import annotations
 
-
 import gmr
 import numpy as np
 import pytest
 
 from agbr_rerun.errors import ModelError
 from agbr_rerun.examples import motility
-from agbr_rerun.models import (AGBR, GBR, GeometricModel, PhaseModel, conditional_slopes, eiv_slopes, noise_scale,
-                               tls_slopes)
+from agbr_rerun.models import (
+    AGBR,
+    GBR,
+    GeometricModel,
+    PhaseModel,
+    conditional_slopes,
+    eiv_slopes,
+    noise_scale,
+    tls_slopes,
+)
 
 
 def random_mixture(rng, K=4, D=5, spread=2.0):
@@ -494,8 +501,8 @@ def test_every_parameter_has_a_constraint():
     (GBR(n_components=0), "GBR: n_components must be an integer >= 1, got 0"),
     (GBR(n_components=2.0), "GBR: n_components must be an integer >= 1, got 2.0"),
     (GBR(guard=1.0), "GBR: guard must be None or a number in (0, 1), got 1.0"),
-    (GBR(scale="mad"), "GBR: scale must be one of 'noise', 'std', 'none' or an array (D,) of positive column "
-                       "scales, got 'mad'"),
+    (GBR(scale="mad"), ("GBR: scale must be one of 'noise', 'std', 'none' or an array (D,) of positive column "
+                        "scales, got 'mad'")),
     (GBR(branching="yes"), "GBR: branching must be True or False, got 'yes'"),
     (GBR(tls_max_gain=0), "GBR: tls_max_gain must be None or a number > 0, got 0"),
     (GBR(evidence="next"), "GBR: evidence must be one of 'current', 'previous', got 'next'"),

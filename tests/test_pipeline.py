@@ -7,8 +7,9 @@ import pytest
 
 from agbr_rerun import read_trial
 from agbr_rerun.errors import ModelError
-from agbr_rerun.evaluate import stride_displacements
+from agbr_rerun.evaluate import stride_displacement_cov, stride_displacements
 from agbr_rerun.pipeline import MotilityPipeline, TrialPrediction, load_model
+from agbr_rerun.se2 import stride_batch
 
 ROOT = Path(__file__).resolve().parents[1] / "recordings"
 
@@ -79,13 +80,39 @@ def test_prediction_record_is_consistent(fitted):
     assert np.isnan(pr.disp_pred[~pr.stride_valid]).all()
 
 
+def test_prediction_record_carries_the_stride_covariances(fitted):
+    """disp_cov (S, 3, 3): the rollout's per-step covariances propagated over each valid stride (NaN for
+    the others), positive definite, and scaled by the model's calibration when it has one."""
+    pipes, held, _ = fitted
+    for p in pipes.values():
+        pr = p.predict_trial(held)
+        S, ok = len(pr.stride_starts) - 1, pr.stride_valid
+        assert pr.disp_cov.shape == (S, 3, 3) and np.isnan(pr.disp_cov[~ok]).all()
+        assert (np.linalg.eigvalsh(pr.disp_cov[ok]) > 0).all()
+        f = p.features(held)
+        batch = stride_batch(pr.stride_starts, np.flatnonzero(ok))
+        y, cov = p.model.rollout(batch.gather(f.X), pr.v_body[pr.stride_starts[:-1][ok] - 1],
+                                 phase=batch.gather(f.phase), return_cov=True)
+        np.testing.assert_allclose(pr.disp_cov[ok], stride_displacement_cov(y, cov, batch.inside, 1 / held.rate),
+                                   rtol=1e-12, atol=0)
+        white = p.predict_trial(held, correlation=0.0)
+        np.testing.assert_array_equal(white.disp_pred, pr.disp_pred)
+        assert (np.diagonal(white.disp_cov[ok], axis1=1, axis2=2) < np.diagonal(pr.disp_cov[ok], axis1=1, axis2=2)).all()
+        try:
+            p.model.set_disp_cov_scale([2.0, 1.0, 0.5])
+            scaled = p.predict_trial(held)
+        finally:
+            p.model.set_disp_cov_scale(None)
+        np.testing.assert_allclose(scaled.disp_cov[ok], pr.disp_cov[ok] * np.outer([2.0, 1.0, 0.5], [2.0, 1.0, 0.5]))
+
+
 def test_save_load_gives_identical_predictions(fitted, tmp_path):
     pipes, held, _ = fitted
     for name, p in pipes.items():
         path = p.save(tmp_path / f"{name}.npz")
         q = load_model(path)
         a, b = p.predict_trial(held), q.predict_trial(held)
-        for field in ("v_onestep", "v_rollout", "disp_pred", "phase"):
+        for field in ("v_onestep", "v_rollout", "disp_pred", "phase", "disp_cov"):
             np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
     # a model file that is not a pipeline, and a tampered pipeline file
     pipes["gbr"].model.save(tmp_path / "bare.npz")

@@ -9,9 +9,17 @@ import pytest
 
 from agbr_rerun import __version__
 from agbr_rerun.errors import ModelError
-from agbr_rerun.models import (AGBR, GBR, GeometricModel, PhaseModel, load_objects, read_header,
-                               register_persistable, save_objects)
-from agbr_rerun.models import store
+from agbr_rerun.models import (
+    AGBR,
+    GBR,
+    GeometricModel,
+    PhaseModel,
+    load_objects,
+    read_header,
+    register_persistable,
+    save_objects,
+    store,
+)
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +72,7 @@ def test_save_load_gives_identical_predictions(tmp_path, data, models):
 
 
 def test_single_model_save_and_load(tmp_path, data, models):
-    X, y, ph = data
+    X, _, ph = data
     models["geometric"].save(tmp_path / "geo.npz")
     g = GeometricModel.load(tmp_path / "geo.npz")
     np.testing.assert_array_equal(g.predict(X, phase=ph), models["geometric"].predict(X, phase=ph))

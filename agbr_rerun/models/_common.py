@@ -156,6 +156,7 @@ class RolloutResult:
     y: np.ndarray  # (S, L, n_out) predicted outputs, data units
     weights: np.ndarray  # (S, L, K) branch weights (rows sum to 1)
     guard_fired: np.ndarray  # (S, L) bool: the rollout guard replaced the weights by classic ones
+    cov: np.ndarray | None = None  # (S, L, n_out, n_out) predictive covariance of each step, data units
 
     @property
     def guard_rate(self) -> float:
@@ -194,6 +195,27 @@ class ModelBase(BaseEstimator):
     def _check_X(self, X, method: str, ndim: int = 2) -> np.ndarray:
         self._check_fitted()
         return as_matrix(X, "X", f"{type(self).__name__}.{method}", cols=self.n_features_in_, ndim=ndim)
+
+    def set_disp_cov_scale(self, scale) -> ModelBase:
+        """Calibrate the stride-displacement covariances this model's rollouts give (`TrialPrediction.disp_cov`):
+        `scale` (3,) multiplies the standard deviations of (x, y, θ) (cov → diag(s) cov diag(s)); fit it on
+        held-out strides of the training trials (`evaluate.fit_disp_cov_scale`), never on test sets.
+        Saved with the model. None removes it. Returns self."""
+        if scale is None:
+            self.__dict__.pop("disp_cov_scale_", None)
+            return self
+        s = as_matrix(scale, "scale", f"{type(self).__name__}.set_disp_cov_scale", ndim=1)
+        if s.shape != (3,) or (s <= 0).any():
+            raise ModelError(f"{type(self).__name__}.set_disp_cov_scale: need 3 positive scales, got {s.tolist()}")
+        self.disp_cov_scale_ = s
+        return self
+
+    def _calibration_arrays(self) -> dict[str, np.ndarray]:
+        return {"disp_cov_scale": self.disp_cov_scale_} if hasattr(self, "disp_cov_scale_") else {}
+
+    def _set_calibration(self, arrays: Mapping[str, np.ndarray]) -> None:
+        if "disp_cov_scale" in arrays:
+            self.disp_cov_scale_ = np.asarray(arrays["disp_cov_scale"])
 
     def _json_params(self) -> dict[str, Any]:
         out = {}

@@ -121,3 +121,54 @@ def conditional_logpdf(ys: np.ndarray, xs: np.ndarray, whitener: np.ndarray, whi
     sol *= sol
     maha = sol.sum(axis=1)
     return maha, half_logdet[None] - 0.5 * (n * LOG_2PI + maha)
+
+
+def line_scatter_cov(cov: np.ndarray, slopes: np.ndarray) -> np.ndarray:
+    """Covariance (K, n_out, n_out) of y − A_k x under each joint Gaussian: the scatter of y about the
+    component's slope line, S_yy − A S_xy − S_yx Aᵀ + A S_xx Aᵀ (the conditional covariance
+    S_yy − S_yx S_xx⁻¹ S_xy when A is the conditional slope). Made exactly symmetric.
+
+    Parameters
+    ----------
+    cov : (K, D, D)
+        Joint covariances ordered z = (y, x).
+    slopes : (K, n_out, n_in)
+    """
+    n = slopes.shape[1]
+    cross = slopes @ cov[:, n:, :n]  # A S_xy
+    out = cov[:, :n, :n] - cross - np.swapaxes(cross, 1, 2) + slopes @ cov[:, n:, n:] @ np.swapaxes(slopes, 1, 2)
+    return 0.5 * (out + np.swapaxes(out, 1, 2))
+
+
+def mixture_cov(resp: np.ndarray, local: np.ndarray, mean: np.ndarray, within: np.ndarray,
+                factor: np.ndarray | None = None) -> np.ndarray:
+    """Covariance (N, n, n) of a mixture of Gaussians per row:
+    Σ_k c_k f_k S_k + Σ_k c_k (m_k − m)(m_k − m)ᵀ.
+
+    Parameters
+    ----------
+    resp : (N, K)
+        Weights c_k, rows summing to 1.
+    local : (N, K, n)
+        Component means m_k per row.
+    mean : (N, n)
+        The mixture mean Σ_k c_k m_k.
+    within : (K, n, n)
+        Component covariances S_k (the same for every row).
+    factor : (N, K), optional
+        Per row and component multiplier f_k of S_k (1 when None).
+    """
+    K, n, _ = within.shape
+    dev = local - mean[:, None]
+    spread = np.swapaxes(resp[:, :, None] * dev, 1, 2) @ dev  # (N, n, K) @ (N, K, n)
+    c = resp if factor is None else resp * factor
+    return (c @ within.reshape(K, n * n)).reshape(len(resp), n, n) + spread
+
+
+def prediction_inflation(maha_x: np.ndarray, n_k: np.ndarray, n_in: int) -> np.ndarray:
+    """Factor (N, K) (n_k + 1 + d²) / (n_k − n_in − 1) by which the maximum-likelihood residual covariance
+    of a local linear regression on n_k (K,) samples with n_in inputs grows for a new point at squared
+    Mahalanobis distance d² (N, K) from them: the classic prediction interval, n_k / (n_k − n_in − 1) for
+    the unbiased noise estimate times 1 + 1/n_k + d²/n_k for the uncertainty of intercept and slope
+    (the denominator is floored at 1)."""
+    return (n_k[None] + 1.0 + maha_x) / np.maximum(n_k - n_in - 1.0, 1.0)[None]

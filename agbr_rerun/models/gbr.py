@@ -93,6 +93,8 @@ class GBR(ModelBase):
          "slope='eiv' needs noise-scaled coordinates (scale='noise' or an array of per-column noise std)"),
     )
 
+    can_predict_cov = True  # `predict`/`rollout` can return covariances
+
     # ---- fitting ------------------------------------------------------------------------------
     def _check_fitted(self) -> None:
         if not hasattr(self, "_joint_prec_chol"):  # a failed fit leaves the layout set but no mixture
@@ -111,6 +113,7 @@ class GBR(ModelBase):
         center, scale = column_scaling(Z, self.scale, type(self).__name__)
         self.n_outputs_, self.n_features_in_ = y.shape[1], X.shape[1]
         self.center_, self.scale_ = center, scale
+        self.n_fit_samples_ = N
         return (Z - center) / scale
 
     def _fit_mixture(self, Zs: np.ndarray, n_components: int | None = None, **init) -> None:
@@ -153,6 +156,8 @@ class GBR(ModelBase):
         # N(y, x) = N(x) N(y | x): the branch evidence needs only the n×n conditional, not the D×D joint
         self._cond_whitener, self._cond_whitened_mean, self._cond_half_logdet = gauss.conditional_whitener(
             self.means_, self.covariances_, n, owner)
+        # each component's scatter of y about its own slope line: the within-component predictive covariance
+        self._line_scatter_cov = gauss.line_scatter_cov(self.covariances_, self.slopes_)
 
     def fit(self, X, y, phase=None):
         """Fit the mixture to (y, X); X (N, n_in), y (N, n_out). `phase` is ignored. Returns self."""
@@ -175,17 +180,21 @@ class GBR(ModelBase):
         model.n_outputs_, model.n_features_in_ = n_outputs, D - n_outputs
         model.center_, model.scale_ = np.zeros(D), np.ones(D)
         model.converged_, model.n_iter_ = True, 0
+        model.n_fit_samples_ = None
         model._set_mixture(w / w.sum(), mu, S)
         return model
 
     # ---- prediction ---------------------------------------------------------------------------
-    def _step(self, xs: np.ndarray, ys_prev: np.ndarray | None, xs_prev: np.ndarray | None = None):
+    def _step(self, xs: np.ndarray, ys_prev: np.ndarray | None, xs_prev: np.ndarray | None = None,
+              want_cov: bool = False):
         """Scaled inputs (N, n_in) [and previous outputs (N, n_out), previous inputs (N, n_in)] →
-        scaled predictions (N, n_out), weights (N, K), guard flags (N,)."""
+        scaled predictions (N, n_out), weights (N, K), guard flags (N,), and with `want_cov` the
+        predictive covariances (N, n_out, n_out) in scaled units (else None)."""
         n = self.n_outputs_
         mu_x = self.means_[:, n:]
         prec_x, hld_x, log_w = self._input_prec_chol, self._input_half_logdet, self._log_weights
-        lx = gauss.mahalanobis_logpdf(xs, mu_x, prec_x, hld_x)[1] + log_w
+        maha_x, lx = gauss.mahalanobis_logpdf(xs, mu_x, prec_x, hld_x)
+        lx = lx + log_w
         fired = np.zeros(len(xs), dtype=bool)
         if ys_prev is None or not self.branching:
             logc = lx
@@ -207,7 +216,18 @@ class GBR(ModelBase):
         K, d = self.slopes_.shape[0], xs.shape[1]
         local = (xs @ self.slopes_.transpose(2, 0, 1).reshape(d, K * n)).reshape(len(xs), K, n)
         local += self.means_[:, :n] - np.einsum("kij,kj->ki", self.slopes_, mu_x)
-        return np.einsum("nk,nki->ni", resp, local), resp, fired
+        mean = np.einsum("nk,nki->ni", resp, local)
+        cov = None
+        if want_cov:
+            n_k = self._component_samples()
+            factor = None if n_k is None else gauss.prediction_inflation(maha_x, n_k, xs.shape[1])
+            cov = gauss.mixture_cov(resp, local, mean, self._line_scatter_cov, factor)
+        return mean, resp, fired, cov
+
+    def _component_samples(self) -> np.ndarray | None:
+        """Samples each component was fitted on (K,), w_k × n_fit_samples_; None when unknown (`from_gmm`)."""
+        n = getattr(self, "n_fit_samples_", None)
+        return None if n is None else np.maximum(self.weights_ * n, 1.0)
 
     def _scaled_x(self, X, method: str, ndim: int = 2) -> np.ndarray:
         X = self._check_X(X, method, ndim)
@@ -219,7 +239,13 @@ class GBR(ModelBase):
             raise ModelError(f"{type(self).__name__}.{method}: {name} has {y.shape[0]} rows, expected {rows}")
         return (y - self.center_[: self.n_outputs_]) / self.scale_[: self.n_outputs_]
 
-    def _predict_all(self, X, y_prev, X_prev, method):
+    def _to_data_cov(self, cov: np.ndarray) -> np.ndarray:
+        """Output covariances (..., n_out, n_out) from scaled to data units."""
+        s = self.scale_[: self.n_outputs_]
+        return cov * (s[:, None] * s[None, :])
+
+    def _predict_all(self, X, y_prev, X_prev, method, want_cov: bool = False):
+        """(y (N, n_out), weights (N, K), guard flags (N,), covariances (N, n_out, n_out) or None), data units."""
         xs = self._scaled_x(X, method)
         yps = None if y_prev is None else self._scaled_y(y_prev, "y_prev", method, len(xs))
         xps = None
@@ -233,36 +259,51 @@ class GBR(ModelBase):
         rows = max(1, gauss.CHUNK_FLOATS // self.means_.size)  # the mixture's K (A-GBR may refit another)
         cut = lambda a, i: None if a is None else a[i:i + rows]  # noqa: E731
         with threadpool_limits(limits=1):
-            parts = [self._step(xs[i:i + rows], cut(yps, i), cut(xps, i)) for i in range(0, len(xs), rows)]
+            parts = [self._step(xs[i:i + rows], cut(yps, i), cut(xps, i), want_cov)
+                     for i in range(0, len(xs), rows)]
+        n, K = self.n_outputs_, self.means_.shape[0]
         if not parts:
-            K = self.means_.shape[0]
-            return np.empty((0, self.n_outputs_)), np.empty((0, K)), np.empty(0, dtype=bool)
-        ys, resp, fired = (np.concatenate(p) for p in zip(*parts))
-        return ys * self.scale_[: self.n_outputs_] + self.center_[: self.n_outputs_], resp, fired
+            return (np.empty((0, n)), np.empty((0, K)), np.empty(0, dtype=bool),
+                    np.empty((0, n, n)) if want_cov else None)
+        ys, resp, fired = (np.concatenate(p) for p in list(zip(*parts))[:3])
+        cov = self._to_data_cov(np.concatenate([p[3] for p in parts])) if want_cov else None
+        return ys * self.scale_[:n] + self.center_[:n], resp, fired, cov
 
-    def predict(self, X, y_prev=None, phase=None, X_prev=None) -> np.ndarray:
+    def predict(self, X, y_prev=None, phase=None, X_prev=None, return_cov: bool = False):
         """One-step prediction (N, n_out) from X (N, n_in) and the previous output y_prev (N, n_out).
 
         y_prev=None (or branching=False) gives classic GMR with weights from X alone. With
-        evidence="previous", X_prev (N, n_in) are the inputs at the time of y_prev."""
-        return self._predict_all(X, y_prev, X_prev, "predict")[0]
+        evidence="previous", X_prev (N, n_in) are the inputs at the time of y_prev.
+        return_cov: also return the predictive covariances (N, n_out, n_out) in data units, as
+        `(mean, cov)`: the mixture, with these branch weights, of each component's Gaussian about its
+        slope line, Σ_k c_k f_k C_k + Σ_k c_k (m_k − m)(m_k − m)ᵀ, with C_k the scatter of y about the
+        line (`gaussian.line_scatter_cov`) and f_k = (N_k + 1 + d_k²) / (N_k − n_in − 1) the
+        prediction-interval factor of a linear regression on the N_k = w_k N samples of the component
+        (`gaussian.prediction_inflation`; d_k² the Mahalanobis distance of x; f_k = 1 for a model built
+        by `from_gmm`, whose mixture is taken as exact)."""
+        y, _, _, cov = self._predict_all(X, y_prev, X_prev, "predict", return_cov)
+        return (y, cov) if return_cov else y
 
     def responsibilities(self, X, y_prev=None, X_prev=None) -> np.ndarray:
         """Branch weights c_k / Σ c_k (N, K) used by `predict`."""
         return self._predict_all(X, y_prev, X_prev, "responsibilities")[1]
 
-    def rollout(self, X, y0, phase=None, return_weights: bool = False, x0=None):
+    def rollout(self, X, y0, phase=None, return_weights: bool = False, x0=None, return_cov: bool = False):
         """Free-running prediction of S strides at once: X (S, L, n_in), y0 (S, n_out) the observed
         output before each stride; step t uses the model's own prediction at t-1 as y_prev.
         x0 (S, n_in): inputs at the time of y0 (evidence="previous"; default X[:, 0]).
-        Returns (S, L, n_out), or a `RolloutResult` with weights and guard flags."""
+        Returns (S, L, n_out); with return_cov also each step's predictive covariance (S, L, n_out,
+        n_out) (as in `predict`, given the rollout's own previous prediction) as `(y, cov)`; with
+        return_weights a `RolloutResult` with weights, guard flags and `cov` (None without return_cov)."""
         xs = self._scaled_x(X, "rollout", ndim=3)
         S, L, _ = xs.shape
         yp = self._scaled_y(y0, "y0", "rollout", S)
         n, K = self.n_outputs_, self.means_.shape[0]
+        cov = None
         if not self.branching:  # no dependence on y_prev: all steps at once
-            y, w, g = self._predict_all(np.reshape(X, (S * L, -1)), None, None, "predict")
+            y, w, g, cov = self._predict_all(np.reshape(X, (S * L, -1)), None, None, "predict", return_cov)
             y, w, g = y.reshape(S, L, n), w.reshape(S, L, K), g.reshape(S, L)
+            cov = None if cov is None else cov.reshape(S, L, n, n)
         else:
             xp = None
             if self.evidence == "previous":
@@ -271,13 +312,19 @@ class GBR(ModelBase):
                     raise ModelError(f"{type(self).__name__}.rollout: x0 has shape {xp.shape}, "
                                      f"expected {xs[:, 0].shape}")
             ys, w, g = np.empty((S, L, n)), np.empty((S, L, K)), np.zeros((S, L), dtype=bool)
+            cs = np.empty((S, L, n, n)) if return_cov else None
             with threadpool_limits(limits=1):
                 for t in range(L):  # sequential in time by definition; vectorised over strides
-                    ys[:, t], w[:, t], g[:, t] = self._step(xs[:, t], yp, xp)
+                    ys[:, t], w[:, t], g[:, t], c = self._step(xs[:, t], yp, xp, return_cov)
+                    if return_cov:
+                        cs[:, t] = c
                     yp = ys[:, t]
                     xp = None if xp is None else xs[:, t]
             y = ys * self.scale_[:n] + self.center_[:n]
-        return RolloutResult(y, w, g) if return_weights else y
+            cov = None if cs is None else self._to_data_cov(cs)
+        if return_weights:
+            return RolloutResult(y, w, g, cov)
+        return (y, cov) if return_cov else y
 
     def score_samples(self, X, y) -> np.ndarray:
         """Log density (N,) of the joint samples (y, X) under the mixture, in scaled coordinates."""
@@ -291,9 +338,10 @@ class GBR(ModelBase):
     def get_state(self):
         self._check_fitted()
         arrays = {"weights": self.weights_, "means": self.means_, "covariances": self.covariances_,
-                  "center": self.center_, "scale": self.scale_}
+                  "center": self.center_, "scale": self.scale_, **self._calibration_arrays()}
         meta = {"params": self._json_params(), "n_outputs": self.n_outputs_,
                 "n_features_in": self.n_features_in_, "converged": self.converged_, "n_iter": self.n_iter_,
+                "n_fit_samples": getattr(self, "n_fit_samples_", None),
                 "layout": "z = (y, X) scaled as (z - center) / scale; X = (r, r_dot)"}
         return arrays, meta
 
@@ -302,6 +350,9 @@ class GBR(ModelBase):
         model = cls(**meta["params"])
         model.n_outputs_, model.n_features_in_ = int(meta["n_outputs"]), int(meta["n_features_in"])
         model.converged_, model.n_iter_ = bool(meta["converged"]), int(meta["n_iter"])
+        n_fit = meta.get("n_fit_samples")  # absent in files from before predictive covariances
+        model.n_fit_samples_ = None if n_fit is None else int(n_fit)
         model.center_, model.scale_ = np.asarray(arrays["center"]), np.asarray(arrays["scale"])
         model._set_mixture(arrays["weights"], arrays["means"], arrays["covariances"])
+        model._set_calibration(arrays)
         return model
