@@ -203,7 +203,7 @@ class GBR(ModelBase):
             xe = xs if xs_prev is None else xs_prev
             # = joint minus x-marginal, exactly
             maha_c, lc = gauss.conditional_logpdf(ys_prev, xe, self._cond_whitener, self._cond_whitened_mean,
-                                            self._cond_half_logdet)
+                                                  self._cond_half_logdet)
             logc = lx + self.gamma * lc
             if self.guard is not None:
                 lxe = lx if xs_prev is None else gauss.mahalanobis_logpdf(xe, mu_x, prec_x, hld_x)[1] + log_w
