@@ -21,6 +21,8 @@ import numpy as np
 
 from .. import experiments as ex
 from ..evaluate import fit_disp_cov_scale, interval_coverage
+from ..experiments.runner import _make
+from ..pipeline import MotilityPipeline
 
 LEVELS = (0.5, 0.9)
 
@@ -28,12 +30,12 @@ LEVELS = (0.5, 0.9)
 def held_out(root: Path, exp: str, model: str, quick: bool, correlation: float):
     """Per training trial left out: (disp_pred, disp_cov, disp_true) of its strides."""
     entries = [e for e in ex.load_manifest(root) if e["experiment"] == exp and e["split"] == "train"]
-    recs = ex._load_all(root, entries, ex.MotilityPipeline("phase"))
-    label = ex.CHOSEN.get(exp, {}).get(model, ex.VARIANTS[model][0][0])
-    _, opts, params = next(c for c in ex.VARIANTS[model] if c[0] == label)
+    recs = ex.load_recordings(root, entries, MotilityPipeline("phase"))
+    label = ex.CHOSEN.get(exp, {}).get(model, ex.VARIANTS[model][0].label)
+    variant = next(c for c in ex.VARIANTS[model] if c.label == label)
     out = []
     for v in recs:
-        p = ex._make(model, opts, params, quick, None).fit(None, kins=[r.kin for r in recs if r is not v])
+        p = _make(model, variant, quick, None).fit(None, kins=[r.kin for r in recs if r is not v])
         q = p.predict_trial(feats=p.features_from(v.kin), correlation=correlation)
         out.append((q.disp_pred, q.disp_cov, q.disp_true))
     return label, out
