@@ -147,23 +147,36 @@ def _parameters(fn: Callable) -> set[str]:
     return {p.name for p in inspect.signature(fn).parameters.values() if p.kind is p.KEYWORD_ONLY}
 
 
-def read_trial(path: str | Path, **options) -> Trial:
+def read_trial(
+    path: str | Path,
+    *,
+    allow_truncated: bool = False,
+    merge_6d: bool = True,
+    units: str | None = None,
+    rate: float | None = None,
+    time_column: str | None = None,
+    zero_is_gap: bool | None = None,
+    constraint_markers: bool = True,
+) -> Trial:
     """Read one recording → `Trial`, with the reader of the format its content shows.
 
-    options go to that reader (e.g. allow_truncated, merge_6d, rate, units, time_column). An option the
-    chosen reader does not take is left out: the file states that itself (a Qualisys TSV its rate and
-    units); an option no reader takes is a `TypeError`.
+    allow_truncated: accept a file cut short (fewer frames than announced; a last row cut mid-line is
+        dropped) with a warning, where the format announces its length.
+    merge_6d: Qualisys 3D — add the rigid bodies of the `_6D` twin export.
+    units: the length unit ("mm", "cm", "m") where the file does not state it (marker tables, TRC, Vicon,
+        Motive, C3D with empty POINT:UNITS); never a silent default.
+    rate, time_column, zero_is_gap: marker tables (`readers.csv.read_csv`).
+    constraint_markers: Motive — also read the rigid bodies' constraint (expected) markers.
+    An option the chosen format does not use is ignored: the file states that itself (a Qualisys TSV its
+    rate and units).
     """
-    known = set().union(*(_parameters(f.read) for f in _SNIFFERS if f.kind != "mcap"))
-    unknown = sorted(set(options) - known)
-    if unknown:
-        raise TypeError(f"read_trial() got unexpected options {unknown} (known: {sorted(known)})")
+    given = {"allow_truncated": allow_truncated, "merge_6d": merge_6d, "units": units, "rate": rate,
+             "time_column": time_column, "zero_is_gap": zero_is_gap, "constraint_markers": constraint_markers}
     kind = sniff_format(path)
-    reader = next(f.read for f in _SNIFFERS if f.kind == kind)
     if kind == "mcap":
         from ..mcap_io import read_mcap
 
-        takes = _parameters(read_mcap)
-    else:
-        takes = _parameters(reader)
-    return reader(path, **{k: v for k, v in options.items() if k in takes})
+        return read_mcap(path)
+    reader = next(f.read for f in _SNIFFERS if f.kind == kind)
+    takes = _parameters(reader)
+    return reader(path, **{k: v for k, v in given.items() if k in takes})

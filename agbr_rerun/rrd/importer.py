@@ -21,9 +21,9 @@ INCOMPATIBLE = 66
 
 
 def handles(path: str) -> bool:
-    """True when the content of `path` sniffs as Qualisys TSV, Multipod csv.gz or a CSV whose header names
-    marker columns (not any CSV: the viewer offers every file to every importer; not MCAP: Rerun imports
-    our Foxglove-schema MCAP files itself)."""
+    """True when the content of `path` sniffs as a mocap format the package reads (C3D, Qualisys, Motive,
+    Vicon, TRC, Multipod, or a marker table whose header names marker columns — not any CSV: the viewer
+    offers every file to every importer); not MCAP: Rerun imports our Foxglove-schema MCAP files itself."""
     from ..errors import MocapFormatError
     from ..readers import sniff_format
     from ..readers.csv import has_marker_columns
@@ -32,7 +32,7 @@ def handles(path: str) -> bool:
         return False
     try:
         kind = sniff_format(path)
-        return kind in ("qualisys", "multipod") or (kind == "csv" and has_marker_columns(path))
+        return kind != "mcap" and (kind != "csv" or has_marker_columns(path))
     except MocapFormatError:
         return False
 
