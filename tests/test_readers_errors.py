@@ -266,7 +266,7 @@ def test_options_a_reader_does_not_take_are_left_out_and_typos_are_refused(tmp_p
     path = tmp_path / "g.tsv"
     path.write_bytes(good["tsv"])
     assert read_trial(path, units="mm", rate=50).rate == 120.0  # the TSV states its rate and units
-    with pytest.raises(TypeError, match="unexpected options \\['unit'\\]"):
+    with pytest.raises(TypeError, match="unexpected keyword argument 'unit'"):
         read_trial(path, unit="mm")
     assert sniff_format(path) == "qualisys"
 
