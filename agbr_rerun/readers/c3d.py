@@ -276,7 +276,7 @@ def read_c3d(path: str | Path, *, allow_truncated: bool = False, units: str | No
                 param_head = fh.read(4)
                 n_blocks = param_head[2] if len(param_head) >= 3 else 0
                 fh.seek(0)
-                head = fh.read((head[0] - 1 + n_blocks) * BLOCK)
+                head = fh.read((head[0] - 1 + max(n_blocks, 1)) * BLOCK)
     except OSError as exc:
         raise MocapFormatError(path, f"cannot read file: {exc.strerror or exc}") from exc
     layout, _raw = _scan(path, size, head)

@@ -186,8 +186,8 @@ def resolve_source(source) -> tuple[dict, Evaluation | None]:
         return experiment_summary(ev.summary), ev
     try:
         summary = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
-        raise MocapFormatError(path, f"cannot read the summary ({exc})") from exc
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise MocapFormatError(path, f"not an evaluation summary (JSON) or evaluation.npz ({exc})") from exc
     if not isinstance(summary, dict):
         raise MocapFormatError(path, "a summary must be a JSON object")
     try:

@@ -1,0 +1,104 @@
+"""Every `agbr` command on every kind of bad input ends with one line naming the file and an exit status
+(2: unusable input, 1: a batch with failures) — never a Python traceback."""
+from __future__ import annotations
+
+import gzip
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from _env import CONSOLE_ENV, child_env
+from _mocap_fixtures import make_trial
+from agbr_rerun.cli import main
+from agbr_rerun.pipeline import MotilityPipeline
+from agbr_rerun.readers import write_qualisys_3d
+from agbr_rerun.synth import simulate_bigant
+
+REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+
+
+def _bad_inputs(d: Path) -> dict[str, Path]:
+    """name → a file that no reader can use, each bad in another way."""
+    good = write_qualisys_3d(make_trial(n_frames=40, bodies=False), d / "good.tsv")
+    text = good.read_text()
+    files = {
+        "empty": "",
+        "binary": b"\x00\x01\x02garbage\xff" * 50,
+        "truncated": text[: len(text) // 2],
+        "bad_cell": text.replace("\n1\t", "\n1\tnot-a-number\t", 1),
+        "unknown_csv": "alpha,beta\n1,2\n",
+        "infinite": "\n".join(text.splitlines()[:-1] + ["\t".join(["40", "0.33"] + ["1e999"] * 3 * 6)]) + "\n",
+        "gzip_cut": gzip.compress(b"MULTIPOD_CSV,v1\n" + b"1,2,3\n" * 500)[:200],
+        "c3d_cut": b"\x02\x50" + b"\x00" * 510 + b"\x01\x50\x00\x54",
+    }
+    out = {}
+    for name, content in files.items():
+        p = d / f"{name}{'.c3d' if name.startswith('c3d') else '.csv.gz' if name.startswith('gzip') else '.tsv'}"
+        (p.write_bytes if isinstance(content, bytes) else p.write_text)(content)
+        out[name] = p
+    if (REAL / "reiv_angle_q1.tsv").is_file():
+        out["qtm_angle"] = REAL / "reiv_angle_q1.tsv"  # a QTM export type the project does not read
+    out["missing"] = d / "does_not_exist.tsv"
+    return out
+
+
+@pytest.fixture(scope="module")
+def bad(tmp_path_factory) -> dict[str, Path]:
+    return _bad_inputs(tmp_path_factory.mktemp("bad"))
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("model")
+    path = d / "phase.npz"
+    MotilityPipeline("phase", shape_dims=3).fit([simulate_bigant(steer=0.5, seconds=8, seed=5).trial]).save(path)
+    return path
+
+
+def _run(capsys, argv) -> tuple[int, str]:
+    code = main([str(a) for a in argv])
+    out = capsys.readouterr()
+    return code, out.out + out.err
+
+
+NAMES = ["empty", "binary", "truncated", "bad_cell", "unknown_csv", "infinite", "gzip_cut", "c3d_cut", "qtm_angle",
+         "missing"]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_every_command_on_a_bad_file(name, bad, model, tmp_path, capsys):
+    if name not in bad:
+        pytest.skip("../shared/data/real not present")
+    path = bad[name]
+    code, text = _run(capsys, ["convert", path, "-o", tmp_path / "mcap"])
+    assert code == 1 and path.name in text and "Traceback" not in text, text
+    code, text = _run(capsys, ["fit", path, "--model", "phase", "-o", tmp_path / "m.npz"])
+    assert code == 2 and path.name in text and "Traceback" not in text, text
+    assert not (tmp_path / "m.npz").exists()
+    code, text = _run(capsys, ["annotate", path, "--model", model, "-o", tmp_path / "rrd"])
+    assert code == 2 and path.name in text and "Traceback" not in text, text
+    # the same file where a model file is expected
+    code, text = _run(capsys, ["annotate", path, "--model", path, "-o", tmp_path / "rrd"])
+    assert code == 2 and path.name in text and "Traceback" not in text, text
+    code, text = _run(capsys, ["report", path, "-o", tmp_path / "report"])
+    assert code == 2 and path.name in text and "Traceback" not in text, text
+
+
+def test_evaluate_on_a_bad_recordings_folder(tmp_path, capsys):
+    (tmp_path / "manifest.json").write_text('[{"file": "x.tsv"}]')
+    code, text = _run(capsys, ["evaluate", "--recordings", tmp_path, "-o", tmp_path / "o.json"])
+    assert code == 2 and "manifest.json" in text and "Traceback" not in text, text
+    code, text = _run(capsys, ["evaluate", "--recordings", tmp_path / "nowhere", "-o", tmp_path / "o.json"])
+    assert code == 2 and "nowhere" in text and "Traceback" not in text, text
+
+
+def test_the_installed_command_prints_one_line(bad, tmp_path):
+    """As a user runs it: a subprocess, stderr one line, exit 2."""
+    res = subprocess.run([sys.executable, "-m", "agbr_rerun.cli", "fit", str(bad["binary"]), "--model", "phase",
+                          "-o", str(tmp_path / "m.npz")], capture_output=True, text=True, stdin=subprocess.DEVNULL,
+                         env=child_env(*CONSOLE_ENV), timeout=120)
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("agbr fit: error: ") and bad["binary"].name in lines[0], res.stderr
