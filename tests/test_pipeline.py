@@ -163,7 +163,7 @@ def test_agbr_warm_start_on_eiv_scaled_features(hexapod):
                              shape_dims=8).fit([tr])
         err[warm], iters[warm] = _map_error(p.predict_trial(held).v_onestep, held_v), p.model.n_iter_
         assert p.model.n_augmented_ > 0 and p.model.converged_
-    # measured (session 2): map error 0.487 (warm) vs 0.664 (cold); refit EM iterations 12 vs 24
+    # measured: map error 0.487 (warm) vs 0.664 (cold); refit EM iterations 12 vs 24
     assert err[True] < 0.8 and err[True] < 1.1 * err[False], err
     assert iters[True] < iters[False], iters
 
