@@ -35,14 +35,12 @@ import numpy as np
 
 from ..errors import MocapFormatError
 from ..trial import Analog, Event, Trial
+from ._table import MAX_COORDINATE_M, UNITS
 
 C3D_KEY = 0x50  # byte 2 of a C3D file: "P", 3D points with residuals in the data section
 BLOCK = 512
 _PROCESSORS = {84: "Intel", 85: "DEC", 86: "MIPS"}  # parameter header byte 4 = 83 + processor type
 MODEL_OUTPUT_GROUPS = ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "REACTIONS")
-UNITS = {"m": 1.0, "cm": 100.0, "mm": 1000.0}  # file units per metre
-# A coordinate farther than 100 km from the lab origin is a corrupt or mis-scaled value, not a measurement.
-MAX_COORDINATE_M = 1e5
 # what ezc3d raises on a file it cannot parse (its C++ exceptions arrive as these)
 _EZC3D_ERRORS = (RuntimeError, OSError, ValueError, IndexError, TypeError, UnicodeDecodeError, MemoryError,
                  OverflowError)
