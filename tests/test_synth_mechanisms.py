@@ -134,7 +134,7 @@ def test_patchant_truth_is_self_consistent(patch_runs):
 
 
 def test_patch_map_is_multi_valued_at_the_same_shape_motion(patch_runs):
-    """The true map at the very same (r, ṙ, μ): patch B turns about 7× less than patch A.
+    """The true map at the very same (r, ṙ, μ): patch B turns about 6× less than patch A.
 
     Measured (seed 1): RMS |v_A − v_B| = 0.71 / 0.86 / 1.59 standard deviations of (v_x, v_y, ω); mean
     ω 0.135 vs 0.023 rad/s. The only other hidden input, the friction jitter, moves v_b by 0.12 / 0.21 /

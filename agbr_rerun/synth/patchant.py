@@ -8,7 +8,7 @@ between two kinds, each patch several strides long:
   `lateral_b` times the friction of sliding fore-aft.
 
 Steering works by sideways slip of the stance feet (left and right cranks sweep differently), so the
-same shape motion (r, ṙ) turns the robot about 7 times less on patch B: v_b is not a function of
+same shape motion (r, ṙ) turns the robot about 6 times less on patch B: v_b is not a function of
 (r, ṙ) alone. The mocap does not see the ground; the previous output v_b does (the locomotion form of
 the two branches of y² = (x − 1)²(x + 1)²).
 """
