@@ -15,7 +15,6 @@ import polars.selectors as cs
 from scipy.stats import entropy
 
 from .rrd import writer as ro
-from .rrd.blueprint import blueprint as rrd_blueprint
 from .errors import AgbrError, ModelError
 from .evaluate import COORDS, loss_table
 from .trial import Trial
@@ -52,7 +51,7 @@ class Annotation:
 
     def blueprint(self, prefix: str = ""):
         """The recording's default layout (rerun.blueprint.Blueprint)."""
-        return rrd_blueprint(list(self.predictions), list(self.weights), prefix=prefix)
+        return ro.recording_blueprint(self.trial, self.predictions, prefix=prefix)
 
     def save_rrd(self, path: str | os.PathLike[str]) -> Path:
         """Write the annotated trial as one .rrd (atomic, deterministic, blueprint embedded)."""

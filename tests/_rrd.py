@@ -15,7 +15,7 @@ RERUN_BIN = Path(sys.executable).with_name("rerun")
 
 def read_rrd(path) -> tuple[dict[str, pa.Table], dict[str, pa.Table], RrdReader]:
     """(temporal, static, reader): per entity path one table (RowId dropped), temporal rows sorted by
-    their first index among stride / frame."""
+    frame (by stride where a recording has that timeline)."""
     reader = RrdReader(str(path))
     temporal: dict[str, list[pa.Table]] = {}
     static: dict[str, list[pa.Table]] = {}
@@ -31,9 +31,25 @@ def read_rrd(path) -> tuple[dict[str, pa.Table], dict[str, pa.Table], RrdReader]
     return out, st, reader
 
 
+def value_rows(table: pa.Table) -> pa.Table:
+    """The rows of a Scalars entity that hold values: without the empty rows the writer puts at the first
+    missing frame of each data gap (they break the plotted line, docs/viewer.md)."""
+    import pyarrow.compute as pc
+
+    return table.filter(pc.greater(pc.list_value_length(table.column("Scalars:scalars")), 0))
+
+
+def break_frames(table: pa.Table) -> list[int]:
+    """The frames of a Scalars entity's empty rows (line breaks at data gaps)."""
+    import pyarrow.compute as pc
+
+    empty = pc.equal(pc.list_value_length(table.column("Scalars:scalars")), 0)
+    return table.filter(empty).column("frame").to_pylist()
+
+
 def scalars(table: pa.Table) -> np.ndarray:
-    """(N, K) array of a `Scalars:scalars` column."""
-    return np.array(table.column("Scalars:scalars").to_pylist(), dtype=float)
+    """(N, K) array of the values of a `Scalars:scalars` column (gap-break rows left out, see `value_rows`)."""
+    return np.array(value_rows(table).column("Scalars:scalars").to_pylist(), dtype=float)
 
 
 def verify(path) -> subprocess.CompletedProcess:

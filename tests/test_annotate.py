@@ -14,7 +14,7 @@ from agbr_rerun.evaluate import stride_displacements
 from agbr_rerun.pipeline import MotilityPipeline
 from agbr_rerun.synth.bigant import simulate_bigant
 
-from _rrd import read_rrd, scalars, verify
+from _rrd import read_rrd, scalars, value_rows, verify
 
 COORDS = ("x", "y", "theta")
 
@@ -100,8 +100,8 @@ def test_rrd_matches_tables(fitted):
             for kind, entity in (("pred", f"/stride/{model}/{c}"), ("res", f"/residual/{model}/{c}"),
                                  ("true", f"/stride/truth/{c}")):
                 rows = m.filter(pl.col(f"{kind}_{c}").is_not_null())
-                t = temporal[entity]
-                assert t.column("stride").to_pylist() == rows["stride"].to_list()
+                t = value_rows(temporal[entity])
+                assert t.column("frame").to_pylist() == rows["start_frame"].to_list()
                 np.testing.assert_array_equal(scalars(t)[:, 0], rows[f"{kind}_{c}"].to_numpy())
     W = scalars(temporal["/branch/agbr/weights"])
     np.testing.assert_allclose(W.sum(1), 1.0, atol=1e-9)

@@ -5,13 +5,17 @@ import os
 
 import numpy as np
 import pytest
+from _rrd import break_frames, read_rrd, scalars, value_rows, verify
 
-from agbr_rerun.rrd import writer as ro
+from agbr_rerun.config import MODEL_COLORS
 from agbr_rerun.errors import AgbrError
 from agbr_rerun.evaluate import stride_displacements
+from agbr_rerun.rrd import writer as ro
+from agbr_rerun.rrd.skeleton import skeleton_edges
+from agbr_rerun.rrd.style import TRUTH_COLOR, rgba
 from agbr_rerun.trial import Trial
 
-from _rrd import read_rrd, scalars, verify
+GAP = slice(250, 262)  # frames where the data are missing (a marker gap the pipeline could not bridge)
 
 RATE = 100.0
 VX, OMEGA = 0.3, 0.5  # constant twist: the body drives a circle of radius VX / OMEGA
@@ -49,23 +53,34 @@ def scene(tmp_path_factory):
     w = rng.random((T, 4)) ** 3
     w /= w.sum(1, keepdims=True)
     w[:starts[0]] = np.nan
-    preds = [_prediction("agbr", trial, pose, v_true, v_pred, starts, w),
-             _prediction("phase", trial, pose, v_true, v_true * 0.9, starts, None)]
+    gapped, w_gapped = v_pred.copy(), w.copy()
+    gapped[GAP], w_gapped[GAP] = np.nan, np.nan
+    agbr = _prediction("agbr", trial, pose, v_true, v_pred, starts, w)
+    agbr.v_rollout, agbr.weights = gapped, w_gapped  # the rollout and weights stop over the gap
+    agbr.disp_pred[2], agbr.disp_true[2] = np.nan, np.nan  # stride 2 spans the gap: no displacement
+    # a per-stride displacement covariance (x, y, θ) in the stride-start frame, as a model would give it
+    S = len(starts) - 1
+    A = rng.normal(0, 0.01, (S, 3, 3))
+    agbr.disp_cov = A @ np.swapaxes(A, 1, 2) + 1e-5 * np.eye(3)
+    preds = [agbr, _prediction("phase", trial, pose, v_true, v_true * 0.9, starts, None)]
     out = tmp_path_factory.mktemp("rrd")
     paths = [ro.write_rrd(out / f"run{i}.rrd", trial, preds, summary="# Summary\n| model | loss |") for i in (1, 2)]
     data = read_rrd(paths[0])
-    return dict(trial=trial, pose=pose, preds=preds, starts=starts, w=w, paths=paths, data=data, v_pred=v_pred)
+    return dict(trial=trial, pose=pose, preds=preds, starts=starts, w=w_gapped, paths=paths, data=data, v_pred=v_pred)
 
 
 def test_entity_paths_and_blueprint(scene):
     temporal, static, reader = scene["data"]
     expected = {"/world/markers", "/world/body", "/world/path/truth", "/world/path/agbr", "/world/path/phase",
+                "/world/skeleton", "/world/stride_start", "/world/uncertainty/agbr",
                 *(f"/velocity/{s}/{c}" for s in ("truth", "agbr", "phase") for c in ro.COORDS_V),
                 *(f"/stride/{s}/{c}" for s in ("truth", "agbr", "phase") for c in ro.COORDS_D),
                 *(f"/residual/{s}/{c}" for s in ("agbr", "phase") for c in ro.COORDS_D),
                 "/branch/agbr/weights", "/branch/agbr/dominant", "/branch/agbr/entropy", "/branch/agbr/stride_mean"}
     assert expected <= set(temporal), expected - set(temporal)
     assert not any(e.startswith("/branch/phase") for e in temporal)  # no weights → no branch entities
+    assert "/world/uncertainty/phase" not in temporal  # no covariance → no ellipses
+    assert not any("stride" in t.column_names for t in temporal.values())  # the stride timeline is gone
     assert "/summary" in static and static["/summary"].column("TextDocument:text").to_pylist()[0][0].startswith("# Summary")
     assert [s.recording_id for s in reader.recordings()] == [ro.recording_id_for(scene["trial"])]
     assert reader.recordings()[0].application_id == ro.APP_ID
@@ -81,18 +96,20 @@ def test_rrd_verify_accepts(scene):
 def test_stride_values_and_residuals(scene):
     temporal = scene["data"][0]
     starts = scene["starts"]
+    ok = np.isfinite(scene["preds"][0].disp_true[:, 0])  # the first model's segmentation is the truth's
     for p in scene["preds"]:
+        good = np.isfinite(p.disp_pred[:, 0])
         for j, c in enumerate(ro.COORDS_D):
             truth = temporal[f"/stride/truth/{c}"]
-            assert truth.column("stride").to_pylist() == list(range(len(starts) - 1))
-            assert truth.column("frame").to_pylist() == starts[:-1].tolist()
-            np.testing.assert_allclose(scalars(truth)[:, 0], p.disp_true[:, j], rtol=0, atol=1e-12)
-            np.testing.assert_allclose(scalars(temporal[f"/stride/{p.model_name}/{c}"])[:, 0], p.disp_pred[:, j], atol=1e-12)
+            assert value_rows(truth).column("frame").to_pylist() == starts[:-1][ok].tolist()
+            np.testing.assert_allclose(scalars(truth)[:, 0], p.disp_true[ok, j], rtol=0, atol=1e-12)
+            np.testing.assert_allclose(scalars(temporal[f"/stride/{p.model_name}/{c}"])[:, 0], p.disp_pred[good, j],
+                                       atol=1e-12)
             np.testing.assert_allclose(scalars(temporal[f"/residual/{p.model_name}/{c}"])[:, 0],
-                                       p.disp_pred[:, j] - p.disp_true[:, j], atol=1e-12)
+                                       p.disp_pred[good, j] - p.disp_true[good, j], atol=1e-12)
     # the truth displacement of a constant twist is a chord of the circle: θ = ω L dt
     L = np.diff(starts) / RATE
-    np.testing.assert_allclose(scalars(temporal["/stride/truth/theta"])[:, 0], OMEGA * L, rtol=1e-9)
+    np.testing.assert_allclose(scalars(temporal["/stride/truth/theta"])[:, 0], OMEGA * L[ok], rtol=1e-9)
 
 
 def test_predicted_paths_start_at_true_pose_and_follow_the_arc(scene):
@@ -102,6 +119,9 @@ def test_predicted_paths_start_at_true_pose_and_follow_the_arc(scene):
     assert len(strips) == len(starts) - 1
     for i, (s, e) in enumerate(zip(starts[:-1], starts[1:])):
         pts = np.array(strips[i][0])
+        if i == 2:  # the rollout stops at the gap: the path ends where the data do
+            assert pts.shape == (GAP.start - s + 1, 3)
+            continue
         assert pts.shape == (e - s + 1, 3)
         x0, y0, th0 = pose[s]
         # analytic motion under the constant predicted twist (vx, vy, ω) from the true start pose
@@ -121,6 +141,8 @@ def test_branch_weights(scene):
     temporal = scene["data"][0]
     W = scalars(temporal["/branch/agbr/weights"])
     w = scene["w"]
+    ok = np.isfinite(w).all(1)
+    w = w[ok]
     assert W.shape == (len(w), 4)
     np.testing.assert_allclose(W.sum(axis=1), 1.0, atol=1e-12)
     np.testing.assert_array_equal(scalars(temporal["/branch/agbr/dominant"])[:, 0], w.argmax(1))
@@ -129,10 +151,14 @@ def test_branch_weights(scene):
     assert (ent >= 0).all() and (ent <= np.log(4) + 1e-12).all()
     sm = scalars(temporal["/branch/agbr/stride_mean"])
     s = scene["starts"]
-    np.testing.assert_allclose(sm[1], w[s[1]:s[2]].mean(0), atol=1e-12)
+    np.testing.assert_allclose(sm[1], scene["w"][s[1]:s[2]].mean(0), atol=1e-12)
     np.testing.assert_allclose(sm.sum(1), 1.0, atol=1e-12)
-    names = scene["data"][1]["/branch/agbr/weights"].column("SeriesLines:names").to_pylist()[0]
+    static = scene["data"][1]
+    names = static["/branch/agbr/weights"].column("SeriesLines:names").to_pylist()[0]
     assert names == ["k00", "k01", "k02", "k03"]
+    assert static["/branch/agbr/stride_mean"].column("SeriesLines:names").to_pylist()[0] == names
+    colors = static["/branch/agbr/weights"].column("SeriesLines:colors").to_pylist()[0]
+    assert len(set(colors)) == 4  # every component its own colour
 
 
 def test_markers_body_and_gaps(scene):
@@ -200,7 +226,13 @@ def _views(reader):
             v["kind"] = b.column("ViewBlueprint:class_identifier").to_pylist()[-1][0]
         if "ViewBlueprint:display_name" in names:
             v["name"] = b.column("ViewBlueprint:display_name").to_pylist()[-1][0]
+        if "VisibleTimeRanges:ranges" in names:
+            v["ranges"] = b.column("VisibleTimeRanges:ranges").to_pylist()[-1]
     return views
+
+
+def ranges_of(views, name):
+    return next(v for v in views.values() if v.get("name") == name)["ranges"]
 
 
 def test_blueprint_views_point_at_logged_entities(scene):
@@ -208,9 +240,11 @@ def test_blueprint_views_point_at_logged_entities(scene):
     entities = set(temporal) | set(static)
     views = _views(reader)
     names = {v["name"] for v in views.values()}
-    assert {"velocity vx", "residual theta", "stride y", "agbr weights", "agbr dominant / entropy", "summary",
-            "3D (current stride)", "paths (all strides)"} <= names
-    assert not any("phase" in n and "weights" in n for n in names)
+    assert {"velocity vx (m/s)", "velocity omega (rad/s)", "residual theta (rad)", "stride y (m)",
+            "A-GBR branch weights (current strides)", "A-GBR mean weight per stride (all strides)",
+            "A-GBR dominant branch", "A-GBR weight entropy (nats)", "summary", "legend",
+            "3D (current stride)", "paths (all strides, from above)"} <= names
+    assert not any("Phase" in n and "weight" in n for n in names)
     for v in views.values():
         assert v["queries"], v
         for q in v["queries"]:
@@ -223,7 +257,21 @@ def test_blueprint_views_point_at_logged_entities(scene):
             else:
                 assert path in entities, (v["name"], q)
     series = {v["name"]: v["queries"] for v in views.values()}
-    assert series["velocity vx"] == ["+ $origin/truth/vx", "+ $origin/agbr/vx", "+ $origin/phase/vx"]
+    assert series["velocity vx (m/s)"] == ["+ $origin/truth/vx", "+ $origin/agbr/vx", "+ $origin/phase/vx"]
+    origins = {v["name"]: v["origin"] for v in views.values()}
+    assert origins["A-GBR mean weight per stride (all strides)"] == "/branch/agbr/stride_mean"
+    assert origins["A-GBR dominant branch"] != origins["A-GBR weight entropy (nats)"]  # separate axes
+    assert origins["3D (current stride)"] == "/world/body"  # the camera moves with the robot
+    # time series follow the cursor with a window of a few strides; per-stride plots show every stride
+    stride_s = np.median(np.diff(scene["starts"])) / RATE
+    for name in ("velocity vx (m/s)", "A-GBR branch weights (current strides)", "A-GBR weight entropy (nats)"):
+        (start, end), = [(r["range"]["start"], r["range"]["end"]) for r in ranges_of(views, name)
+                         if r["timeline"] == "time"]
+        # the boundary union reads back as its value: a cursor offset in ns (Infinite reads as None)
+        assert (start, end) == (-round(2 * stride_s * 1e9), round(stride_s * 1e9)), name
+    for name in ("stride x (m)", "residual y (m)", "A-GBR mean weight per stride (all strides)"):
+        for r in ranges_of(views, name):
+            assert r["range"]["start"] is None and r["range"]["end"] is None, name
 
 
 def test_each_distinct_segmentation_logs_its_truth_once(scene, tmp_path):
@@ -237,3 +285,102 @@ def test_each_distinct_segmentation_logs_its_truth_once(scene, tmp_path):
     truths = sorted(e for e in temporal if e.startswith("/stride/truth"))
     assert truths == ["/stride/truth/theta", "/stride/truth/x", "/stride/truth/y",
                       "/stride/truth_b/theta", "/stride/truth_b/x", "/stride/truth_b/y"]
+
+
+def _static_color(static, entity, archetype):
+    return static[entity].column(f"{archetype}:colors").to_pylist()[0]
+
+
+def test_one_colour_per_model_on_every_entity(scene):
+    static = scene["data"][1]
+    red, blue = rgba(MODEL_COLORS["agbr"]), rgba(MODEL_COLORS["phase"])
+    packed = {name: int.from_bytes(bytes(c), "big") for name, c in (("agbr", red), ("phase", blue),
+                                                                    ("truth", rgba(TRUTH_COLOR)))}
+    for model in ("agbr", "phase", "truth"):
+        series = [e for e in static if e.split("/")[1] in ("velocity", "stride", "residual") and e.split("/")[2] == model]
+        assert len(series) == (6 if model == "truth" else 9), series
+        for e in series:
+            assert _static_color(static, e, "SeriesLines") == [packed[model]], e
+            label = {"agbr": "A-GBR", "phase": "Phase", "truth": "truth"}[model]
+            assert static[e].column("SeriesLines:names").to_pylist()[0] == [label], e
+        assert _static_color(static, f"/world/path/{model}", "LineStrips3D") == [packed[model]]
+    assert _static_color(static, "/world/uncertainty/agbr", "LineStrips3D") == [packed["agbr"]]
+    assert _static_color(static, "/branch/agbr/entropy", "SeriesLines") == [packed["agbr"]]
+    assert _static_color(static, "/branch/agbr/dominant", "SeriesPoints") == [packed["agbr"]]
+    # the legend of the 3D views lists each source in its colour
+    labels = static["/legend/labels"].column("Points2D:labels").to_pylist()[0]
+    assert labels == ["truth", "A-GBR", "Phase"]
+    assert _static_color(static, "/legend", "LineStrips2D") == [packed[k] for k in ("truth", "agbr", "phase")]
+    # the truth is the thick line
+    widths = {m: static[f"/velocity/{m}/vx"].column("SeriesLines:widths").to_pylist()[0][0] for m in packed}
+    assert widths["truth"] > widths["agbr"] == widths["phase"]
+
+
+def test_lines_break_at_data_gaps(scene):
+    temporal = scene["data"][0]
+    T = scene["trial"].n_frames
+    vx = temporal["/velocity/agbr/vx"]
+    # one empty row at the first missing frame of the gap, and none anywhere else
+    assert break_frames(vx) == [GAP.start]
+    frames = value_rows(vx).column("frame").to_pylist()
+    assert frames == [f for f in range(T) if not GAP.start <= f < GAP.stop]
+    for e in ("/branch/agbr/weights", "/branch/agbr/dominant", "/branch/agbr/entropy"):
+        assert break_frames(temporal[e]) == [GAP.start], e
+    # the weights start after frame 0 (NaN before the first stride) and end at the last frame: no break there
+    assert value_rows(temporal["/branch/agbr/weights"]).column("frame").to_pylist()[0] == scene["starts"][0]
+    # a stride without a displacement breaks the per-stride lines at its start frame
+    s = scene["starts"]
+    for e in ("/stride/agbr/x", "/residual/agbr/theta", "/stride/truth/y"):
+        assert break_frames(temporal[e]) == [s[2]], e
+    assert break_frames(temporal["/stride/phase/x"]) == [] and break_frames(temporal["/velocity/truth/vx"]) == []
+
+
+def test_uncertainty_ellipses_are_the_90_percent_region(scene):
+    temporal = scene["data"][0]
+    p, pose, starts = scene["preds"][0], scene["pose"], scene["starts"]
+    strips = temporal["/world/uncertainty/agbr"].column("LineStrips3D:strips").to_pylist()
+    assert len(strips) == len(starts) - 1
+    assert strips[2] == [[]]  # the stride across the gap has no prediction
+    for i in (0, 1, 3, 4):
+        pts = np.array(strips[i][0])
+        assert pts.shape == (ro.ELLIPSE_POINTS, 3)
+        # back into the stride-start frame (rotate by −θ0 about the start position)
+        x0, y0, th = pose[starts[i]]
+        d = pts[:, :2] - [x0, y0]
+        local = np.column_stack([np.cos(th) * d[:, 0] + np.sin(th) * d[:, 1], -np.sin(th) * d[:, 0] + np.cos(th) * d[:, 1]])
+        r = local - p.disp_pred[i, :2]
+        m2 = np.einsum("ni,ij,nj->n", r, np.linalg.inv(p.disp_cov[i, :2, :2]), r)
+        np.testing.assert_allclose(m2, 4.605170185988091, rtol=2e-4)  # chi2(2).ppf(0.9), points stored as float32
+
+
+def test_skeleton_from_marker_roles():
+    # a square body and four feet, each near one corner, plus a middle foot hanging on a segment marker
+    T = 50
+    t = np.linspace(0, 1, T)[:, None]
+    corners = np.array([[0.2, 0.1], [0.2, -0.1], [-0.2, -0.1], [-0.2, 0.1]])
+    feet = corners * 1.6
+    seg = np.array([[0.0, 0.3]])
+    tip = np.array([[0.0, 0.45]])
+    xy = np.concatenate([corners, feet, seg, tip])[None] + 0.01 * np.sin(6 * t)[..., None]
+    markers = np.concatenate([xy, np.zeros((T, len(xy[0]), 1))], axis=2)
+    names = ["body_a", "body_b", "body_c", "body_d", "foot1", "foot2", "foot3", "foot4", "seg", "tip"]
+    edges = {tuple(sorted(e)) for e in skeleton_edges(markers, names).tolist()}
+    ring = {(0, 1), (1, 2), (2, 3), (0, 3)}
+    assert ring <= edges
+    assert {(0, 4), (1, 5), (2, 6), (3, 7)} <= edges  # each foot on its corner
+    assert {(8, 9)} <= edges and len(edges) == 10  # the tip hangs on the segment marker, not on a foot
+    seen = skeleton_edges(markers, names)
+    assert seen.shape == (10, 2)
+    markers[:, 9] = np.nan  # a marker never seen gets no segment
+    assert len(skeleton_edges(markers, names)) == 9
+
+
+def test_skeleton_segments_skip_missing_markers(scene):
+    temporal = scene["data"][0]
+    trial = scene["trial"]
+    strips = temporal["/world/skeleton"].column("LineStrips3D:strips").to_pylist()
+    edges = skeleton_edges(trial.markers, trial.marker_names)
+    assert len(strips) == trial.n_frames
+    assert len(strips[0]) == len(edges)
+    touching = int((edges == 2).any(axis=1).sum())  # marker 2 is missing over frames 100–129
+    assert len(strips[110]) == len(edges) - touching

@@ -64,7 +64,6 @@ def _run(args) -> int:
     from .. import read_trial
     from ..errors import AgbrError
     from . import writer
-    from .blueprint import blueprint
 
     model_path = os.environ.get("AGBR_MODEL")
     try:  # the content sniffed as mocap: a reading error is a real error, reported with file and line
@@ -86,8 +85,7 @@ def _run(args) -> int:
         return 1
     prefix = args.entity_path_prefix or ""
     # a blueprint only for a recording of our own; never override the layout of a recording being added to
-    weighted = [n for n, p in preds.items() if p.weights is not None]
-    bp = None if args.opened_application_id else blueprint(list(preds), weighted, prefix=prefix)
+    bp = None if args.opened_application_id else writer.recording_blueprint(trial, preds, pose=pose, prefix=prefix)
     rec.stdout(default_blueprint=bp)
     writer.log_annotated_trial(rec, trial, preds, summary=summary, pose=pose, v_body=v, prefix=prefix)
     rec.flush()

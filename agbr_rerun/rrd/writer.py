@@ -2,7 +2,9 @@
 
 Everything is logged columnar (`send_columns`), `log_time` is off and the recording id is derived from the
 trial's content, so the same inputs give the same data. Entity paths are relative to an optional prefix
-(the importer's `--entity-path-prefix`).
+(the importer's `--entity-path-prefix`). Each source (truth, every model) has one style (`style.styles`)
+logged as static components on each of its entities. A scalar series gets an empty row at the first
+missing frame of every gap, which the viewer draws as a break in the line.
 """
 from __future__ import annotations
 
@@ -15,16 +17,17 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pyarrow as pa
 import rerun as rr
-from scipy.spatial.transform import Rotation
 from rerun.encodings import Vec3DBatch
+from scipy.spatial.transform import Rotation
 
 from ..atomic import atomic_path
 from ..config import is_body_marker
 from ..errors import AgbrError
-from .blueprint import COORDS_D, COORDS_V, prefixed
 from ..se2 import compose, integrate_body_velocity, stride_batch
 from ..trial import Trial
-from .blueprint import shared_blueprint
+from .blueprint import COORDS_D, COORDS_V, Framing, blueprint, prefixed
+from .skeleton import body_extent, skeleton_edges
+from .style import Style, component_colors, component_names, rgba, styles, truth_style
 
 if TYPE_CHECKING:
     from ..pipeline import TrialPrediction
@@ -32,6 +35,13 @@ if TYPE_CHECKING:
 APP_ID = "agbr_rerun"
 _STRIP_TYPE = rr.components.LineStrip3DBatch([]).as_arrow_array().type  # Arrow type of one LineStrip3D
 _NS = uuid.UUID("5b0f7e2c-3d8e-4d43-9a51-7f6c2b1a0e42")
+#: squared Mahalanobis radius of the 90 % region of a 2D Gaussian: chi2(2).ppf(0.9) = −2 ln 0.1
+CHI2_2D_90 = -2.0 * np.log(0.1)
+ELLIPSE_POINTS = 33
+# marker and stick-figure colours that read on the viewer's dark and light themes, apart from the models'
+BODY_MARKER_COLOR = "#6d4c41"
+SHAPE_MARKER_COLOR = "#ffb300"
+SKELETON_COLOR = "#a1887f"
 
 
 def recording_id_for(trial: Trial, salt: str = "") -> str:
@@ -59,24 +69,50 @@ def new_recording(
     return rec
 
 
-def log_mocap(rec: rr.RecordingStream, trial: Trial, *, prefix: str = "") -> None:
-    """Markers (Points3D per frame, class ids = marker index, labels via an AnnotationContext) and every
-    6D body (Transform3D per frame at /world/bodies/<name>, lost frames skipped)."""
+def log_mocap(rec: rr.RecordingStream, trial: Trial, *, prefix: str = "", extent: float | None = None) -> None:
+    """Markers (Points3D per frame, class ids = marker index, names and colours (body / shape markers) via
+    an AnnotationContext; names show on hover, not as labels), the stick figure (/world/skeleton, one
+    LineStrips3D of segments per frame, `skeleton.skeleton_edges`) and every 6D body (Transform3D per
+    frame at /world/bodies/<name>, lost frames skipped). Marker radius: 2.5 % of the robot's size
+    (`extent`, m; default `skeleton.body_extent`)."""
     T, M, _ = trial.markers.shape
     path = prefixed(prefix, "/world/markers")
     ok = _finite_rows(trial.markers)
+    extent = body_extent(trial.markers) if extent is None else extent
     rec.log(
         path,
-        rr.AnnotationContext([rr.ClassDescription(info=rr.AnnotationInfo(id=i, label=n))
-                              for i, n in enumerate(trial.marker_names)]),
+        rr.AnnotationContext([
+            rr.ClassDescription(info=rr.AnnotationInfo(
+                id=i, label=n, color=rgba(BODY_MARKER_COLOR if is_body_marker(n) else SHAPE_MARKER_COLOR)))
+            for i, n in enumerate(trial.marker_names)]),
         static=True,
     )
+    rec.log(path, rr.Points3D.from_fields(radii=[0.025 * extent], show_labels=False), static=True)
     cols = rr.Points3D.columns(
         positions=trial.markers[ok], class_ids=np.broadcast_to(np.arange(M, dtype=np.uint16), (T, M))[ok]
     )
     rec.send_columns(path, indexes=_index(trial.times, np.arange(T)), columns=cols.partition(ok.sum(axis=1)))
+    log_skeleton(rec, prefixed(prefix, "/world/skeleton"), trial.times, trial.markers,
+                 skeleton_edges(trial.markers, trial.marker_names))
     for name, g in trial.bodies.items():
         _log_transforms(rec, prefixed(prefix, f"/world/bodies/{name}"), trial.times, g[:, :3, 3], g[:, :3, :3])
+
+
+def log_skeleton(rec, path: str, times: np.ndarray, markers: np.ndarray, edges: np.ndarray) -> None:
+    """Per frame the segments `edges` (E, 2) between markers (T, M, 3) as 2-point line strips; a segment
+    with a missing end is left out of that frame."""
+    if not len(edges):
+        return
+    rec.log(path, rr.LineStrips3D.from_fields(colors=[rgba(SKELETON_COLOR)], radii=rr.Radius.ui_points([1.5])),
+            static=True)
+    seg = markers[:, edges]  # (T, E, 2, 3)
+    ok = _finite_rows(seg.reshape(len(seg), len(edges), 6))
+    n = int(ok.sum())
+    pts = seg[ok].reshape(2 * n, 3)
+    strips = pa.ListArray.from_arrays(np.arange(0, 2 * n + 1, 2, dtype=np.int32), Vec3DBatch(pts).as_arrow_array(),
+                                      type=_STRIP_TYPE)
+    rec.send_columns(path, indexes=_index(times, np.arange(len(times))),
+                     columns=rr.LineStrips3D.columns(strips=strips).partition(ok.sum(axis=1)))
 
 
 def _log_transforms(rec, path: str, times: np.ndarray, t: np.ndarray, R: np.ndarray, axis_length: float = 0.1):
@@ -113,41 +149,86 @@ def _finite_rows(a: np.ndarray) -> np.ndarray:
     return ok
 
 
-def _index(times: np.ndarray, frames: np.ndarray, strides: np.ndarray | None = None) -> list[rr.TimeColumn]:
+def _index(times: np.ndarray, frames: np.ndarray) -> list[rr.TimeColumn]:
+    """The `frame` and `time` index columns of rows at `frames`."""
     # integer nanoseconds: Rerun's float path is slower and truncates (1/120 s → 8333333 ns, 2/120 → 16666666)
     ns = np.round(times[frames] * 1e9).astype("timedelta64[ns]")
-    cols = [rr.TimeColumn("frame", sequence=frames), rr.TimeColumn("time", duration=ns)]
-    return cols if strides is None else [rr.TimeColumn("stride", sequence=strides), *cols]
+    return [rr.TimeColumn("frame", sequence=frames), rr.TimeColumn("time", duration=ns)]
+
+
+def gap_rows(ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows to log for a series whose rows `ok` (N,) hold data: (rows (R,), has_data (R,)). Every data row,
+    plus the first missing row of each gap between two data rows, which is logged empty (a line break)."""
+    ok = np.asarray(ok, bool)
+    brk = np.zeros_like(ok)
+    if ok.any():
+        last = np.flatnonzero(ok)[-1]
+        brk[1:] = ok[:-1] & ~ok[1:]
+        brk[last:] = False  # nothing after the last data row: no break needed
+    rows = np.flatnonzero(ok | brk)
+    return rows, ok[rows]
+
+
+def send_series(rec, path: str, times: np.ndarray, frames: np.ndarray, values: np.ndarray,
+                gaps: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+    """Scalars `values` (N,) or (N, K) at `frames` (N,) to `path`: rows with a NaN are skipped and every gap
+    in the data gets one empty row (see `gap_rows`; pass `gaps` when already computed)."""
+    values = np.asarray(values, float)
+    ok = np.isfinite(values) if values.ndim == 1 else _finite_rows(values)
+    rows, has = gaps if gaps is not None else gap_rows(ok)
+    if not has.any():
+        return
+    K = 1 if values.ndim == 1 else values.shape[1]
+    data = values[ok] if values.ndim == 1 else values[ok].ravel()
+    cols = rr.Scalars.columns(scalars=data)
+    rec.send_columns(path, indexes=_index(times, frames[rows]),
+                     columns=cols if has.all() and K == 1 else cols.partition(np.where(has, K, 0)))
+
+
+def log_series_style(rec, path: str, style: Style, *, names: Sequence[str] | None = None,
+                     colors: np.ndarray | None = None, points: bool = False) -> None:
+    """Static SeriesLines (or SeriesPoints when `points`) of `style` at `path` (several series: `names`,
+    `colors`)."""
+    if points:
+        rec.log(path, rr.SeriesPoints(colors=[style.color], names=[style.label], marker_sizes=[2.5]), static=True)
+        return
+    rec.log(path, rr.SeriesLines(colors=[style.color] if colors is None else colors,
+                                 names=[style.label] if names is None else list(names),
+                                 widths=[style.width] * (1 if names is None else len(names))), static=True)
 
 
 def log_scalars(
     rec: rr.RecordingStream, path: str, times: np.ndarray, frames: np.ndarray, values: np.ndarray,
-    names: Sequence[str], strides: np.ndarray | None = None,
+    names: Sequence[str], style: Style | None = None,
 ) -> None:
-    """One entity per column: `<path>/<names[j]>` gets values[:, j] at `frames` (and `strides`) (N,);
-    rows with NaN are skipped."""
+    """One entity per column: `<path>/<names[j]>` gets values[:, j] at `frames` (N,); rows with NaN are
+    skipped and each gap gets an empty row (a line break); with `style` also the static SeriesLines."""
     values = np.asarray(values, float)
     finite = np.isfinite(values)
-    prev = None
+    prev, gaps = None, None
     for j, n in enumerate(names):
         ok = finite[:, j]
+        if style is not None:
+            log_series_style(rec, f"{path}/{n}", style)
         if ok.any():
             if prev is None or not np.array_equal(ok, prev):
-                # the columns usually share one mask: the index columns are then built once
-                idx, prev = _index(times, frames[ok], None if strides is None else strides[ok]), ok
-            rec.send_columns(f"{path}/{n}", indexes=idx, columns=rr.Scalars.columns(scalars=values[ok, j]))
+                # the columns usually share one mask: the rows are then found once
+                gaps, prev = gap_rows(ok), ok
+            send_series(rec, f"{path}/{n}", times, frames, values[:, j], gaps)
 
 
-def log_velocity(rec: rr.RecordingStream, source: str, times: np.ndarray, v: np.ndarray, *, prefix: str = "") -> None:
+def log_velocity(rec: rr.RecordingStream, source: str, times: np.ndarray, v: np.ndarray, *, prefix: str = "",
+                 style: Style | None = None) -> None:
     """Per-frame body velocity (T, 3) at /velocity/<source>/{vx,vy,omega} (m/s, m/s, rad/s)."""
-    log_scalars(rec, prefixed(prefix, f"/velocity/{source}"), times, np.arange(len(times)), v, COORDS_V)
+    log_scalars(rec, prefixed(prefix, f"/velocity/{source}"), times, np.arange(len(times)), v, COORDS_V, style)
 
 
-def log_stride_values(rec, path: str, times: np.ndarray, stride_starts: np.ndarray, values: np.ndarray) -> None:
-    """Per-stride (S, 3) values at `<path>/{x,y,theta}`, indexed by stride and by each stride's start
-    frame/time (so in a frame view the plot shows the current stride's value)."""
+def log_stride_values(rec, path: str, times: np.ndarray, stride_starts: np.ndarray, values: np.ndarray,
+                      style: Style | None = None) -> None:
+    """Per-stride (S, 3) values at `<path>/{x,y,theta}`, stamped at each stride's start frame/time (a stride
+    without a value, e.g. across a data gap, breaks the line)."""
     s = np.asarray(stride_starts[:-1], np.int64)
-    log_scalars(rec, path, times, s, values, COORDS_D, strides=np.arange(len(s)))
+    log_scalars(rec, path, times, s, values, COORDS_D, style)
 
 
 def predicted_paths(pose: np.ndarray, v: np.ndarray, stride_starts: np.ndarray, dt: float) -> list[np.ndarray]:
@@ -168,12 +249,9 @@ def true_paths(pose: np.ndarray, stride_starts: np.ndarray) -> list[np.ndarray]:
     return [pose[a : min(b + 1, len(pose))] for a, b in zip(s[:-1], s[1:])]
 
 
-def log_paths(
-    rec, path: str, times: np.ndarray, stride_starts: np.ndarray, paths: Sequence[np.ndarray], *, height: float = 0.0
-) -> None:
-    """One LineStrips3D row per stride (planar paths drawn at z = `height`), non-finite points dropped."""
-    if not len(paths):
-        return
+def _strips(paths: Sequence[np.ndarray], height: float) -> tuple[pa.Array, np.ndarray]:
+    """One Arrow LineStrip3D array from planar paths (x, y, ...) drawn at z = `height`, non-finite points
+    dropped; and the number of points kept per path."""
     flat = np.concatenate(paths)
     sid = np.repeat(np.arange(len(paths)), [len(p) for p in paths])
     ok = _finite_rows(flat[:, :2])
@@ -182,38 +260,93 @@ def log_paths(
     # one Arrow list array from the flat points and offsets: a list of strips is converted strip by strip
     strips = pa.ListArray.from_arrays(np.r_[0, np.cumsum(lengths)].astype(np.int32), Vec3DBatch(pts).as_arrow_array(),
                                       type=_STRIP_TYPE)
+    return strips, lengths
+
+
+def log_paths(
+    rec, path: str, times: np.ndarray, stride_starts: np.ndarray, paths: Sequence[np.ndarray], *, height: float = 0.0,
+    style: Style | None = None,
+) -> None:
+    """One LineStrips3D row per stride (planar paths drawn at z = `height`, stamped at the stride's start
+    frame), non-finite points dropped; with `style` its colour and width as static components."""
+    if not len(paths):
+        return
+    if style is not None:
+        rec.log(path, rr.LineStrips3D.from_fields(colors=[style.color], radii=rr.Radius.ui_points([style.width])),
+                static=True)
+    strips, _ = _strips(paths, height)
     rec.send_columns(
         path,
-        indexes=_index(times, np.asarray(stride_starts[:-1], np.int64), np.arange(len(paths))),
+        indexes=_index(times, np.asarray(stride_starts[:-1], np.int64)),
         columns=rr.LineStrips3D.columns(strips=strips).partition(np.ones(len(paths), np.int64)),
     )
 
 
-def log_weights(rec, path: str, times: np.ndarray, weights: np.ndarray, stride_starts: np.ndarray | None = None) -> None:
-    """Branch weights (T, K) at `<path>/weights` (one named series per component, rows with NaN skipped),
-    the dominant component at `<path>/dominant`, the weight entropy (nats) at `<path>/entropy`, and per
-    stride the mean weights at `<path>/stride_mean`."""
+def uncertainty_ellipses(pose: np.ndarray, stride_starts: np.ndarray, disp: np.ndarray, cov: np.ndarray,
+                         n: int = ELLIPSE_POINTS) -> np.ndarray:
+    """(S, n, 2) world-frame outline of the 90 % region of each stride's predicted end (x, y): the ellipse
+    {d : (d − disp)ᵀ Σ⁻¹ (d − disp) = chi2₂(0.9)} with Σ = cov[:, :2, :2] in the stride-start frame, moved
+    into the world by the true stride-start pose. Strides without a finite covariance are NaN."""
+    s = np.asarray(stride_starts[:-1], np.int64)
+    C = np.asarray(cov, float)[:, :2, :2]
+    good = _finite_rows(C.reshape(len(C), 4)) & _finite_rows(np.asarray(disp, float)[:, :2])
+    C = np.where(good[:, None, None], C, np.eye(2))
+    lam, vec = np.linalg.eigh(0.5 * (C + np.swapaxes(C, 1, 2)))
+    axes = vec * np.sqrt(np.clip(lam, 0.0, None) * CHI2_2D_90)[:, None, :]  # columns: scaled principal axes
+    a = np.linspace(0.0, 2 * np.pi, n)
+    circle = np.stack([np.cos(a), np.sin(a)])  # (2, n)
+    local = np.asarray(disp, float)[:, None, :2] + np.einsum("sij,jn->sni", axes, circle)
+    c, si = np.cos(pose[s, 2])[:, None], np.sin(pose[s, 2])[:, None]
+    world = np.stack([pose[s, 0:1] + c * local[..., 0] - si * local[..., 1],
+                      pose[s, 1:2] + si * local[..., 0] + c * local[..., 1]], axis=-1)
+    world[~good] = np.nan
+    return world
+
+
+def log_stride_starts(rec, path: str, times: np.ndarray, pose: np.ndarray, stride_starts: np.ndarray, *,
+                      height: float, radius: float) -> None:
+    """One point per stride at its true start pose (stamped at the start frame): the stride starts."""
+    s = np.asarray(stride_starts[:-1], np.int64)
+    ok = _finite_rows(pose[s, :2])
+    if not ok.any():
+        return
+    rec.log(path, rr.Points3D.from_fields(colors=[truth_style("truth").color], radii=[radius]), static=True)
+    pts = np.column_stack([pose[s[ok], :2], np.full(ok.sum(), height)])
+    rec.send_columns(path, indexes=_index(times, s[ok]), columns=rr.Points3D.columns(positions=pts))
+
+
+def log_weights(rec, path: str, times: np.ndarray, weights: np.ndarray, stride_starts: np.ndarray | None = None,
+                style: Style | None = None) -> None:
+    """Branch weights (T, K) at `<path>/weights` (one named, coloured series per component k00…, rows with
+    NaN skipped, gaps broken), the dominant component at `<path>/dominant` (points), the weight entropy
+    (nats) at `<path>/entropy`, and per stride the mean weights at `<path>/stride_mean`."""
     W = np.asarray(weights, float)
     K = W.shape[1]
-    names = [f"k{k:02d}" for k in range(K)]
-    ok = np.flatnonzero(_finite_rows(W))
-    rec.log(f"{path}/weights", rr.SeriesLines(names=names), static=True)
-    rec.log(f"{path}/stride_mean", rr.SeriesLines(names=names), static=True)
-    if ok.size == 0:
+    names, colors = component_names(K), component_colors(K)
+    style = style or Style("model", (200, 200, 200, 255), 1.5)
+    ok = _finite_rows(W)
+    for e in ("weights", "stride_mean"):
+        rec.log(f"{path}/{e}", rr.SeriesLines(names=names, colors=colors, widths=[1.5] * K), static=True)
+    log_series_style(rec, f"{path}/dominant", Style(f"{style.label} dominant branch", style.color, style.width),
+                     points=True)
+    log_series_style(rec, f"{path}/entropy", Style(f"{style.label} entropy (nats)", style.color, style.width))
+    if not ok.any():
         return
-    idx, Wk = _index(times, ok), (W if ok.size == len(W) else W[ok])
-    rec.send_columns(f"{path}/weights", indexes=idx, columns=rr.Scalars.columns(scalars=Wk))
-    rec.send_columns(f"{path}/dominant", indexes=idx, columns=rr.Scalars.columns(scalars=Wk.argmax(1).astype(float)))
+    frames = np.arange(len(W))
+    gaps = gap_rows(ok)
+    Wk = W[ok]
+    send_series(rec, f"{path}/weights", times, frames, W, gaps)
+    dominant = np.full(len(W), np.nan)
+    dominant[ok] = Wk.argmax(1)
+    send_series(rec, f"{path}/dominant", times, frames, dominant, gaps)
     # −Σ w log w with 0 log 0 = 0; one masked log is half the time of scipy.special.entr on (T, K)
     logW = np.log(Wk, out=np.zeros_like(Wk), where=Wk > 0)
-    entropy = -np.einsum("ij,ij->i", Wk, logW)
-    rec.send_columns(f"{path}/entropy", indexes=idx, columns=rr.Scalars.columns(scalars=entropy))
+    entropy = np.full(len(W), np.nan)
+    entropy[ok] = -np.einsum("ij,ij->i", Wk, logW)
+    send_series(rec, f"{path}/entropy", times, frames, entropy, gaps)
     if stride_starts is not None and len(stride_starts) > 1:
         mean = stride_mean(W, stride_starts)
-        good = np.isfinite(mean).all(axis=1)
-        if good.any():
-            sidx = _index(times, np.asarray(stride_starts[:-1], np.int64)[good], np.flatnonzero(good))
-            rec.send_columns(f"{path}/stride_mean", indexes=sidx, columns=rr.Scalars.columns(scalars=mean[good]))
+        send_series(rec, f"{path}/stride_mean", times, np.asarray(stride_starts[:-1], np.int64), mean)
 
 
 def stride_mean(values: np.ndarray, stride_starts: np.ndarray) -> np.ndarray:
@@ -233,6 +366,49 @@ def log_summary(rec, markdown: str, *, prefix: str = "") -> None:
     rec.log(prefixed(prefix, "/summary"), rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN), static=True)
 
 
+def _as_dict(predictions) -> dict[str, "TrialPrediction"]:
+    return dict(predictions) if isinstance(predictions, Mapping) else {p.model_name: p for p in predictions}
+
+
+def log_legend(rec, path: str, sources: Mapping[str, Style]) -> None:
+    """Static legend for the 3D views: one short line per source in its colour and width, labelled with its
+    name, side by side (a 2D view of `path`)."""
+    st = list(sources.values())
+    x = 4.0 * np.arange(len(st))
+    strips = [np.array([[xi, 0.0], [xi + 1.0, 0.0]]) for xi in x]
+    rec.log(path, rr.LineStrips2D(strips, colors=[s.color for s in st], radii=rr.Radius.ui_points([2 * s.width for s in st])),
+            static=True)
+    rec.log(f"{path}/labels", rr.Points2D(np.column_stack([x + 0.5, np.full(len(st), 0.3)]), radii=[0.001],
+                                          labels=[s.label for s in st], colors=[s.color for s in st]), static=True)
+
+
+def framing(trial: Trial, predictions: Mapping[str, "TrialPrediction"], pose: np.ndarray | None = None) -> Framing:
+    """What the layout needs to frame this trial: the robot's size and height, where the body starts, the
+    bounds of the whole path and the median stride duration."""
+    first = next(iter(predictions.values()), None)
+    pose = first.pose if first is not None else pose
+    extent = body_extent(trial.markers)
+    height = _body_height(trial)
+    stride_s = None
+    if first is not None and len(first.stride_starts) > 1:
+        stride_s = float(np.median(np.diff(np.asarray(first.stride_starts)))) / trial.rate
+    lo = hi = start = None
+    if pose is not None and np.isfinite(pose[:, :2]).any():
+        ok = _finite_rows(pose[:, :2])
+        xy = pose[ok, :2]
+        lo, hi, start = xy.min(axis=0), xy.max(axis=0), (*xy[0], height)
+    return Framing(extent=extent, height=height, rate=float(trial.rate), stride_s=stride_s,
+                   path_lo=None if lo is None else tuple(lo), path_hi=None if hi is None else tuple(hi),
+                   body_start=start)
+
+
+def recording_blueprint(trial: Trial, predictions=(), *, pose: np.ndarray | None = None, prefix: str = ""):
+    """The default layout of this trial's recording (`blueprint.blueprint`, framed by `framing`)."""
+    preds = _as_dict(predictions)
+    return blueprint(list(preds), [n for n, p in preds.items() if p.weights is not None], prefix=prefix,
+                     framing=framing(trial, preds, pose))
+
+
 def log_annotated_trial(
     rec: rr.RecordingStream,
     trial: Trial,
@@ -243,40 +419,58 @@ def log_annotated_trial(
     v_body: np.ndarray | None = None,
     prefix: str = "",
 ) -> None:
-    """Log a whole annotated trial: mocap, body pose and measured velocity (from the first prediction, or
-    the `pose` / `v_body` arrays), then per model its rollout velocity, per-stride paths, displacements,
-    residuals and branch weights, and the summary. `predictions` maps model name → TrialPrediction (a
-    sequence uses each `model_name`)."""
-    preds = dict(predictions) if isinstance(predictions, Mapping) else {p.model_name: p for p in predictions}
+    """Log a whole annotated trial: mocap and stick figure, body pose and measured velocity (from the first
+    prediction, or the `pose` / `v_body` arrays), stride starts, then per model its rollout velocity,
+    per-stride paths (and their 90 % uncertainty ellipses when the prediction has `disp_cov`),
+    displacements, residuals and branch weights, the legend and the summary. `predictions` maps model
+    name → TrialPrediction (a sequence uses each `model_name`)."""
+    preds = _as_dict(predictions)
     for name, p in preds.items():
         check_prediction(name, p, trial.n_frames)
-    log_mocap(rec, trial, prefix=prefix)
+    P = lambda path: prefixed(prefix, path)  # noqa: E731
+    extent = body_extent(trial.markers)
+    log_mocap(rec, trial, prefix=prefix, extent=extent)
     first = next(iter(preds.values()), None)
     if first is not None:
         pose, v_body = first.pose, first.v_body
     times = trial.times
     height = _body_height(trial)
+    sty = styles(list(preds))
+    legend = {"truth": sty["truth"]} if pose is not None or v_body is not None else {}
     if pose is not None:
         log_body_pose(rec, times, pose, height=height, prefix=prefix)
     if v_body is not None:
-        log_velocity(rec, "truth", times, v_body, prefix=prefix)
+        log_velocity(rec, "truth", times, v_body, prefix=prefix, style=sty["truth"])
     logged_segmentations: list[np.ndarray] = []
     for name, p in preds.items():
         starts = np.asarray(p.stride_starts, np.int64)
-        log_velocity(rec, name, times, p.v_rollout, prefix=prefix)
+        log_velocity(rec, name, times, p.v_rollout, prefix=prefix, style=sty[name])
         if not any(np.array_equal(starts, seen) for seen in logged_segmentations):
             # a segmentation not logged yet (the first model's is plain "truth") gets its own truth entity
             tname = "truth" if not logged_segmentations else f"truth_{name}"
+            tstyle = truth_style(tname)
             logged_segmentations.append(starts)
-            log_stride_values(rec, prefixed(prefix, f"/stride/{tname}"), times, starts, p.disp_true)
-            log_paths(rec, prefixed(prefix, f"/world/path/{tname}"), times, starts, true_paths(p.pose, starts))
-        log_stride_values(rec, prefixed(prefix, f"/stride/{name}"), times, starts, p.disp_pred)
+            log_stride_values(rec, P(f"/stride/{tname}"), times, starts, p.disp_true, tstyle)
+            log_paths(rec, P(f"/world/path/{tname}"), times, starts, true_paths(p.pose, starts), height=height,
+                      style=tstyle)
+            if tname == "truth" and len(starts) > 1:
+                log_stride_starts(rec, P("/world/stride_start"), times, p.pose, starts, height=height,
+                                  radius=0.04 * extent)
+        log_stride_values(rec, P(f"/stride/{name}"), times, starts, p.disp_pred, sty[name])
         resid = np.asarray(p.disp_pred) - np.asarray(p.disp_true)
-        log_stride_values(rec, prefixed(prefix, f"/residual/{name}"), times, starts, resid)
+        log_stride_values(rec, P(f"/residual/{name}"), times, starts, resid, sty[name])
         paths = predicted_paths(p.pose, p.v_rollout, starts, 1.0 / trial.rate)
-        log_paths(rec, prefixed(prefix, f"/world/path/{name}"), times, starts, paths)
+        log_paths(rec, P(f"/world/path/{name}"), times, starts, paths, height=height, style=sty[name])
+        cov = getattr(p, "disp_cov", None)
+        if cov is not None and len(starts) > 1:
+            ell = uncertainty_ellipses(p.pose, starts, p.disp_pred, cov)
+            log_paths(rec, P(f"/world/uncertainty/{name}"), times, starts, list(ell), height=height,
+                      style=Style(sty[name].label, sty[name].color, 1.0))
         if p.weights is not None:
-            log_weights(rec, prefixed(prefix, f"/branch/{name}"), times, p.weights, starts)
+            log_weights(rec, P(f"/branch/{name}"), times, p.weights, starts, style=sty[name])
+        legend[name] = sty[name]
+    if legend:
+        log_legend(rec, P("/legend"), legend)
     if summary is not None:
         log_summary(rec, summary, prefix=prefix)
 
@@ -288,6 +482,8 @@ def check_prediction(name: str, p: "TrialPrediction", n_frames: int) -> None:
     S = max(len(starts) - 1, 0)
     shapes = {"pose": (n_frames, 3), "v_body": (n_frames, 3), "v_rollout": (n_frames, 3),
               "disp_true": (S, 3), "disp_pred": (S, 3)}
+    if getattr(p, "disp_cov", None) is not None:
+        shapes["disp_cov"] = (S, 3, 3)
     bad = [f"{k} {np.shape(getattr(p, k))} (expected {v})" for k, v in shapes.items() if np.shape(getattr(p, k)) != v]
     if p.weights is not None and (np.ndim(p.weights) != 2 or len(p.weights) != n_frames):
         bad.append(f"weights {np.shape(p.weights)} (expected ({n_frames}, K))")
@@ -314,8 +510,8 @@ def write_rrd(
     v_body: np.ndarray | None = None,
 ) -> Path:
     """Write one trial's annotated recording to `path` (atomically) with the embedded blueprint."""
-    preds = dict(predictions) if isinstance(predictions, Mapping) else {p.model_name: p for p in predictions}
-    bp = shared_blueprint(tuple(preds), tuple(n for n, p in preds.items() if p.weights is not None))
+    preds = _as_dict(predictions)
+    bp = recording_blueprint(trial, preds, pose=pose)
     rec = new_recording(trial)
     with atomic_path(path) as tmp:
         rec.save(str(tmp), default_blueprint=bp)
