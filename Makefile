@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test bench viewer-check clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -22,6 +22,12 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	env -u RERUN PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(PY) bench/run.py
+
+# the recordings in the real Rerun web viewer (headless Chromium, installed from Debian when missing): a
+# screenshot per tab in out/viewer/, fails when a view is empty; slow (minutes), so not part of `make test`
+viewer-check: $(STAMP)
+	command -v chromium >/dev/null 2>&1 || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium)
+	env -u RERUN PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(PY) tools/viewer_check.py --out out/viewer
 
 clean:
 	rm -rf out .pytest_cache build *.egg-info

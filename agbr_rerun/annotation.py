@@ -2,7 +2,6 @@
 summary, and the Rerun recording of it all (`Annotation.save_rrd` / `Annotation.log_to`)."""
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -15,6 +14,7 @@ import polars.selectors as cs
 from scipy.stats import entropy
 
 from .rrd import writer as ro
+from .rrd.summary import summary_markdown
 from .errors import AgbrError, ModelError
 from .evaluate import COORDS, loss_table
 from .trial import Trial
@@ -176,36 +176,6 @@ def _losses(preds: Mapping[str, "TrialPrediction"]) -> list[dict[str, Any]]:
     rows = loss_table({("trial", n): (np.asarray(p.disp_pred, float).reshape(-1, 3),
                                       np.asarray(p.disp_true, float).reshape(-1, 3)) for n, p in preds.items()})
     return [{k: v for k, v in r.items() if k != "set"} for r in rows]
-
-
-def _fmt(v: Any) -> str:
-    return f"{v:.3f}" if isinstance(v, float) else str(v)
-
-
-def summary_markdown(trial: Trial, losses: Sequence[Mapping[str, Any]], params: Mapping[str, Mapping[str, Any]]) -> str:
-    """Markdown: per-model loss table, model parameters and the trial's provenance."""
-    from ._version import __version__
-
-    src = trial.source or {}
-    lines = [f"# {Path(str(trial.path or 'trial')).name}", "",
-             "## Loss per model (this trial)", "",
-             "Loss = Σ_c RMS(residual_c) / (√2 · std(truth_c)); 0 perfect, ≈ 2.12 predicting the mean, → 3 random.", "",
-             "| model | loss | RMS x (m) | RMS y (m) | RMS θ (rad) | strides |", "|---|---|---|---|---|---|"]
-    lines += ["| " + " | ".join([r["model"], *(_fmt(r[k]) for k in ("loss", "rms_x", "rms_y", "rms_theta")),
-                                 str(r["n_strides"])]) + " |" for r in losses]
-    lines += ["", "## Models", ""]
-    for name, p in params.items():
-        lines.append(f"- **{name}**: " + (", ".join(f"`{k}={v}`" for k, v in p.items()) or "(no parameters exposed)"))
-    header = src.get("header") or {}
-    lines += ["", "## Data", "",
-              f"- source: `{src.get('path', '?')}` ({src.get('format', '?')})",
-              f"- {trial.n_frames} frames at {trial.rate:g} Hz, {len(trial.marker_names)} markers, "
-              f"bodies: {', '.join(trial.bodies) or 'none'}",
-              f"- conditions: `{json.dumps(trial.conditions, sort_keys=True)}`"]
-    if header:
-        lines.append("- header: " + ", ".join(f"`{k}`: {str(v)[:80]}" for k, v in list(header.items())[:12]))
-    lines.append(f"- written by agbr-rerun {__version__}")
-    return "\n".join(lines) + "\n"
 
 
 def rrd_name(path: str | os.PathLike[str]) -> str:

@@ -1,5 +1,8 @@
 """Writing one annotated trial's .rrd (`Annotation.save_rrd`) vs the floor: a bare `send_columns` of the
-same, already computed arrays into a file recording. Target: ratio ≤ 1.5."""
+same, already computed arrays into a file recording (markers, stick figure, bodies, body pose, stride
+starts, uncertainty ellipses when the models give a covariance, velocities, per-stride values, paths,
+branch weights). Ours also computes them, logs the static styles, legend, summary and blueprint, and
+the gap-break rows. Target: ratio ≤ 1.5."""
 from __future__ import annotations
 
 import sys
@@ -29,6 +32,19 @@ def _arrays(ann) -> list[tuple]:
     ids = np.broadcast_to(np.arange(ok.shape[1], dtype=np.uint16), ok.shape)[ok]
     out.append(("/world/markers", np.arange(T), None, rr.Points3D,
                 dict(positions=trial.markers[ok], class_ids=ids), ok.sum(1)))
+    from agbr_rerun.rrd.skeleton import skeleton_edges
+
+    edges = skeleton_edges(trial.markers, trial.marker_names)
+    seg = trial.markers[:, edges]
+    sok = np.isfinite(seg).all(axis=(2, 3))
+    # the segments as one Arrow array, computed before timing like every other array here
+    import pyarrow as pa
+    from rerun.encodings import Vec3DBatch
+
+    n = int(sok.sum())
+    strips = pa.ListArray.from_arrays(np.arange(0, 2 * n + 1, 2, dtype=np.int32),
+                                      Vec3DBatch(seg[sok].reshape(2 * n, 3)).as_arrow_array(), type=ro._STRIP_TYPE)
+    out.append(("/world/skeleton", np.arange(T), None, rr.LineStrips3D, dict(strips=strips), sok.sum(1)))
     for name, G in trial.bodies.items():
         b = np.flatnonzero(np.isfinite(G).all(axis=(1, 2)))
         out.append((f"/world/bodies/{name}", b, None, rr.Transform3D,
@@ -42,18 +58,24 @@ def _arrays(ann) -> list[tuple]:
             f = np.flatnonzero(np.isfinite(v[:, j]))
             out.append((f"/velocity/{n}/{c}", f, None, rr.Scalars, dict(scalars=v[f, j]), None))
     s = np.asarray(first.stride_starts[:-1])
+    out.append(("/world/stride_start", s, None, rr.Points3D, dict(positions=np.c_[first.pose[s, :2], 0 * s]), None))
+    for n, p in ann.predictions.items():
+        if getattr(p, "disp_cov", None) is not None:
+            ell = ro.uncertainty_ellipses(p.pose, p.stride_starts, p.disp_pred, p.disp_cov)
+            out.append((f"/world/uncertainty/{n}", s, None, rr.LineStrips3D,
+                        dict(strips=[np.c_[e, np.zeros(len(e))] for e in ell]), np.ones(len(s), int)))
     per_stride = {"/stride/truth": first.disp_true,
                   **{f"/stride/{n}": p.disp_pred for n, p in ann.predictions.items()},
                   **{f"/residual/{n}": p.disp_pred - p.disp_true for n, p in ann.predictions.items()}}
     for e, vals in per_stride.items():
         for j, c in enumerate(ro.COORDS_D):
             k = np.isfinite(vals[:, j])
-            out.append((f"{e}/{c}", s[k], np.flatnonzero(k), rr.Scalars, dict(scalars=vals[k, j]), None))
+            out.append((f"{e}/{c}", s[k], None, rr.Scalars, dict(scalars=vals[k, j]), None))
     paths = {"truth": ro.true_paths(first.pose, first.stride_starts),
              **{n: ro.predicted_paths(p.pose, p.v_rollout, p.stride_starts, 1 / trial.rate) for n, p in ann.predictions.items()}}
     for n, ps in paths.items():
         strips = [np.c_[q[np.isfinite(q).all(1), :2], np.zeros(np.isfinite(q).all(1).sum())] for q in ps]
-        out.append((f"/world/path/{n}", s, np.arange(len(s)), rr.LineStrips3D, dict(strips=strips), np.ones(len(strips), int)))
+        out.append((f"/world/path/{n}", s, None, rr.LineStrips3D, dict(strips=strips), np.ones(len(strips), int)))
     for n, p in ann.predictions.items():
         if p.weights is None:
             continue
@@ -64,7 +86,7 @@ def _arrays(ann) -> list[tuple]:
             out.append((f"/branch/{n}/{e}", f, None, rr.Scalars, kw, None))
         m = ro.stride_mean(p.weights, p.stride_starts)
         k = np.isfinite(m).all(1)
-        out.append((f"/branch/{n}/stride_mean", s[k], np.flatnonzero(k), rr.Scalars, dict(scalars=m[k]), None))
+        out.append((f"/branch/{n}/stride_mean", s[k], None, rr.Scalars, dict(scalars=m[k]), None))
     return out
 
 
@@ -88,7 +110,7 @@ def run(quick: bool = False) -> list[dict]:
         rec.save(str(tmp / "peer.rrd"))
         for entity, frames, strides, archetype, kw, lengths in arrays:
             cols = archetype.columns(**kw)
-            rec.send_columns(entity, indexes=ro._index(test.times, frames, strides),
+            rec.send_columns(entity, indexes=ro._index(test.times, frames),
                              columns=cols if lengths is None else cols.partition(lengths))
         rec.flush()
         rec.disconnect()

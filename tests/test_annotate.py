@@ -12,6 +12,7 @@ import agbr_rerun as ar
 from agbr_rerun.errors import ModelError
 from agbr_rerun.evaluate import stride_displacements
 from agbr_rerun.pipeline import MotilityPipeline
+from agbr_rerun.rrd.style import model_label
 from agbr_rerun.synth.bigant import simulate_bigant
 
 from _rrd import read_rrd, scalars, value_rows, verify
@@ -64,7 +65,7 @@ def test_losses_match_evaluate(fitted):
         p = ann.predictions[row["model"]]
         assert row["loss"] == pytest.approx(stride_loss(p.disp_pred, p.disp_true))
         assert row["n_strides"] == int(np.isfinite(p.disp_pred).all(1).sum())
-        assert f"| {row['model']} | {row['loss']:.3f} |" in ann.summary
+        assert f"| {model_label(row['model'])} | {row['loss']:.3f} |" in ann.summary
 
 
 def test_frames_table_and_weights(fitted):

@@ -51,7 +51,7 @@ def test_tsv_markers_pose_and_velocity_on_stdout(tsv):
     # the TSV holds mm with 3 decimals: metres agree to 1e-6 (float32 in the recording)
     np.testing.assert_allclose(np.array(pos[f]), trial.markers[f], atol=2e-6)
     names = [c["class_description"]["info"]["label"]
-             for c in static["/world/markers"].column("AnnotationContext:context").to_pylist()[0][0]]
+             for c in next(filter(None, static["/world/markers"].column("AnnotationContext:context").to_pylist()))[0]]
     assert names == trial.marker_names
     # body velocity from the file follows the simulator's true twist
     truth = tsv["sim"].truth.v_body

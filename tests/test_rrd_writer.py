@@ -170,7 +170,7 @@ def test_markers_body_and_gaps(scene):
     assert len(pos) == trial.n_frames
     assert len(pos[110]) == 4 and 2 not in ids[110] and len(pos[0]) == 5
     np.testing.assert_allclose(np.array(pos[110]), trial.markers[110][[0, 1, 3, 4]], atol=1e-6)
-    ctx = scene["data"][1]["/world/markers"].column("AnnotationContext:context").to_pylist()[0][0]
+    ctx = next(filter(None, scene["data"][1]["/world/markers"].column("AnnotationContext:context").to_pylist()))[0]
     assert [c["class_description"]["info"]["label"] for c in ctx] == trial.marker_names
     body = temporal["/world/body"]
     tr = np.array([r[0] for r in body.column("Transform3D:translation").to_pylist()])

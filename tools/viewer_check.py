@@ -277,26 +277,34 @@ def changed_fraction(img: np.ndarray, blank: np.ndarray, box, top: int, bottom: 
     return float((np.abs(a - b).max(axis=2) > 24).mean()) if a.size else 0.0
 
 
-def settle(browser: Browser, timeout: float, *, unlike: np.ndarray | None = None, interval: float = 5.0,
-           min_changed: float = 0.2) -> np.ndarray | None:
-    """Capture until two captures in a row agree (< 0.2 % of pixels differ) and, with `unlike`, the page
-    differs from `unlike` in at least `min_changed` of its pixels; the last capture (None on timeout)."""
+def recording_drawn(img: np.ndarray) -> bool:
+    """Whether the left column (3D views; below the top bar and its orange software-rendering notice,
+    above the time panel) shows coloured pixels, whose channels spread by more than 80: markers, paths.
+    The UI itself is grey, so until the recording's data arrive there are none."""
+    H, W = img.shape[:2]
+    box = img[int(0.08 * H):int(0.6 * H), : W // 2]
+    return bool(((box.max(axis=2) - box.min(axis=2)) > 80).mean() > 0.001)
+
+
+def settle(browser: Browser, timeout: float, *, interval: float = 3.0) -> np.ndarray | None:
+    """Capture until two captures in a row agree (< 0.2 % of the pixels differ); the last capture (None on
+    timeout). Its PNG bytes are left in `settle.png`."""
     t0, prev = time.monotonic(), None
     while time.monotonic() - t0 < timeout:
         time.sleep(interval)
         png = browser.screenshot()
         img = decode(png)
-        stable = prev is not None and (np.abs(img - prev).max(axis=2) > 24).mean() < 0.002
-        loaded = unlike is None or (np.abs(img - unlike).max(axis=2) > 24).mean() >= min_changed
-        if stable and loaded:
-            settle.png = png  # the PNG bytes of the returned capture
+        if prev is not None and (np.abs(img - prev).max(axis=2) > 24).mean() < 0.002:
+            settle.png = png
             return img
         prev = img
     return None
 
 
 def check_case(case: Case, chromium: str, out: Path, *, load_timeout: float, min_changed: float, say) -> list[dict]:
-    """Serve one recording, open it, capture every tab and its blank reference; one row per view."""
+    """Serve one recording, open it, capture every tab and its blank reference; one row per view. The
+    first tab is captured again (every 20 s) until all its views show something or `load_timeout` ends:
+    that is how long the viewer takes to load the recording."""
     from agbr_rerun.rrd import writer
     from agbr_rerun.rrd.blueprint import blueprint, tab_names
 
@@ -304,36 +312,48 @@ def check_case(case: Case, chromium: str, out: Path, *, load_timeout: float, min
     preds, weights = list(ann.predictions), list(ann.weights)
     frame = writer.framing(ann.trial, ann.predictions)
     rid = writer.recording_id_for(ann.trial)
-    rows = []
+    rows: list[dict] = []
     server = Server(case.rrd, out / f"{case.title}.server.log")
     user_dir = Path(tempfile.mkdtemp(prefix="viewer_check_"))
     browser = Browser(chromium, user_dir)
+
+    def capture(tab_index: int, prefix: str) -> tuple[np.ndarray, bytes]:
+        bp = blueprint(preds, weights, prefix=prefix, framing=frame, active_tab=tab_index)
+        send_blueprint(server.proxy, writer.APP_ID, rid, bp)
+        img = settle(browser, 300.0)
+        if img is None:
+            raise RuntimeError(f"{case.title}: the viewer never settled on tab {tab_index}")
+        return img, settle.png
+
+    def measure(tab: str, view: np.ndarray, blank: np.ndarray, path: Path) -> list[dict]:
+        top, bottom = viewport(blank)
+        out_rows = []
+        for name, box in view_boxes(tab, weights).items():
+            frac = changed_fraction(view, blank, box, top, bottom)
+            out_rows.append({"recording": case.title, "tab": tab, "view": name, "changed": round(frac, 4),
+                             "empty": frac < min_changed, "screenshot": str(path)})
+        return out_rows
+
     try:
-        welcome = decode(browser.screenshot())
         browser.call("Page.navigate", url=server.page)
-        say(f"{case.title}: waiting for the web viewer to load {case.rrd.name} (up to {load_timeout:.0f} s)")
-        if settle(browser, load_timeout, unlike=welcome, interval=10.0) is None:
-            raise RuntimeError(f"{case.title}: the viewer did not show the recording within {load_timeout:.0f} s")
+        say(f"{case.title}: loading {case.rrd.name} in the web viewer (up to {load_timeout:.0f} s)")
+        t0 = time.monotonic()
         for i, tab in enumerate(tab_names(preds, weights)):
             slug = "".join(ch if ch.isalnum() else "_" for ch in tab.lower()).strip("_")
-            caps = {}
-            for kind, prefix in (("view", ""), ("blank", "/__blank__")):
-                bp = blueprint(preds, weights, prefix=prefix, framing=frame, active_tab=i)
-                send_blueprint(server.proxy, writer.APP_ID, rid, bp)
-                img = settle(browser, 180.0)
-                if img is None:
-                    raise RuntimeError(f"{case.title}: the '{tab}' tab never settled")
-                caps[kind] = img
-                if kind == "view":
-                    path = out / f"{case.title}_{i}_{slug}.png"
-                    path.write_bytes(settle.png)
-            top, bottom = viewport(caps["blank"])
-            for name, box in view_boxes(tab, [f"{m}" for m in weights]).items():
-                frac = changed_fraction(caps["view"], caps["blank"], box, top, bottom)
-                rows.append({"recording": case.title, "tab": tab, "view": name, "changed": round(frac, 4),
-                             "empty": frac < min_changed, "screenshot": str(path)})
-            say(f"{case.title}: {tab}: " + ", ".join(f"{r['view']} {100 * r['changed']:.1f}%"
-                                                     for r in rows if r["tab"] == tab))
+            path = out / f"{case.title}_{i}_{slug}.png"
+            view, png = capture(i, "")
+            while i == 0 and not recording_drawn(view):
+                # until markers and paths are drawn, the recording has not arrived
+                if time.monotonic() - t0 > load_timeout:
+                    raise RuntimeError(f"{case.title}: the viewer did not show the recording within {load_timeout:.0f} s")
+                say(f"{case.title}: not loaded yet after {time.monotonic() - t0:.0f} s")
+                time.sleep(20.0)
+                view, png = capture(i, "")
+            blank, _ = capture(i, "/__blank__")
+            tab_rows = measure(tab, view, blank, path)
+            path.write_bytes(png)
+            rows += tab_rows
+            say(f"{case.title}: {tab}: " + ", ".join(f"{r['view']} {100 * r['changed']:.1f}%" for r in tab_rows))
     finally:
         browser.close()
         server.stop()

@@ -141,10 +141,10 @@ def blueprint(
         rrb.TextDocumentView(origin=P("/summary"), name="summary"),
     ]
     right = rrb.Tabs(*tabs, active_tab=active_tab)
-    # the views get the whole window; the time panel stays (collapsed to its scrubber) to move the cursor
+    # the views get the width of the window; the time panel stays, to move the cursor
     return rrb.Blueprint(rrb.Horizontal(spatial, right, column_shares=[1, 1]),
                          rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
-                         rrb.TimePanel(timeline="time", state="collapsed"))
+                         rrb.TimePanel(timeline="time", state="expanded"))
 
 
 def tab_names(model_names: Sequence[str] = (), weight_models: Sequence[str] = ()) -> list[str]:

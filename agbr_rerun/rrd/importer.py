@@ -74,7 +74,7 @@ def _run(args) -> int:
             ann = annotate(trial, [load_model(model_path)])
             preds, summary, pose, v = ann.predictions, ann.summary, None, None
         else:
-            from ..annotation import summary_markdown
+            from .summary import summary_markdown
 
             preds, summary = {}, summary_markdown(trial, [], {})
             pose, v = _kinematics(trial)

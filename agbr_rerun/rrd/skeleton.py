@@ -10,7 +10,7 @@ import numpy as np
 from ..config import is_body_marker
 
 
-def _median_distances(markers: np.ndarray, max_frames: int = 400) -> np.ndarray:
+def _median_distances(markers: np.ndarray, max_frames: int = 120) -> np.ndarray:
     """(M, M) median over frames of the distance between markers (NaN where never both seen)."""
     T = len(markers)
     sub = markers[:: max(1, T // max_frames)]
