@@ -278,11 +278,12 @@ def changed_fraction(img: np.ndarray, blank: np.ndarray, box, top: int, bottom: 
 
 
 def recording_drawn(img: np.ndarray) -> bool:
-    """Whether the left column (3D views; below the top bar and its orange software-rendering notice,
-    above the time panel) shows coloured pixels, whose channels spread by more than 80: markers, paths.
-    The UI itself is grey, so until the recording's data arrive there are none."""
+    """Whether the middle of the left column (3D views; below the top bar and its orange software-rendering
+    notice, right of where the sources panel of the welcome screen has its blue selection, above the time
+    panel) shows coloured pixels, whose channels spread by more than 80: markers, paths. The UI itself is
+    grey, so until the recording's data arrive there are none."""
     H, W = img.shape[:2]
-    box = img[int(0.08 * H):int(0.6 * H), : W // 2]
+    box = img[int(0.08 * H):int(0.6 * H), int(0.2 * W): W // 2]
     return bool(((box.max(axis=2) - box.min(axis=2)) > 80).mean() > 0.001)
 
 
