@@ -173,11 +173,17 @@ def _json_value(text: str):
 
 @command
 def _add_fit(sub) -> None:
-    p = sub.add_parser("fit", help="fit one motility-map model on training trials and save it (.npz)")
-    p.add_argument("train", nargs="+", help="training recordings (Qualisys TSV, CSV, csv.gz, MCAP)")
-    p.add_argument("--model", required=True, choices=list(MODEL_NAMES))
+    p = sub.add_parser("fit", help="fit one motility-map model on training trials and save it (.npz)",
+                       description="Without model options the validated configuration of the model is used (the "
+                                   "variant the experiments data file records as chosen for BigANT); model options "
+                                   "apply on top of it. --select chooses the variant by leave-one-trial-out "
+                                   "validation on the training trials instead.")
+    p.add_argument("train", nargs="+", help="training recordings (Qualisys TSV, CSV, csv.gz, MCAP, C3D, TRC, ...)")
+    p.add_argument("--model", default="agbr", choices=list(MODEL_NAMES), help="model family (default agbr)")
     p.add_argument("-o", "--output", required=True, help="model file to write (.npz)")
-    p.add_argument("-K", "--components", type=int, help=f"GBR/A-GBR mixture components (default {DEFAULT_COMPONENTS})")
+    p.add_argument("--select", action="store_true",
+                   help="choose the variant by leave-one-trial-out validation on the training trials (>= 2)")
+    p.add_argument("-K", "--components", type=int, help=f"GBR/A-GBR mixture components (paper: {DEFAULT_COMPONENTS})")
     p.add_argument("--slope", choices=["tls", "conditional"], help="GBR/A-GBR slope estimate")
     p.add_argument("--alpha", type=float, help="A-GBR augmentation ratio α")
     p.add_argument("--beta", type=float, help="A-GBR extrapolation factor β")
@@ -231,8 +237,8 @@ def _body_options(args) -> dict:
 
 def _run_fit(args) -> int:
     from . import read_trial
-    from .errors import AgbrError, ModelError
-    from .pipeline import MotilityPipeline
+    from .errors import AgbrError
+    from .selection import DEFAULT_EXPERIMENT, candidates, default_variant, make_pipeline, select
 
     params = {k: v for k, v in (("n_components", args.components), ("slope", args.slope), ("alpha", args.alpha),
                                 ("beta", args.beta), ("c", args.c), ("gamma", args.gamma)) if v is not None}
@@ -244,21 +250,44 @@ def _run_fit(args) -> int:
     try:
         opts = {"shape_dims": args.shape_dims} if args.shape_dims is not None else {}
         opts.update(_body_options(args))
+        if args.select and len(args.train) < 2:
+            raise ValueError(f"--select needs at least 2 training trials for leave-one-trial-out validation, "
+                             f"got {len(args.train)}")
         with _progress() as bar:
             task = bar.add_task("reading", total=len(args.train))
             trials = []
             for path in args.train:
                 trials.append(read_trial(path))
                 bar.advance(task)
-            bar.add_task(f"fitting {args.model}", total=None)
-            try:
-                pipe = MotilityPipeline(args.model, model_params=params, **opts)
-            except TypeError as exc:  # a parameter the chosen model does not take
-                raise ModelError(f"model {args.model!r}: {exc}") from None
-            pipe.fit(trials)
+            kins = None
+            if args.select:
+                bar.add_task(f"selecting {args.model} (leave one trial out)", total=None)
+                chosen, kins = select(args.model, trials, options=opts, params=params)
+                variant = next(v for v in candidates(args.model) if v.label == chosen.chosen)
+                record = chosen.record()
+            else:
+                variant = default_variant(args.model)
+                record = {"method": "validated default", "experiment": DEFAULT_EXPERIMENT, "family": args.model,
+                          "variant": variant.label}
+            record["overrides"] = dict(params)
+            bar.add_task(f"fitting {args.model} ({variant.label})", total=None)
+            pipe = make_pipeline(args.model, variant, params, **opts)
+            pipe.fit(trials, kins=kins)  # with --select, the kinematics the validation used
+            pipe.selection_ = record
             pipe.save(args.output)
     except (AgbrError, ValueError) as exc:
         return _fail("fit", exc)
+    if args.select:
+        print(f"selection of {args.model} by leave-one-trial-out validation on {len(trials)} trials "
+              "(mean per-stride loss on the held-out trial):")
+        for label, score in record["scores"].items():
+            folds = ", ".join(f"{x:.3f}" for x in record["fold_losses"][label])
+            mark = "  <- chosen" if label == record["variant"] else ""
+            print(f"  {label}: {score:.3f} ({folds}){mark}")
+        print(f"chose {record['variant']} (lowest validation loss)")
+    else:
+        print(f"configuration: {args.model}:{variant.label} (validated on the {DEFAULT_EXPERIMENT} experiment"
+              + (f"; overridden: {', '.join(f'{k}={v}' for k, v in params.items())}" if params else "") + ")")
     choice = pipe.body_choice_
     what = f"6D body {choice['body_name']}" if choice["body_name"] else ", ".join(choice["body"])
     print(f"body: {what} ({choice['reason']}); {len(choice['shape'])} shape markers, up axis {choice['up']}")

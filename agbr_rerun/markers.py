@@ -232,6 +232,7 @@ def estimate_belt(trial: Trial, body: list[str], up: str = "z") -> Treadmill:
         raise MocapFormatError(trial.path, "cannot estimate the treadmill belt: too few frames with the feet on the ground")
     best = None
     for j in (0, 1):
+        axis_best = None  # per axis the direction with the sharper peak (stance, not swing) ...
         for sign in (1.0, -1.0):
             u = -sign * v[:, j]  # the feet move backwards (−axis) at the belt speed
             u = u[(u > 0.05) & (u < 20.0)]
@@ -240,8 +241,12 @@ def estimate_belt(trial: Trial, body: list[str], up: str = "z") -> Treadmill:
             hist, edges = np.histogram(u, bins=np.arange(0.05, u.max() + 0.02, 0.02))
             mode = edges[hist.argmax()] + 0.01
             speed = float(np.median(u[np.abs(u - mode) < 0.1]))
-            if best is None or hist.max() > best[0]:
-                best = (hist.max(), sign * speed, AXES[order[j]])
+            if axis_best is None or hist.max() > axis_best[0]:
+                axis_best = (hist.max(), sign * speed, AXES[order[j]])
+        # ... and the axis with the faster belt: slow sideways sway piles into one bin more often than a
+        # fast belt's stance velocities, so peak heights do not compare across axes
+        if axis_best is not None and (best is None or abs(axis_best[1]) > abs(best[1])):
+            best = axis_best
     if best is None:
         raise MocapFormatError(trial.path, "cannot estimate the treadmill belt: the feet do not move horizontally")
     return Treadmill(best[1], best[2])

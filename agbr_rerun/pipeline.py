@@ -295,13 +295,15 @@ class MotilityPipeline:
         meta = {key: getattr(self, key) for key in _SAVED_OPTIONS} | {"rate": self.rate_}
         if getattr(self, "body_choice_", None) is not None:
             meta["body_choice"] = self.body_choice_
+        if getattr(self, "selection_", None) is not None:
+            meta["selection"] = self.selection_
         arrays = {} if self.body_layout_ is None else {"body_layout": self.body_layout_}
         return arrays, meta
 
     @classmethod
     def from_state(cls, arrays, meta) -> "MotilityPipeline":
         meta = {**_OPTIONAL_DEFAULTS, **meta}
-        unknown = set(meta) - set(_SAVED_OPTIONS) - {"rate", "body_choice"}
+        unknown = set(meta) - set(_SAVED_OPTIONS) - {"rate", "body_choice", "selection"}
         missing = set(_SAVED_OPTIONS) - set(meta)
         if unknown or missing or "rate" not in meta:
             raise ModelError(f"pipeline metadata does not match this version: unknown {sorted(unknown)}, "
@@ -311,6 +313,7 @@ class MotilityPipeline:
             setattr(self, key, meta[key])
         self.rate_ = meta["rate"]
         self.body_choice_ = meta.get("body_choice")
+        self.selection_ = meta.get("selection")
         self.body_layout_ = arrays.get("body_layout")
         return self
 
