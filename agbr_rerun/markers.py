@@ -226,7 +226,10 @@ def estimate_belt(trial: Trial, body: list[str], up: str = "z") -> Treadmill:
     if not ok.any():
         raise MocapFormatError(trial.path, "cannot estimate the treadmill belt: no shape marker has data")
     feet = np.array(shape)[ok][height[ok] <= np.quantile(height[ok], 0.25)]
-    v = np.gradient(trial.markers[:, feet], trial.times, axis=0).reshape(-1, 3)
+    # the mean frame interval, not the time stamps: exports that round them (the Fukuchi tables: 6/7 ms steps
+    # at 150 Hz) put the central differences in two clusters 2.5 % fast and 5 % slow, and the mode is one
+    step = (trial.times[-1] - trial.times[0]) / max(len(trial.times) - 1, 1)
+    v = np.gradient(trial.markers[:, feet], step, axis=0).reshape(-1, 3)
     v = v[np.isfinite(v).all(axis=1) & (np.abs(v[:, 2]) < 0.2)]
     if len(v) < 50:
         raise MocapFormatError(trial.path, "cannot estimate the treadmill belt: too few frames with the feet on the ground")
