@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ModelError
+from .errors import MocapFormatError, ModelError
 from .evaluate import stride_displacement_cov, stride_displacements
 from .kinematics import Kinematics, ShapeReducer, body_layout, compute_kinematics
 from .markers import (BodyChoice, MarkerRoles, Treadmill, add_belt_travel, choose_body, detect_up, estimate_belt,
@@ -133,7 +133,13 @@ class MotilityPipeline:
         with the body choice, the up axis and the treadmill belt used."""
         roles = self.roles()
         trial = rename_markers(trial, roles.rename)
-        choice = choose_body(trial, roles)
+        try:
+            choice = choose_body(trial, roles)
+        except MocapFormatError as exc:
+            if getattr(self, "body_choice_", None) is None:
+                raise
+            raise ModelError(f"{trial.path or 'trial'}: {exc.problem}, but model {self.name!r} was fitted on them "
+                             "(other markers than its training trials)") from None
         up = roles.up or (detect_up(trial, choice.body) if choice.body else "z")
         belt = None
         if self.treadmill == "auto":

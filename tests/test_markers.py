@@ -11,7 +11,7 @@ import numpy as np
 import polars as pl
 import pytest
 
-from agbr_rerun.errors import MocapFormatError
+from agbr_rerun.errors import MocapFormatError, ModelError
 from agbr_rerun.markers import (MarkerRoles, Treadmill, add_belt_travel, choose_body, detect_up, estimate_belt,
                                 make_z_up, rigid_clusters)
 from agbr_rerun.pipeline import MotilityPipeline, load_model
@@ -141,7 +141,7 @@ def test_pipeline_saves_the_choice_and_names_missing_markers(tmp_path, bigant):
     assert q.body_choice_ == choice
     np.testing.assert_array_equal(q.predict_trial(anon).v_rollout, p.predict_trial(anon).v_rollout)
     lacking = replace(anon, marker_names=[("X" if n == choice["body"][0] else n) for n in anon.marker_names])
-    with pytest.raises(MocapFormatError, match=rf"body markers \['{choice['body'][0]}'\] are not in the file"):
+    with pytest.raises(ModelError, match=rf"body markers \['{choice['body'][0]}'\] are not in the file"):
         q.predict_trial(lacking)
 
 

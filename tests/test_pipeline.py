@@ -185,5 +185,6 @@ def test_trial_with_other_markers_names_file_and_model(fitted):
     keep = [i for i, n in enumerate(held.marker_names) if n != held.marker_names[-1]]  # drop one foot marker
     fewer = Trial(held.times, held.markers[:, keep], [held.marker_names[i] for i in keep], held.rate,
                   held.bodies, held.conditions, {**held.source, "path": "/lab/fewer.tsv"})
-    with pytest.raises(ModelError, match=r"/lab/fewer\.tsv: \d+ shape coordinates, but model 'phase'"):
+    with pytest.raises(ModelError, match=r"/lab/fewer\.tsv: shape markers \['\w+'\] are not in the file, but model "
+                                         r"'phase' was fitted on them"):
         pipes["phase"].predict_trial(fewer)
