@@ -404,6 +404,12 @@ def _add_evaluate(sub) -> None:
     p.add_argument("-o", "--output", default="out/evaluate.json",
                    help="JSON summary to write (evaluation.npz with every prediction goes beside it)")
     p.add_argument("--markdown", help="also write the table as markdown to this file")
+    p.add_argument("--replicates", type=int, metavar="N",
+                   help="instead: score the frozen protocol on N fresh simulated trials per test condition "
+                        "(seeds from the protocol seed) with paired cluster-bootstrap 95 %% intervals")
+    p.add_argument("--protocol-seed", type=int, help="with --replicates: a fresh protocol seed instead of the frozen one")
+    p.add_argument("--replicate-experiments", nargs="+", choices=["bigant", "multipod", "speed", "patchant"],
+                   help="with --replicates: experiments to score (default: all four)")
     p.set_defaults(func=_run_evaluate)
 
 
@@ -414,6 +420,8 @@ def _run_evaluate(args) -> int:
 
     err = _console(stderr=True, log_path=False)
     recordings = args.recordings or _default_recordings()
+    if args.replicates is not None:
+        return _run_replicates(args, recordings, err)
     try:
         cfg = run_options(args.config, models=args.models, experiments=args.experiments,
                           n_components=args.components, seeds=args.seeds, quick=args.quick, select=args.select)
@@ -425,6 +433,29 @@ def _run_evaluate(args) -> int:
     out.width = max(out.width, 110)
     out.print(rich_table(result.summary))
     print(f"wrote {args.output} in {result.summary['seconds']:.1f} s")
+    return 0
+
+
+def _run_replicates(args, recordings, err) -> int:
+    import json
+
+    from .atomic import atomic_open
+    from .errors import AgbrError
+    from .experiments.replicates import replicate_markdown, run_replicates
+
+    try:
+        summary = run_replicates(args.replicates, recordings, experiments=args.replicate_experiments,
+                                 protocol_seed=args.protocol_seed, progress=_log_lines(err))
+        md = replicate_markdown(summary)
+        with atomic_open(args.output, "w", encoding="utf-8") as fh:
+            json.dump(summary, fh, indent=1)
+        if args.markdown:
+            with atomic_open(args.markdown, "w", encoding="utf-8") as fh:
+                fh.write(md + "\n")
+    except AgbrError as exc:
+        return _fail("evaluate", exc)
+    print(md)
+    print(f"wrote {args.output} in {summary['seconds']:.1f} s")
     return 0
 
 

@@ -35,7 +35,7 @@ def test_summary_has_every_model_and_reference_rows(quick_bigant):
     assert e["train_conditions"] == [0.5] and e["test_conditions"] == {"lower": [0.25], "higher": [0.75]}
     for ts in ("lower", "higher"):
         rows = e["test_sets"][ts]
-        assert set(rows) == {"phase", "geometric", "gbr", "agbr", "mean", "oracle"}
+        assert set(rows) == {"phase", "geometric", "gbr", "agbr", "gbr:paper", "train_mean", "ridge", "mean", "oracle"}
         n = {m: r["n_strides"] for m, r in rows.items()}
         assert len(set(n.values())) == 1 and n["mean"] >= 55  # same strides for every row: 2 trials × ~30
         # the mean row is 3/√2 by construction; the oracle (true v_b, measured strides) sits near 0
@@ -44,10 +44,18 @@ def test_summary_has_every_model_and_reference_rows(quick_bigant):
         for m in ("phase", "geometric", "gbr", "agbr"):
             assert np.isfinite(rows[m]["loss"]) and rows[m]["loss"] > rows["oracle"]["loss"]
             assert 0 < rows[m]["map_error"] < 3
+        # every row names its real configuration; the paper's GBR is branching with TLS slopes
+        assert rows["gbr"]["config"].startswith("classic GMR, slope conditional")
+        assert rows["gbr:paper"]["config"].startswith("branching, slope tls")
+        assert rows["mean"]["config"] == "test-set mean (uses test data)"
+        assert rows["train_mean"]["config"] == "training mean stride"
+        # the fair references see only training strides: finite, not the test-set identity
+        for ref in ("train_mean", "ridge"):
+            assert np.isfinite(rows[ref]["loss"]) and rows[ref]["loss"] != rows["mean"]["loss"]
     assert "guard_rate" in e["test_sets"]["lower"]["gbr"]
-    assert set(e["chosen"]) == {"phase", "geometric", "gbr", "agbr"}
+    assert set(e["chosen"]) == {"phase", "geometric", "gbr", "agbr", "gbr:paper"}
     table = markdown_table(s)
-    assert table.count("\n") == 1 + 2 * 6
+    assert table.count("\n") == 1 + 2 * 9 and "| test-set mean (uses test data) |" in table
 
 
 def test_predictions_and_pipelines_match_the_manifest(quick_bigant):
@@ -146,7 +154,7 @@ def test_cli_evaluate_writes_summary(tmp_path, capsys):
     assert rc == 0
     s = json.loads(out.read_text())
     rows = s["experiments"]["bigant"]["test_sets"]["higher"]
-    assert set(rows) == {"phase", "geometric", "mean", "oracle"}
+    assert set(rows) == {"phase", "geometric", "train_mean", "ridge", "mean", "oracle"}
     chosen = s["experiments"]["bigant"]["chosen"]
     assert chosen["phase"]["variant"] == "h0" and chosen["phase"]["params"]["n_harmonics"] == 0
     assert chosen["geometric"]["variant"] == CHOSEN["bigant"]["geometric"]  # the protocol's choice
@@ -201,7 +209,7 @@ def test_recordings_without_ground_truth(tmp_path):
     (tmp_path / "manifest.json").write_text(json.dumps(entries))
     res = run_experiments(tmp_path, models=["phase"])
     rows = res.summary["experiments"]["bigant"]["test_sets"]["lower"]
-    assert set(rows) == {"phase", "mean"} and "map_error" not in rows["phase"] and rows["phase"]["n_strides"] > 25
+    assert set(rows) == {"phase", "train_mean", "ridge", "mean"} and "map_error" not in rows["phase"] and rows["phase"]["n_strides"] > 25
     assert abs(rows["mean"]["loss"] - 3 / np.sqrt(2)) < 1e-9
     assert all(t.truth_v_body is None for ts in res.test_sets.values() for t in ts)
     ev = Evaluation.from_result(res)

@@ -5,6 +5,7 @@ The file (JSON: model parameters include None, e.g. the paper's ``guard``, which
 the standard library reads and writes it) holds::
 
     {"format": "agbr-experiments", "version": 1, "about": "...",
+     "protocol_seed": int, "replicates": {experiment: {...}},
      "experiments": {experiment: {"chosen": {family: label}}},
      "variants": {family: [{"label": str, "pipeline": {...}, "params": {...},
                             "recipe": "paper", "note": str}, ...]}}
@@ -54,6 +55,10 @@ class Protocol:
     chosen: dict[str, dict[str, str]]
     experiments: dict[str, dict[str, Any]] = field(default_factory=dict)
     path: Path | None = None
+    #: the seed every replicate trial's seed derives from (`synth.replicates`), None when not frozen
+    protocol_seed: int | None = None
+    #: the replicate experiments {experiment: {robot, fit, test_sets, ...}} (`experiments.replicates`)
+    replicates: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def variant(self, family: str, label: str) -> Variant:
         """The variant `label` of `family` (KeyError when there is none)."""
@@ -131,9 +136,16 @@ def load_protocol(path: str | Path = PROTOCOL_FILE) -> Protocol:
                 if label not in {v.label for v in variants.get(family, [])}:
                     raise ValueError(f"experiments.{exp}.chosen: {family} has no variant {label!r}")
             chosen[exp] = dict(ch)
+        seed = data.get("protocol_seed")
+        if seed is not None and not (isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0):
+            raise ValueError(f"protocol_seed must be a non-negative integer, got {seed!r}")
+        reps = data.get("replicates", {})
+        if not isinstance(reps, dict) or not all(isinstance(e, dict) and "robot" in e and "test_sets" in e
+                                                 for e in reps.values()):
+            raise ValueError("replicates must be an object {experiment: {robot, fit, test_sets, ...}}")
     except (TypeError, ValueError) as exc:
         raise MocapFormatError(path, str(exc)) from None
-    return Protocol(variants, chosen, {k: dict(v) for k, v in exps.items()}, path)
+    return Protocol(variants, chosen, {k: dict(v) for k, v in exps.items()}, path, seed, dict(reps))
 
 
 #: the shipped protocol, and its two tables as module constants

@@ -3,10 +3,12 @@
 For each experiment (BigANT-like: train s = 0.5, test 0.25 / 0.75; Multipod-like: train Δφ ∈
 {1.05, 1.1, 1.15}π, test the lower and higher groups) every model is fitted on the training trials and
 evaluated per stride on each test set (loss, residual RMS per coordinate, stride count) and per frame
-(motility-map error: one-step v_b from observed inputs vs the true v_b of the `.truth.npz`). Reference
-rows (`references.REFERENCES`): `mean` (each test stride predicted as the test set's mean displacement,
-loss 3/√2) and `oracle` (the true v_b, expressed in the measured body frame, integrated over each stride
-vs the measured displacement: the measurement-noise floor).
+(motility-map error: one-step v_b from observed inputs vs the true v_b of the `.truth.npz`). Every row
+carries `config`, the model's real configuration (`model_config`). Reference rows
+(`references.REFERENCES`): the fair `train_mean` (training mean stride) and `ridge` (per-stride ridge),
+and the test-data ones `mean` (each test stride predicted as the test set's mean displacement, loss 3/√2)
+and `oracle` (the true v_b, expressed in the measured body frame, integrated over each stride vs the
+measured displacement: the measurement-noise floor).
 
 Variants come from the protocol (`protocol.VARIANTS`, `protocol.CHOSEN`, read from `variants.json`).
 `select=True` fits each candidate variant on a validation split of the *training* conditions only
@@ -31,7 +33,36 @@ from ..evaluate import COORDS, residual_rms, stride_loss
 from ..pipeline import MotilityPipeline, TrialPrediction
 from .protocol import PROTOCOL, Protocol, Variant, load_protocol, parse_variants
 from .recordings import Recording, load_manifest, load_recordings
-from .references import REFERENCES
+from .references import REFERENCE_LABELS, REFERENCES
+
+#: the rows `run_experiments` fits by default: the four families and the paper's own GBR (branching, TLS)
+DEFAULT_MODELS: tuple[str, ...] = (*MODEL_NAMES, "gbr:paper")
+
+
+def model_config(family: str, pipeline: Mapping[str, Any], params: Mapping[str, Any]) -> str:
+    """A model's real configuration in one line, from its pipeline options and fitted parameters: for
+    GBR / A-GBR the weights (branching or classic GMR), slope, K and scaling; for A-GBR the augmentation
+    (extrapolate mode, β, refit K); the shape dimensions when set."""
+    parts = []
+    if family in MIXTURES:
+        parts += ["branching" if params.get("branching", True) else "classic GMR",
+                  f"slope {params.get('slope', '?')}", f"K={params.get('n_components', '?')}"]
+        if params.get("scale") not in (None, "eiv") or pipeline.get("feature_scale"):
+            parts.append(f"scale {pipeline.get('feature_scale') or params.get('scale')}")
+    if family == "agbr":
+        aug = f"aug {params.get('extrapolate', 'paper')} β={params.get('beta', 1.2)}"
+        if params.get("refit_components"):
+            aug += f" refit K={params['refit_components']}"
+        if params.get("warm_start") is False:
+            aug += " cold"
+        parts.append(aug)
+    if family == "phase":
+        parts.append(f"harmonics {params.get('n_harmonics', '?')}")
+    if family == "geometric":
+        parts.append(f"bins {params.get('n_bins', '?')}, harmonics {params.get('n_harmonics', '?')}")
+    if pipeline.get("shape_dims"):
+        parts.append(f"d={pipeline['shape_dims']}")
+    return ", ".join(parts)
 
 
 @dataclass
@@ -166,7 +197,7 @@ def _check_models(models: Sequence[str], table: Mapping[str, list[Variant]]) -> 
 
 def run_experiments(
     recordings_dir: str | Path = "recordings",
-    models: Sequence[str] = MODEL_NAMES,
+    models: Sequence[str] = DEFAULT_MODELS,
     quick: bool = False,
     *,
     experiments: Sequence[str] | None = None,
@@ -174,6 +205,7 @@ def run_experiments(
     variants: Mapping[str, Sequence] | None = None,
     n_components: int | None = None,
     seeds: int = 1,
+    select_seeds: int = 3,
     protocol: Protocol | str | Path | None = None,
     examples: Sequence[str] = (),
     progress: Callable[[str], None] | None = None,
@@ -190,12 +222,15 @@ def run_experiments(
     those families' candidates; they then start from their first variant.
     seeds: refit each model that has a `random_state` (GBR, A-GBR) with random_state r₀ … r₀ + seeds − 1
     (r₀ its variant's, 0 by default) and add each test row's `seed_losses`, `loss_mean` and `loss_se`
-    (standard error of the mean); `loss` stays r₀'s. Selection always uses r₀ only.
+    (standard error of the mean); `loss` stays r₀'s.
+    select_seeds: with `select`, each candidate's validation loss is the mean over random_states
+    r₀ … r₀ + select_seeds − 1 (models without a random_state are scored once).
     protocol: a `Protocol` or the path of an experiments data file (default: the shipped `variants.json`).
     examples: names in `EXAMPLES` whose figure data go to `ExperimentResult.examples`.
     """
-    if not (isinstance(seeds, int) and seeds >= 1):
-        raise ModelError(f"seeds must be a positive integer, got {seeds!r}")
+    for name, value in (("seeds", seeds), ("select_seeds", select_seeds)):
+        if not (isinstance(value, int) and value >= 1):
+            raise ModelError(f"{name} must be a positive integer, got {value!r}")
     unknown_examples = sorted(set(examples) - set(EXAMPLES))
     if unknown_examples:
         raise ModelError(f"unknown examples {unknown_examples}; choose from {sorted(EXAMPLES)}")
@@ -209,7 +244,7 @@ def run_experiments(
     frontend = MotilityPipeline("phase")
     exps = experiments or sorted({e["experiment"] for e in entries})
     summary: dict[str, Any] = {"recordings": str(root), "quick": quick, "select": select, "seeds": seeds,
-                               "experiments": {}}
+                               "select_seeds": select_seeds, "experiments": {}}
     result = ExperimentResult(summary, recordings=root)
     for exp in exps:
         mine = [e for e in entries if e["experiment"] == exp]
@@ -234,16 +269,19 @@ def run_experiments(
         for model in models:
             family = model.partition(":")[0]
             variant = _choose(exp, model, table, proto.chosen if family not in replaced else {}, select, quick,
-                              n_components, folds, es, say)
+                              n_components, folds, es, say, select_seeds)
             t1 = time.perf_counter()
             p = _make(family, variant, quick, n_components).fit(None, kins=[r.kin for r in train])
             p.name = model
             params = {k: v.tolist() if isinstance(v, np.ndarray) else v
                       for k, v in p.model.get_params(deep=False).items()}
-            es["chosen"][model] = {"variant": variant.label, "pipeline": dict(variant.pipeline), "params": params}
+            config = model_config(family, variant.pipeline, params)
+            es["chosen"][model] = {"variant": variant.label, "config": config, "pipeline": dict(variant.pipeline),
+                                   "params": params}
             result.pipelines[(exp, model)] = p
             for ts, trecs in tests.items():
                 row, preds = _evaluate(p, trecs)
+                row["config"] = config
                 es["test_sets"][ts][model] = row
                 for tr, q in zip(result.test_sets[(exp, ts)], preds):
                     tr.predictions[model] = q
@@ -266,7 +304,7 @@ def run_experiments(
             for name, reference in REFERENCES.items():
                 pred = reference(result.pipelines[(exp, models[0])], train, trecs, first)
                 if pred is not None:
-                    es["test_sets"][ts][name] = _loss_row(pred, truth)
+                    es["test_sets"][ts][name] = _loss_row(pred, truth) | {"config": REFERENCE_LABELS[name]}
         summary["experiments"][exp] = es
     for name in examples:
         say(f"computing the {name} example")
@@ -276,9 +314,11 @@ def run_experiments(
 
 
 def _choose(exp: str, model: str, table: Mapping[str, list[Variant]], chosen: Mapping[str, Mapping[str, str]],
-            select: bool, quick: bool, n_components: int | None, folds, es: dict, say) -> Variant:
+            select: bool, quick: bool, n_components: int | None, folds, es: dict, say,
+            select_seeds: int = 1) -> Variant:
     """The variant `model` runs with: a fixed "family:variant"; else with `select` the candidate with the
-    lowest mean validation loss over `folds` (scores go to `es["variants"]`); else the protocol's choice
+    lowest mean validation loss over `folds` and `select_seeds` random_states of the mixtures (scores go
+    to `es["variants"]`); else the protocol's choice
     for `exp`, or the family's first variant."""
     family, _, fixed = model.partition(":")
     cands = table[family]
@@ -292,8 +332,11 @@ def _choose(exp: str, model: str, table: Mapping[str, list[Variant]], chosen: Ma
         return cands[0]
     scores = {}
     for v in cands:  # a single candidate is scored too, for the record
-        losses = [_evaluate(_make(family, v, quick, n_components).fit(None, kins=[r.kin for r in fit_recs]),
-                            val_recs)[0]["loss"] for fit_recs, val_recs in folds]
+        r0 = int(v.params.get("random_state", 0) or 0)
+        states = [r0 + k for k in range(select_seeds)] if family in MIXTURES else [None]
+        losses = [_evaluate(_make(family, v, quick, n_components, random_state=rs)
+                            .fit(None, kins=[r.kin for r in fit_recs]), val_recs)[0]["loss"]
+                  for rs in states for fit_recs, val_recs in folds]
         scores[v.label] = float(np.mean(losses))
         say(f"{exp}/{model}/{v.label}: validation loss {scores[v.label]:.3f}")
     es["variants"][model] = scores
@@ -303,7 +346,8 @@ def _choose(exp: str, model: str, table: Mapping[str, list[Variant]], chosen: Ma
 
 
 #: keys of an `agbr evaluate --config` file: keyword options of `run_experiments`
-RUN_OPTIONS = ("models", "experiments", "quick", "select", "variants", "n_components", "seeds", "protocol", "examples")
+RUN_OPTIONS = ("models", "experiments", "quick", "select", "variants", "n_components", "seeds", "select_seeds",
+               "protocol", "examples")
 
 
 def run_options(config: str | Path | None = None, **overrides: Any) -> dict[str, Any]:
