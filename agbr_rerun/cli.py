@@ -407,7 +407,8 @@ def _add_evaluate(sub) -> None:
     p.add_argument("--replicates", type=int, metavar="N",
                    help="instead: score the frozen protocol on N fresh simulated trials per test condition "
                         "(seeds from the protocol seed) with paired cluster-bootstrap 95 %% intervals")
-    p.add_argument("--protocol-seed", type=int, help="with --replicates: a fresh protocol seed instead of the frozen one")
+    p.add_argument("--protocol-seed", type=int,
+                   help="with --replicates: a fresh protocol seed instead of the frozen one")
     p.add_argument("--replicate-experiments", nargs="+", choices=["bigant", "multipod", "speed", "patchant"],
                    help="with --replicates: experiments to score (default: all four)")
     p.set_defaults(func=_run_evaluate)

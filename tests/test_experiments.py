@@ -35,7 +35,8 @@ def test_summary_has_every_model_and_reference_rows(quick_bigant):
     assert e["train_conditions"] == [0.5] and e["test_conditions"] == {"lower": [0.25], "higher": [0.75]}
     for ts in ("lower", "higher"):
         rows = e["test_sets"][ts]
-        assert set(rows) == {"phase", "geometric", "gbr", "agbr", "gbr:paper", "train_mean", "ridge", "mean", "oracle"}
+        assert set(rows) == {"phase", "geometric", "gbr", "agbr", "gbr:paper", "train_mean", "ridge", "mean",
+                             "oracle"}
         n = {m: r["n_strides"] for m, r in rows.items()}
         assert len(set(n.values())) == 1 and n["mean"] >= 55  # same strides for every row: 2 trials × ~30
         # the mean row is 3/√2 by construction; the oracle (true v_b, measured strides) sits near 0
@@ -67,7 +68,7 @@ def test_predictions_and_pipelines_match_the_manifest(quick_bigant):
         # every prediction keeps its trial's identity: the manifest entry it was made for
         assert [t.entry for t in trials] == mine and [t.name for t in trials] == [e["file"] for e in mine]
         for t, e in zip(trials, mine):
-            assert list(t.predictions) == ["phase", "geometric", "gbr", "agbr"]
+            assert list(t.predictions) == ["phase", "geometric", "gbr", "agbr", "gbr:paper"]
             with np.load(ROOT / e["truth"]) as z:
                 assert t.truth_v_body.shape == z["v_body"].shape
             for p in t.predictions.values():
@@ -209,7 +210,8 @@ def test_recordings_without_ground_truth(tmp_path):
     (tmp_path / "manifest.json").write_text(json.dumps(entries))
     res = run_experiments(tmp_path, models=["phase"])
     rows = res.summary["experiments"]["bigant"]["test_sets"]["lower"]
-    assert set(rows) == {"phase", "train_mean", "ridge", "mean"} and "map_error" not in rows["phase"] and rows["phase"]["n_strides"] > 25
+    assert set(rows) == {"phase", "train_mean", "ridge", "mean"}
+    assert "map_error" not in rows["phase"] and rows["phase"]["n_strides"] > 25
     assert abs(rows["mean"]["loss"] - 3 / np.sqrt(2)) < 1e-9
     assert all(t.truth_v_body is None for ts in res.test_sets.values() for t in ts)
     ev = Evaluation.from_result(res)

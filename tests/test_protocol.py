@@ -32,7 +32,7 @@ def test_the_data_file_freezes_a_protocol_seed_and_four_replicate_experiments():
 def test_replicate_seeds_never_repeat_a_shipped_recording():
     shipped = {int(e["conditions"]["seed"]) for e in load_manifest(ROOT)}
     assert shipped <= reserved_seeds([ROOT])
-    for exp, spec in PROTOCOL.replicates.items():
+    for spec in PROTOCOL.replicates.values():
         for ts in spec["test_sets"].values():
             for c in ts["conditions"]:
                 seeds = replicate_seeds(PROTOCOL.protocol_seed, spec["robot"], c, 8,

@@ -23,7 +23,8 @@ from .references import REFERENCE_LABELS, REFERENCES
 from .runner import DEFAULT_MODELS, EXAMPLES, RUN_OPTIONS, ExperimentResult, TrialResult, run_experiments, run_options
 from .tables import loss_table, markdown_table, rich_table
 
-__all__ = ["CHOSEN", "DEFAULT_MODELS", "EXAMPLES", "PROTOCOL", "PROTOCOL_FILE", "RECIPES", "REFERENCE_LABELS", "REFERENCES", "RUN_OPTIONS", "VARIANTS",
+__all__ = ["CHOSEN", "DEFAULT_MODELS", "EXAMPLES", "PROTOCOL", "PROTOCOL_FILE", "RECIPES", "REFERENCE_LABELS",
+           "REFERENCES", "RUN_OPTIONS", "VARIANTS",
            "ExperimentResult", "Protocol", "Recording", "TrialResult", "Variant", "load_manifest", "load_protocol",
            "load_recordings", "loss_table", "markdown_table", "oracle_velocity", "parse_variants", "read_recording",
            "rich_table", "run_experiments", "run_options"]

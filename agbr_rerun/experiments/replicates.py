@@ -97,7 +97,8 @@ def run_replicates(
     bootstrap result}}}, "chosen", "seconds"}}, "seconds"}.
     """
     if not (isinstance(n, int) and n >= 2):
-        raise ModelError(f"--replicates needs at least 2 trials per condition (the bootstrap resamples trials), got {n!r}")
+        raise ModelError(f"--replicates needs at least 2 trials per condition (the bootstrap resamples trials), "
+                         f"got {n!r}")
     proto = protocol or PROTOCOL
     if not proto.replicates or (protocol_seed is None and proto.protocol_seed is None):
         raise ModelError("the experiments data file has no replicates block or no protocol_seed")
