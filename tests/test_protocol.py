@@ -74,3 +74,12 @@ def test_replicates_need_two_trials_and_known_experiments():
         run_replicates(1, ROOT)
     with pytest.raises(ModelError, match="unknown replicate experiments"):
         run_replicates(2, ROOT, experiments=["nope"])
+
+
+def test_cli_replicates_bad_n_exits_2_without_a_traceback(tmp_path, capsys):
+    from agbr_rerun.cli import main
+
+    out = tmp_path / "r.json"
+    assert main(["evaluate", "--recordings", str(ROOT), "--replicates", "1", "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "at least 2" in err and "Traceback" not in err and not out.exists()
