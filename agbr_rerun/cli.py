@@ -392,8 +392,8 @@ def _add_evaluate(sub) -> None:
                                     "examples, protocol (an experiments data file), variants ({model: [variant, "
                                     "...]}, each [label, pipeline opts, params] or an object as in the data file)")
     p.add_argument("--models", nargs="+", metavar="MODEL",
-                   help="phase geometric gbr agbr (default: all four); FAMILY:VARIANT adds one fixed variant, "
-                        "e.g. agbr:paper for the paper's exact recipe")
+                   help="phase geometric gbr agbr (default: those four and gbr:paper); FAMILY:VARIANT is one "
+                        "fixed variant, e.g. agbr:paper for the paper's exact recipe")
     p.add_argument("--experiments", nargs="+", choices=["bigant", "multipod"], help="experiments to run")
     p.add_argument("-K", "--components", type=int, help=f"GBR/A-GBR mixture components (default {DEFAULT_COMPONENTS})")
     p.add_argument("--quick", action="store_true", help="K = 20, fewer frames and EM iterations")
@@ -416,7 +416,7 @@ def _add_evaluate(sub) -> None:
 
 def _run_evaluate(args) -> int:
     from .errors import AgbrError
-    from .experiments import rich_table, run_experiments, run_options
+    from .experiments import DEFAULT_MODELS, rich_table, run_experiments, run_options
     from .report import save_evaluation
 
     err = _console(stderr=True, log_path=False)
@@ -426,6 +426,7 @@ def _run_evaluate(args) -> int:
     try:
         cfg = run_options(args.config, models=args.models, experiments=args.experiments,
                           n_components=args.components, seeds=args.seeds, quick=args.quick, select=args.select)
+        cfg.setdefault("models", list(DEFAULT_MODELS))
         result = run_experiments(recordings, progress=_log_lines(err), **cfg)
         save_evaluation(result, args.output, markdown=args.markdown)
     except AgbrError as exc:

@@ -10,6 +10,7 @@ from agbr_rerun.config import DEFAULT_COMPONENTS, PAPER_RECIPE
 from agbr_rerun.errors import MocapFormatError, ModelError
 from agbr_rerun.experiments import (
     CHOSEN,
+    DEFAULT_MODELS,
     PROTOCOL_FILE,
     VARIANTS,
     load_manifest,
@@ -25,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1] / "recordings"
 
 @pytest.fixture(scope="module")
 def quick_bigant():
-    return run_experiments(ROOT, quick=True, experiments=["bigant"])
+    return run_experiments(ROOT, DEFAULT_MODELS, quick=True, experiments=["bigant"])
 
 
 def test_summary_has_every_model_and_reference_rows(quick_bigant):

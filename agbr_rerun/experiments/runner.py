@@ -35,7 +35,7 @@ from .protocol import PROTOCOL, Protocol, Variant, load_protocol, parse_variants
 from .recordings import Recording, load_manifest, load_recordings
 from .references import REFERENCE_LABELS, REFERENCES
 
-#: the rows `run_experiments` fits by default: the four families and the paper's own GBR (branching, TLS)
+#: the rows `agbr evaluate` fits by default: the four families and the paper's own GBR (branching, TLS)
 DEFAULT_MODELS: tuple[str, ...] = (*MODEL_NAMES, "gbr:paper")
 
 
@@ -197,7 +197,7 @@ def _check_models(models: Sequence[str], table: Mapping[str, list[Variant]]) -> 
 
 def run_experiments(
     recordings_dir: str | Path = "recordings",
-    models: Sequence[str] = DEFAULT_MODELS,
+    models: Sequence[str] = MODEL_NAMES,
     quick: bool = False,
     *,
     experiments: Sequence[str] | None = None,
