@@ -421,8 +421,8 @@ def _add_evaluate(sub) -> None:
                                     "examples, protocol (an experiments data file), variants ({model: [variant, "
                                     "...]}, each [label, pipeline opts, params] or an object as in the data file)")
     p.add_argument("--models", nargs="+", metavar="MODEL",
-                   help="phase geometric gbr agbr (default: all four); FAMILY:VARIANT adds one fixed variant, "
-                        "e.g. agbr:paper for the paper's exact recipe")
+                   help="phase geometric gbr agbr (default: those four and gbr:paper); FAMILY:VARIANT is one "
+                        "fixed variant, e.g. agbr:paper for the paper's exact recipe")
     p.add_argument("--experiments", nargs="+", choices=["bigant", "multipod"], help="experiments to run")
     p.add_argument("-K", "--components", type=int, help=f"GBR/A-GBR mixture components (default {DEFAULT_COMPONENTS})")
     p.add_argument("--quick", action="store_true", help="K = 20, fewer frames and EM iterations")
@@ -433,19 +433,29 @@ def _add_evaluate(sub) -> None:
     p.add_argument("-o", "--output", default="out/evaluate.json",
                    help="JSON summary to write (evaluation.npz with every prediction goes beside it)")
     p.add_argument("--markdown", help="also write the table as markdown to this file")
+    p.add_argument("--replicates", type=int, metavar="N",
+                   help="instead: score the frozen protocol on N fresh simulated trials per test condition "
+                        "(seeds from the protocol seed) with paired cluster-bootstrap 95 %% intervals")
+    p.add_argument("--protocol-seed", type=int,
+                   help="with --replicates: a fresh protocol seed instead of the frozen one")
+    p.add_argument("--replicate-experiments", nargs="+", choices=["bigant", "multipod", "speed", "patchant"],
+                   help="with --replicates: experiments to score (default: all four)")
     p.set_defaults(func=_run_evaluate)
 
 
 def _run_evaluate(args) -> int:
     from .errors import AgbrError
-    from .experiments import rich_table, run_experiments, run_options
+    from .experiments import DEFAULT_MODELS, rich_table, run_experiments, run_options
     from .report import save_evaluation
 
     err = _console(stderr=True, log_path=False)
     recordings = args.recordings or _default_recordings()
+    if args.replicates is not None:
+        return _run_replicates(args, recordings, err)
     try:
         cfg = run_options(args.config, models=args.models, experiments=args.experiments,
                           n_components=args.components, seeds=args.seeds, quick=args.quick, select=args.select)
+        cfg.setdefault("models", list(DEFAULT_MODELS))
         result = run_experiments(recordings, progress=_log_lines(err), **cfg)
         save_evaluation(result, args.output, markdown=args.markdown)
     except AgbrError as exc:
@@ -454,6 +464,29 @@ def _run_evaluate(args) -> int:
     out.width = max(out.width, 110)
     out.print(rich_table(result.summary))
     print(f"wrote {args.output} in {result.summary['seconds']:.1f} s")
+    return 0
+
+
+def _run_replicates(args, recordings, err) -> int:
+    import json
+
+    from .atomic import atomic_open
+    from .errors import AgbrError
+    from .experiments.replicates import replicate_markdown, run_replicates
+
+    try:
+        summary = run_replicates(args.replicates, recordings, experiments=args.replicate_experiments,
+                                 protocol_seed=args.protocol_seed, progress=_log_lines(err))
+        md = replicate_markdown(summary)
+        with atomic_open(args.output, "w", encoding="utf-8") as fh:
+            json.dump(summary, fh, indent=1)
+        if args.markdown:
+            with atomic_open(args.markdown, "w", encoding="utf-8") as fh:
+                fh.write(md + "\n")
+    except AgbrError as exc:
+        return _fail("evaluate", exc)
+    print(md)
+    print(f"wrote {args.output} in {summary['seconds']:.1f} s")
     return 0
 
 
