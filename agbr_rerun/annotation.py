@@ -2,6 +2,8 @@
 summary, and the Rerun recording of it all (`Annotation.save_rrd` / `Annotation.log_to`)."""
 from __future__ import annotations
 
+import dataclasses
+import functools
 import json
 import os
 from collections.abc import Callable, Mapping, Sequence
@@ -14,6 +16,7 @@ import polars as pl
 import polars.selectors as cs
 from scipy.stats import entropy
 
+from .atomic import remove_leftovers
 from .rrd import writer as ro
 from .rrd.blueprint import blueprint as rrd_blueprint
 from .errors import AgbrError, ModelError
@@ -23,6 +26,7 @@ from .trial import Trial
 if TYPE_CHECKING:
     import rerun as rr
 
+    from .batch import Backend
     from .pipeline import MotilityPipeline, TrialPrediction
 
 
@@ -232,33 +236,132 @@ def _unique_names(paths: Sequence[Path]) -> list[str]:
     return names
 
 
+@dataclass(frozen=True)
+class AnnotatedFile:
+    """Outcome for one input of `annotate_files`: status "annotated", "skipped" (`resume` and the recording
+    is newer than the input and the models) or "failed" (with the reason). `losses` as `Annotation.losses`;
+    `annotation` only when the file was annotated in this process."""
+
+    source: str
+    output: str
+    status: str
+    reason: str = ""
+    losses: tuple[dict[str, Any], ...] = ()
+    seconds: float = 0.0
+    annotation: Annotation | None = field(default=None, repr=False, compare=False)
+
+
+@functools.lru_cache(maxsize=16)
+def _load_cached(path: str, mtime_ns: int, size: int):
+    from .pipeline import load_model
+
+    return load_model(path)
+
+
+def _models_for_task(models: tuple[tuple[str | None, Any], ...]):
+    """The (name, model) pairs of a task as `annotate` takes them; model files are loaded once per process."""
+    loaded = []
+    for name, m in models:
+        if isinstance(m, str):
+            st = os.stat(m)
+            m = _load_cached(m, st.st_mtime_ns, st.st_size)
+        loaded.append((name, m))
+    return dict(loaded) if any(n is not None for n, _ in loaded) else [m for _, m in loaded]
+
+
+def annotate_task(path: str, rrd: str, models: tuple[tuple[str | None, Any], ...], keep: bool = False,
+                  live: "Callable[[Trial], rr.RecordingStream] | None" = None) -> AnnotatedFile:
+    """Annotate one recording and write its .rrd (the batch task, run by a worker). `models`: (display name
+    or None, model file path or, in this process only, a model object) pairs. `keep`: return the Annotation."""
+    import time
+
+    from .readers import read_trial
+
+    t0 = time.perf_counter()
+    try:
+        trial = read_trial(path)
+        ann = annotate(trial, _models_for_task(models))
+        ann.save_rrd(rrd)
+        if live is not None:
+            rec = live(trial)
+            ann.log_to(rec)
+            rec.flush()
+    except AgbrError as exc:
+        return AnnotatedFile(path, rrd, "failed", str(exc), seconds=time.perf_counter() - t0)
+    except OSError as exc:
+        return AnnotatedFile(path, rrd, "failed", f"{exc.filename or path}: {exc.strerror or exc}",
+                             seconds=time.perf_counter() - t0)
+    return AnnotatedFile(path, rrd, "annotated", "", tuple(ann.losses), time.perf_counter() - t0,
+                         ann if keep else None)
+
+
+def _newer_than_all(output: Path, inputs: Sequence[str | os.PathLike[str]]) -> bool:
+    try:
+        mtime = output.stat().st_mtime_ns
+        return all(os.stat(p).st_mtime_ns <= mtime for p in inputs)
+    except OSError:
+        return False
+
+
 def annotate_files(
     paths: Sequence[str | os.PathLike[str]],
     models: Sequence[Any] | Mapping[str, Any],
     out_dir: str | os.PathLike[str],
     *,
     live: "Callable[[Trial], rr.RecordingStream] | None" = None,
-    on_done: "Callable[[Path, Path, Annotation], None] | None" = None,
-) -> list[tuple[Path, Path, Annotation]]:
-    """Annotate each recording file and write `<out_dir>/<name>.rrd`; file names that repeat get their
-    parent folder's name prefixed. `live(trial)` may return a connected stream to also log into; `on_done`
-    is called after each file (for progress). Returns (input, rrd, annotation) per file."""
-    # the names are checked before any work, so a collision costs nothing
-    from .readers import read_trial
+    on_done: "Callable[[AnnotatedFile], None] | None" = None,
+    backend: "Backend | None" = None,
+    resume: bool = False,
+) -> list[AnnotatedFile]:
+    """Annotate each recording file and write `<out_dir>/<name>.rrd` (one task per file on `backend`, by
+    default this process); file names that repeat get their parent folder's name prefixed. A file that
+    cannot be read or annotated is reported "failed" and the others go on.
+
+    models:  fitted pipelines or saved model files (a mapping gives display names); on a backend with
+             worker processes, model files only (each worker loads them once).
+    live:    `live(trial)` may return a connected stream to also log into (this process only).
+    on_done: called with each result as it completes (for progress).
+    resume:  skip a file whose recording exists and is newer than the file and every model file.
+    Returns one AnnotatedFile per input, in input order (with the Annotation when annotated in this process).
+    """
+    from .batch import InProcess, TaskFailure
 
     out = Path(out_dir)
     paths = [Path(p) for p in paths]
-    names = _unique_names(paths)
-    results = []
-    for p, n in zip(paths, names):
-        trial = read_trial(p)
-        ann = annotate(trial, models)
-        rrd = ann.save_rrd(out / n)
+    names = _unique_names(paths)  # checked before any work, so a collision costs nothing
+    backend = backend or InProcess()
+    pairs = list(models.items()) if isinstance(models, Mapping) else [(None, m) for m in models]
+    if not pairs:
+        raise ModelError("annotate needs at least one model")
+    files = [m for _, m in pairs if isinstance(m, (str, os.PathLike))]
+    if not backend.in_process:
+        if len(files) < len(pairs):
+            raise ModelError("with worker processes the models must be given as saved model files (.npz)")
         if live is not None:
-            rec = live(trial)
-            ann.log_to(rec)
-            rec.flush()
-        results.append((p, rrd, ann))
+            raise AgbrError("streaming to a viewer needs the annotations in this process: not with worker processes")
+    task_models = tuple((n, backend.task_path(m) if isinstance(m, (str, os.PathLike)) else m) for n, m in pairs)
+    results: dict[int, AnnotatedFile] = {}
+
+    def record(i: int, result: AnnotatedFile) -> None:
+        results[i] = result
         if on_done is not None:
-            on_done(p, rrd, ann)
-    return results
+            on_done(result)
+
+    todo = []
+    for i, (p, n) in enumerate(zip(paths, names)):
+        if resume and _newer_than_all(out / n, [p, *files]):
+            record(i, AnnotatedFile(str(p), str(out / n), "skipped", "up to date"))
+        else:
+            todo.append(i)
+    tasks = [(backend.task_path(paths[i]), backend.task_path(out / names[i]), task_models, backend.in_process, live)
+             for i in todo]
+    for j, result in backend.map_unordered(annotate_task, tasks):
+        i = todo[j]
+        src, rrd = str(paths[i]), str(out / names[i])
+        if isinstance(result, TaskFailure):
+            remove_leftovers(rrd)  # what a dead worker left, when it ran on this host
+            result = AnnotatedFile(src, rrd, "failed", f"{src}: {result.reason}")
+        else:
+            result = dataclasses.replace(result, source=src, output=rrd)
+        record(i, result)
+    return [results[i] for i in range(len(paths))]

@@ -1,16 +1,45 @@
 """Atomic file output: write to a temporary name in the same folder, fsync, then rename.
 
-A crash or SIGKILL mid-write leaves at most a `.<name>.<random>.tmp` file, never a file under the final
-name that looks whole.
+A crash or SIGKILL mid-write leaves at most a `.<name>.<random>~<host>~<pid>.tmp` file, never a file
+under the final name that looks whole. The temporary name carries its writer (host name and process id),
+so a later writer deletes only the leftovers of writers that are gone (`remove_leftovers`), never the
+file another process is still writing: any number of processes may write the same output at once, and the
+last rename wins with a complete file.
 """
 from __future__ import annotations
 
 import contextlib
+import errno
 import glob
 import os
+import re
+import socket
 import tempfile
+import time
 from collections.abc import Iterator
 from pathlib import Path
+
+#: a temporary file whose writer runs on another host (so cannot be asked whether it is alive) counts as
+#: abandoned once it has not been modified for this long, s
+STALE_SECONDS = 3600.0
+
+_TMP_SUFFIX = ".tmp"
+#: what follows `.<name>.` in a temporary name: mkstemp's random part ([a-z0-9_]), then the writer's tag
+#: (absent in names written before writers were tagged)
+_TAG = re.compile(r"[a-z0-9_]+(?:~[A-Za-z0-9._-]+~\d+)?\.tmp")
+_WRITER = re.compile(r"\.[a-z0-9_]+~(?P<host>[A-Za-z0-9._-]+)~(?P<pid>\d+)\.tmp$")
+
+
+class TempFileLostError(FileNotFoundError):
+    """The temporary file of an atomic write vanished before it could be renamed into place."""
+
+
+def _host() -> str:
+    return re.sub(r"[^A-Za-z0-9._-]", "_", socket.gethostname()) or "localhost"
+
+
+def _writer_tag() -> str:
+    return f"~{_host()}~{os.getpid()}"
 
 
 @contextlib.contextmanager
@@ -18,18 +47,24 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary path beside `path`; on success it is renamed to `path`, on error removed."""
     final = Path(path)
     final.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=_writer_tag() + _TMP_SUFFIX, dir=final.parent)
     os.close(fd)
     tmp = Path(tmp_name)
     # mkstemp creates 0600; give the output the mode an ordinary open() would (0666 less the umask).
     umask = os.umask(0)
     os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
     try:
+        os.chmod(tmp, 0o666 & ~umask)
         yield tmp
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, final)
+        try:
+            with open(tmp, "rb+") as fh:
+                os.fsync(fh.fileno())
+            os.replace(tmp, final)
+        except FileNotFoundError as exc:
+            if tmp.exists() or not final.parent.is_dir():
+                raise
+            raise TempFileLostError(errno.ENOENT, f"{final}: its temporary file {tmp.name} was deleted by another "
+                                    "process before this write could be renamed into place", str(tmp)) from exc
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -42,13 +77,52 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "wb", **kwargs) -> Ite
         yield fh
 
 
-def remove_leftovers(path: str | os.PathLike[str]) -> list[Path]:
+def _pid_alive(pid: int) -> bool:
+    """Whether process `pid` of this host runs (a zombie, dead but not yet reaped, does not)."""
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as fh:
+            return fh.read().rsplit(b")", 1)[1].split()[0] != b"Z"
+    except (OSError, IndexError):  # no /proc (not Linux), or it ended just now
+        return True
+
+
+def temp_files(path: str | os.PathLike[str]) -> list[Path]:
+    """The temporary files of atomic writes to `path` that exist beside it now (finished or not)."""
+    final = Path(path)
+    prefix = f".{final.name}."
+    found = glob.glob(os.path.join(glob.escape(str(final.parent)), glob.escape(prefix) + "*" + _TMP_SUFFIX))
+    return sorted(Path(p) for p in found if _TAG.fullmatch(os.path.basename(p)[len(prefix):]) is not None)
+
+
+def writer_gone(tmp: str | os.PathLike[str], *, stale_seconds: float = STALE_SECONDS) -> bool:
+    """Whether the process that wrote temporary file `tmp` has ended: for a writer on this host, its
+    process id no longer runs; for one on another host (or an untagged name), the file has not been
+    modified for `stale_seconds`."""
+    tmp = Path(tmp)
+    m = _WRITER.search(tmp.name)
+    if m is not None and m["host"] == _host():
+        return not _pid_alive(int(m["pid"]))
+    try:
+        return time.time() - tmp.stat().st_mtime > stale_seconds
+    except FileNotFoundError:
+        return True
+
+
+def remove_leftovers(path: str | os.PathLike[str], *, stale_seconds: float = STALE_SECONDS) -> list[Path]:
     """Delete the temporary files that interrupted writes to `path` left beside it; return them.
 
-    Only for a caller that is the sole writer of `path` (e.g. a conversion about to rewrite it).
+    Only files whose writer is gone (`writer_gone`) are deleted, so this is safe while other processes
+    write `path` at the same time.
     """
-    final = Path(path)
-    stale = [Path(p) for p in glob.glob(os.path.join(glob.escape(str(final.parent)), f".{glob.escape(final.name)}.*.tmp"))]
+    stale = [tmp for tmp in temp_files(path) if writer_gone(tmp, stale_seconds=stale_seconds)]
     for tmp in stale:
         tmp.unlink(missing_ok=True)
     return stale

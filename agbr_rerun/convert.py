@@ -1,27 +1,25 @@
 """Batch conversion of mocap recordings to MCAP: folders recursively, output tree mirrors the input,
-up-to-date outputs skipped (source size + SHA-256 recorded in the MCAP metadata), atomic writes,
-optional process pool. A bad file is reported and never stops the batch.
+up-to-date outputs skipped (source size + SHA-256 recorded in the MCAP metadata), atomic writes, one task
+per file on a `batch` backend (this process, a local pool, Dask). A bad file is reported and never stops
+the batch.
 """
 from __future__ import annotations
 
 import hashlib
-import multiprocessing
-import os
 import time
 from collections.abc import Callable, Iterable
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass, field
-from functools import partial
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from .atomic import atomic_path, remove_leftovers
+from .atomic import remove_leftovers
+from .batch import Backend, TaskFailure, open_backend
 from .errors import AgbrError
 
 #: file names a folder scan picks up (explicitly named files are always tried: content decides)
 MOCAP_SUFFIXES = (".tsv", ".csv", ".csv.gz", ".tsv.gz")
-#: test hook: file names whose pool worker dies mid-write (see _pool_convert)
-WORKER_DIES_ENV = "AGBR_TEST_WORKER_DIES"
+#: threads checking outputs against their sources (reading metadata, hashing sources) before submission
+UP_TO_DATE_THREADS = 4
 
 
 @dataclass(frozen=True)
@@ -120,25 +118,50 @@ def is_up_to_date(source: str | Path, output: str | Path, fingerprint: dict[str,
 
 
 def convert_one(source: str | Path, output: str | Path, force: bool = False, compression: str = "lz4") -> FileResult:
-    """Convert one file (in this process). Reader and file-system errors become a "failed" result."""
+    """Convert one file (in this process) unless its output is up to date. Reader and file-system errors
+    become a "failed" result."""
+    t0 = time.perf_counter()
+    if not force and _up_to_date(source, output):
+        return FileResult(str(source), str(output), "skipped", "up to date", time.perf_counter() - t0)
+    return convert_task(str(source), str(output), str(source), compression)
+
+
+def _up_to_date(source: str | Path, output: str | Path) -> bool:
+    try:
+        return is_up_to_date(source, output)
+    except OSError:  # the source is missing or unreadable: the conversion reports it
+        return False
+
+
+def convert_task(source: str, output: str, source_label: str, compression: str = "lz4") -> FileResult:
+    """Convert `source` to `output` (the batch task, run by a worker): remove the temporary files that
+    writers of `output` which are gone left behind, read, write atomically. `source_label` is the source
+    as the user named it (recorded as `source_path`, so every backend writes the same bytes)."""
     from ._version import __version__
     from .mcap_io import write_mcap
     from .readers import read_trial
 
     t0 = time.perf_counter()
+
+    def failed(reason: str) -> FileResult:
+        return FileResult(source_label, output, "failed", reason, time.perf_counter() - t0)
+
     try:
-        remove_leftovers(output)  # temp files of an earlier conversion that was killed mid-write
+        remove_leftovers(output)
         fingerprint = source_fingerprint(source)
-        if not force and is_up_to_date(source, output, fingerprint):
-            return FileResult(str(source), str(output), "skipped", "up to date", time.perf_counter() - t0)
         trial = read_trial(source)
-        write_mcap(trial, output, {**fingerprint, "source_path": str(source), "converter": f"agbr-rerun {__version__}"},
+    except AgbrError as exc:
+        return failed(str(exc))
+    except OSError as exc:
+        return failed(f"{exc.filename or source}: {exc.strerror or exc}")
+    try:
+        write_mcap(trial, output, {**fingerprint, "source_path": source_label, "converter": f"agbr-rerun {__version__}"},
                    compression=compression)
     except AgbrError as exc:
-        return FileResult(str(source), str(output), "failed", str(exc), time.perf_counter() - t0)
+        return failed(str(exc))
     except OSError as exc:
-        return FileResult(str(source), str(output), "failed", f"{source}: {exc.strerror or exc}", time.perf_counter() - t0)
-    return FileResult(str(source), str(output), "converted", "", time.perf_counter() - t0)
+        return failed(f"writing {output}: {exc.strerror or exc}")
+    return FileResult(source_label, output, "converted", "", time.perf_counter() - t0)
 
 
 def convert_files(
@@ -148,11 +171,21 @@ def convert_files(
     force: bool = False,
     progress: Callable[[int, int, FileResult | None], None] | None = None,
     compression: str = "lz4",
+    *,
+    backend: Backend | None = None,
+    retries: int = 1,
 ) -> ConversionReport:
     """Convert files and folders to MCAP under `out_dir`; `progress(done, total, result)` after each file
-    (first called with result None once the plan is known). Outputs are written atomically.
-    workers: processes converting at once, this one included (workers − 1 are spawned).
-    compression: MCAP chunk compression, "lz4" (default), "zstd" (smallest, slowest) or "none"."""
+    (first called with result None once the plan is known). Outputs are written atomically; up-to-date
+    ones are skipped (checked here, before any task is submitted) unless `force`.
+
+    workers:     processes converting at once on this machine, this one included (workers − 1 are spawned);
+                 ignored when `backend` is given.
+    compression: MCAP chunk compression, "lz4" (default), "zstd" (smallest, slowest) or "none".
+    backend:     where the conversions run (`agbr_rerun.batch`: a LocalPool kept for several batches, a Dask
+                 cluster); by default this process, or a LocalPool of `workers` made for this call.
+    retries:     more runs of a file whose worker process died, for the backend made here.
+    """
     pairs = plan(inputs, out_dir)
     report = ConversionReport()
     seen: dict[Path, Path] = {}
@@ -166,90 +199,45 @@ def convert_files(
     total = len(pairs)
     notify = progress or (lambda *_: None)
     notify(len(report.results), total, None)
-    if workers <= 1 or len(jobs) <= 1:
-        for src, out in jobs:
-            report.results.append(convert_one(src, out, force, compression))
-            notify(len(report.results), total, report.results[-1])
-    else:
-        _convert_in_pool(jobs, workers, force, compression, report, lambda r: notify(len(report.results), total, r))
+
+    def record(result: FileResult) -> None:
+        report.results.append(result)
+        notify(len(report.results), total, result)
+
+    todo = jobs
+    if not force and jobs:
+        todo = []
+        with ThreadPoolExecutor(min(UP_TO_DATE_THREADS, len(jobs))) as threads:  # hashing frees the GIL
+            for (src, out), (fresh, seconds) in zip(jobs, threads.map(lambda j: _timed_check(*j), jobs)):
+                if fresh:
+                    record(FileResult(str(src), str(out), "skipped", "up to date", seconds))
+                else:
+                    todo.append((src, out))
+    own = backend is None
+    if own:
+        backend = open_backend(min(workers, len(todo)) or 1, retries=retries, preload=(__name__,))
+    try:
+        tasks = [(backend.task_path(src), backend.task_path(out), str(src), compression) for src, out in todo]
+        for i, result in backend.map_unordered(convert_task, tasks):
+            src, out = todo[i]
+            if isinstance(result, TaskFailure):
+                if result.worker_died:
+                    remove_leftovers(out)  # what the dead worker left, when it ran on this host
+                result = FileResult(str(src), str(out), "failed", f"{src}: {result.reason}")
+            else:
+                result = replace(result, source=str(src), output=str(out))
+            record(result)
+    finally:
+        if own:
+            backend.close()
     order = {str(src): i for i, (src, _out) in enumerate(pairs)}
     report.results.sort(key=lambda r: order.get(r.source, len(order)))
     return report
 
 
-def _pool_convert(source: Path, output: Path, force: bool, compression: str) -> FileResult:
-    """convert_one as a pool job. Test hook: a worker whose source file name is listed (comma-separated) in
-    the environment variable AGBR_TEST_WORKER_DIES dies halfway through writing its output, as a SIGKILL or
-    the out-of-memory killer would end it. Only pool jobs read it, so this process never obeys it."""
-    if Path(source).name in os.environ.get(WORKER_DIES_ENV, "").split(","):
-        with atomic_path(output) as tmp:
-            tmp.write_bytes(b"partial")
-            os._exit(70)
-    return convert_one(source, output, force, compression)
-
-
-def _convert_in_pool(jobs, workers: int, force: bool, compression: str, report: ConversionReport, notify) -> None:
-    """`workers` processes at once: workers − 1 spawned ones take jobs from the front, this process takes
-    them from the back, so it works while the pool starts (~0.3–0.6 s of interpreter start-up and imports
-    per spawned worker, against ~70 ms of work per 60 s recording).
-
-    A worker that dies (killed, out of memory, a crash) breaks the whole pool: every job in it fails with
-    BrokenProcessPool, whoever's fault it was. Those jobs go to a fresh pool one at a time; one that kills
-    its worker alone is reported failed (its temp files removed), the others are converted."""
-    front, back, broken = 0, len(jobs), False
-    inflight: dict = {}  # future -> job index
-    suspects: list[int] = []  # jobs that were in a pool when it broke
-    solo = None  # the suspect now running alone
-    # spawn, not fork: polars' thread pool does not survive a fork
-    new_pool = partial(ProcessPoolExecutor, workers - 1, mp_context=multiprocessing.get_context("spawn"))
-    pool = new_pool()
-
-    def record(result: FileResult) -> None:
-        report.results.append(result)
-        notify(result)
-
-    def submit(i: int) -> bool:
-        nonlocal broken
-        try:
-            inflight[pool.submit(_pool_convert, *jobs[i], force, compression)] = i
-        except BrokenProcessPool:  # broke since we last looked
-            broken = True
-        return not broken
-
-    try:
-        while front < back or inflight or suspects:
-            if suspects and not inflight and submit(suspects[0]):
-                solo = suspects.pop(0)
-            # two queued jobs per worker keep it busy between ours and leave at most one for the tail
-            while solo is None and not suspects and front < back and len(inflight) < 2 * (workers - 1) \
-                    and submit(front):
-                front += 1
-            if front < back:
-                back -= 1
-                record(convert_one(*jobs[back], force, compression))
-            elif inflight:
-                wait(inflight, return_when=FIRST_COMPLETED)
-            done = [f for f in inflight if f.done()]
-            if broken or any(isinstance(f.exception(), BrokenProcessPool) for f in done):
-                done = list(inflight)
-                wait(done)  # a broken pool fails all its futures at once
-                pool.shutdown(wait=True)  # its workers are gone before anything is written again
-                pool, broken = new_pool(), False
-            for fut in done:
-                i = inflight.pop(fut)
-                if not isinstance(fut.exception(), BrokenProcessPool):
-                    record(fut.result())
-                elif i == solo:
-                    src, out = jobs[i]
-                    remove_leftovers(out)
-                    record(FileResult(str(src), str(out), "failed", f"{src}: the worker process converting it "
-                                      "died (killed, out of memory or crashed), also when converting it alone"))
-                else:
-                    suspects.append(i)
-                if i == solo:
-                    solo = None
-    finally:
-        pool.shutdown(wait=True)
+def _timed_check(src: Path, out: Path) -> tuple[bool, float]:
+    t0 = time.perf_counter()
+    return _up_to_date(src, out), time.perf_counter() - t0
 
 
 def report_table(report: ConversionReport, max_rows: int = 30):
