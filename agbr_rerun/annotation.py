@@ -16,7 +16,6 @@ import polars as pl
 import polars.selectors as cs
 from scipy.stats import entropy
 
-from .atomic import remove_leftovers
 from .rrd import writer as ro
 from .rrd.blueprint import blueprint as rrd_blueprint
 from .errors import AgbrError, ModelError
@@ -270,7 +269,7 @@ def _models_for_task(models: tuple[tuple[str | None, Any], ...]):
 
 
 def annotate_task(path: str, rrd: str, models: tuple[tuple[str | None, Any], ...], keep: bool = False,
-                  live: "Callable[[Trial], rr.RecordingStream] | None" = None) -> AnnotatedFile:
+                  live: Callable[[Trial], rr.RecordingStream] | None = None) -> AnnotatedFile:
     """Annotate one recording and write its .rrd (the batch task, run by a worker). `models`: (display name
     or None, model file path or, in this process only, a model object) pairs. `keep`: return the Annotation."""
     import time
@@ -308,9 +307,9 @@ def annotate_files(
     models: Sequence[Any] | Mapping[str, Any],
     out_dir: str | os.PathLike[str],
     *,
-    live: "Callable[[Trial], rr.RecordingStream] | None" = None,
-    on_done: "Callable[[AnnotatedFile], None] | None" = None,
-    backend: "Backend | None" = None,
+    live: Callable[[Trial], rr.RecordingStream] | None = None,
+    on_done: Callable[[AnnotatedFile], None] | None = None,
+    backend: Backend | None = None,
     resume: bool = False,
 ) -> list[AnnotatedFile]:
     """Annotate each recording file and write `<out_dir>/<name>.rrd` (one task per file on `backend`, by
@@ -324,6 +323,7 @@ def annotate_files(
     resume:  skip a file whose recording exists and is newer than the file and every model file.
     Returns one AnnotatedFile per input, in input order (with the Annotation when annotated in this process).
     """
+    from .atomic import remove_leftovers
     from .batch import InProcess, TaskFailure
 
     out = Path(out_dir)

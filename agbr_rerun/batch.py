@@ -239,7 +239,7 @@ class DaskBackend(Backend):
         futures = self.client.map(fn, *zip(*jobs), key=keys, pure=False, retries=self.retries)
         index = {f.key: i for i, f in enumerate(futures)}
         try:
-            for fut in as_completed(futures):
+            for fut in as_completed(futures, loop=self.client.loop):
                 i = index[fut.key]
                 if fut.status == "finished":
                     result = fut.result()

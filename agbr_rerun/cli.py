@@ -69,12 +69,34 @@ def _log_lines(con) -> Callable[[str], None]:
 # --- convert (issue 2) ----------------------------------------------------------------------------
 
 
+def _add_backend_args(p, what: str) -> None:
+    """--workers, --scheduler / --scheduler-file and --retries: where the per-file tasks run."""
+    p.add_argument("--workers", type=int, default=1,
+                   help=f"processes {what} at once on this machine, this one included (default 1)")
+    dask = p.add_mutually_exclusive_group()
+    dask.add_argument("--scheduler", metavar="local[:N]|tcp://HOST:PORT",
+                      help="run the files as Dask tasks: on a LocalCluster of N worker processes (N defaults to "
+                           "--workers, or the CPU count), or on a running scheduler; outputs are written by the "
+                           "workers, so the output folder must be on a filesystem they share (needs agbr-rerun[dask])")
+    dask.add_argument("--scheduler-file", metavar="FILE",
+                      help="a running Dask scheduler's file (dask scheduler --scheduler-file, dask-jobqueue)")
+    p.add_argument("--retries", type=int, default=1,
+                   help="times a file whose worker process died is run again before it is reported (default 1)")
+
+
+def _open_backend(args, preload: str):
+    from .batch import open_backend
+
+    return open_backend(args.workers, scheduler=args.scheduler, scheduler_file=args.scheduler_file,
+                        retries=args.retries, preload=(preload,))
+
+
 @command
 def _add_convert(sub) -> None:
     p = sub.add_parser("convert", help="convert mocap files and folders (Qualisys TSV, CSV, csv.gz) to MCAP")
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="files or folders (searched recursively)")
     p.add_argument("-o", "--out", required=True, metavar="OUTDIR", help="output folder; mirrors the inputs")
-    p.add_argument("--workers", type=int, default=1, help="processes converting in parallel")
+    _add_backend_args(p, "converting")
     p.add_argument("--force", action="store_true", help="convert even when the output is up to date")
     p.add_argument("--compression", choices=["lz4", "zstd", "none"], default="lz4",
                    help="MCAP chunk compression (default lz4; zstd: smallest but slowest; none: fastest)")
@@ -87,6 +109,7 @@ def _run_convert(args) -> int:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from .convert import convert_files, report_table
+    from .errors import AgbrError
 
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=_console(stderr=True), transient=False) as bar:
@@ -96,8 +119,18 @@ def _run_convert(args) -> int:
             bar.update(task, completed=done, total=total,
                        description=f"converting {Path(result.source).name}" if result else "converting")
 
-        report = convert_files(args.inputs, args.out, workers=args.workers, force=args.force, progress=progress,
-                               compression=args.compression)
+        try:
+            backend = None if args.scheduler is None and args.scheduler_file is None else \
+                _open_backend(args, "agbr_rerun.convert")
+            try:
+                report = convert_files(args.inputs, args.out, workers=args.workers, force=args.force,
+                                       progress=progress, compression=args.compression, backend=backend,
+                                       retries=args.retries)
+            finally:
+                if backend is not None:
+                    backend.close()
+        except AgbrError as exc:
+            return _fail("convert", exc)
     _console().print(report_table(report))
     return 0 if report.ok else 1
 
@@ -226,6 +259,9 @@ def _add_annotate(sub) -> None:
     p.add_argument("trials", nargs="+", help="recordings to annotate")
     p.add_argument("--model", nargs="+", required=True, help="model files written by `agbr fit`")
     p.add_argument("-o", "--output", required=True, help="folder for the .rrd files")
+    _add_backend_args(p, "annotating")
+    p.add_argument("--resume", action="store_true",
+                   help="skip a trial whose .rrd exists and is newer than the trial and every model file")
     live = p.add_mutually_exclusive_group()
     live.add_argument("--spawn", action="store_true", help="also stream to a newly spawned viewer")
     live.add_argument("--connect", metavar="URL", help="also stream to a running viewer (gRPC URL)")
@@ -258,22 +294,42 @@ def _print_losses(rows, title: str) -> None:
 
 
 def _run_annotate(args) -> int:
+    from rich.table import Table
+
     from . import load_model
     from .annotation import annotate_files
     from .errors import AgbrError
 
     try:
-        models = [load_model(m) for m in args.model]
-        with _progress() as bar:
+        models = [load_model(m) for m in args.model]  # a bad model file stops here, before any work
+        live = _live_stream(args)
+        if live is not None and (args.workers > 1 or args.scheduler or args.scheduler_file):
+            raise AgbrError("--spawn/--connect stream from this process: not with --workers, --scheduler "
+                            "or --scheduler-file")
+        with _open_backend(args, "agbr_rerun.annotation") as backend, _progress() as bar:
             task = bar.add_task("annotating", total=len(args.trials))
-            results = annotate_files(args.trials, models, args.output, live=_live_stream(args),
-                                     on_done=lambda *_: bar.advance(task))
+            results = annotate_files(args.trials, models if backend.in_process else args.model, args.output,
+                                     live=live, on_done=lambda *_: bar.advance(task), backend=backend,
+                                     resume=args.resume)
     except AgbrError as exc:
         return _fail("annotate", exc)
-    rows = [{"trial": str(p), **r} for p, _, ann in results for r in ann.losses]
-    _print_losses(rows, "per-stride loss")
-    print("open them with:\n  rerun " + " ".join(_quote(r) for _, r, _ in results))
-    return 0
+    rows = [{"trial": r.source, **loss} for r in results for loss in r.losses]
+    if rows:
+        _print_losses(rows, "per-stride loss")
+    failed = [r for r in results if r.status == "failed"]
+    if failed:
+        table = Table(title="agbr annotate: failed")
+        for col in ("file", "reason"):
+            table.add_column(col, overflow="fold")
+        for r in failed:
+            table.add_row(r.source, r.reason)
+        table.caption = (f"{sum(r.status == 'annotated' for r in results)} annotated, "
+                         f"{sum(r.status == 'skipped' for r in results)} skipped, {len(failed)} failed")
+        _console().print(table)
+    written = [r.output for r in results if r.status != "failed"]
+    if written:
+        print("open them with:\n  rerun " + " ".join(_quote(r) for r in written))
+    return 1 if failed else 0
 
 
 def _quote(path) -> str:

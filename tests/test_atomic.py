@@ -1,9 +1,13 @@
 import os
+import socket
 import stat
+import subprocess
+import sys
+import time
 
 import pytest
 
-from agbr_rerun.atomic import atomic_open, atomic_path, remove_leftovers
+from agbr_rerun.atomic import TempFileLostError, atomic_open, atomic_path, remove_leftovers, temp_files, writer_gone
 
 
 def test_success_renames_and_uses_umask_mode(tmp_path):
@@ -30,11 +34,53 @@ def test_error_leaves_no_file_and_keeps_the_old_one(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.txt"]
 
 
-def test_remove_leftovers_takes_only_this_outputs_temp_files(tmp_path):
+def _dead_pid() -> int:
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def test_temp_names_carry_their_writer(tmp_path):
+    target = tmp_path / "x.mcap"
+    with atomic_path(target) as tmp:
+        assert tmp.name.startswith(".x.mcap.") and tmp.name.endswith(f"~{socket.gethostname()}~{os.getpid()}.tmp")
+        assert temp_files(target) == [tmp] and not writer_gone(tmp)
+        assert remove_leftovers(target) == [] and tmp.exists()  # this process is alive: its file stays
+        tmp.write_bytes(b"data")
+    assert target.read_bytes() == b"data" and temp_files(target) == []
+
+
+def test_remove_leftovers_takes_only_this_outputs_files_whose_writer_is_gone(tmp_path):
     target = tmp_path / "a[1].mcap"  # glob metacharacters in the name must not widen the match
-    mine = [tmp_path / ".a[1].mcap.x1y2.tmp", tmp_path / ".a[1].mcap.zz.tmp"]
-    others = [tmp_path / ".b.mcap.q.tmp", tmp_path / "a[1].mcap", tmp_path / ".a1.mcap.q.tmp"]
-    for p in mine + others:
-        p.write_bytes(b"x")
-    assert sorted(remove_leftovers(target)) == sorted(mine)
-    assert sorted(tmp_path.iterdir()) == sorted(others)
+    host = socket.gethostname()
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        dead = [tmp_path / f".a[1].mcap.x1y2~{host}~{_dead_pid()}.tmp",  # killed writer on this host
+                tmp_path / ".a[1].mcap.q9~far.example.org~12.tmp",  # other host, untouched for 2 h
+                tmp_path / ".a[1].mcap.zz.tmp"]  # untagged (an older writer), untouched for 2 h
+        alive = [tmp_path / f".a[1].mcap.k3~{host}~{sleeper.pid}.tmp",  # a writer still running
+                 tmp_path / f".a[1].mcap.k4~{host}~{os.getpid()}.tmp",  # this process (another thread)
+                 tmp_path / ".a[1].mcap.q8~far.example.org~12.tmp",  # other host, written just now
+                 tmp_path / ".a[1].mcap.zy.tmp"]
+        others = [tmp_path / ".b.mcap.q.tmp", tmp_path / "a[1].mcap", tmp_path / ".a1.mcap.q.tmp",
+                  tmp_path / ".a[1].mcap.x.y.tmp"]  # a temp of `a[1].mcap.x`, not of `a[1].mcap`
+        for p in dead + alive + others:
+            p.write_bytes(b"x")
+        old = time.time() - 7200
+        for p in dead[1:]:
+            os.utime(p, (old, old))
+        assert sorted(remove_leftovers(target)) == sorted(dead)
+        assert sorted(tmp_path.iterdir()) == sorted(alive + others)
+    finally:
+        sleeper.kill()
+        sleeper.wait()
+    assert remove_leftovers(target) == [alive[0]]  # gone now (and reaped)
+
+
+def test_a_temp_file_deleted_under_a_writer_is_named_in_the_error(tmp_path):
+    target = tmp_path / "out.mcap"
+    with pytest.raises(TempFileLostError, match="deleted by another process") as info:
+        with atomic_path(target) as tmp:
+            tmp.write_bytes(b"data")
+            tmp.unlink()
+    assert info.value.filename == str(tmp) and not target.exists()

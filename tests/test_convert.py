@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from _env import child_env
+from _env import CONSOLE_ENV, child_env
 from _mocap_fixtures import make_trial
 from agbr_rerun import read_trial
 from agbr_rerun.cli import main
@@ -135,3 +135,20 @@ def test_summary_table_of_a_large_batch_lists_only_failures(tmp_path, lab):
     console.print(report_table(report, max_rows=3))
     text = console.export_text()
     assert "broken.tsv" in text and "walk.tsv" not in text and "4 converted, 0 skipped, 1 failed" in text
+
+
+def test_concurrent_runs_writing_the_same_outputs_never_break_each_other(tmp_path):
+    src = tmp_path / "in"
+    for i in range(6):
+        write_qualisys_3d(make_trial(n_frames=4000, n_markers=8, seed=i, bodies=False), src / f"t{i}.tsv")
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "agbr_rerun.cli", "convert", str(src), "-o", str(out), "--force"]
+    env = child_env(*CONSOLE_ENV)
+    procs = [subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(3)]
+    runs = [(p.wait(timeout=120), *p.communicate()) for p in procs]
+    assert [code for code, _out, _err in runs] == [0, 0, 0], runs
+    assert all("6 converted, 0 skipped, 0 failed" in stdout for _code, stdout, _err in runs), runs
+    assert _outputs(out) == {f"in/t{i}.mcap" for i in range(6)}  # and no temporary file left
+    for i in range(6):
+        assert read_mcap(out / "in" / f"t{i}.mcap").n_frames == 4000

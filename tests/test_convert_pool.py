@@ -1,5 +1,6 @@
 """convert_files with a pool: this process converts from the back while the spawned worker takes the front;
-a worker that really dies (os._exit mid-write through the AGBR_TEST_WORKER_DIES hook) fails only its file."""
+a worker that really dies (SIGKILLed mid-write, injected by tests/_worker_kill.py) fails only its file; a
+pool kept open serves several batches with the same workers."""
 from __future__ import annotations
 
 import os
@@ -9,7 +10,9 @@ from pathlib import Path
 
 from _env import CONSOLE_ENV, child_env
 from _mocap_fixtures import make_trial
-from agbr_rerun.convert import WORKER_DIES_ENV, convert_files
+from _worker_kill import worker_kill_path
+from agbr_rerun.batch import LocalPool
+from agbr_rerun.convert import convert_files
 from agbr_rerun.readers import write_qualisys_3d
 
 
@@ -45,12 +48,12 @@ def test_a_dying_worker_fails_only_its_file_and_the_rest_is_converted(tmp_path, 
     one = convert_files([src], tmp_path / "w1", workers=1)
     # the spawned worker takes t0 and t1 from the front (this process converts t5..t2 from the back), dies
     # writing t0, and the broken pool fails t1 too: t1 must be converted again, t0 reported
-    monkeypatch.setenv(WORKER_DIES_ENV, "t0.tsv")
+    monkeypatch.setenv("PYTHONPATH", worker_kill_path(tmp_path / "site", {"t0.mcap"}))  # read by spawned workers
     calls = []
     two = convert_files([src], tmp_path / "w2", workers=2, progress=lambda d, n, r: calls.append(r))
     assert [(r.status, Path(r.source).name) for r in two.results] == \
         [("failed", "t0.tsv")] + [("converted", f"t{i}.tsv") for i in range(1, 6)]
-    assert str(src / "t0.tsv") in two.failed[0].reason and "died" in two.failed[0].reason
+    assert str(src / "t0.tsv") in two.failed[0].reason and "died 2 times" in two.failed[0].reason
     assert sorted(Path(r.source).name for r in calls[1:]) == [f"t{i}.tsv" for i in range(6)]  # each once
     assert _files(tmp_path / "w2") == {f"trials/t{i}.mcap" for i in range(1, 6)}  # no t0, no temp file
     for i in range(1, 6):
@@ -63,12 +66,28 @@ def test_cli_exits_1_naming_every_file_whose_worker_died(tmp_path):
     src = tmp_path / "trials"
     for i in range(4):
         write_qualisys_3d(make_trial(n_frames=40, seed=i, bodies=False), src / f"t{i}.tsv")
-    env = child_env(*CONSOLE_ENV, **{WORKER_DIES_ENV: "t0.tsv,t1.tsv"})  # a table folded at 80 columns breaks rows
+    # a table folded at 80 columns breaks rows
+    env = child_env(*CONSOLE_ENV, PYTHONPATH=worker_kill_path(tmp_path / "site", {"t0.mcap", "t1.mcap"}))
     proc = subprocess.run([sys.executable, "-m", "agbr_rerun.cli", "convert", str(src), "-o", str(tmp_path / "o"),
-                           "--workers", "2"], env=env, capture_output=True, text=True, timeout=60)
+                           "--workers", "2"], env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 1, proc.stderr
     rows = [line for line in proc.stdout.splitlines() if "failed" in line and ".tsv" in line]
     assert len(rows) == 2 and all("died" in row for row in rows), proc.stdout
     assert {name for name in ("t0.tsv", "t1.tsv") if any(name in row for row in rows)} == {"t0.tsv", "t1.tsv"}
     assert "2 converted, 0 skipped, 2 failed" in proc.stdout
     assert _files(tmp_path / "o") == {"trials/t2.mcap", "trials/t3.mcap"}
+
+
+def test_a_pool_kept_open_serves_several_batches_with_the_same_workers(tmp_path):
+    src = tmp_path / "trials"
+    for i in range(4):
+        write_qualisys_3d(make_trial(n_frames=40, seed=i, bodies=False), src / f"t{i}.tsv")
+    with LocalPool(2, preload=["agbr_rerun.convert"]) as pool:
+        pids = {pid for _i, pid in pool.map_unordered(os.getpid, [()] * 3)}
+        first = convert_files([src], tmp_path / "a", backend=pool)
+        second = convert_files([src], tmp_path / "b", backend=pool, force=True)
+        pids |= {pid for _i, pid in pool.map_unordered(os.getpid, [()] * 3)}
+    assert len(pids) == 2 and os.getpid() in pids  # this process and one spawned worker, the same each time
+    assert len(first.converted) == len(second.converted) == 4
+    for i in range(4):
+        assert (tmp_path / "a" / f"trials/t{i}.mcap").read_bytes() == (tmp_path / "b" / f"trials/t{i}.mcap").read_bytes()
