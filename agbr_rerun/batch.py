@@ -113,8 +113,8 @@ class InProcess(Backend):
 class LocalPool(Backend):
     """`workers` processes at once: workers − 1 spawned ones take tasks from the front of each batch and
     this process takes them from the back, so it works while the pool starts (interpreter start-up and
-    imports take ~0.2–0.3 s per spawned process). The spawned processes are started when the pool is made
-    (importing `preload`) and reused by every `map_unordered` until `close`.
+    imports take ~0.2–0.3 s per spawned process on an idle machine). The spawned processes are started when
+    the pool is made (importing `preload`) and reused by every `map_unordered` until `close`.
 
     A worker that dies breaks the whole pool (`concurrent.futures`): every task in it fails, whoever's fault
     it was. Those tasks go to a fresh pool one at a time; one that kills its worker alone `retries` times
@@ -236,7 +236,11 @@ class DaskBackend(Backend):
         batch = uuid.uuid4().hex
         name = fn.__name__.strip("_").replace("_", "-")
         keys = [f"agbr-{name}-{batch}-{i}" for i in range(len(jobs))]
-        futures = self.client.map(fn, *zip(*jobs), key=keys, pure=False, retries=self.retries)
+        columns = [list(col) for col in zip(*jobs)]
+        if columns:
+            futures = self.client.map(fn, *columns, key=keys, pure=False, retries=self.retries)
+        else:  # tasks without arguments
+            futures = [self.client.submit(fn, key=k, pure=False, retries=self.retries) for k in keys]
         index = {f.key: i for i, f in enumerate(futures)}
         try:
             for fut in as_completed(futures, loop=self.client.loop):

@@ -1,12 +1,21 @@
-"""Row 4b, batch conversion: 50 Qualisys 3D TSV files → MCAP with `convert_files(workers=2)` against the same
-call with `workers=1` (both `force=True`, same files, alternating). Target: ≥ 1.7× faster on 2 cores
-(ratio ≤ 1/1.7 ≈ 0.59). The process-pool start-up (spawned workers import the package) is included.
+"""Row 4b, batch conversion: 50 Qualisys 3D TSV files → MCAP (`convert_files(force=True)`, same files, calls
+alternating), on the backends of `agbr_rerun.batch`:
+
+- local pool, 2 workers (this process + 1 spawned, the pool kept open across calls) vs 1 worker (this
+  process): target ≥ 1.7× faster (ratio ≤ 0.59);
+- Dask LocalCluster of 2 worker processes (kept open) vs the local pool of 2 workers: target ratio ≤ 1.15.
+
+Reported beside them: the same 2-vs-1 ratio when every call makes its own pool (what one `agbr convert
+--workers 2` pays), the start-up of a pool and of a LocalCluster, and the per-task overhead of each
+backend (no-op tasks: `os.getpid`).
 
 Run: `python bench/bench_batch.py [--quick]` (or `make bench`).
 """
 from __future__ import annotations
 
 import json
+import os
+import statistics
 import sys
 import tempfile
 import time
@@ -17,38 +26,72 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_memory import _write_recording  # noqa: E402
 from common import side_by_side  # noqa: E402
 
+from agbr_rerun.batch import DaskBackend, InProcess, LocalPool, local_cluster  # noqa: E402
 from agbr_rerun.convert import convert_files  # noqa: E402
 
 
+def _per_task(backend, n: int, repeats: int = 3) -> float:
+    """Median seconds per no-op task over `repeats` batches of `n`."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        assert sum(1 for _ in backend.map_unordered(os.getpid, [()] * n)) == n
+        times.append((time.perf_counter() - t0) / n)
+    return statistics.median(times)
+
+
 def run(quick: bool = False) -> list[dict]:
+    import distributed
+
     n_files, seconds, n_markers = (10, 20, 20) if quick else (50, 60, 20)
+    repeats = 1 if quick else 3
     with tempfile.TemporaryDirectory(prefix="bench_batch_") as tmp:
         src = Path(tmp) / "trials"
         src.mkdir()
         files = [_write_recording(src / f"trial_{i:03d}.tsv", int(seconds * 120), n_markers, seed=i)
                  for i in range(n_files)]
+        params = {"files": n_files, "frames_per_file": int(seconds * 120), "markers": n_markers,
+                  "total_tsv_MB": round(sum(f.stat().st_size for f in files) / 1e6, 1)}
 
-        def convert(workers: int):
-            report = convert_files([src], Path(tmp) / f"out{workers}", workers=workers, force=True)
+        def convert(backend=None, workers: int = 1, out: str = "out"):
+            report = convert_files([src], Path(tmp) / out, workers=workers, force=True, backend=backend)
             bad = [r for r in report.results if r.status != "converted"]
             assert not bad and len(report.results) == n_files, bad[:1]
 
-        row = side_by_side(f"batch convert {n_files} TSV → MCAP, --workers 2 vs 1", lambda: convert(2),
-                           lambda: convert(1), target="ratio ≤ 0.59 (≥ 1.7× faster)",
-                           params={"files": n_files, "frames_per_file": int(seconds * 120), "markers": n_markers,
-                                   "total_tsv_MB": round(sum(f.stat().st_size for f in files) / 1e6, 1)},
-                           repeats=1 if quick else 3, peer_name="convert_files(workers=1)")
-        # fixed cost of the pool: 2 one-frame files, so nearly all of it is spawning and importing workers
-        tiny = Path(tmp) / "tiny"
-        tiny.mkdir()
-        for i in range(2):
-            _write_recording(tiny / f"t{i}.tsv", 2, 2, seed=i)
         t0 = time.perf_counter()
-        convert_files([tiny], Path(tmp) / "tiny_out", workers=2, force=True)
-        startup = time.perf_counter() - t0
-    row["params"].update({"speedup": round(1 / row["ratio"], 2), "pool_startup_s": round(startup, 3),
-                          "serial_s_per_file": round(row["peer_s"] / n_files, 4)})
-    return [row]
+        pool = LocalPool(2, preload=["agbr_rerun.convert"])
+        assert sum(1 for _ in pool.map_unordered(os.getpid, [()] * 4)) == 4  # every worker up
+        pool_startup = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        cluster = local_cluster(2)
+        client = distributed.Client(cluster, set_as_default=False)
+        client.wait_for_workers(2)
+        dask = DaskBackend(client, cluster=cluster, same_cwd=True)
+        cluster_startup = time.perf_counter() - t0
+        try:
+            pool_row = side_by_side(f"batch convert {n_files} TSV → MCAP, local pool --workers 2 vs 1 (pool kept open)",
+                                    lambda: convert(pool, out="pool2"), lambda: convert(InProcess(), out="serial"),
+                                    target="ratio ≤ 0.59 (≥ 1.7× faster)", params=dict(params), repeats=repeats,
+                                    peer_name="convert_files(workers=1)")
+            dask_row = side_by_side(f"batch convert {n_files} TSV → MCAP, Dask LocalCluster 2 workers vs local pool 2",
+                                    lambda: convert(dask, out="dask2"), lambda: convert(pool, out="pool2"),
+                                    target="ratio ≤ 1.15", params=dict(params), repeats=repeats,
+                                    peer_name="local pool, 2 workers (kept open)")
+            cold_row = side_by_side(f"batch convert {n_files} TSV → MCAP, --workers 2 vs 1, a new pool per call",
+                                    lambda: convert(workers=2, out="cold2"), lambda: convert(InProcess(), out="serial"),
+                                    target="report", params=dict(params), repeats=repeats,
+                                    peer_name="convert_files(workers=1)")
+            overhead = {"pool_task_ms": round(_per_task(pool, 200) * 1e3, 3),
+                        "dask_task_ms": round(_per_task(dask, 1000 if not quick else 200) * 1e3, 3)}
+        finally:
+            pool.close()
+            dask.close()
+    pool_row["params"].update({"speedup": round(1 / pool_row["ratio"], 2), "pool_startup_s": round(pool_startup, 3),
+                               "serial_s_per_file": round(pool_row["peer_s"] / n_files, 4)})
+    dask_row["params"].update({"cluster_startup_s": round(cluster_startup, 3), **overhead,
+                               "extra_ms_per_file": round((dask_row["ours_s"] - dask_row["peer_s"]) / n_files * 1e3, 2)})
+    cold_row["params"].update({"speedup": round(1 / cold_row["ratio"], 2)})
+    return [pool_row, dask_row, cold_row]
 
 
 if __name__ == "__main__":

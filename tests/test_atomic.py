@@ -79,8 +79,7 @@ def test_remove_leftovers_takes_only_this_outputs_files_whose_writer_is_gone(tmp
 
 def test_a_temp_file_deleted_under_a_writer_is_named_in_the_error(tmp_path):
     target = tmp_path / "out.mcap"
-    with pytest.raises(TempFileLostError, match="deleted by another process") as info:
-        with atomic_path(target) as tmp:
-            tmp.write_bytes(b"data")
-            tmp.unlink()
+    with pytest.raises(TempFileLostError, match="deleted by another process") as info, atomic_path(target) as tmp:
+        tmp.write_bytes(b"data")
+        tmp.unlink()
     assert info.value.filename == str(tmp) and not target.exists()

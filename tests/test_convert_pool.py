@@ -69,7 +69,7 @@ def test_cli_exits_1_naming_every_file_whose_worker_died(tmp_path):
     # a table folded at 80 columns breaks rows
     env = child_env(*CONSOLE_ENV, PYTHONPATH=worker_kill_path(tmp_path / "site", {"t0.mcap", "t1.mcap"}))
     proc = subprocess.run([sys.executable, "-m", "agbr_rerun.cli", "convert", str(src), "-o", str(tmp_path / "o"),
-                           "--workers", "2"], env=env, capture_output=True, text=True, timeout=300)
+                           "--workers", "2"], env=env, capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 1, proc.stderr
     rows = [line for line in proc.stdout.splitlines() if "failed" in line and ".tsv" in line]
     assert len(rows) == 2 and all("died" in row for row in rows), proc.stdout

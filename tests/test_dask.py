@@ -146,7 +146,7 @@ def test_asking_for_dask_without_it_installed_is_a_clear_error(tmp_path):
     write_qualisys_3d(make_trial(n_frames=20, bodies=False), tmp_path / "t.tsv")
     proc = subprocess.run([sys.executable, "-m", "agbr_rerun.cli", "convert", str(tmp_path / "t.tsv"), "-o",
                            str(tmp_path / "o"), "--scheduler", "local:2"], env=env, capture_output=True, text=True,
-                          timeout=300)
+                          timeout=300, check=False)
     assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
     assert "dask[distributed]" in proc.stderr and "pip install 'agbr-rerun[dask]'" in proc.stderr
     assert not (tmp_path / "o").exists()
