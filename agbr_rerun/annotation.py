@@ -323,7 +323,7 @@ def annotate_files(
     resume:  skip a file whose recording exists and is newer than the file and every model file.
     Returns one AnnotatedFile per input, in input order (with the Annotation when annotated in this process).
     """
-    from .atomic import remove_leftovers
+    from .atomic import remove_leftovers_of
     from .batch import InProcess, TaskFailure
 
     out = Path(out_dir)
@@ -355,13 +355,15 @@ def annotate_files(
             todo.append(i)
     tasks = [(backend.task_path(paths[i]), backend.task_path(out / names[i]), task_models, backend.in_process, live)
              for i in todo]
-    for j, result in backend.map_unordered(annotate_task, tasks):
-        i = todo[j]
-        src, rrd = str(paths[i]), str(out / names[i])
-        if isinstance(result, TaskFailure):
-            remove_leftovers(rrd)  # what a dead worker left, when it ran on this host
-            result = AnnotatedFile(src, rrd, "failed", f"{src}: {result.reason}")
-        else:
-            result = dataclasses.replace(result, source=src, output=rrd)
-        record(i, result)
+    try:
+        for j, result in backend.map_unordered(annotate_task, tasks):
+            i = todo[j]
+            src, rrd = str(paths[i]), str(out / names[i])
+            if isinstance(result, TaskFailure):
+                result = AnnotatedFile(src, rrd, "failed", f"{src}: {result.reason}")
+            else:
+                result = dataclasses.replace(result, source=src, output=rrd)
+            record(i, result)
+    finally:  # the temporary files of writers that are gone (workers that died, killed earlier runs)
+        remove_leftovers_of(out / n for n in names)
     return [results[i] for i in range(len(paths))]

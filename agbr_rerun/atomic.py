@@ -10,13 +10,12 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import glob
 import os
 import re
 import socket
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 #: a temporary file whose writer runs on another host (so cannot be asked whether it is alive) counts as
@@ -24,9 +23,9 @@ from pathlib import Path
 STALE_SECONDS = 3600.0
 
 _TMP_SUFFIX = ".tmp"
-#: what follows `.<name>.` in a temporary name: mkstemp's random part ([a-z0-9_]), then the writer's tag
-#: (absent in names written before writers were tagged)
-_TAG = re.compile(r"[a-z0-9_]+(?:~[A-Za-z0-9._-]+~\d+)?\.tmp")
+#: a temporary name: `.<name>.`, mkstemp's random part ([a-z0-9_]), then the writer's tag (absent in names
+#: written before writers were tagged)
+_TEMP = re.compile(r"\.(?P<name>.+)\.[a-z0-9_]+(?:~[A-Za-z0-9._-]+~\d+)?\.tmp")
 _WRITER = re.compile(r"\.[a-z0-9_]+~(?P<host>[A-Za-z0-9._-]+)~(?P<pid>\d+)\.tmp$")
 
 
@@ -96,10 +95,26 @@ def _pid_alive(pid: int) -> bool:
 
 def temp_files(path: str | os.PathLike[str]) -> list[Path]:
     """The temporary files of atomic writes to `path` that exist beside it now (finished or not)."""
-    final = Path(path)
-    prefix = f".{final.name}."
-    found = glob.glob(os.path.join(glob.escape(str(final.parent)), glob.escape(prefix) + "*" + _TMP_SUFFIX))
-    return sorted(Path(p) for p in found if _TAG.fullmatch(os.path.basename(p)[len(prefix):]) is not None)
+    return _temp_files_of([path])
+
+
+def _temp_files_of(paths: Iterable[str | os.PathLike[str]]) -> list[Path]:
+    """The temporary files of atomic writes to any of `paths`, listing each folder once."""
+    names: dict[Path, set[str]] = {}
+    for p in map(Path, paths):
+        names.setdefault(p.parent, set()).add(p.name)
+    found = []
+    for folder, wanted in names.items():
+        try:
+            entries = os.scandir(folder)
+        except (FileNotFoundError, NotADirectoryError):
+            continue
+        with entries:
+            for entry in entries:
+                m = _TEMP.fullmatch(entry.name)
+                if m is not None and m["name"] in wanted:
+                    found.append(folder / entry.name)
+    return sorted(found)
 
 
 def writer_gone(tmp: str | os.PathLike[str], *, stale_seconds: float = STALE_SECONDS) -> bool:
@@ -122,7 +137,13 @@ def remove_leftovers(path: str | os.PathLike[str], *, stale_seconds: float = STA
     Only files whose writer is gone (`writer_gone`) are deleted, so this is safe while other processes
     write `path` at the same time.
     """
-    stale = [tmp for tmp in temp_files(path) if writer_gone(tmp, stale_seconds=stale_seconds)]
+    return remove_leftovers_of([path], stale_seconds=stale_seconds)
+
+
+def remove_leftovers_of(paths: Iterable[str | os.PathLike[str]], *, stale_seconds: float = STALE_SECONDS) -> list[Path]:
+    """`remove_leftovers` for many outputs, listing each of their folders once (a batch's outputs share a
+    few folders: one listing per folder instead of one per file keeps a 10 000-file folder cheap)."""
+    stale = [tmp for tmp in _temp_files_of(paths) if writer_gone(tmp, stale_seconds=stale_seconds)]
     for tmp in stale:
         tmp.unlink(missing_ok=True)
     return stale

@@ -12,7 +12,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from .atomic import remove_leftovers
+from .atomic import remove_leftovers, remove_leftovers_of
 from .batch import Backend, TaskFailure, open_backend
 from .errors import AgbrError
 
@@ -123,6 +123,7 @@ def convert_one(source: str | Path, output: str | Path, force: bool = False, com
     t0 = time.perf_counter()
     if not force and _up_to_date(source, output):
         return FileResult(str(source), str(output), "skipped", "up to date", time.perf_counter() - t0)
+    remove_leftovers(output)
     return convert_task(str(source), str(output), str(source), compression)
 
 
@@ -134,9 +135,9 @@ def _up_to_date(source: str | Path, output: str | Path) -> bool:
 
 
 def convert_task(source: str, output: str, source_label: str, compression: str = "lz4") -> FileResult:
-    """Convert `source` to `output` (the batch task, run by a worker): remove the temporary files that
-    writers of `output` which are gone left behind, read, write atomically. `source_label` is the source
-    as the user named it (recorded as `source_path`, so every backend writes the same bytes)."""
+    """Convert `source` to `output` (the batch task, run by a worker): read, write atomically.
+    `source_label` is the source as the user named it (recorded as `source_path`, so every backend writes
+    the same bytes)."""
     from ._version import __version__
     from .mcap_io import write_mcap
     from .readers import read_trial
@@ -147,7 +148,6 @@ def convert_task(source: str, output: str, source_label: str, compression: str =
         return FileResult(source_label, output, "failed", reason, time.perf_counter() - t0)
 
     try:
-        remove_leftovers(output)
         fingerprint = source_fingerprint(source)
         trial = read_trial(source)
     except AgbrError as exc:
@@ -221,8 +221,6 @@ def convert_files(
         for i, result in backend.map_unordered(convert_task, tasks):
             src, out = todo[i]
             if isinstance(result, TaskFailure):
-                if result.worker_died:
-                    remove_leftovers(out)  # what the dead worker left, when it ran on this host
                 result = FileResult(str(src), str(out), "failed", f"{src}: {result.reason}")
             else:
                 result = replace(result, source=str(src), output=str(out))
@@ -230,6 +228,9 @@ def convert_files(
     finally:
         if own:
             backend.close()
+        # the temporary files of writers that are gone (workers that died in this run, killed earlier runs),
+        # one listing per folder
+        remove_leftovers_of(out for _src, out in jobs)
     order = {str(src): i for i, (src, _out) in enumerate(pairs)}
     report.results.sort(key=lambda r: order.get(r.source, len(order)))
     return report

@@ -7,7 +7,8 @@ import time
 
 import pytest
 
-from agbr_rerun.atomic import TempFileLostError, atomic_open, atomic_path, remove_leftovers, temp_files, writer_gone
+from agbr_rerun.atomic import (TempFileLostError, atomic_open, atomic_path, remove_leftovers, remove_leftovers_of,
+                               temp_files, writer_gone)
 
 
 def test_success_renames_and_uses_umask_mode(tmp_path):
@@ -75,6 +76,9 @@ def test_remove_leftovers_takes_only_this_outputs_files_whose_writer_is_gone(tmp
         sleeper.kill()
         sleeper.wait()
     assert remove_leftovers(target) == [alive[0]]  # gone now (and reaped)
+    other = tmp_path / f".b.mcap.r5~{host}~{_dead_pid()}.tmp"
+    other.write_bytes(b"x")
+    assert remove_leftovers_of([target, tmp_path / "b.mcap"]) == [other]  # one folder listing for both
 
 
 def test_a_temp_file_deleted_under_a_writer_is_named_in_the_error(tmp_path):
