@@ -243,19 +243,22 @@ class DaskBackend(Backend):
             futures = [self.client.submit(fn, key=k, pure=False, retries=self.retries) for k in keys]
         index = {f.key: i for i, f in enumerate(futures)}
         try:
-            for fut in as_completed(futures, loop=self.client.loop):
-                i = index[fut.key]
+            # with_results: the results come with the futures, gathered on the client's event loop (one
+            # result() call per future would cost a round trip to that loop each)
+            for fut, value in as_completed(futures, loop=self.client.loop, with_results=True, raise_errors=False):
                 if fut.status == "finished":
-                    result = fut.result()
-                elif fut.status == "cancelled":
-                    result = TaskFailure("cancelled: the scheduler lost it or was shut down")
-                else:
-                    exc = fut.exception()
+                    result = value
+                elif fut.status == "error":
+                    exc = value[1]
                     result = _died(exc.allowed_failures + 1) if isinstance(exc, KilledWorker) else _raised(exc)
+                else:
+                    result = TaskFailure("cancelled: the scheduler lost it or was shut down")
                 fut.release()
-                yield i, result
+                yield index[fut.key], result
         finally:
-            self.client.cancel([f for f in futures if not f.done()])
+            pending = [f for f in futures if not f.done()]
+            if pending:  # an abandoned batch
+                self.client.cancel(pending)
 
 
 def _distributed():
@@ -277,8 +280,10 @@ def local_cluster(n_workers: int, *, retries: int = 1):
     distributed = _distributed()
     with dask.config.set({"distributed.scheduler.allowed-failures": retries,
                           "distributed.scheduler.worker-saturation": 1.0}):
+        # the scheduler's HTTP routes (health, metrics) on a free loopback port, not the shared default 8787
         return distributed.LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                                        host="127.0.0.1", dashboard_address=None, silence_logs=logging.CRITICAL)
+                                        host="127.0.0.1", dashboard_address=None, silence_logs=logging.CRITICAL,
+                                        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
 
 
 def open_backend(workers: int = 1, *, scheduler: str | None = None, scheduler_file: str | os.PathLike[str] | None = None,
