@@ -286,8 +286,9 @@ def local_cluster(n_workers: int, *, retries: int = 1):
                                         scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
 
 
-def open_backend(workers: int = 1, *, scheduler: str | None = None, scheduler_file: str | os.PathLike[str] | None = None,
-                 retries: int = 1, preload: Sequence[str] = ()) -> Backend:
+def open_backend(workers: int = 1, *, scheduler: str | None = None,
+                 scheduler_file: str | os.PathLike[str] | None = None, retries: int = 1,
+                 preload: Sequence[str] = ()) -> Backend:
     """The backend the command line asks for.
 
     scheduler:      None (this machine: `InProcess` for 1 worker, else a `LocalPool`), "local" or "local:N"

@@ -142,12 +142,14 @@ def _run_convert(args) -> int:
 def _add_simulate(sub) -> None:
     p = sub.add_parser("simulate", help="simulate synthetic robots into real-format recordings + ground truth; "
                                         "`simulate recordings` regenerates the shipped set and its manifest")
-    p.add_argument("robot", choices=["bigant", "multipod", "recordings"])
+    p.add_argument("robot", choices=["bigant", "multipod", "patchant", "recordings"],
+                   help="patchant: the BigANT-like hexapod on alternating ground patches (a multi-valued map)")
     p.add_argument("--out", required=True, help="output folder (files go to <out>/<robot>/...)")
-    p.add_argument("--steer", type=float, nargs="+", default=[0.5], help="BigANT steering s in [0, 1]")
+    p.add_argument("--steer", type=float, nargs="+", default=[0.5], help="BigANT/patchant steering s in [0, 1]")
     p.add_argument("--phase-offset", type=float, nargs="+", default=[1.1],
                    help="Multipod phase offset between segments, in units of π")
-    p.add_argument("--seconds", type=float, help="trial length, s (default 33 BigANT, 24 Multipod)")
+    p.add_argument("--stride-freq", type=float, default=1.0, help="stride frequency, Hz (default 1)")
+    p.add_argument("--seconds", type=float, help="trial length, s (default 33 BigANT/patchant, 24 Multipod)")
     p.add_argument("--trials", type=int, default=1, help="trials per condition (seeds seed, seed+1, ...)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_run_simulate)
@@ -164,12 +166,12 @@ def _run_simulate(args) -> int:
             entries = rec.build_recordings(args.out)
             print(f"wrote {len(entries)} recordings and {Path(args.out) / 'manifest.json'}")
             return 0
-        conds = args.steer if args.robot == "bigant" else args.phase_offset
-        seconds = args.seconds or (rec.BIGANT_SECONDS if args.robot == "bigant" else rec.MULTIPOD_SECONDS)
+        conds = args.phase_offset if args.robot == "multipod" else args.steer
+        seconds = args.seconds or rec.DEFAULT_SECONDS[args.robot]
         for cond in conds:
             for seed in range(args.seed, args.seed + args.trials):
-                sim = rec.simulate_entry(args.robot, cond, seed, seconds)
-                name = rec.bigant_name(cond, seed) if args.robot == "bigant" else rec.multipod_name(cond, seed)
+                sim = rec.simulate_entry(args.robot, cond, seed, seconds, args.stride_freq)
+                name = rec.recording_name(args.robot, cond, seed, args.stride_freq)
                 files = rec.write_simulation(sim, Path(args.out) / name)
                 print(f"wrote {files[0]} ({sim.truth.n_strides} strides)")
     except (AgbrError, ValueError) as exc:
@@ -188,8 +190,9 @@ def _progress():
 
 
 def _fail(cmd: str, exc: Exception) -> int:
+    """One line naming what is wrong; exit status 2 (unusable input)."""
     print(f"agbr {cmd}: error: {exc}", file=sys.stderr)
-    return 1
+    return 2
 
 
 def _json_value(text: str):
@@ -203,11 +206,17 @@ def _json_value(text: str):
 
 @command
 def _add_fit(sub) -> None:
-    p = sub.add_parser("fit", help="fit one motility-map model on training trials and save it (.npz)")
-    p.add_argument("train", nargs="+", help="training recordings (Qualisys TSV, CSV, csv.gz, MCAP)")
-    p.add_argument("--model", required=True, choices=list(MODEL_NAMES))
+    p = sub.add_parser("fit", help="fit one motility-map model on training trials and save it (.npz)",
+                       description="Without model options the validated configuration of the model is used (the "
+                                   "variant the experiments data file records as chosen for BigANT); model options "
+                                   "apply on top of it. --select chooses the variant by leave-one-trial-out "
+                                   "validation on the training trials instead.")
+    p.add_argument("train", nargs="+", help="training recordings (Qualisys TSV, CSV, csv.gz, MCAP, C3D, TRC, ...)")
+    p.add_argument("--model", default="agbr", choices=list(MODEL_NAMES), help="model family (default agbr)")
     p.add_argument("-o", "--output", required=True, help="model file to write (.npz)")
-    p.add_argument("-K", "--components", type=int, help=f"GBR/A-GBR mixture components (default {DEFAULT_COMPONENTS})")
+    p.add_argument("--select", action="store_true",
+                   help="choose the variant by leave-one-trial-out validation on the training trials (>= 2)")
+    p.add_argument("-K", "--components", type=int, help=f"GBR/A-GBR mixture components (paper: {DEFAULT_COMPONENTS})")
     p.add_argument("--slope", choices=["tls", "conditional"], help="GBR/A-GBR slope estimate")
     p.add_argument("--alpha", type=float, help="A-GBR augmentation ratio α")
     p.add_argument("--beta", type=float, help="A-GBR extrapolation factor β")
@@ -216,14 +225,53 @@ def _add_fit(sub) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="any other model parameter (JSON value), repeatable")
     p.add_argument("--shape-dims", type=int, help="shape PCA components kept (pipeline option)")
-    p.add_argument("--body", help="name of the 6D body defining the body frame")
+    _add_body_options(p)
     p.set_defaults(func=_run_fit)
+
+
+def _add_body_options(p) -> None:
+    """Options that say which markers are the body and the shape, and how the trial moves."""
+    g = p.add_argument_group("body and shape (default: the only 6D body, else markers named body*, "
+                             "else the steadiest rigid marker cluster)")
+    one = g.add_mutually_exclusive_group()
+    one.add_argument("--body", metavar="NAME", help="the 6D (rigid) body of the file that defines the body frame")
+    one.add_argument("--body-markers", metavar="A,B,C", help="comma-separated body markers (>= 3, rigid together)")
+    g.add_argument("--markers", metavar="FILE", help="TOML marker map: body / body_name, shape, up, [rename]")
+    g.add_argument("--treadmill", metavar="auto|SPEED[,AXIS]",
+                   help="treadmill trial: add the belt motion (m/s along a file axis, default x; auto: from the "
+                        "feet in stance) so body velocity is relative to the ground")
+
+
+def _body_options(args) -> dict:
+    """Pipeline options from `_add_body_options`; MocapFormatError / ValueError for a bad map or value."""
+    from .markers import MarkerRoles, Treadmill
+
+    opts: dict = {}
+    if args.markers:
+        roles = MarkerRoles.load(args.markers)
+        if args.body or args.body_markers:
+            from dataclasses import replace
+
+            roles = replace(roles, body_name=args.body, body=None) if args.body else \
+                replace(roles, body_name=None, body=tuple(n.strip() for n in args.body_markers.split(",")))
+        opts["markers"] = roles
+    elif args.body:
+        opts["body"] = args.body
+    elif args.body_markers:
+        names = [n.strip() for n in args.body_markers.split(",") if n.strip()]
+        if len(names) < 3:
+            raise ValueError(f"--body-markers needs >= 3 comma-separated names, got {args.body_markers!r}")
+        opts["body_markers"] = names
+    if args.treadmill:
+        belt = Treadmill.parse(args.treadmill)
+        opts["treadmill"] = belt if belt == "auto" else [belt.speed, belt.axis]
+    return opts
 
 
 def _run_fit(args) -> int:
     from . import read_trial
-    from .errors import AgbrError, ModelError
-    from .pipeline import MotilityPipeline
+    from .errors import AgbrError
+    from .selection import DEFAULT_EXPERIMENT, candidates, default_variant, make_pipeline, select
 
     params = {k: v for k, v in (("n_components", args.components), ("slope", args.slope), ("alpha", args.alpha),
                                 ("beta", args.beta), ("c", args.c), ("gamma", args.gamma)) if v is not None}
@@ -232,23 +280,50 @@ def _run_fit(args) -> int:
         if not sep:
             return _fail("fit", ValueError(f"--set expects KEY=VALUE, got {item!r}"))
         params[key] = _json_value(value)
-    opts = {k: v for k, v in (("shape_dims", args.shape_dims), ("body", args.body)) if v is not None}
     try:
+        opts = {"shape_dims": args.shape_dims} if args.shape_dims is not None else {}
+        opts.update(_body_options(args))
+        if args.select and len(args.train) < 2:
+            raise ValueError(f"--select needs at least 2 training trials for leave-one-trial-out validation, "
+                             f"got {len(args.train)}")
         with _progress() as bar:
             task = bar.add_task("reading", total=len(args.train))
             trials = []
             for path in args.train:
                 trials.append(read_trial(path))
                 bar.advance(task)
-            bar.add_task(f"fitting {args.model}", total=None)
-            try:
-                pipe = MotilityPipeline(args.model, model_params=params, **opts)
-            except TypeError as exc:  # a parameter the chosen model does not take
-                raise ModelError(f"model {args.model!r}: {exc}") from None
-            pipe.fit(trials)
+            kins = None
+            if args.select:
+                bar.add_task(f"selecting {args.model} (leave one trial out)", total=None)
+                chosen, kins = select(args.model, trials, options=opts, params=params)
+                variant = next(v for v in candidates(args.model) if v.label == chosen.chosen)
+                record = chosen.record()
+            else:
+                variant = default_variant(args.model)
+                record = {"method": "validated default", "experiment": DEFAULT_EXPERIMENT, "family": args.model,
+                          "variant": variant.label}
+            record["overrides"] = dict(params)
+            bar.add_task(f"fitting {args.model} ({variant.label})", total=None)
+            pipe = make_pipeline(args.model, variant, params, **opts)
+            pipe.fit(trials, kins=kins)  # with --select, the kinematics the validation used
+            pipe.selection_ = record
             pipe.save(args.output)
-    except AgbrError as exc:
+    except (AgbrError, ValueError) as exc:
         return _fail("fit", exc)
+    if args.select:
+        print(f"selection of {args.model} by leave-one-trial-out validation on {len(trials)} trials "
+              "(mean per-stride loss on the held-out trial):")
+        for label, score in record["scores"].items():
+            folds = ", ".join(f"{x:.3f}" for x in record["fold_losses"][label])
+            mark = "  <- chosen" if label == record["variant"] else ""
+            print(f"  {label}: {score:.3f} ({folds}){mark}")
+        print(f"chose {record['variant']} (lowest validation loss)")
+    else:
+        print(f"configuration: {args.model}:{variant.label} (validated on the {DEFAULT_EXPERIMENT} experiment"
+              + (f"; overridden: {', '.join(f'{k}={v}' for k, v in params.items())}" if params else "") + ")")
+    choice = pipe.body_choice_
+    what = f"6D body {choice['body_name']}" if choice["body_name"] else ", ".join(choice["body"])
+    print(f"body: {what} ({choice['reason']}); {len(choice['shape'])} shape markers, up axis {choice['up']}")
     print(f"wrote {args.output} ({args.model}, {len(trials)} training trials)")
     return 0
 
@@ -340,7 +415,8 @@ def _quote(path) -> str:
 
 @command
 def _add_demo(sub) -> None:
-    p = sub.add_parser("demo", help="the shipped recordings end to end: MCAP, four models, annotated .rrd, summary.json")
+    p = sub.add_parser("demo", help="the shipped recordings end to end: MCAP, four models, annotated .rrd, "
+                                    "summary.json, report")
     p.add_argument("--out", default="out", help="output folder (default: out)")
     p.add_argument("--recordings", default=None, help="recordings folder with manifest.json (default: the shipped one)")
     p.add_argument("--quick", action="store_true", help="smaller mixtures and fewer EM iterations (for tests)")
@@ -372,10 +448,6 @@ def _run_demo(args) -> int:
                 log(msg)
 
             summary = run_demo(recordings, args.out, quick=args.quick, convert=args.mcap, say=say)
-            from .report import write_report
-
-            say("drawing the figures and report.md")
-            figs = write_report(summary["paths"]["evaluation"], f"{args.out}/report")
     except AgbrError as exc:
         return _fail("demo", exc)
     out = _console()
@@ -384,7 +456,7 @@ def _run_demo(args) -> int:
     paths = summary["paths"]
     print(f"wrote {len(paths['mcap'])} MCAP files, {len(paths['models'])} models, {len(paths['rrd'])} recordings, "
           f"{paths['summary']} in {summary['seconds']:.1f} s")
-    print(f"report: {args.out}/report/report.md ({len(figs)} figures)")
+    print(f"report: {paths['report']} ({len(paths['figures'])} figures)")
     print("open the annotated test trials with:\n  rerun " + " ".join(_quote(p) for p in paths["rrd"]))
     if paths["rrd"]:
         from pathlib import Path
@@ -393,7 +465,7 @@ def _run_demo(args) -> int:
     return 0
 
 
-# --- evaluate (issue 4: the paper's experiments) ------------------------------------------------
+# --- evaluate: the paper's experiments --------------------------------------------------------
 
 
 @command
@@ -401,8 +473,9 @@ def _add_evaluate(sub) -> None:
     p = sub.add_parser("evaluate", help="run the paper's two extrapolation experiments on recordings/ and "
                                         "write a JSON summary and a loss table")
     p.add_argument("--recordings", default=None, help="folder with manifest.json (default: the shipped one)")
-    p.add_argument("--config", help="JSON file with any of: models, experiments, quick, select, "
-                                    "n_components, seeds, variants ({model: [[label, pipeline opts, params], ...]})")
+    p.add_argument("--config", help="JSON file with any of: models, experiments, quick, select, n_components, seeds, "
+                                    "examples, protocol (an experiments data file), variants ({model: [variant, "
+                                    "...]}, each [label, pipeline opts, params] or an object as in the data file)")
     p.add_argument("--models", nargs="+", metavar="MODEL",
                    help="phase geometric gbr agbr (default: all four); FAMILY:VARIANT adds one fixed variant, "
                         "e.g. agbr:paper for the paper's exact recipe")
@@ -420,40 +493,19 @@ def _add_evaluate(sub) -> None:
 
 
 def _run_evaluate(args) -> int:
-    import json
-    from pathlib import Path
-
-    from .atomic import atomic_open
     from .errors import AgbrError
-    from .experiments import markdown_table, rich_table, run_experiments
+    from .experiments import rich_table, run_experiments, run_options
+    from .report import save_evaluation
 
-    try:
-        cfg = json.loads(Path(args.config).read_text(encoding="utf-8")) if args.config else {}
-    except (OSError, json.JSONDecodeError) as exc:
-        return _fail("evaluate", ValueError(f"{args.config}: cannot read the config ({exc})"))
-    for key, value in (("models", args.models), ("experiments", args.experiments),
-                       ("n_components", args.components), ("seeds", args.seeds)):
-        if value is not None:
-            cfg[key] = value
-    cfg["quick"] = args.quick or cfg.get("quick", False)
-    cfg["select"] = args.select or cfg.get("select", False)
-    if "variants" in cfg:
-        cfg["variants"] = {m: [tuple(v) for v in vs] for m, vs in cfg["variants"].items()}
     err = _console(stderr=True, log_path=False)
     recordings = args.recordings or _default_recordings()
     try:
+        cfg = run_options(args.config, models=args.models, experiments=args.experiments,
+                          n_components=args.components, seeds=args.seeds, quick=args.quick, select=args.select)
         result = run_experiments(recordings, progress=_log_lines(err), **cfg)
-        with atomic_open(args.output, "w", encoding="utf-8") as fh:
-            json.dump(result.summary, fh, indent=1)
-            fh.write("\n")
-        from .report import EVALUATION_FILE, Evaluation  # the arrays `agbr report` draws from
-
-        Evaluation.from_result(result, recordings).save(Path(args.output).parent / EVALUATION_FILE)
-    except (AgbrError, TypeError) as exc:
+        save_evaluation(result, args.output, markdown=args.markdown)
+    except AgbrError as exc:
         return _fail("evaluate", exc)
-    if args.markdown:
-        with atomic_open(args.markdown, "w", encoding="utf-8") as fh:
-            fh.write(markdown_table(result.summary) + "\n")
     out = _console()
     out.width = max(out.width, 110)
     out.print(rich_table(result.summary))
@@ -461,7 +513,7 @@ def _run_evaluate(args) -> int:
     return 0
 
 
-# --- report (issue 7: the paper's figures) ---------------------------------------------------------
+# --- report: the paper's figures ---------------------------------------------------------------
 
 
 @command

@@ -89,7 +89,8 @@ def run(quick: bool = False) -> list[dict]:
     pool_row["params"].update({"speedup": round(1 / pool_row["ratio"], 2), "pool_startup_s": round(pool_startup, 3),
                                "serial_s_per_file": round(pool_row["peer_s"] / n_files, 4)})
     dask_row["params"].update({"cluster_startup_s": round(cluster_startup, 3), **overhead,
-                               "extra_ms_per_file": round((dask_row["ours_s"] - dask_row["peer_s"]) / n_files * 1e3, 2)})
+                               "extra_ms_per_file": round((dask_row["ours_s"] - dask_row["peer_s"]) / n_files * 1e3,
+                                                          2)})
     cold_row["params"].update({"speedup": round(1 / cold_row["ratio"], 2)})
     return [pool_row, dask_row, cold_row]
 

@@ -7,8 +7,15 @@ import time
 
 import pytest
 
-from agbr_rerun.atomic import (TempFileLostError, atomic_open, atomic_path, remove_leftovers, remove_leftovers_of,
-                               temp_files, writer_gone)
+from agbr_rerun.atomic import (
+    TempFileLostError,
+    atomic_open,
+    atomic_path,
+    remove_leftovers,
+    remove_leftovers_of,
+    temp_files,
+    writer_gone,
+)
 
 
 def test_success_renames_and_uses_umask_mode(tmp_path):

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from _env import CONSOLE_ENV, child_env
 from _mocap_fixtures import make_trial
+
 from agbr_rerun import read_trial
 from agbr_rerun.cli import main
 from agbr_rerun.convert import convert_files, plan

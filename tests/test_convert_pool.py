@@ -11,6 +11,7 @@ from pathlib import Path
 from _env import CONSOLE_ENV, child_env
 from _mocap_fixtures import make_trial
 from _worker_kill import worker_kill_path
+
 from agbr_rerun.batch import LocalPool
 from agbr_rerun.convert import convert_files
 from agbr_rerun.readers import write_qualisys_3d
@@ -90,4 +91,5 @@ def test_a_pool_kept_open_serves_several_batches_with_the_same_workers(tmp_path)
     assert len(pids) == 2 and os.getpid() in pids  # this process and one spawned worker, the same each time
     assert len(first.converted) == len(second.converted) == 4
     for i in range(4):
-        assert (tmp_path / "a" / f"trials/t{i}.mcap").read_bytes() == (tmp_path / "b" / f"trials/t{i}.mcap").read_bytes()
+        name = f"trials/t{i}.mcap"
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()

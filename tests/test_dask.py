@@ -17,11 +17,11 @@ import time
 from pathlib import Path
 
 import pytest
-
 from _env import CONSOLE_ENV, child_env
 from _mocap_fixtures import make_trial
 from _rrd import read_rrd
 from _worker_kill import worker_kill_path
+
 from agbr_rerun.annotation import annotate_files
 from agbr_rerun.cli import main
 from agbr_rerun.convert import convert_files
@@ -58,7 +58,8 @@ def _files(out: Path) -> set[str]:
 @pytest.mark.slow
 def test_a_folder_converted_and_annotated_on_dask_equals_the_local_result(tmp_path, cluster, capsys):
     local = convert_files([RECORDINGS], tmp_path / "local")
-    assert main(["convert", str(RECORDINGS), "-o", str(tmp_path / "dask"), "--scheduler", cluster.scheduler_address]) == 0
+    dask_out = tmp_path / "dask"
+    assert main(["convert", str(RECORDINGS), "-o", str(dask_out), "--scheduler", cluster.scheduler_address]) == 0
     assert "6 converted, 0 skipped, 0 failed" in capsys.readouterr().out
     assert len(local.converted) == 6 and _files(tmp_path / "local") == _files(tmp_path / "dask")
     for name in _files(tmp_path / "local"):
@@ -147,7 +148,7 @@ def test_asking_for_dask_without_it_installed_is_a_clear_error(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "agbr_rerun.cli", "convert", str(tmp_path / "t.tsv"), "-o",
                            str(tmp_path / "o"), "--scheduler", "local:2"], env=env, capture_output=True, text=True,
                           timeout=300, check=False)
-    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
     assert "dask[distributed]" in proc.stderr and "pip install 'agbr-rerun[dask]'" in proc.stderr
     assert not (tmp_path / "o").exists()
 
@@ -158,5 +159,5 @@ def test_asking_for_dask_without_it_installed_is_a_clear_error(tmp_path):
     (["--scheduler-file", "no/such/scheduler.json"], "no such scheduler file"),
 ])
 def test_bad_scheduler_arguments_are_named(tmp_path, capsys, args, message):
-    assert main(["convert", str(tmp_path), "-o", str(tmp_path / "o"), *args]) == 1
+    assert main(["convert", str(tmp_path), "-o", str(tmp_path / "o"), *args]) == 2  # unusable input
     assert message in capsys.readouterr().err

@@ -7,8 +7,9 @@ import pytest
 
 from agbr_rerun import read_trial
 from agbr_rerun.errors import ModelError
-from agbr_rerun.evaluate import stride_displacements
+from agbr_rerun.evaluate import stride_displacement_cov, stride_displacements
 from agbr_rerun.pipeline import MotilityPipeline, TrialPrediction, load_model
+from agbr_rerun.se2 import stride_batch
 
 ROOT = Path(__file__).resolve().parents[1] / "recordings"
 
@@ -79,13 +80,39 @@ def test_prediction_record_is_consistent(fitted):
     assert np.isnan(pr.disp_pred[~pr.stride_valid]).all()
 
 
+def test_prediction_record_carries_the_stride_covariances(fitted):
+    """disp_cov (S, 3, 3): the rollout's per-step covariances propagated over each valid stride (NaN for
+    the others), positive definite, and scaled by the model's calibration when it has one."""
+    pipes, held, _ = fitted
+    for p in pipes.values():
+        pr = p.predict_trial(held)
+        S, ok = len(pr.stride_starts) - 1, pr.stride_valid
+        assert pr.disp_cov.shape == (S, 3, 3) and np.isnan(pr.disp_cov[~ok]).all()
+        assert (np.linalg.eigvalsh(pr.disp_cov[ok]) > 0).all()
+        f = p.features(held)
+        batch = stride_batch(pr.stride_starts, np.flatnonzero(ok))
+        y, cov = p.model.rollout(batch.gather(f.X), pr.v_body[pr.stride_starts[:-1][ok] - 1],
+                                 phase=batch.gather(f.phase), return_cov=True)
+        np.testing.assert_allclose(pr.disp_cov[ok], stride_displacement_cov(y, cov, batch.inside, 1 / held.rate),
+                                   rtol=1e-12, atol=0)
+        white = p.predict_trial(held, correlation=0.0)
+        np.testing.assert_array_equal(white.disp_pred, pr.disp_pred)
+        assert (np.diagonal(white.disp_cov[ok], axis1=1, axis2=2) < np.diagonal(pr.disp_cov[ok], axis1=1, axis2=2)).all()
+        try:
+            p.model.set_disp_cov_scale([2.0, 1.0, 0.5])
+            scaled = p.predict_trial(held)
+        finally:
+            p.model.set_disp_cov_scale(None)
+        np.testing.assert_allclose(scaled.disp_cov[ok], pr.disp_cov[ok] * np.outer([2.0, 1.0, 0.5], [2.0, 1.0, 0.5]))
+
+
 def test_save_load_gives_identical_predictions(fitted, tmp_path):
     pipes, held, _ = fitted
     for name, p in pipes.items():
         path = p.save(tmp_path / f"{name}.npz")
         q = load_model(path)
         a, b = p.predict_trial(held), q.predict_trial(held)
-        for field in ("v_onestep", "v_rollout", "disp_pred", "phase"):
+        for field in ("v_onestep", "v_rollout", "disp_pred", "phase", "disp_cov"):
             np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
     # a model file that is not a pipeline, and a tampered pipeline file
     pipes["gbr"].model.save(tmp_path / "bare.npz")
@@ -136,7 +163,7 @@ def test_agbr_warm_start_on_eiv_scaled_features(hexapod):
                              shape_dims=8).fit([tr])
         err[warm], iters[warm] = _map_error(p.predict_trial(held).v_onestep, held_v), p.model.n_iter_
         assert p.model.n_augmented_ > 0 and p.model.converged_
-    # measured (session 2): map error 0.487 (warm) vs 0.664 (cold); refit EM iterations 12 vs 24
+    # measured: map error 0.487 (warm) vs 0.664 (cold); refit EM iterations 12 vs 24
     assert err[True] < 0.8 and err[True] < 1.1 * err[False], err
     assert iters[True] < iters[False], iters
 
@@ -158,5 +185,6 @@ def test_trial_with_other_markers_names_file_and_model(fitted):
     keep = [i for i, n in enumerate(held.marker_names) if n != held.marker_names[-1]]  # drop one foot marker
     fewer = Trial(held.times, held.markers[:, keep], [held.marker_names[i] for i in keep], held.rate,
                   held.bodies, held.conditions, {**held.source, "path": "/lab/fewer.tsv"})
-    with pytest.raises(ModelError, match=r"/lab/fewer\.tsv: \d+ shape coordinates, but model 'phase'"):
+    with pytest.raises(ModelError, match=r"/lab/fewer\.tsv: shape markers \['\w+'\] are not in the file, but model "
+                                         r"'phase' was fitted on them"):
         pipes["phase"].predict_trial(fewer)

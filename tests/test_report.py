@@ -1,6 +1,7 @@
 """`agbr report` on a quick run of the BigANT experiment (one trial per condition): every figure is a
 real PNG, the report references it, and each figure's saved data is recomputed here from the evaluation
-objects (`run_experiments`' predictions, the `.truth.npz` files, the branching example)."""
+objects (`run_experiments`' predictions, the `.truth.npz` files, the branching example). The report
+draws from the evaluation file alone: it never imports the simulator or the examples."""
 from __future__ import annotations
 
 import json
@@ -13,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 import pytest
+from _env import child_env
 from scipy.stats import gaussian_kde
 
-from _env import child_env
 from agbr_rerun import report
 from agbr_rerun.errors import MocapFormatError
 from agbr_rerun.experiments import run_experiments
@@ -36,12 +37,14 @@ def run(tmp_path_factory):
     base = tmp_path_factory.mktemp("report")
     plan = [p for p in recording_plan() if p["robot"] == "bigant" and p["seed"] % 10 == 1]
     build_recordings(base / "rec", plan)
-    result = run_experiments(base / "rec", quick=True)
+    result = run_experiments(base / "rec", quick=True, examples=["branching"])
     ev_dir = base / "eval"
-    report.Evaluation.from_result(result).save(ev_dir / report.EVALUATION_FILE)
-    (ev_dir / "summary.json").write_text(json.dumps(result.summary, default=report._json_default))
-    res = subprocess.run([str(AGBR), "report", str(ev_dir), "-o", str(base / "out")], capture_output=True,
-                         text=True, env=_env(), timeout=300)
+    report.save_evaluation(result, ev_dir / "summary.json")
+    # `agbr report` in a fresh interpreter, which then lists the package modules it imported
+    code = ("import sys; from agbr_rerun.cli import main; rc = main(sys.argv[1:]); "
+            "print('MODULES', sorted(m for m in sys.modules if m.startswith('agbr_rerun'))); sys.exit(rc)")
+    res = subprocess.run([sys.executable, "-c", code, "report", str(ev_dir), "-o", str(base / "out")],
+                         capture_output=True, text=True, env=_env(), timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     index = json.loads((base / "out" / "report.json").read_text())
     manifest = json.loads((base / "rec" / "manifest.json").read_text())
@@ -69,6 +72,12 @@ def test_every_figure_is_a_sensible_png(run):
         assert png.stat().st_size > 20_000  # a drawn figure, not an empty canvas
         assert (run["out"] / f["data"]).stat().st_size > 100
     assert "wrote 8 figures" in run["res"].stdout
+
+
+def test_the_report_needs_neither_the_simulator_nor_the_examples(run):
+    modules = json.loads(run["res"].stdout.split("MODULES ", 1)[1].replace("'", '"'))
+    assert "agbr_rerun.report.figures" in modules
+    assert not [m for m in modules if m.startswith(("agbr_rerun.synth", "agbr_rerun.examples"))], modules
 
 
 def test_report_references_every_figure_and_its_data(run):
@@ -101,7 +110,8 @@ def test_trajectory_data_matches_the_predictions(run, ts):
         starts = p.stride_starts[s]
         np.testing.assert_allclose(rows.select("true_x", "true_y", "true_theta").to_numpy(), p.disp_true[s], rtol=1e-12)
         np.testing.assert_allclose(rows.select("pred_x", "pred_y", "pred_theta").to_numpy(), p.disp_pred[s], rtol=1e-12)
-        np.testing.assert_allclose(rows.select("start_x", "start_y", "start_theta").to_numpy(), p.pose[starts], rtol=1e-12)
+        np.testing.assert_allclose(rows.select("start_x", "start_y", "start_theta").to_numpy(), p.pose[starts],
+                                   rtol=1e-12)
         ends = np.array([_pose(_se2(p.pose[a]) @ _se2(dp)) for a, dp in zip(starts, p.disp_pred[s])])
         got = rows.select("end_x", "end_y", "end_theta").to_numpy()
         np.testing.assert_allclose(got[:, :2], ends[:, :2], atol=1e-9)
@@ -141,7 +151,8 @@ def test_distribution_data_is_the_kde_of_the_strides(run, ts):
             dens = np.asarray(block[key]["sources"]["truth" if key == "values" else "truth - mean"]["density"])
             assert 0.9 < np.trapezoid(dens, grid) < 1.01
         (p,) = _preds(run, ts, "agbr")
-        assert sorted(block["observed"]["agbr"]) == pytest.approx(sorted(p.disp_pred[np.isfinite(p.disp_pred).all(1), k]))
+        finite = p.disp_pred[np.isfinite(p.disp_pred).all(1), k]
+        assert sorted(block["observed"]["agbr"]) == pytest.approx(sorted(finite))
 
 
 def test_loss_data_matches_the_evaluation(run):
@@ -166,6 +177,7 @@ def test_branching_data_matches_the_example(run):
     from agbr_rerun.examples import branching as br
 
     d = json.loads((run["out"] / "branching.json").read_text())
+    assert d == run["result"].examples["branching"]  # computed by the runner, carried by the evaluation file
     prm = d["params"]
     x, y = br.sample(prm["n"], prm["sigma"], prm["seed"])
     np.testing.assert_array_equal(d["samples"]["x"], x)
@@ -208,6 +220,13 @@ def test_motility_data_matches_the_true_motility_map(run, ts):
 
 def test_evaluation_file_round_trips(run):
     ev = report.Evaluation.load(run["ev"] / report.EVALUATION_FILE)
+    assert ev.examples == run["result"].examples and set(ev.examples) == {"branching"}
+    assert ev.summary == json.loads((run["ev"] / "summary.json").read_text()) == run["result"].summary
+    for (exp, ts), trials in run["result"].test_sets.items():
+        es = ev.sets[(exp, ts)]
+        assert es.trials == [t.name for t in trials] == [t.entry["file"] for t in trials]
+        for got, t in zip(es.truth_v_body, trials, strict=True):
+            np.testing.assert_array_equal(got, t.truth_v_body)
     for (exp, ts, model), preds in run["result"].predictions.items():
         (q,) = ev.sets[(exp, ts)].predictions[model]
         for name in ("times", "pose", "v_body", "phase", "v_onestep", "v_rollout", "stride_starts", "disp_true",
@@ -235,19 +254,27 @@ def test_bad_sources_are_typed_errors(tmp_path):
         report.write_report(tmp_path / "s.json", tmp_path / "out")
     res = subprocess.run([str(AGBR), "report", str(tmp_path / "missing.json"), "-o", str(tmp_path / "o")],
                          capture_output=True, text=True, env=_env(), timeout=60)
-    assert res.returncode == 1 and "missing.json" in res.stderr and "Traceback" not in res.stderr
+    assert res.returncode == 2 and "missing.json" in res.stderr and "Traceback" not in res.stderr
 
 
 def test_summary_alone_gives_the_loss_figure_without_a_display(run, tmp_path):
     (tmp_path / "summary.json").write_text((run["ev"] / "summary.json").read_text())
     code = ("import sys; from agbr_rerun.report import write_report; "
-            f"f = write_report({str(tmp_path / 'summary.json')!r}, {str(tmp_path / 'out')!r}, branching=False); "
+            f"f = write_report({str(tmp_path / 'summary.json')!r}, {str(tmp_path / 'out')!r}); "
             "assert 'matplotlib.pyplot' not in sys.modules; print([x.name for x in f])")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=_env(), timeout=120)
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.strip() == "['loss']"
     assert "no `evaluation.npz`" in (tmp_path / "out" / "report.md").read_text()
     assert pl.read_csv(tmp_path / "out" / "loss.csv").equals(pl.read_csv(run["out"] / "loss.csv"))
+
+
+def test_no_branching_and_an_evaluation_without_the_example(run, tmp_path):
+    ev = report.Evaluation.load(run["ev"] / report.EVALUATION_FILE)
+    ev.sets = {}
+    assert [f.name for f in report.write_report(ev, tmp_path / "a", branching=False)] == ["loss"]
+    ev.examples = {}
+    assert [f.name for f in report.write_report(ev, tmp_path / "b")] == ["loss"]
 
 
 def test_a_model_without_predictions_leaves_the_others_drawn(run):

@@ -1,6 +1,8 @@
 """`rerun-importer-agbr`: an external Rerun importer, so `rerun trial.tsv` (and `rec.log_file_from_path`)
 shows a Qualisys TSV, CSV or Multipod csv.gz mocap file: markers, 6D bodies, body pose and velocity; with
 `AGBR_MODEL=path/to/model.npz` also that model's per-stride predictions, residuals and branch weights.
+Without a model the body is chosen as `agbr fit` chooses it; `AGBR_MARKERS=map.toml` (a marker map) and
+`AGBR_TREADMILL=auto|SPEED[,AXIS]` say what `--markers` and `--treadmill` say on the command line.
 
 Protocol (Rerun 0.41): the file path is the only positional argument; the RRD stream goes to stdout and
 nothing else does; exit code 66 means "not a file for this importer" (MCAP is left to Rerun's own importer).
@@ -19,9 +21,9 @@ INCOMPATIBLE = 66
 
 
 def handles(path: str) -> bool:
-    """True when the content of `path` sniffs as Qualisys TSV, Multipod csv.gz or a CSV whose header names
-    marker columns (not any CSV: the viewer offers every file to every importer; not MCAP: Rerun imports
-    our Foxglove-schema MCAP files itself)."""
+    """True when the content of `path` sniffs as a mocap format the package reads (C3D, Qualisys, Motive,
+    Vicon, TRC, Multipod, or a marker table whose header names marker columns — not any CSV: the viewer
+    offers every file to every importer); not MCAP: Rerun imports our Foxglove-schema MCAP files itself."""
     from ..errors import MocapFormatError
     from ..readers import sniff_format
     from ..readers.csv import has_marker_columns
@@ -30,7 +32,7 @@ def handles(path: str) -> bool:
         return False
     try:
         kind = sniff_format(path)
-        return kind in ("qualisys", "multipod") or (kind == "csv" and has_marker_columns(path))
+        return kind != "mcap" and (kind != "csv" or has_marker_columns(path))
     except MocapFormatError:
         return False
 
@@ -64,7 +66,6 @@ def _run(args) -> int:
     from .. import read_trial
     from ..errors import AgbrError
     from . import writer
-    from .blueprint import blueprint
 
     model_path = os.environ.get("AGBR_MODEL")
     try:  # the content sniffed as mocap: a reading error is a real error, reported with file and line
@@ -75,7 +76,7 @@ def _run(args) -> int:
             ann = annotate(trial, [load_model(model_path)])
             preds, summary, pose, v = ann.predictions, ann.summary, None, None
         else:
-            from ..annotation import summary_markdown
+            from .summary import summary_markdown
 
             preds, summary = {}, summary_markdown(trial, [], {})
             pose, v = _kinematics(trial)
@@ -86,8 +87,7 @@ def _run(args) -> int:
         return 1
     prefix = args.entity_path_prefix or ""
     # a blueprint only for a recording of our own; never override the layout of a recording being added to
-    weighted = [n for n, p in preds.items() if p.weights is not None]
-    bp = None if args.opened_application_id else blueprint(list(preds), weighted, prefix=prefix)
+    bp = None if args.opened_application_id else writer.recording_blueprint(trial, preds, pose=pose, prefix=prefix)
     rec.stdout(default_blueprint=bp)
     writer.log_annotated_trial(rec, trial, preds, summary=summary, pose=pose, v_body=v, prefix=prefix)
     rec.flush()
@@ -98,13 +98,19 @@ def _run(args) -> int:
 def _kinematics(trial):
     """(pose, v_body) from the body frame, or (None, None) when the trial has no body to follow."""
     from ..errors import MocapFormatError
-    from ..kinematics import compute_kinematics
+    from ..markers import MarkerRoles, Treadmill
+    from ..pipeline import MotilityPipeline
 
     try:
-        k = compute_kinematics(trial)
-    except MocapFormatError as exc:
-        print(f"rerun-importer-agbr: no body pose ({exc.problem}); showing markers only", file=sys.stderr)
+        roles = MarkerRoles.load(os.environ["AGBR_MARKERS"]) if os.environ.get("AGBR_MARKERS") else None
+        belt = Treadmill.parse(os.environ["AGBR_TREADMILL"]) if os.environ.get("AGBR_TREADMILL") else None
+        frontend = MotilityPipeline("phase", markers=roles,
+                                    treadmill=belt if belt in (None, "auto") else [belt.speed, belt.axis])
+        k = frontend.fit_layout([trial]).kinematics(trial)
+    except (MocapFormatError, ValueError) as exc:
+        print(f"rerun-importer-agbr: no body pose ({getattr(exc, 'problem', exc)}); showing markers only", file=sys.stderr)
         return None, None
+    print(f"rerun-importer-agbr: {k.body.describe()}", file=sys.stderr)
     return k.pose, k.v_body
 
 
