@@ -77,8 +77,8 @@ def test_every_command_on_a_bad_file(name, bad, model, tmp_path, capsys):
     code, text = _run(capsys, ["fit", path, "--model", "phase", "-o", tmp_path / "m.npz"])
     assert code == 2 and path.name in text and "Traceback" not in text, text
     assert not (tmp_path / "m.npz").exists()
-    code, text = _run(capsys, ["annotate", path, "--model", model, "-o", tmp_path / "rrd"])
-    assert code == 2 and path.name in text and "Traceback" not in text, text
+    code, text = _run(capsys, ["annotate", path, "--model", model, "-o", tmp_path / "rrd"])  # a batch of one
+    assert code == 1 and path.name in text and "Traceback" not in text, text
     # the same file where a model file is expected
     code, text = _run(capsys, ["annotate", path, "--model", path, "-o", tmp_path / "rrd"])
     assert code == 2 and path.name in text and "Traceback" not in text, text

@@ -30,7 +30,7 @@ ALLOWED: dict[str, set[str]] = {
     "report": BASE | {"evaluate", "experiments", "pipeline", "se2"},
     "rrd": BASE | {"annotation", "evaluate", "markers", "pipeline", "readers", "se2", "read_trial", "annotate",
                    "load_model"},
-    "annotation": BASE | {"evaluate", "pipeline", "readers", "rrd"},
+    "annotation": BASE | {"batch", "evaluate", "pipeline", "readers", "rrd"},
     "convert": BASE | {"mcap_io", "readers", "batch"},
     "batch": BASE,
 }
