@@ -18,6 +18,8 @@ demo: $(STAMP)
 	$(VENV)/bin/agbr demo --out out
 
 test: $(STAMP)
+	$(VENV)/bin/ruff check agbr_rerun tests bench tools
+	$(VENV)/bin/ruff format --check agbr_rerun tests bench tools
 	env -u RERUN PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(PY) -m pytest -n 2 --durations=15
 
 bench: $(STAMP)
