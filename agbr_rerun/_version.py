@@ -1,4 +1,5 @@
 """The installed package's version (from its metadata), for file headers and model files."""
+
 from __future__ import annotations
 
 from importlib.metadata import PackageNotFoundError, version

@@ -1,5 +1,6 @@
 """Annotate a trial with fitted models: per-frame and per-stride polars tables, branch weights, a markdown
 summary, and the Rerun recording of it all (`Annotation.save_rrd` / `Annotation.log_to`)."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -15,10 +16,10 @@ import polars as pl
 import polars.selectors as cs
 from scipy.stats import entropy
 
-from .rrd import writer as ro
-from .rrd.summary import summary_markdown
 from .errors import AgbrError, ModelError
 from .evaluate import COORDS, loss_table
+from .rrd import writer as ro
+from .rrd.summary import summary_markdown
 from .trial import Trial
 
 if TYPE_CHECKING:
@@ -44,7 +45,7 @@ class Annotation:
     """
 
     trial: Trial
-    predictions: dict[str, "TrialPrediction"]
+    predictions: dict[str, TrialPrediction]
     frames: pl.DataFrame
     strides: pl.DataFrame
     weights: dict[str, np.ndarray]
@@ -60,7 +61,7 @@ class Annotation:
         """Write the annotated trial as one .rrd (atomic, deterministic, blueprint embedded)."""
         return ro.write_rrd(path, self.trial, self.predictions, summary=self.summary)
 
-    def log_to(self, rec: "rr.RecordingStream", *, prefix: str = "", send_blueprint: bool = True) -> None:
+    def log_to(self, rec: rr.RecordingStream, *, prefix: str = "", send_blueprint: bool = True) -> None:
         """Log everything into an open recording (e.g. one connected to a live viewer)."""
         if send_blueprint:
             rec.send_blueprint(self.blueprint(prefix))
@@ -69,7 +70,7 @@ class Annotation:
 
 def annotate(
     trial: Trial,
-    models: Sequence["MotilityPipeline | TrialPrediction | str | os.PathLike[str]"] | Mapping[str, Any],
+    models: Sequence[MotilityPipeline | TrialPrediction | str | os.PathLike[str]] | Mapping[str, Any],
     *,
     model_params: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> Annotation:
@@ -94,8 +95,9 @@ def annotate(
     strides = _strides_table(preds, 1.0 / trial.rate)
     losses = _losses(preds)
     weights = {n: np.asarray(p.weights) for n, p in preds.items() if p.weights is not None}
-    return Annotation(trial, preds, _frames_table(preds), strides, weights, losses,
-                      summary_markdown(trial, losses, params), params)
+    return Annotation(
+        trial, preds, _frames_table(preds), strides, weights, losses, summary_markdown(trial, losses, params), params
+    )
 
 
 def _unique(name: str, taken: Mapping[str, Any]) -> str:
@@ -112,8 +114,9 @@ def _params(model: Any) -> dict[str, Any]:
     for obj, key in ((model, ""), (getattr(model, "model", None), "model.")):
         get = getattr(obj, "get_params", None)
         if callable(get):
-            out.update({key + k: v for k, v in get(deep=False).items()
-                        if isinstance(v, (str, int, float, bool, type(None)))})
+            out.update(
+                {key + k: v for k, v in get(deep=False).items() if isinstance(v, (str, int, float, bool, type(None)))}
+            )
     return out
 
 
@@ -124,16 +127,19 @@ def _frame_strides(starts: np.ndarray, T: int) -> np.ndarray:
     return idx
 
 
-def _frames_table(preds: Mapping[str, "TrialPrediction"]) -> pl.DataFrame:
+def _frames_table(preds: Mapping[str, TrialPrediction]) -> pl.DataFrame:
     first = next(iter(preds.values()))
     T = len(first.times)
     starts = np.asarray(first.stride_starts, np.int64)
     stride = _frame_strides(starts, T) if len(starts) > 1 else np.full(T, -1)
-    cols: dict[str, Any] = {"frame": np.arange(T), "time": first.times,
-                            **{c: first.pose[:, j] for j, c in enumerate(COORDS)},
-                            **{c: first.v_body[:, j] for j, c in enumerate(ro.COORDS_V)},
-                            "phase": first.phase,
-                            "stride": pl.Series(stride).set(pl.Series(stride < 0), None)}
+    cols: dict[str, Any] = {
+        "frame": np.arange(T),
+        "time": first.times,
+        **{c: first.pose[:, j] for j, c in enumerate(COORDS)},
+        **{c: first.v_body[:, j] for j, c in enumerate(ro.COORDS_V)},
+        "phase": first.phase,
+        "stride": pl.Series(stride).set(pl.Series(stride < 0), None),
+    }
     for n, p in preds.items():
         for j, c in enumerate(ro.COORDS_V):
             cols[f"{n}_{c}"] = p.v_rollout[:, j]
@@ -150,7 +156,7 @@ def _frames_table(preds: Mapping[str, "TrialPrediction"]) -> pl.DataFrame:
     return pl.DataFrame(cols).with_columns(cs.float().fill_nan(None))
 
 
-def _strides_table(preds: Mapping[str, "TrialPrediction"], dt: float) -> pl.DataFrame:
+def _strides_table(preds: Mapping[str, TrialPrediction], dt: float) -> pl.DataFrame:
     parts = []
     for n, p in preds.items():
         s = np.asarray(p.stride_starts, np.int64)
@@ -161,23 +167,44 @@ def _strides_table(preds: Mapping[str, "TrialPrediction"], dt: float) -> pl.Data
             raise ModelError(f"{n}: {len(s) - 1} strides but displacements {true.shape} / {pred.shape}")
         times = np.asarray(p.times)
         end_t = np.append(times, times[-1] + dt)  # a stride may end at the last frame (exclusive)
-        parts.append(pl.DataFrame({
-            "model": [n] * (len(s) - 1), "stride": np.arange(len(s) - 1), "start_frame": s[:-1],
-            "end_frame": s[1:], "t_start": times[s[:-1]], "t_end": end_t[s[1:]],
-            **{f"true_{c}": true[:, j] for j, c in enumerate(COORDS)},
-            **{f"pred_{c}": pred[:, j] for j, c in enumerate(COORDS)},
-            **{f"res_{c}": pred[:, j] - true[:, j] for j, c in enumerate(COORDS)},
-            "valid": np.ones(len(s) - 1, bool) if getattr(p, "stride_valid", None) is None
-            else np.asarray(p.stride_valid, bool),
-        }).with_columns(cs.float().fill_nan(None)))
-    schema_cols = ["model", "stride", "start_frame", "end_frame", "t_start", "t_end",
-                   *(f"{k}_{c}" for k in ("true", "pred", "res") for c in COORDS), "valid"]
+        parts.append(
+            pl.DataFrame(
+                {
+                    "model": [n] * (len(s) - 1),
+                    "stride": np.arange(len(s) - 1),
+                    "start_frame": s[:-1],
+                    "end_frame": s[1:],
+                    "t_start": times[s[:-1]],
+                    "t_end": end_t[s[1:]],
+                    **{f"true_{c}": true[:, j] for j, c in enumerate(COORDS)},
+                    **{f"pred_{c}": pred[:, j] for j, c in enumerate(COORDS)},
+                    **{f"res_{c}": pred[:, j] - true[:, j] for j, c in enumerate(COORDS)},
+                    "valid": np.ones(len(s) - 1, bool)
+                    if getattr(p, "stride_valid", None) is None
+                    else np.asarray(p.stride_valid, bool),
+                }
+            ).with_columns(cs.float().fill_nan(None))
+        )
+    schema_cols = [
+        "model",
+        "stride",
+        "start_frame",
+        "end_frame",
+        "t_start",
+        "t_end",
+        *(f"{k}_{c}" for k in ("true", "pred", "res") for c in COORDS),
+        "valid",
+    ]
     return pl.concat(parts) if parts else pl.DataFrame({c: [] for c in schema_cols})
 
 
-def _losses(preds: Mapping[str, "TrialPrediction"]) -> list[dict[str, Any]]:
-    rows = loss_table({("trial", n): (np.asarray(p.disp_pred, float).reshape(-1, 3),
-                                      np.asarray(p.disp_true, float).reshape(-1, 3)) for n, p in preds.items()})
+def _losses(preds: Mapping[str, TrialPrediction]) -> list[dict[str, Any]]:
+    rows = loss_table(
+        {
+            ("trial", n): (np.asarray(p.disp_pred, float).reshape(-1, 3), np.asarray(p.disp_true, float).reshape(-1, 3))
+            for n, p in preds.items()
+        }
+    )
     return [{k: v for k, v in r.items() if k != "set"} for r in rows]
 
 
@@ -237,8 +264,13 @@ def _models_for_task(models: tuple[tuple[str | None, Any], ...]):
     return dict(loaded) if any(n is not None for n, _ in loaded) else [m for _, m in loaded]
 
 
-def annotate_task(path: str, rrd: str, models: tuple[tuple[str | None, Any], ...], keep: bool = False,
-                  live: Callable[[Trial], rr.RecordingStream] | None = None) -> AnnotatedFile:
+def annotate_task(
+    path: str,
+    rrd: str,
+    models: tuple[tuple[str | None, Any], ...],
+    keep: bool = False,
+    live: Callable[[Trial], rr.RecordingStream] | None = None,
+) -> AnnotatedFile:
     """Annotate one recording and write its .rrd (the batch task, run by a worker). `models`: (display name
     or None, model file path or, in this process only, a model object) pairs. `keep`: return the Annotation."""
     import time
@@ -257,10 +289,10 @@ def annotate_task(path: str, rrd: str, models: tuple[tuple[str | None, Any], ...
     except AgbrError as exc:
         return AnnotatedFile(path, rrd, "failed", str(exc), seconds=time.perf_counter() - t0)
     except OSError as exc:
-        return AnnotatedFile(path, rrd, "failed", f"{exc.filename or path}: {exc.strerror or exc}",
-                             seconds=time.perf_counter() - t0)
-    return AnnotatedFile(path, rrd, "annotated", "", tuple(ann.losses), time.perf_counter() - t0,
-                         ann if keep else None)
+        return AnnotatedFile(
+            path, rrd, "failed", f"{exc.filename or path}: {exc.strerror or exc}", seconds=time.perf_counter() - t0
+        )
+    return AnnotatedFile(path, rrd, "annotated", "", tuple(ann.losses), time.perf_counter() - t0, ann if keep else None)
 
 
 def _newer_than_all(output: Path, inputs: Sequence[str | os.PathLike[str]]) -> bool:
@@ -322,8 +354,10 @@ def annotate_files(
             record(i, AnnotatedFile(str(p), str(out / n), "skipped", "up to date"))
         else:
             todo.append(i)
-    tasks = [(backend.task_path(paths[i]), backend.task_path(out / names[i]), task_models, backend.in_process, live)
-             for i in todo]
+    tasks = [
+        (backend.task_path(paths[i]), backend.task_path(out / names[i]), task_models, backend.in_process, live)
+        for i in todo
+    ]
     try:
         for j, result in backend.map_unordered(annotate_task, tasks):
             i = todo[j]

@@ -6,6 +6,7 @@ so a later writer deletes only the leftovers of writers that are gone (`remove_l
 file another process is still writing: any number of processes may write the same output at once, and the
 last rename wins with a complete file.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -62,8 +63,12 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
         except FileNotFoundError as exc:
             if tmp.exists() or not final.parent.is_dir():
                 raise
-            raise TempFileLostError(errno.ENOENT, f"{final}: its temporary file {tmp.name} was deleted by another "
-                                    "process before this write could be renamed into place", str(tmp)) from exc
+            raise TempFileLostError(
+                errno.ENOENT,
+                f"{final}: its temporary file {tmp.name} was deleted by another "
+                "process before this write could be renamed into place",
+                str(tmp),
+            ) from exc
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

@@ -14,6 +14,7 @@ backends only move it, its arguments and its result between processes. A task wh
 (SIGKILL, the out-of-memory killer, a crash in native code) is run again; one that kills its worker every
 time, or raises, comes back as a `TaskFailure` in place of its result, and the other tasks complete.
 """
+
 from __future__ import annotations
 
 import importlib
@@ -168,8 +169,7 @@ class LocalPool(Backend):
                 if suspects and not inflight and submit(suspects[0]):
                     solo = suspects.pop(0)
                 # two queued tasks per worker keep it busy between ours and leave at most one for the tail
-                while (solo is None and not suspects and front < back and len(inflight) < 2 * spawned
-                       and submit(front)):
+                while solo is None and not suspects and front < back and len(inflight) < 2 * spawned and submit(front):
                     front += 1
                 if front < back:
                     back -= 1
@@ -265,8 +265,10 @@ def _distributed():
     try:
         import distributed
     except ImportError as exc:
-        raise SchedulerError(f"the Dask backend needs dask[distributed], which is not installed ({exc}); "
-                             f"install it with: pip install '{DASK_EXTRA}'") from None
+        raise SchedulerError(
+            f"the Dask backend needs dask[distributed], which is not installed ({exc}); "
+            f"install it with: pip install '{DASK_EXTRA}'"
+        ) from None
     return distributed
 
 
@@ -278,17 +280,29 @@ def local_cluster(n_workers: int, *, retries: int = 1):
     import dask
 
     distributed = _distributed()
-    with dask.config.set({"distributed.scheduler.allowed-failures": retries,
-                          "distributed.scheduler.worker-saturation": 1.0}):
+    with dask.config.set(
+        {"distributed.scheduler.allowed-failures": retries, "distributed.scheduler.worker-saturation": 1.0}
+    ):
         # the scheduler's HTTP routes (health, metrics) on a free loopback port, not the shared default 8787
-        return distributed.LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                                        host="127.0.0.1", dashboard_address=None, silence_logs=logging.CRITICAL,
-                                        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
+        return distributed.LocalCluster(
+            n_workers=n_workers,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            silence_logs=logging.CRITICAL,
+            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+        )
 
 
-def open_backend(workers: int = 1, *, scheduler: str | None = None,
-                 scheduler_file: str | os.PathLike[str] | None = None, retries: int = 1,
-                 preload: Sequence[str] = ()) -> Backend:
+def open_backend(
+    workers: int = 1,
+    *,
+    scheduler: str | None = None,
+    scheduler_file: str | os.PathLike[str] | None = None,
+    retries: int = 1,
+    preload: Sequence[str] = (),
+) -> Backend:
     """The backend the command line asks for.
 
     scheduler:      None (this machine: `InProcess` for 1 worker, else a `LocalPool`), "local" or "local:N"
@@ -311,16 +325,21 @@ def open_backend(workers: int = 1, *, scheduler: str | None = None,
             raise SchedulerError(f"--scheduler {scheduler}: N in local:N must be a positive whole number")
         n = int(count) if count else (workers if workers > 1 else os.cpu_count() or 1)
         cluster = local_cluster(n, retries=retries)
-        return DaskBackend(distributed.Client(cluster, set_as_default=False), retries=retries, cluster=cluster,
-                           same_cwd=True)
+        return DaskBackend(
+            distributed.Client(cluster, set_as_default=False), retries=retries, cluster=cluster, same_cwd=True
+        )
     if scheduler is not None and "://" not in scheduler:
         raise SchedulerError(f"--scheduler {scheduler}: expected local, local:N or an address such as tcp://HOST:PORT")
     where = scheduler if scheduler is not None else f"the scheduler file {scheduler_file}"
     if scheduler_file is not None and not Path(scheduler_file).is_file():
         raise SchedulerError(f"{scheduler_file}: no such scheduler file")
     try:
-        client = distributed.Client(scheduler, scheduler_file=None if scheduler_file is None else str(scheduler_file),
-                                    timeout=CONNECT_TIMEOUT, set_as_default=False)
+        client = distributed.Client(
+            scheduler,
+            scheduler_file=None if scheduler_file is None else str(scheduler_file),
+            timeout=CONNECT_TIMEOUT,
+            set_as_default=False,
+        )
     except (OSError, TimeoutError, ValueError) as exc:
         raise SchedulerError(f"cannot reach the Dask scheduler at {where}: {exc}") from None
     return DaskBackend(client, retries=retries)

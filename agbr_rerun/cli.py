@@ -1,4 +1,5 @@
 """`agbr` command line. It only wires stages: parse arguments, call the stage, print, set the exit code."""
+
 from __future__ import annotations
 
 import argparse
@@ -71,24 +72,43 @@ def _log_lines(con) -> Callable[[str], None]:
 
 def _add_backend_args(p, what: str) -> None:
     """--workers, --scheduler / --scheduler-file and --retries: where the per-file tasks run."""
-    p.add_argument("--workers", type=int, default=1,
-                   help=f"processes {what} at once on this machine, this one included (default 1)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help=f"processes {what} at once on this machine, this one included (default 1)",
+    )
     dask = p.add_mutually_exclusive_group()
-    dask.add_argument("--scheduler", metavar="local[:N]|tcp://HOST:PORT",
-                      help="run the files as Dask tasks: on a LocalCluster of N worker processes (N defaults to "
-                           "--workers, or the CPU count), or on a running scheduler; outputs are written by the "
-                           "workers, so the output folder must be on a filesystem they share (needs agbr-rerun[dask])")
-    dask.add_argument("--scheduler-file", metavar="FILE",
-                      help="a running Dask scheduler's file (dask scheduler --scheduler-file, dask-jobqueue)")
-    p.add_argument("--retries", type=int, default=1,
-                   help="times a file whose worker process died is run again before it is reported (default 1)")
+    dask.add_argument(
+        "--scheduler",
+        metavar="local[:N]|tcp://HOST:PORT",
+        help="run the files as Dask tasks: on a LocalCluster of N worker processes (N defaults to "
+        "--workers, or the CPU count), or on a running scheduler; outputs are written by the "
+        "workers, so the output folder must be on a filesystem they share (needs agbr-rerun[dask])",
+    )
+    dask.add_argument(
+        "--scheduler-file",
+        metavar="FILE",
+        help="a running Dask scheduler's file (dask scheduler --scheduler-file, dask-jobqueue)",
+    )
+    p.add_argument(
+        "--retries",
+        type=int,
+        default=1,
+        help="times a file whose worker process died is run again before it is reported (default 1)",
+    )
 
 
 def _open_backend(args, preload: str):
     from .batch import open_backend
 
-    return open_backend(args.workers, scheduler=args.scheduler, scheduler_file=args.scheduler_file,
-                        retries=args.retries, preload=(preload,))
+    return open_backend(
+        args.workers,
+        scheduler=args.scheduler,
+        scheduler_file=args.scheduler_file,
+        retries=args.retries,
+        preload=(preload,),
+    )
 
 
 @command
@@ -98,8 +118,12 @@ def _add_convert(sub) -> None:
     p.add_argument("-o", "--out", required=True, metavar="OUTDIR", help="output folder; mirrors the inputs")
     _add_backend_args(p, "converting")
     p.add_argument("--force", action="store_true", help="convert even when the output is up to date")
-    p.add_argument("--compression", choices=["lz4", "zstd", "none"], default="lz4",
-                   help="MCAP chunk compression (default lz4; zstd: smallest but slowest; none: fastest)")
+    p.add_argument(
+        "--compression",
+        choices=["lz4", "zstd", "none"],
+        default="lz4",
+        help="MCAP chunk compression (default lz4; zstd: smallest but slowest; none: fastest)",
+    )
     p.set_defaults(func=_run_convert)
 
 
@@ -111,21 +135,41 @@ def _run_convert(args) -> int:
     from .convert import convert_files, report_table
     from .errors import AgbrError
 
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  console=_console(stderr=True), transient=False) as bar:
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=_console(stderr=True),
+        transient=False,
+    ) as bar:
         task = bar.add_task("converting", total=None)
 
         def progress(done, total, result):
-            bar.update(task, completed=done, total=total,
-                       description=f"converting {Path(result.source).name}" if result else "converting")
+            bar.update(
+                task,
+                completed=done,
+                total=total,
+                description=f"converting {Path(result.source).name}" if result else "converting",
+            )
 
         try:
-            backend = None if args.scheduler is None and args.scheduler_file is None else \
-                _open_backend(args, "agbr_rerun.convert")
+            backend = (
+                None
+                if args.scheduler is None and args.scheduler_file is None
+                else _open_backend(args, "agbr_rerun.convert")
+            )
             try:
-                report = convert_files(args.inputs, args.out, workers=args.workers, force=args.force,
-                                       progress=progress, compression=args.compression, backend=backend,
-                                       retries=args.retries)
+                report = convert_files(
+                    args.inputs,
+                    args.out,
+                    workers=args.workers,
+                    force=args.force,
+                    progress=progress,
+                    compression=args.compression,
+                    backend=backend,
+                    retries=args.retries,
+                )
             finally:
                 if backend is not None:
                     backend.close()
@@ -140,14 +184,25 @@ def _run_convert(args) -> int:
 
 @command
 def _add_simulate(sub) -> None:
-    p = sub.add_parser("simulate", help="simulate synthetic robots into real-format recordings + ground truth; "
-                                        "`simulate recordings` regenerates the shipped set and its manifest")
-    p.add_argument("robot", choices=["bigant", "multipod", "patchant", "recordings"],
-                   help="patchant: the BigANT-like hexapod on alternating ground patches (a multi-valued map)")
+    p = sub.add_parser(
+        "simulate",
+        help="simulate synthetic robots into real-format recordings + ground truth; "
+        "`simulate recordings` regenerates the shipped set and its manifest",
+    )
+    p.add_argument(
+        "robot",
+        choices=["bigant", "multipod", "patchant", "recordings"],
+        help="patchant: the BigANT-like hexapod on alternating ground patches (a multi-valued map)",
+    )
     p.add_argument("--out", required=True, help="output folder (files go to <out>/<robot>/...)")
     p.add_argument("--steer", type=float, nargs="+", default=[0.5], help="BigANT/patchant steering s in [0, 1]")
-    p.add_argument("--phase-offset", type=float, nargs="+", default=[1.1],
-                   help="Multipod phase offset between segments, in units of π")
+    p.add_argument(
+        "--phase-offset",
+        type=float,
+        nargs="+",
+        default=[1.1],
+        help="Multipod phase offset between segments, in units of π",
+    )
     p.add_argument("--stride-freq", type=float, default=1.0, help="stride frequency, Hz (default 1)")
     p.add_argument("--seconds", type=float, help="trial length, s (default 33 BigANT/patchant, 24 Multipod)")
     p.add_argument("--trials", type=int, default=1, help="trials per condition (seeds seed, seed+1, ...)")
@@ -185,8 +240,14 @@ def _run_simulate(args) -> int:
 def _progress():
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    console=_console(stderr=True), transient=True)
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=_console(stderr=True),
+        transient=True,
+    )
 
 
 def _fail(cmd: str, exc: Exception) -> int:
@@ -206,24 +267,35 @@ def _json_value(text: str):
 
 @command
 def _add_fit(sub) -> None:
-    p = sub.add_parser("fit", help="fit one motility-map model on training trials and save it (.npz)",
-                       description="Without model options the validated configuration of the model is used (the "
-                                   "variant the experiments data file records as chosen for BigANT); model options "
-                                   "apply on top of it. --select chooses the variant by leave-one-trial-out "
-                                   "validation on the training trials instead.")
+    p = sub.add_parser(
+        "fit",
+        help="fit one motility-map model on training trials and save it (.npz)",
+        description="Without model options the validated configuration of the model is used (the "
+        "variant the experiments data file records as chosen for BigANT); model options "
+        "apply on top of it. --select chooses the variant by leave-one-trial-out "
+        "validation on the training trials instead.",
+    )
     p.add_argument("train", nargs="+", help="training recordings (Qualisys TSV, CSV, csv.gz, MCAP, C3D, TRC, ...)")
     p.add_argument("--model", default="agbr", choices=list(MODEL_NAMES), help="model family (default agbr)")
     p.add_argument("-o", "--output", required=True, help="model file to write (.npz)")
-    p.add_argument("--select", action="store_true",
-                   help="choose the variant by leave-one-trial-out validation on the training trials (>= 2)")
+    p.add_argument(
+        "--select",
+        action="store_true",
+        help="choose the variant by leave-one-trial-out validation on the training trials (>= 2)",
+    )
     p.add_argument("-K", "--components", type=int, help=f"GBR/A-GBR mixture components (paper: {DEFAULT_COMPONENTS})")
     p.add_argument("--slope", choices=["tls", "conditional"], help="GBR/A-GBR slope estimate")
     p.add_argument("--alpha", type=float, help="A-GBR augmentation ratio α")
     p.add_argument("--beta", type=float, help="A-GBR extrapolation factor β")
     p.add_argument("-c", type=float, dest="c", help="A-GBR minimum component size c")
     p.add_argument("--gamma", type=float, help="branch-weight tempering γ (0 classic GMR, 1 the paper)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="any other model parameter (JSON value), repeatable")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="any other model parameter (JSON value), repeatable",
+    )
     p.add_argument("--shape-dims", type=int, help="shape PCA components kept (pipeline option)")
     _add_body_options(p)
     p.set_defaults(func=_run_fit)
@@ -231,15 +303,19 @@ def _add_fit(sub) -> None:
 
 def _add_body_options(p) -> None:
     """Options that say which markers are the body and the shape, and how the trial moves."""
-    g = p.add_argument_group("body and shape (default: the only 6D body, else markers named body*, "
-                             "else the steadiest rigid marker cluster)")
+    g = p.add_argument_group(
+        "body and shape (default: the only 6D body, else markers named body*, else the steadiest rigid marker cluster)"
+    )
     one = g.add_mutually_exclusive_group()
     one.add_argument("--body", metavar="NAME", help="the 6D (rigid) body of the file that defines the body frame")
     one.add_argument("--body-markers", metavar="A,B,C", help="comma-separated body markers (>= 3, rigid together)")
     g.add_argument("--markers", metavar="FILE", help="TOML marker map: body / body_name, shape, up, [rename]")
-    g.add_argument("--treadmill", metavar="auto|SPEED[,AXIS]",
-                   help="treadmill trial: add the belt motion (m/s along a file axis, default x; auto: from the "
-                        "feet in stance) so body velocity is relative to the ground")
+    g.add_argument(
+        "--treadmill",
+        metavar="auto|SPEED[,AXIS]",
+        help="treadmill trial: add the belt motion (m/s along a file axis, default x; auto: from the "
+        "feet in stance) so body velocity is relative to the ground",
+    )
 
 
 def _body_options(args) -> dict:
@@ -252,8 +328,11 @@ def _body_options(args) -> dict:
         if args.body or args.body_markers:
             from dataclasses import replace
 
-            roles = replace(roles, body_name=args.body, body=None) if args.body else \
-                replace(roles, body_name=None, body=tuple(n.strip() for n in args.body_markers.split(",")))
+            roles = (
+                replace(roles, body_name=args.body, body=None)
+                if args.body
+                else replace(roles, body_name=None, body=tuple(n.strip() for n in args.body_markers.split(",")))
+            )
         opts["markers"] = roles
     elif args.body:
         opts["body"] = args.body
@@ -273,8 +352,18 @@ def _run_fit(args) -> int:
     from .errors import AgbrError
     from .selection import DEFAULT_EXPERIMENT, candidates, default_variant, make_pipeline, select
 
-    params = {k: v for k, v in (("n_components", args.components), ("slope", args.slope), ("alpha", args.alpha),
-                                ("beta", args.beta), ("c", args.c), ("gamma", args.gamma)) if v is not None}
+    params = {
+        k: v
+        for k, v in (
+            ("n_components", args.components),
+            ("slope", args.slope),
+            ("alpha", args.alpha),
+            ("beta", args.beta),
+            ("c", args.c),
+            ("gamma", args.gamma),
+        )
+        if v is not None
+    }
     for item in args.set:
         key, sep, value = item.partition("=")
         if not sep:
@@ -284,8 +373,9 @@ def _run_fit(args) -> int:
         opts = {"shape_dims": args.shape_dims} if args.shape_dims is not None else {}
         opts.update(_body_options(args))
         if args.select and len(args.train) < 2:
-            raise ValueError(f"--select needs at least 2 training trials for leave-one-trial-out validation, "
-                             f"got {len(args.train)}")
+            raise ValueError(
+                f"--select needs at least 2 training trials for leave-one-trial-out validation, got {len(args.train)}"
+            )
         with _progress() as bar:
             task = bar.add_task("reading", total=len(args.train))
             trials = []
@@ -300,8 +390,12 @@ def _run_fit(args) -> int:
                 record = chosen.record()
             else:
                 variant = default_variant(args.model)
-                record = {"method": "validated default", "experiment": DEFAULT_EXPERIMENT, "family": args.model,
-                          "variant": variant.label}
+                record = {
+                    "method": "validated default",
+                    "experiment": DEFAULT_EXPERIMENT,
+                    "family": args.model,
+                    "variant": variant.label,
+                }
             record["overrides"] = dict(params)
             bar.add_task(f"fitting {args.model} ({variant.label})", total=None)
             pipe = make_pipeline(args.model, variant, params, **opts)
@@ -311,16 +405,21 @@ def _run_fit(args) -> int:
     except (AgbrError, ValueError) as exc:
         return _fail("fit", exc)
     if args.select:
-        print(f"selection of {args.model} by leave-one-trial-out validation on {len(trials)} trials "
-              "(mean per-stride loss on the held-out trial):")
+        print(
+            f"selection of {args.model} by leave-one-trial-out validation on {len(trials)} trials "
+            "(mean per-stride loss on the held-out trial):"
+        )
         for label, score in record["scores"].items():
             folds = ", ".join(f"{x:.3f}" for x in record["fold_losses"][label])
             mark = "  <- chosen" if label == record["variant"] else ""
             print(f"  {label}: {score:.3f} ({folds}){mark}")
         print(f"chose {record['variant']} (lowest validation loss)")
     else:
-        print(f"configuration: {args.model}:{variant.label} (validated on the {DEFAULT_EXPERIMENT} experiment"
-              + (f"; overridden: {', '.join(f'{k}={v}' for k, v in params.items())}" if params else "") + ")")
+        print(
+            f"configuration: {args.model}:{variant.label} (validated on the {DEFAULT_EXPERIMENT} experiment"
+            + (f"; overridden: {', '.join(f'{k}={v}' for k, v in params.items())}" if params else "")
+            + ")"
+        )
     choice = pipe.body_choice_
     what = f"6D body {choice['body_name']}" if choice["body_name"] else ", ".join(choice["body"])
     print(f"body: {what} ({choice['reason']}); {len(choice['shape'])} shape markers, up axis {choice['up']}")
@@ -335,8 +434,11 @@ def _add_annotate(sub) -> None:
     p.add_argument("--model", nargs="+", required=True, help="model files written by `agbr fit`")
     p.add_argument("-o", "--output", required=True, help="folder for the .rrd files")
     _add_backend_args(p, "annotating")
-    p.add_argument("--resume", action="store_true",
-                   help="skip a trial whose .rrd exists and is newer than the trial and every model file")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="skip a trial whose .rrd exists and is newer than the trial and every model file",
+    )
     live = p.add_mutually_exclusive_group()
     live.add_argument("--spawn", action="store_true", help="also stream to a newly spawned viewer")
     live.add_argument("--connect", metavar="URL", help="also stream to a running viewer (gRPC URL)")
@@ -360,7 +462,11 @@ def _print_losses(rows, title: str) -> None:
     from rich.table import Table
 
     table = Table(title=title)
-    cols = [k for k in rows[0] if k not in ("rms_x", "rms_y", "rms_theta")] + ["rms_x", "rms_y", "rms_theta"] if rows else []
+    cols = (
+        [k for k in rows[0] if k not in ("rms_x", "rms_y", "rms_theta")] + ["rms_x", "rms_y", "rms_theta"]
+        if rows
+        else []
+    )
     for c in cols:
         table.add_column(c, justify="left" if isinstance(rows[0][c], str) else "right")
     for r in rows:
@@ -379,13 +485,20 @@ def _run_annotate(args) -> int:
         models = [load_model(m) for m in args.model]  # a bad model file stops here, before any work
         live = _live_stream(args)
         if live is not None and (args.workers > 1 or args.scheduler or args.scheduler_file):
-            raise AgbrError("--spawn/--connect stream from this process: not with --workers, --scheduler "
-                            "or --scheduler-file")
+            raise AgbrError(
+                "--spawn/--connect stream from this process: not with --workers, --scheduler or --scheduler-file"
+            )
         with _open_backend(args, "agbr_rerun.annotation") as backend, _progress() as bar:
             task = bar.add_task("annotating", total=len(args.trials))
-            results = annotate_files(args.trials, models if backend.in_process else args.model, args.output,
-                                     live=live, on_done=lambda *_: bar.advance(task), backend=backend,
-                                     resume=args.resume)
+            results = annotate_files(
+                args.trials,
+                models if backend.in_process else args.model,
+                args.output,
+                live=live,
+                on_done=lambda *_: bar.advance(task),
+                backend=backend,
+                resume=args.resume,
+            )
     except AgbrError as exc:
         return _fail("annotate", exc)
     rows = [{"trial": r.source, **loss} for r in results for loss in r.losses]
@@ -398,8 +511,10 @@ def _run_annotate(args) -> int:
             table.add_column(col, overflow="fold")
         for r in failed:
             table.add_row(r.source, r.reason)
-        table.caption = (f"{sum(r.status == 'annotated' for r in results)} annotated, "
-                         f"{sum(r.status == 'skipped' for r in results)} skipped, {len(failed)} failed")
+        table.caption = (
+            f"{sum(r.status == 'annotated' for r in results)} annotated, "
+            f"{sum(r.status == 'skipped' for r in results)} skipped, {len(failed)} failed"
+        )
         _console().print(table)
     written = [r.output for r in results if r.status != "failed"]
     if written:
@@ -415,8 +530,9 @@ def _quote(path) -> str:
 
 @command
 def _add_demo(sub) -> None:
-    p = sub.add_parser("demo", help="the shipped recordings end to end: MCAP, four models, annotated .rrd, "
-                                    "summary.json, report")
+    p = sub.add_parser(
+        "demo", help="the shipped recordings end to end: MCAP, four models, annotated .rrd, summary.json, report"
+    )
     p.add_argument("--out", default="out", help="output folder (default: out)")
     p.add_argument("--recordings", default=None, help="recordings folder with manifest.json (default: the shipped one)")
     p.add_argument("--quick", action="store_true", help="smaller mixtures and fewer EM iterations (for tests)")
@@ -443,6 +559,7 @@ def _run_demo(args) -> int:
     recordings = args.recordings or _default_recordings()
     try:
         with err.status("agbr demo") as status:
+
             def say(msg: str) -> None:
                 status.update(msg)
                 log(msg)
@@ -454,8 +571,10 @@ def _run_demo(args) -> int:
     out.width = max(out.width, 110)  # a narrow terminal would truncate the model names
     out.print(rich_table(summary["details"]))
     paths = summary["paths"]
-    print(f"wrote {len(paths['mcap'])} MCAP files, {len(paths['models'])} models, {len(paths['rrd'])} recordings, "
-          f"{paths['summary']} in {summary['seconds']:.1f} s")
+    print(
+        f"wrote {len(paths['mcap'])} MCAP files, {len(paths['models'])} models, {len(paths['rrd'])} recordings, "
+        f"{paths['summary']} in {summary['seconds']:.1f} s"
+    )
     print(f"report: {paths['report']} ({len(paths['figures'])} figures)")
     print("open the annotated test trials with:\n  rerun " + " ".join(_quote(p) for p in paths["rrd"]))
     if paths["rrd"]:
@@ -470,32 +589,59 @@ def _run_demo(args) -> int:
 
 @command
 def _add_evaluate(sub) -> None:
-    p = sub.add_parser("evaluate", help="run the paper's two extrapolation experiments on recordings/ and "
-                                        "write a JSON summary and a loss table")
+    p = sub.add_parser(
+        "evaluate",
+        help="run the paper's two extrapolation experiments on recordings/ and write a JSON summary and a loss table",
+    )
     p.add_argument("--recordings", default=None, help="folder with manifest.json (default: the shipped one)")
-    p.add_argument("--config", help="JSON file with any of: models, experiments, quick, select, n_components, seeds, "
-                                    "examples, protocol (an experiments data file), variants ({model: [variant, "
-                                    "...]}, each [label, pipeline opts, params] or an object as in the data file)")
-    p.add_argument("--models", nargs="+", metavar="MODEL",
-                   help="phase geometric gbr agbr (default: those four and gbr:paper); FAMILY:VARIANT is one "
-                        "fixed variant, e.g. agbr:paper for the paper's exact recipe")
+    p.add_argument(
+        "--config",
+        help="JSON file with any of: models, experiments, quick, select, n_components, seeds, "
+        "examples, protocol (an experiments data file), variants ({model: [variant, "
+        "...]}, each [label, pipeline opts, params] or an object as in the data file)",
+    )
+    p.add_argument(
+        "--models",
+        nargs="+",
+        metavar="MODEL",
+        help="phase geometric gbr agbr (default: those four and gbr:paper); FAMILY:VARIANT is one "
+        "fixed variant, e.g. agbr:paper for the paper's exact recipe",
+    )
     p.add_argument("--experiments", nargs="+", choices=["bigant", "multipod"], help="experiments to run")
     p.add_argument("-K", "--components", type=int, help=f"GBR/A-GBR mixture components (default {DEFAULT_COMPONENTS})")
     p.add_argument("--quick", action="store_true", help="K = 20, fewer frames and EM iterations")
-    p.add_argument("--select", action="store_true",
-                   help="choose each model's variant on validation folds of the training trials")
-    p.add_argument("--seeds", type=int, help="also refit GBR/A-GBR with this many random_states and report "
-                                             "the test losses' mean ± standard error (default 1)")
-    p.add_argument("-o", "--output", default="out/evaluate.json",
-                   help="JSON summary to write (evaluation.npz with every prediction goes beside it)")
+    p.add_argument(
+        "--select", action="store_true", help="choose each model's variant on validation folds of the training trials"
+    )
+    p.add_argument(
+        "--seeds",
+        type=int,
+        help="also refit GBR/A-GBR with this many random_states and report "
+        "the test losses' mean ± standard error (default 1)",
+    )
+    p.add_argument(
+        "-o",
+        "--output",
+        default="out/evaluate.json",
+        help="JSON summary to write (evaluation.npz with every prediction goes beside it)",
+    )
     p.add_argument("--markdown", help="also write the table as markdown to this file")
-    p.add_argument("--replicates", type=int, metavar="N",
-                   help="instead: score the frozen protocol on N fresh simulated trials per test condition "
-                        "(seeds from the protocol seed) with paired cluster-bootstrap 95 %% intervals")
-    p.add_argument("--protocol-seed", type=int,
-                   help="with --replicates: a fresh protocol seed instead of the frozen one")
-    p.add_argument("--replicate-experiments", nargs="+", choices=["bigant", "multipod", "speed", "patchant"],
-                   help="with --replicates: experiments to score (default: all four)")
+    p.add_argument(
+        "--replicates",
+        type=int,
+        metavar="N",
+        help="instead: score the frozen protocol on N fresh simulated trials per test condition "
+        "(seeds from the protocol seed) with paired cluster-bootstrap 95 %% intervals",
+    )
+    p.add_argument(
+        "--protocol-seed", type=int, help="with --replicates: a fresh protocol seed instead of the frozen one"
+    )
+    p.add_argument(
+        "--replicate-experiments",
+        nargs="+",
+        choices=["bigant", "multipod", "speed", "patchant"],
+        help="with --replicates: experiments to score (default: all four)",
+    )
     p.set_defaults(func=_run_evaluate)
 
 
@@ -509,8 +655,15 @@ def _run_evaluate(args) -> int:
     if args.replicates is not None:
         return _run_replicates(args, recordings, err)
     try:
-        cfg = run_options(args.config, models=args.models, experiments=args.experiments,
-                          n_components=args.components, seeds=args.seeds, quick=args.quick, select=args.select)
+        cfg = run_options(
+            args.config,
+            models=args.models,
+            experiments=args.experiments,
+            n_components=args.components,
+            seeds=args.seeds,
+            quick=args.quick,
+            select=args.select,
+        )
         cfg.setdefault("models", list(DEFAULT_MODELS))
         result = run_experiments(recordings, progress=_log_lines(err), **cfg)
         save_evaluation(result, args.output, markdown=args.markdown)
@@ -531,8 +684,13 @@ def _run_replicates(args, recordings, err) -> int:
     from .experiments.replicates import replicate_markdown, run_replicates
 
     try:
-        summary = run_replicates(args.replicates, recordings, experiments=args.replicate_experiments,
-                                 protocol_seed=args.protocol_seed, progress=_log_lines(err))
+        summary = run_replicates(
+            args.replicates,
+            recordings,
+            experiments=args.replicate_experiments,
+            protocol_seed=args.protocol_seed,
+            progress=_log_lines(err),
+        )
         md = replicate_markdown(summary)
         with atomic_open(args.output, "w", encoding="utf-8") as fh:
             json.dump(summary, fh, indent=1)
@@ -552,8 +710,11 @@ def _run_replicates(args, recordings, err) -> int:
 @command
 def _add_report(sub) -> None:
     p = sub.add_parser("report", help="the paper's figures (PNG + data) and report.md from an evaluation")
-    p.add_argument("source", metavar="SUMMARY_OR_DIR",
-                   help="evaluation.npz, a summary JSON (its sibling evaluation.npz is used) or a folder with either")
+    p.add_argument(
+        "source",
+        metavar="SUMMARY_OR_DIR",
+        help="evaluation.npz, a summary JSON (its sibling evaluation.npz is used) or a folder with either",
+    )
     p.add_argument("-o", "--out", required=True, metavar="DIR", help="folder for the figures and report.md")
     p.add_argument("--trials", type=int, default=2, help="test trials drawn per trajectory figure")
     p.add_argument("--strides", type=int, default=6, help="consecutive strides per trajectory panel")
@@ -566,8 +727,9 @@ def _run_report(args) -> int:
     from .report import write_report
 
     try:
-        figs = write_report(args.source, args.out, max_trials=args.trials, n_strides=args.strides,
-                            branching=args.branching)
+        figs = write_report(
+            args.source, args.out, max_trials=args.trials, n_strides=args.strides, branching=args.branching
+        )
     except AgbrError as exc:
         return _fail("report", exc)
     from pathlib import Path

@@ -1,5 +1,6 @@
 """The package's shared facts, each stated once: model names, defaults, the paper's recipe, quick mode,
 and the body-marker rule. Modules import them from here instead of repeating the literals."""
+
 from __future__ import annotations
 
 from collections.abc import Iterable
@@ -24,8 +25,15 @@ DEFAULT_MAX_ITER = 200
 #: GBR parameters that make it the paper's exact method (eq. TLS over all input directions, inputs
 #: scaled by their std, no rollout guard, untempered weights from the current inputs); K is the
 #: paper's `DEFAULT_COMPONENTS`
-PAPER_RECIPE: dict[str, object] = {"slope": "tls", "tls": "plain", "tls_max_gain": None, "scale": "std",
-                                   "gamma": 1.0, "guard": None, "evidence": "current"}
+PAPER_RECIPE: dict[str, object] = {
+    "slope": "tls",
+    "tls": "plain",
+    "tls_max_gain": None,
+    "scale": "std",
+    "gamma": 1.0,
+    "guard": None,
+    "evidence": "current",
+}
 
 #: quick mode (tests, `--quick`): smaller mixtures, every 6th frame, fewer EM iterations, and with
 #: selection only the first candidates of each grid

@@ -3,6 +3,7 @@ up-to-date outputs skipped (source size + SHA-256 recorded in the MCAP metadata)
 per file on a `batch` backend (this process, a local pool, Dask). A bad file is reported and never stops
 the batch.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -78,7 +79,8 @@ def plan(inputs: Iterable[str | Path], out_dir: str | Path) -> list[tuple[Path, 
                 if any(part.startswith(".") for part in rel.parts) or not src.name.lower().endswith(MOCAP_SUFFIXES):
                     continue
                 if src.name.endswith("_6D.tsv") and any(
-                        src.with_name(src.name[: -len("_6D.tsv")] + s).is_file() for s in (".tsv", "_3D.tsv")):
+                    src.with_name(src.name[: -len("_6D.tsv")] + s).is_file() for s in (".tsv", "_3D.tsv")
+                ):
                     continue
                 pairs.append((src, out_dir / item.resolve().name / rel.parent / (_stem(src.name) + ".mcap")))
         else:
@@ -118,7 +120,8 @@ def is_up_to_date(source: str | Path, output: str | Path, fingerprint: dict[str,
         return False
     fingerprint = fingerprint or source_fingerprint(source)
     return all(meta.get(k) == v for k, v in fingerprint.items()) and (
-        "sibling_6d_sha256" in fingerprint or "sibling_6d_sha256" not in meta)
+        "sibling_6d_sha256" in fingerprint or "sibling_6d_sha256" not in meta
+    )
 
 
 def convert_one(source: str | Path, output: str | Path, force: bool = False, compression: str = "lz4") -> FileResult:
@@ -257,6 +260,5 @@ def report_table(report: ConversionReport, max_rows: int = 30):
     rows = report.results if len(report.results) <= max_rows else report.failed
     for r in rows:
         table.add_row(f"[{style[r.status]}]{r.status}[/]", r.source, r.reason if r.status == "failed" else r.output)
-    table.caption = (f"{len(report.converted)} converted, {len(report.skipped)} skipped, "
-                     f"{len(report.failed)} failed")
+    table.caption = f"{len(report.converted)} converted, {len(report.skipped)} skipped, {len(report.failed)} failed"
     return table

@@ -1,5 +1,6 @@
 """`agbr demo`: the shipped recordings end to end — MCAP conversion, the paper's experiments with all four
 models, one annotated .rrd per test trial, and `summary.json`."""
+
 from __future__ import annotations
 
 import json
@@ -51,12 +52,16 @@ def run_demo(
         from .convert import convert_files
 
         say(f"converting {len(entries)} recordings to MCAP")
-        conversion = convert_files(_manifest_files(root, entries), out / "mcap", workers=workers,
-                                   progress=lambda done, total, r: r and say(f"MCAP {done}/{total}: {r.output} "
-                                                                             f"({r.status})"))
+        conversion = convert_files(
+            _manifest_files(root, entries),
+            out / "mcap",
+            workers=workers,
+            progress=lambda done, total, r: r and say(f"MCAP {done}/{total}: {r.output} ({r.status})"),
+        )
         if conversion.failed:
-            raise AgbrError("MCAP conversion failed: "
-                            + "; ".join(f"{r.source}: {r.reason}" for r in conversion.failed[:3]))
+            raise AgbrError(
+                "MCAP conversion failed: " + "; ".join(f"{r.source}: {r.reason}" for r in conversion.failed[:3])
+            )
         mcaps = sorted(r.output for r in conversion.results)
     say("fitting and evaluating the models")
     experiment_options.setdefault("examples", ("branching",))  # the report draws it from the evaluation
@@ -82,13 +87,29 @@ def run_demo(
         say("drawing the figures and report.md")
         figures = [str(f.png) for f in write_report(evaluation, out / "report")]
         report_md = str(out / "report" / "report.md")
-    table = {exp: {ts: {m: {k: r[k] for k in SUMMARY_KEYS if k in r} for m, r in models_.items()}
-                   for ts, models_ in es["test_sets"].items()}
-             for exp, es in result.summary["experiments"].items()}
-    summary = {"experiments": table, "quick": quick, "recordings": str(root),
-               "paths": {"mcap": mcaps, "models": models, "rrd": rrds, "summary": str(out / "summary.json"),
-                         "evaluation": str(evaluation), "report": report_md, "figures": figures},
-               "seconds": round(time.perf_counter() - t0, 2), "details": result.summary}
+    table = {
+        exp: {
+            ts: {m: {k: r[k] for k in SUMMARY_KEYS if k in r} for m, r in models_.items()}
+            for ts, models_ in es["test_sets"].items()
+        }
+        for exp, es in result.summary["experiments"].items()
+    }
+    summary = {
+        "experiments": table,
+        "quick": quick,
+        "recordings": str(root),
+        "paths": {
+            "mcap": mcaps,
+            "models": models,
+            "rrd": rrds,
+            "summary": str(out / "summary.json"),
+            "evaluation": str(evaluation),
+            "report": report_md,
+            "figures": figures,
+        },
+        "seconds": round(time.perf_counter() - t0, 2),
+        "details": result.summary,
+    }
     with atomic_open(out / "summary.json", "w", encoding="utf-8") as fh:
         json.dump(summary, fh, indent=1, default=json_default)
         fh.write("\n")

@@ -1,4 +1,5 @@
 """One exception family for everything the package refuses to read or compute."""
+
 from __future__ import annotations
 
 from os import PathLike

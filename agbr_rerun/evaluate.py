@@ -1,5 +1,6 @@
 """Per-stride displacement, residuals and the paper's loss (design, "Evaluation"); the propagation of
 per-step predictive covariances to the stride displacement, and the calibration of its intervals."""
+
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
@@ -54,8 +55,15 @@ def loss_table(results: Mapping[tuple[str, str], tuple[np.ndarray, np.ndarray]])
     for (name, model), (pred, truth) in results.items():
         ok = np.isfinite(pred).all(axis=1) & np.isfinite(truth).all(axis=1)
         rms = residual_rms(pred, truth) if ok.any() else np.full(3, np.nan)
-        rows.append({"set": name, "model": model, "loss": stride_loss(pred, truth),
-                     **{f"rms_{c}": float(r) for c, r in zip(COORDS, rms)}, "n_strides": int(ok.sum())})
+        rows.append(
+            {
+                "set": name,
+                "model": model,
+                "loss": stride_loss(pred, truth),
+                **{f"rms_{c}": float(r) for c, r in zip(COORDS, rms)},
+                "n_strides": int(ok.sum()),
+            }
+        )
     return rows
 
 
@@ -79,8 +87,9 @@ def _white_jacobians(poses: np.ndarray, dt: float) -> np.ndarray:
     return J * dt
 
 
-def stride_displacement_cov(v: np.ndarray, cov: np.ndarray, inside: np.ndarray, dt: float,
-                            correlation: float = 1.0) -> np.ndarray:
+def stride_displacement_cov(
+    v: np.ndarray, cov: np.ndarray, inside: np.ndarray, dt: float, correlation: float = 1.0
+) -> np.ndarray:
     """Covariance (S, 3, 3) of the stride displacements (x, y, θ) of S batched strides.
 
     Parameters
@@ -109,8 +118,10 @@ def stride_displacement_cov(v: np.ndarray, cov: np.ndarray, inside: np.ndarray, 
     inside = np.asarray(inside, bool)
     S, L, n = v.shape
     if cov.shape != (S, L, n, n) or inside.shape != (S, L) or n != 3:
-        raise ModelError(f"stride_displacement_cov: need v (S, L, 3), cov (S, L, 3, 3) and inside (S, L); "
-                         f"got {v.shape}, {cov.shape}, {inside.shape}")
+        raise ModelError(
+            f"stride_displacement_cov: need v (S, L, 3), cov (S, L, 3, 3) and inside (S, L); "
+            f"got {v.shape}, {cov.shape}, {inside.shape}"
+        )
     if not 0.0 <= correlation <= 1.0:
         raise ModelError(f"stride_displacement_cov: correlation must be in [0, 1], got {correlation!r}")
     v = np.where(inside[..., None], v, 0.0)
@@ -129,16 +140,19 @@ def stride_displacement_cov(v: np.ndarray, cov: np.ndarray, inside: np.ndarray, 
     return 0.5 * (out + np.swapaxes(out, 1, 2))
 
 
-def interval_coverage(pred: np.ndarray, cov: np.ndarray, truth: np.ndarray,
-                      levels: Sequence[float] = (0.5, 0.9)) -> dict[float, np.ndarray]:
+def interval_coverage(
+    pred: np.ndarray, cov: np.ndarray, truth: np.ndarray, levels: Sequence[float] = (0.5, 0.9)
+) -> dict[float, np.ndarray]:
     """Fraction (3,) of strides whose truth lies in the central interval pred ± z σ of each nominal level,
     per coordinate (σ² the diagonal of cov), from pred (S, 3), cov (S, 3, 3), truth (S, 3).
 
     Rows with a non-finite value or a zero variance are dropped; NaN when none is left."""
     pred, cov, truth = np.asarray(pred, float), np.asarray(cov, float), np.asarray(truth, float)
     if pred.shape != truth.shape or pred.ndim != 2 or cov.shape != pred.shape + pred.shape[-1:]:
-        raise ModelError(f"interval_coverage: need pred (S, c), cov (S, c, c), truth (S, c); "
-                         f"got {pred.shape}, {cov.shape}, {truth.shape}")
+        raise ModelError(
+            f"interval_coverage: need pred (S, c), cov (S, c, c), truth (S, c); "
+            f"got {pred.shape}, {cov.shape}, {truth.shape}"
+        )
     z = standard_errors(pred, cov, truth)
     ok = np.isfinite(z).all(axis=1)
     out = {}
@@ -161,8 +175,9 @@ def standard_errors(pred: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> np.
     return z
 
 
-def fit_disp_cov_scale(pred: np.ndarray, cov: np.ndarray, truth: np.ndarray,
-                       levels: Sequence[float] = (0.5, 0.9)) -> np.ndarray:
+def fit_disp_cov_scale(
+    pred: np.ndarray, cov: np.ndarray, truth: np.ndarray, levels: Sequence[float] = (0.5, 0.9)
+) -> np.ndarray:
     """Standard-deviation multipliers (c,) that calibrate the central intervals of pred (S, c) ± z σ
     (σ² the diagonal of cov (S, c, c)) on held-out truth (S, c): per coordinate the geometric mean over
     `levels` of q_level(|z|) / z_level, the scale that would make each level's coverage exact on these

@@ -3,6 +3,7 @@
 Marker convention (docs/architecture.md): markers whose name starts with ``body`` are rigid with the
 body; every other marker is shape. A 6D body in the trial, when present, defines the body frame.
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -14,7 +15,7 @@ from scipy.signal import savgol_coeffs, savgol_filter
 from sklearn.decomposition import PCA
 
 from .config import default_body_markers
-from .errors import ModelError, MocapFormatError
+from .errors import MocapFormatError, ModelError
 from .markers import BodyChoice, Treadmill
 from .se2 import kabsch, planar_pose, world_to_body
 from .trial import Trial
@@ -156,8 +157,9 @@ AUTO_RANGE_S = (0.05, 1.0)  # candidate windows of smooth_s="auto", s (the top b
 SHAPE_SMOOTH_S = 0.12  # window of r, ṙ under smooth_s="auto": model inputs keep one filter across trials
 
 
-def noise_std(a: np.ndarray, order: int, raw_ok: np.ndarray | None = None,
-              heading: np.ndarray | None = None) -> np.ndarray:
+def noise_std(
+    a: np.ndarray, order: int, raw_ok: np.ndarray | None = None, heading: np.ndarray | None = None
+) -> np.ndarray:
     """Robust white-noise std (C,) of each column of `a` (T, C) from its `order`-th differences, which
     annihilate the local polynomials a Savitzky–Golay fit of degree order − 1 keeps: var Δᵏa = C(2k, k)σ².
     Differences that touch a NaN or a frame not in `raw_ok` (T, C) (interpolated) are left out. With
@@ -168,14 +170,20 @@ def noise_std(a: np.ndarray, order: int, raw_ok: np.ndarray | None = None,
         win = np.lib.stride_tricks.sliding_window_view(np.asarray(raw_ok, bool), order + 1, axis=0)
         d = np.where(win.all(axis=-1), d, np.nan)
     if heading is not None:
-        th = heading[order // 2:len(heading) - (order + 1) // 2]
+        th = heading[order // 2 : len(heading) - (order + 1) // 2]
         d = np.column_stack([world_to_body(d[:, :3], th), d[:, 3:]])
     mad = np.nanmedian(np.abs(d - np.nanmedian(d, axis=0)), axis=0)
     return 1.4826 * mad / np.sqrt(comb(2 * order, order))
 
 
-def auto_windows(pose: np.ndarray, segments: list[tuple[int, int]], rate: float, polyorder: int,
-                 sigma: np.ndarray, range_s: tuple[float, float] = AUTO_RANGE_S) -> np.ndarray:
+def auto_windows(
+    pose: np.ndarray,
+    segments: list[tuple[int, int]],
+    rate: float,
+    polyorder: int,
+    sigma: np.ndarray,
+    range_s: tuple[float, float] = AUTO_RANGE_S,
+) -> np.ndarray:
     """Savitzky–Golay windows (3,) frames for (v_x, v_y, ω) that minimise an estimate of each
     derivative's mean squared error, never looking at any truth.
 
@@ -200,14 +208,16 @@ def auto_windows(pose: np.ndarray, segments: list[tuple[int, int]], rate: float,
     grid = grid[(grid >= lo) & (grid <= hi)]
     half = grid[-1] // 2
     use = [(s, e) for s, e in segments if e - s >= grid[-1]]
-    s2 = sigma ** 2
+    s2 = sigma**2
     risk = np.empty((len(grid), 3))
     for i, w in enumerate(grid):  # windows × segments, each a vectorised filter over its frames
         diff = []
         for s, e in use:
-            d = [savgol_filter(pose[s:e], w, q, deriv=1, delta=dt, axis=0)[half:e - s - half]
-                 for q in (polyorder, polyorder + 2)]
-            diff.append(world_to_body(d[0] - d[1], pose[s + half:e - half, 2]))
+            d = [
+                savgol_filter(pose[s:e], w, q, deriv=1, delta=dt, axis=0)[half : e - s - half]
+                for q in (polyorder, polyorder + 2)
+            ]
+            diff.append(world_to_body(d[0] - d[1], pose[s + half : e - half, 2]))
         h = savgol_coeffs(w, polyorder, deriv=1, delta=dt)
         hp = savgol_coeffs(w, polyorder + 2, deriv=1, delta=dt)
         risk[i] = np.mean(np.concatenate(diff) ** 2, axis=0) + s2 * (h @ h - (h - hp) @ (h - hp))
@@ -266,8 +276,10 @@ def compute_kinematics(
     valid = np.zeros(T, bool)
     for s, e in segments:  # segments, not samples
         # the world-frame rates mix into v_x and v_y, so each body axis is rotated from its own window
-        rate_w = {w: world_to_body(savgol_filter(pose[s:e], w, polyorder, deriv=1, delta=dt, axis=0), pose[s:e, 2])
-                  for w in set(w_v.tolist())}
+        rate_w = {
+            w: world_to_body(savgol_filter(pose[s:e], w, polyorder, deriv=1, delta=dt, axis=0), pose[s:e, 2])
+            for w in set(w_v.tolist())
+        }
         v[s:e] = np.column_stack([rate_w[w][:, c] for c, w in enumerate(w_v.tolist())])
         r[s:e] = savgol_filter(shape[s:e], w_shape, polyorder, axis=0)
         rd[s:e] = savgol_filter(shape[s:e], w_shape, polyorder, deriv=1, delta=dt, axis=0)
@@ -279,11 +291,13 @@ def compute_kinematics(
         # white noise σ through a linear filter h: output std σ‖h‖
         gain = lambda w, k: np.linalg.norm(savgol_coeffs(w, polyorder, deriv=k, delta=dt))  # noqa: E731
         ss = noise_std(np.where(valid[:, None], shape, np.nan), polyorder + 1, np.isfinite(local))
-        noise = {"v_body": sp * np.array([gain(w, 1) for w in w_v]),
-                 "shape": ss * gain(w_shape, 0), "shape_vel": ss * gain(w_shape, 1)}
+        noise = {
+            "v_body": sp * np.array([gain(w, 1) for w in w_v]),
+            "shape": ss * gain(w_shape, 0),
+            "shape_vel": ss * gain(w_shape, 1),
+        }
     windows = {"v_x": int(w_v[0]), "v_y": int(w_v[1]), "omega": int(w_v[2]), "shape": int(w_shape)}
-    return Kinematics(trial.times, trial.rate, pose, v, r, rd, valid, segments, shape_names, noise, layout,
-                      windows)
+    return Kinematics(trial.times, trial.rate, pose, v, r, rd, valid, segments, shape_names, noise, layout, windows)
 
 
 class ShapeReducer:
@@ -295,7 +309,7 @@ class ShapeReducer:
         self.variance = variance
         self.max_components = max_components
 
-    def fit(self, shape: np.ndarray) -> "ShapeReducer":
+    def fit(self, shape: np.ndarray) -> ShapeReducer:
         """shape (N, D) of finite training frames."""
         shape = np.asarray(shape, float)
         if shape.ndim != 2 or not np.isfinite(shape).all():
@@ -332,7 +346,7 @@ class ShapeReducer:
         )
 
     @classmethod
-    def from_state(cls, arrays, meta) -> "ShapeReducer":
+    def from_state(cls, arrays, meta) -> ShapeReducer:
         self = cls(meta["variance"], meta["max_components"])
         self.mean_, self.components_ = arrays["mean"], arrays["components"]
         self.explained_variance_ratio_ = arrays["evr"]

@@ -5,13 +5,14 @@ when nothing is named, the vertical axis, and treadmill belt motion.
 A marker map is a small TOML file::
 
     body = ["R.ASIS", "L.ASIS", "R.PSIS", "L.PSIS"]     # body markers (or: body_name = "pelvis", a 6D body)
-    shape = ["R.Heel.Top", "L.Heel.Top"]                # optional: shape markers (default: every other marker with data)
+    shape = ["R.Heel.Top", "L.Heel.Top"]                # optional (default: every other marker with data)
     up = "y"                                            # optional: the vertical axis of the file (x, y or z)
     [rename]                                            # optional: file label -> name used in the map and the model
     RASI = "R.ASIS"
 
 so trials with different labels map onto one layout.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -69,7 +70,7 @@ class MarkerRoles:
             raise MocapFormatError(None, f"up axis must be one of x, y, z, got {self.up!r}")
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> "MarkerRoles":
+    def load(cls, path: str | os.PathLike[str]) -> MarkerRoles:
         """Read a TOML marker map (see the module docstring); MocapFormatError naming the file and key."""
         try:
             with open(path, "rb") as fh:
@@ -80,7 +81,9 @@ class MarkerRoles:
             raise MocapFormatError(path, f"not a valid TOML marker map ({exc})") from exc
         unknown = set(data) - _MAP_KEYS
         if unknown:
-            raise MocapFormatError(path, f"unknown keys {sorted(unknown)} in the marker map (known: {sorted(_MAP_KEYS)})")
+            raise MocapFormatError(
+                path, f"unknown keys {sorted(unknown)} in the marker map (known: {sorted(_MAP_KEYS)})"
+            )
 
         def names(key):
             v = data.get(key)
@@ -97,22 +100,36 @@ class MarkerRoles:
             if key in data and not isinstance(data[key], str):
                 raise MocapFormatError(path, f"'{key}' must be a string")
         try:
-            return cls(body_name=data.get("body_name"), body=names("body"), shape=names("shape"), rename=dict(rename),
-                       up=data.get("up"))
+            return cls(
+                body_name=data.get("body_name"),
+                body=names("body"),
+                shape=names("shape"),
+                rename=dict(rename),
+                up=data.get("up"),
+            )
         except MocapFormatError as exc:
             raise MocapFormatError(path, exc.problem) from None
 
     def to_json(self) -> dict:
         """JSON-able form, as saved in a model file."""
-        return {"body_name": self.body_name, "body": None if self.body is None else list(self.body),
-                "shape": None if self.shape is None else list(self.shape), "rename": dict(self.rename), "up": self.up}
+        return {
+            "body_name": self.body_name,
+            "body": None if self.body is None else list(self.body),
+            "shape": None if self.shape is None else list(self.shape),
+            "rename": dict(self.rename),
+            "up": self.up,
+        }
 
     @classmethod
-    def from_json(cls, d: dict | None) -> "MarkerRoles":
+    def from_json(cls, d: dict | None) -> MarkerRoles:
         d = d or {}
-        return cls(body_name=d.get("body_name"), body=None if d.get("body") is None else tuple(d["body"]),
-                   shape=None if d.get("shape") is None else tuple(d["shape"]), rename=dict(d.get("rename") or {}),
-                   up=d.get("up"))
+        return cls(
+            body_name=d.get("body_name"),
+            body=None if d.get("body") is None else tuple(d["body"]),
+            shape=None if d.get("shape") is None else tuple(d["shape"]),
+            rename=dict(d.get("rename") or {}),
+            up=d.get("up"),
+        )
 
 
 @dataclass(frozen=True)
@@ -125,7 +142,7 @@ class Treadmill:
     axis: str = "x"
 
     @classmethod
-    def parse(cls, text: str) -> "Treadmill | str":
+    def parse(cls, text: str) -> Treadmill | str:
         """`auto`, `SPEED` or `SPEED,AXIS` (e.g. `3.5,x`) → "auto" or a Treadmill; ValueError otherwise."""
         if text.strip().lower() == "auto":
             return "auto"
@@ -164,8 +181,9 @@ def detect_up(trial: Trial, body: list[str]) -> str:
     if not rest:
         return "z"
     with _quiet():
-        gap = np.nanmedian(np.nanmean(trial.markers[:, idx], axis=1) - np.nanmean(trial.markers[:, rest], axis=1),
-                           axis=0)
+        gap = np.nanmedian(
+            np.nanmean(trial.markers[:, idx], axis=1) - np.nanmean(trial.markers[:, rest], axis=1), axis=0
+        )
     if not np.isfinite(gap).all():
         return "z"
     j = int(np.argmax(np.abs(gap[:2])))
@@ -210,10 +228,12 @@ def add_belt_travel(trial: Trial, treadmill: Treadmill) -> Trial:
 
 
 def estimate_belt(trial: Trial, body: list[str], up: str = "z") -> Treadmill:
-    """Belt speed and axis (of the file, whose vertical axis is `up`) from the feet in stance. In stance a foot rides the belt: its horizontal velocity stays at −belt for a large
-    part of every stride, a sharp peak in the distribution of the lowest markers' velocities. The
-    estimate is that mode (2 cm/s bins, frames with |v_z| < 0.2 m/s), refined as the median of the
-    velocities within 0.1 m/s of it; the axis is the horizontal one with the larger mode."""
+    """Belt speed and axis (of the file, whose vertical axis is `up`) from the feet in stance.
+
+    In stance a foot rides the belt: its horizontal velocity stays at −belt for a large part of every stride, a
+    sharp peak in the distribution of the lowest markers' velocities. The estimate is that mode (2 cm/s bins, frames
+    with |v_z| < 0.2 m/s), refined as the median of the velocities within 0.1 m/s of it; the axis is the horizontal
+    one with the larger mode."""
     order = z_up_order(up)
     trial = make_z_up(trial, up)
     shape = [i for i, n in enumerate(trial.marker_names) if n not in body]
@@ -232,7 +252,9 @@ def estimate_belt(trial: Trial, body: list[str], up: str = "z") -> Treadmill:
     v = np.gradient(trial.markers[:, feet], step, axis=0).reshape(-1, 3)
     v = v[np.isfinite(v).all(axis=1) & (np.abs(v[:, 2]) < 0.2)]
     if len(v) < 50:
-        raise MocapFormatError(trial.path, "cannot estimate the treadmill belt: too few frames with the feet on the ground")
+        raise MocapFormatError(
+            trial.path, "cannot estimate the treadmill belt: too few frames with the feet on the ground"
+        )
     best = None
     for j in (0, 1):
         axis_best = None  # per axis the direction with the sharper peak (stance, not swing) ...
@@ -275,6 +297,7 @@ def rigid_clusters(trial: Trial, tolerance: float = RIGID_TOLERANCE_M, min_size:
 
 def steadiest(trial: Trial, groups: list[list[str]]) -> list[str]:
     """The group whose centroid velocity varies least: the body that carries the limbs, not a limb."""
+
     def unsteadiness(g):
         idx = [trial.marker_names.index(n) for n in g]
         with _quiet():
@@ -308,14 +331,18 @@ def choose_body(trial: Trial, roles: MarkerRoles) -> BodyChoice:
     with_data = [n for i, n in enumerate(names) if np.isfinite(trial.markers[:, i]).all(axis=1).any()]
     if roles.body_name is not None:
         if roles.body_name not in trial.bodies:
-            raise MocapFormatError(trial.path, f"no 6D body {roles.body_name!r} (the file has "
-                                               f"{sorted(trial.bodies) or 'none'})")
+            raise MocapFormatError(
+                trial.path, f"no 6D body {roles.body_name!r} (the file has {sorted(trial.bodies) or 'none'})"
+            )
         body_name, body, reason = roles.body_name, None, "named"
     elif roles.body is not None:
         missing = [n for n in roles.body if n not in names]
         if missing:
-            raise MocapFormatError(trial.path, f"body markers {missing} are not in the file (it has "
-                                               f"{len(names)} markers: {', '.join(names[:12])}{' ...' if len(names) > 12 else ''})")
+            raise MocapFormatError(
+                trial.path,
+                f"body markers {missing} are not in the file (it has "
+                f"{len(names)} markers: {', '.join(names[:12])}{' ...' if len(names) > 12 else ''})",
+            )
         body_name, body, reason = None, list(roles.body), "named"
     elif len(trial.bodies) == 1:
         body_name, body, reason = next(iter(trial.bodies)), None, "the file's only 6D body"
@@ -324,12 +351,16 @@ def choose_body(trial: Trial, roles: MarkerRoles) -> BodyChoice:
     else:
         groups = rigid_clusters(trial)
         if not groups:
-            raise MocapFormatError(trial.path, "no body: no marker is named body*, there is no 6D body and no "
-                                               f"group of >= 3 markers moves rigidly (within {RIGID_TOLERANCE_M * 1000:g} mm); "
-                                               "pass --body NAME, --body-markers A,B,C or --markers FILE")
+            raise MocapFormatError(
+                trial.path,
+                "no body: no marker is named body*, there is no 6D body and no "
+                f"group of >= 3 markers moves rigidly (within {RIGID_TOLERANCE_M * 1000:g} mm); "
+                "pass --body NAME, --body-markers A,B,C or --markers FILE",
+            )
         body_name, body = None, steadiest(trial, groups)
-        reason = (f"most rigid cluster, the steadiest of {len(groups)}" if len(groups) > 1 else "most rigid cluster") + \
-            "; pass --body-markers to choose"
+        reason = (
+            f"most rigid cluster, the steadiest of {len(groups)}" if len(groups) > 1 else "most rigid cluster"
+        ) + "; pass --body-markers to choose"
     # markers on a 6D body (named by the default rule) are not shape either
     on_body = body if body is not None else default_body_markers(names)
     if roles.shape is not None:
@@ -341,7 +372,9 @@ def choose_body(trial: Trial, roles: MarkerRoles) -> BodyChoice:
         shape = [n for n in with_data if n not in on_body]
     if not shape:
         raise MocapFormatError(trial.path, "no shape markers (every marker with data is a body marker)")
-    return BodyChoice(body_name, body, shape, reason, [] if body is not None else [n for n in on_body if n in with_data])
+    return BodyChoice(
+        body_name, body, shape, reason, [] if body is not None else [n for n in on_body if n in with_data]
+    )
 
 
 def select_markers(trial: Trial, keep: list[str]) -> Trial:

@@ -11,6 +11,7 @@ Log times are the capture's own clock when the trial knows its start: start_time
 Messages are serialised with NumPy in one block (field order is free in protobuf, so a constant prefix
 from the official serializer, then the data, then the timestamp); only `add_message` runs per frame.
 """
+
 from __future__ import annotations
 
 import json
@@ -46,8 +47,20 @@ LAYOUT_VERSION = "1"
 WORLD = "world"
 # what the mcap reader, protobuf and the decompressors raise on a damaged file (lz4 raises RuntimeError)
 # (a damaged length field makes the reader ask for an absurd size: OverflowError / MemoryError)
-_READ_ERRORS = (McapError, EOFError, ValueError, KeyError, IndexError, UnicodeDecodeError, struct.error,
-                DecodeError, ZstdError, RuntimeError, OverflowError, MemoryError)
+_READ_ERRORS = (
+    McapError,
+    EOFError,
+    ValueError,
+    KeyError,
+    IndexError,
+    UnicodeDecodeError,
+    struct.error,
+    DecodeError,
+    ZstdError,
+    RuntimeError,
+    OverflowError,
+    MemoryError,
+)
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 
 
@@ -59,7 +72,7 @@ def _varints(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     for k in range(10):
         rest = v >> np.uint64(7)
         out[:, k] = (v & np.uint64(0x7F)).astype(np.uint8) | np.where(rest > 0, 0x80, 0).astype(np.uint8)
-        length += (rest > 0)
+        length += rest > 0
         v = rest
     return out, length
 
@@ -124,13 +137,15 @@ _ANALOG_FIELDS = [  # (name, number, type, repeated, message type)
 @cache
 def analog_block_class() -> type:
     """The protobuf message class of `/mocap/analog` (built from a descriptor: no generated module)."""
-    fdp = descriptor_pb2.FileDescriptorProto(name="agbr/AnalogBlock.proto", package="agbr", syntax="proto3",
-                                             dependency=["google/protobuf/timestamp.proto"])
+    fdp = descriptor_pb2.FileDescriptorProto(
+        name="agbr/AnalogBlock.proto", package="agbr", syntax="proto3", dependency=["google/protobuf/timestamp.proto"]
+    )
     msg = fdp.message_type.add(name="AnalogBlock")
     fd = descriptor_pb2.FieldDescriptorProto
     for name, number, kind, repeated, type_name in _ANALOG_FIELDS:
-        field = msg.field.add(name=name, number=number, type=getattr(fd, kind),
-                              label=fd.LABEL_REPEATED if repeated else fd.LABEL_OPTIONAL)
+        field = msg.field.add(
+            name=name, number=number, type=getattr(fd, kind), label=fd.LABEL_REPEATED if repeated else fd.LABEL_OPTIONAL
+        )
         if type_name:
             field.type_name = type_name
     pool = descriptor_pool.DescriptorPool()
@@ -146,10 +161,16 @@ def _analog_messages(analog: Analog, ns: np.ndarray) -> list[tuple[int, int, byt
     out = []
     n_ch = len(analog.names)
     for s in range(0, analog.values.shape[0], ANALOG_BLOCK):
-        block = np.ascontiguousarray(analog.values[s:s + ANALOG_BLOCK], "<f8")
+        block = np.ascontiguousarray(analog.values[s : s + ANALOG_BLOCK], "<f8")
         t = int(ns[s])
-        head = cls(first_sample=s, n_samples=block.shape[0], n_channels=n_ch, rate=analog.rate,
-                   names=analog.names, units=analog.units)
+        head = cls(
+            first_sample=s,
+            n_samples=block.shape[0],
+            n_channels=n_ch,
+            rate=analog.rate,
+            names=analog.names,
+            units=analog.units,
+        )
         head.timestamp.seconds, head.timestamp.nanos = divmod(t, 1_000_000_000)
         out.append((s, t, head.SerializeToString() + b"\x42" + _varint(block.nbytes) + block.tobytes()))
     return out
@@ -159,15 +180,17 @@ _FRAME_BATCH = 4096  # frames per message-assembly batch (~5 MB for 50 markers)
 
 
 def _pointcloud_messages(markers: np.ndarray, ns: np.ndarray) -> list[bytes]:
-    template = PointCloud(frame_id=WORLD, point_stride=24, fields=[
-        PackedElementField(name=a, offset=8 * i, type=PackedElementField.FLOAT64) for i, a in enumerate("xyz")
-    ])
+    template = PointCloud(
+        frame_id=WORLD,
+        point_stride=24,
+        fields=[PackedElementField(name=a, offset=8 * i, type=PackedElementField.FLOAT64) for i, a in enumerate("xyz")],
+    )
     template.pose.orientation.w = 1.0
     n, m = markers.shape[:2]
     head = template.SerializeToString() + b"\x32" + _varint(24 * m)  # field 6: data
     block = np.empty((n, len(head) + 24 * m), np.uint8)
     block[:, : len(head)] = np.frombuffer(head, np.uint8)
-    block[:, len(head):] = np.ascontiguousarray(markers, "<f8").reshape(n, 3 * m).view(np.uint8)
+    block[:, len(head) :] = np.ascontiguousarray(markers, "<f8").reshape(n, 3 * m).view(np.uint8)
     return _assemble(block, ns)
 
 
@@ -175,8 +198,15 @@ def _transform_messages(name: str, pose: np.ndarray, ns: np.ndarray) -> tuple[np
     ok = np.all(np.isfinite(pose), axis=(1, 2))
     idx = np.flatnonzero(ok)
     head = FrameTransform(parent_frame_id=WORLD, child_frame_id=name).SerializeToString()
-    rec = np.dtype([("h", np.uint8, len(head)), ("tt", np.uint8, 2), ("t", [("k", "u1"), ("v", "<f8")], 3),
-                    ("rt", np.uint8, 2), ("r", [("k", "u1"), ("v", "<f8")], 4)])
+    rec = np.dtype(
+        [
+            ("h", np.uint8, len(head)),
+            ("tt", np.uint8, 2),
+            ("t", [("k", "u1"), ("v", "<f8")], 3),
+            ("rt", np.uint8, 2),
+            ("r", [("k", "u1"), ("v", "<f8")], 4),
+        ]
+    )
     block = np.zeros(idx.size, rec)
     block["h"] = np.frombuffer(head, np.uint8)
     block["tt"], block["rt"] = (0x22, 27), (0x2A, 36)  # fields 4 (Vector3) and 5 (Quaternion)
@@ -194,7 +224,11 @@ def _jsonable(value: Any) -> str:
 
 
 def write_mcap(
-    trial: Trial, path: str | Path, extra_metadata: dict[str, Any] | None = None, *, compression: str = "lz4",
+    trial: Trial,
+    path: str | Path,
+    extra_metadata: dict[str, Any] | None = None,
+    *,
+    compression: str = "lz4",
     exact_copies: bool = True,
 ) -> Path:
     """Write `trial` as MCAP (atomically). `extra_metadata` values (JSON-able) join the `agbr.trial` record.
@@ -207,14 +241,24 @@ def write_mcap(
     origin = _origin_ns(trial.start_time)
     analog = trial.analog
     for what, t in (("trial", trial.times), ("analog", analog.times if analog is not None else trial.times[:0])):
-        if t.size and not (np.all(np.isfinite(t)) and origin + round(float(t.min()) * 1e9) >= 0
-                           and origin + round(float(t.max()) * 1e9) < 2**63):
-            raise MocapFormatError(trial.path, f"MCAP log times need finite {what} times at or after "
-                                               f"{'the start time' if trial.start_time is not None else '0'}")
+        if t.size and not (
+            np.all(np.isfinite(t))
+            and origin + round(float(t.min()) * 1e9) >= 0
+            and origin + round(float(t.max()) * 1e9) < 2**63
+        ):
+            raise MocapFormatError(
+                trial.path,
+                f"MCAP log times need finite {what} times at or after "
+                f"{'the start time' if trial.start_time is not None else '0'}",
+            )
     ns = origin + _time_ns(trial.times)
     meta = {
-        "layout_version": LAYOUT_VERSION, "units": "m", "rate": repr(trial.rate), "n_frames": str(trial.n_frames),
-        "marker_names": json.dumps(trial.marker_names), "bodies": json.dumps(list(trial.bodies)),
+        "layout_version": LAYOUT_VERSION,
+        "units": "m",
+        "rate": repr(trial.rate),
+        "n_frames": str(trial.n_frames),
+        "marker_names": json.dumps(trial.marker_names),
+        "bodies": json.dumps(list(trial.bodies)),
         "conditions": json.dumps(trial.conditions, sort_keys=True),
         "source": json.dumps(trial.source, sort_keys=True, default=str),
     }
@@ -223,42 +267,66 @@ def write_mcap(
     if trial.events:
         meta["events"] = json.dumps([list(e) for e in trial.events])
     if analog is not None:
-        meta["analog"] = json.dumps({"rate": analog.rate, "names": analog.names, "units": analog.units,
-                                     "n_samples": int(analog.values.shape[0])})
+        meta["analog"] = json.dumps(
+            {
+                "rate": analog.rate,
+                "names": analog.names,
+                "units": analog.units,
+                "n_samples": int(analog.values.shape[0]),
+            }
+        )
     meta |= {str(k): _jsonable(v) for k, v in (extra_metadata or {}).items()}
     with atomic_open(path, "wb") as fh:
         writer = Writer(fh, compression=_COMPRESSION[compression], chunk_size=4 * 1024 * 1024)
         writer.start(profile="", library="agbr-rerun")
-        schema = writer.register_schema("foxglove.PointCloud", "protobuf",
-                                        build_file_descriptor_set(PointCloud).SerializeToString())
+        schema = writer.register_schema(
+            "foxglove.PointCloud", "protobuf", build_file_descriptor_set(PointCloud).SerializeToString()
+        )
         channel = writer.register_channel(MARKERS_TOPIC, "protobuf", schema)
         for s in range(0, trial.n_frames, _FRAME_BATCH):  # batches: the message bytes never all exist at once
-            part = ns[s:s + _FRAME_BATCH]
-            for i, (t, msg) in enumerate(zip(part.tolist(), _pointcloud_messages(trial.markers[s:s + _FRAME_BATCH], part)), s):
+            part = ns[s : s + _FRAME_BATCH]
+            for i, (t, msg) in enumerate(
+                zip(part.tolist(), _pointcloud_messages(trial.markers[s : s + _FRAME_BATCH], part)), s
+            ):
                 writer.add_message(channel, t, msg, t, i)
         if trial.bodies:
-            schema = writer.register_schema("foxglove.FrameTransform", "protobuf",
-                                            build_file_descriptor_set(FrameTransform).SerializeToString())
+            schema = writer.register_schema(
+                "foxglove.FrameTransform", "protobuf", build_file_descriptor_set(FrameTransform).SerializeToString()
+            )
             for name, pose in trial.bodies.items():
                 channel = writer.register_channel(BODY_TOPIC + name, "protobuf", schema)
                 idx, msgs = _transform_messages(name, pose, ns)
                 for i, t, msg in zip(idx.tolist(), ns[idx].tolist(), msgs):
                     writer.add_message(channel, t, msg, t, i)
         if analog is not None:
-            schema = writer.register_schema(ANALOG_SCHEMA, "protobuf",
-                                            build_file_descriptor_set(analog_block_class()).SerializeToString())
-            channel = writer.register_channel(ANALOG_TOPIC, "protobuf", schema, metadata={
-                "rate": repr(analog.rate), "names": json.dumps(analog.names), "units": json.dumps(analog.units)})
+            schema = writer.register_schema(
+                ANALOG_SCHEMA, "protobuf", build_file_descriptor_set(analog_block_class()).SerializeToString()
+            )
+            channel = writer.register_channel(
+                ANALOG_TOPIC,
+                "protobuf",
+                schema,
+                metadata={
+                    "rate": repr(analog.rate),
+                    "names": json.dumps(analog.names),
+                    "units": json.dumps(analog.units),
+                },
+            )
             for k, (_s, t, msg) in enumerate(_analog_messages(analog, origin + _time_ns(analog.times))):
                 writer.add_message(channel, t, msg, t, k)
         writer.add_metadata(METADATA_NAME, meta)
         if exact_copies:
-            writer.add_attachment(0, 0, "agbr/times.f64", "application/octet-stream", trial.times.astype("<f8").tobytes())
+            writer.add_attachment(
+                0, 0, "agbr/times.f64", "application/octet-stream", trial.times.astype("<f8").tobytes()
+            )
         for name, pose in trial.bodies.items() if exact_copies else ():
-            writer.add_attachment(0, 0, f"agbr/bodies/{name}.f64", "application/octet-stream", pose.astype("<f8").tobytes())
+            writer.add_attachment(
+                0, 0, f"agbr/bodies/{name}.f64", "application/octet-stream", pose.astype("<f8").tobytes()
+            )
         if exact_copies and analog is not None:
-            writer.add_attachment(0, 0, "agbr/analog/times.f64", "application/octet-stream",
-                                  analog.times.astype("<f8").tobytes())
+            writer.add_attachment(
+                0, 0, "agbr/analog/times.f64", "application/octet-stream", analog.times.astype("<f8").tobytes()
+            )
         writer.finish()
     return Path(path)
 
@@ -277,8 +345,9 @@ def read_mcap_metadata(path: str | Path) -> dict[str, str]:
     raise MocapFormatError(path, f"no {METADATA_NAME} metadata record: not written by agbr-rerun")
 
 
-_XYZ = PointCloud(fields=[PackedElementField(name=a, offset=8 * i, type=PackedElementField.FLOAT64)
-                          for i, a in enumerate("xyz")]).fields
+_XYZ = PointCloud(
+    fields=[PackedElementField(name=a, offset=8 * i, type=PackedElementField.FLOAT64) for i, a in enumerate("xyz")]
+).fields
 
 
 def _points(msg: PointCloud, n_markers: int, path, frame: int) -> bytes:
@@ -288,8 +357,14 @@ def _points(msg: PointCloud, n_markers: int, path, frame: int) -> bytes:
         fields = {f.name: (f.offset, f.type) for f in msg.fields}
         if not all(fields.get(a, (0, 0))[1] == PackedElementField.FLOAT64 for a in "xyz") or msg.point_stride <= 0:
             raise MocapFormatError(path, "PointCloud without FLOAT64 x, y, z fields", frame=frame)
-        dt = np.dtype({"names": list("xyz"), "formats": ["<f8"] * 3,
-                       "offsets": [fields[a][0] for a in "xyz"], "itemsize": msg.point_stride})
+        dt = np.dtype(
+            {
+                "names": list("xyz"),
+                "formats": ["<f8"] * 3,
+                "offsets": [fields[a][0] for a in "xyz"],
+                "itemsize": msg.point_stride,
+            }
+        )
         pts = np.frombuffer(msg.data, dt)
         data = np.stack([pts[a] for a in "xyz"], axis=1).tobytes()
     if len(data) != 24 * n_markers:
@@ -304,16 +379,22 @@ def _trial_fields(meta: dict[str, str], path) -> tuple[float | None, list[Event]
         events = [Event(str(e[0]), float(e[1]), int(e[2]), str(e[3])) for e in json.loads(meta.get("events", "[]"))]
         analog = json.loads(meta["analog"]) if "analog" in meta else None
         if analog is not None:
-            analog = {"rate": float(analog["rate"]), "names": [str(n) for n in analog["names"]],
-                      "units": [str(u) for u in analog["units"]], "n_samples": int(analog["n_samples"])}
+            analog = {
+                "rate": float(analog["rate"]),
+                "names": [str(n) for n in analog["names"]],
+                "units": [str(u) for u in analog["units"]],
+                "n_samples": int(analog["n_samples"]),
+            }
     except (KeyError, ValueError, TypeError, IndexError) as exc:
-        raise MocapFormatError(path, f"bad {METADATA_NAME} metadata: start_time, events or analog "
-                                     f"({type(exc).__name__}: {exc})") from exc
+        raise MocapFormatError(
+            path, f"bad {METADATA_NAME} metadata: start_time, events or analog ({type(exc).__name__}: {exc})"
+        ) from exc
     return start, events, analog
 
 
-def _analog(path, spec: dict[str, Any], blocks: dict[int, tuple[int, np.ndarray]], times_blob: bytes | None,
-            origin: int) -> Analog:
+def _analog(
+    path, spec: dict[str, Any], blocks: dict[int, tuple[int, np.ndarray]], times_blob: bytes | None, origin: int
+) -> Analog:
     n, n_ch = spec["n_samples"], len(spec["names"])
     starts = sorted(blocks)
     if n == 0:
@@ -321,11 +402,15 @@ def _analog(path, spec: dict[str, Any], blocks: dict[int, tuple[int, np.ndarray]
     else:
         ends = [s + len(blocks[s][1]) for s in starts]
         if not starts or starts[0] != 0 or ends[-1] != n or any(e != s for e, s in zip(ends, starts[1:])):
-            raise MocapFormatError(path, f"{ANALOG_TOPIC}: blocks cover samples {list(zip(starts, ends))[:5]}..., "
-                                         f"expected 0..{n} without gaps or overlaps")
+            raise MocapFormatError(
+                path,
+                f"{ANALOG_TOPIC}: blocks cover samples {list(zip(starts, ends))[:5]}..., "
+                f"expected 0..{n} without gaps or overlaps",
+            )
         values = np.concatenate([blocks[s][1] for s in starts])
-        times = np.concatenate([(blocks[s][0] - origin) / 1e9 + np.arange(len(blocks[s][1])) / spec["rate"]
-                                for s in starts])
+        times = np.concatenate(
+            [(blocks[s][0] - origin) / 1e9 + np.arange(len(blocks[s][1])) / spec["rate"] for s in starts]
+        )
     return Analog(spec["rate"], values, spec["names"], spec["units"], _exact(times_blob, (n,), times))
 
 
@@ -339,8 +424,14 @@ def read_mcap(path: str | Path) -> Trial:
         body_names = json.loads(meta.get("bodies", "[]"))
         rate, n = float(meta["rate"]), int(meta["n_frames"])
         conditions, source = json.loads(meta.get("conditions", "{}")), json.loads(meta.get("source", "{}"))
-        if not (isinstance(names, list) and isinstance(body_names, list) and isinstance(conditions, dict)
-                and isinstance(source, dict) and all(isinstance(b, str) for b in body_names) and n >= 0):
+        if not (
+            isinstance(names, list)
+            and isinstance(body_names, list)
+            and isinstance(conditions, dict)
+            and isinstance(source, dict)
+            and all(isinstance(b, str) for b in body_names)
+            and n >= 0
+        ):
             raise ValueError("fields of the wrong type")
     except (KeyError, ValueError) as exc:
         raise MocapFormatError(path, f"bad {METADATA_NAME} metadata ({type(exc).__name__}: {exc})") from exc
@@ -357,17 +448,20 @@ def read_mcap(path: str | Path) -> Trial:
                 if channel.topic == MARKERS_TOPIC:
                     frames[i] = _points(PointCloud.FromString(message.data), len(names), path, i)
                     log_ns[i] = message.log_time
-                elif channel.topic.startswith(BODY_TOPIC) and channel.topic[len(BODY_TOPIC):] in tracked:
+                elif channel.topic.startswith(BODY_TOPIC) and channel.topic[len(BODY_TOPIC) :] in tracked:
                     tf = FrameTransform.FromString(message.data)
                     t, q = tf.translation, tf.rotation
-                    tracked[channel.topic[len(BODY_TOPIC):]][i] = (t.x, t.y, t.z, q.x, q.y, q.z, q.w)
+                    tracked[channel.topic[len(BODY_TOPIC) :]][i] = (t.x, t.y, t.z, q.x, q.y, q.z, q.w)
                 elif channel.topic == ANALOG_TOPIC and analog_spec is not None:
                     block = analog_block_class().FromString(message.data)
                     n_ch = len(analog_spec["names"])
                     if block.n_channels != n_ch or len(block.values) != block.n_samples * n_ch:
-                        raise MocapFormatError(path, f"{ANALOG_TOPIC} message {i}: {len(block.values)} values for "
-                                                     f"{block.n_samples} samples of {block.n_channels} channels, "
-                                                     f"expected {n_ch} channels")
+                        raise MocapFormatError(
+                            path,
+                            f"{ANALOG_TOPIC} message {i}: {len(block.values)} values for "
+                            f"{block.n_samples} samples of {block.n_channels} channels, "
+                            f"expected {n_ch} channels",
+                        )
                     stamp = block.timestamp.seconds * 1_000_000_000 + block.timestamp.nanos
                     blocks[block.first_sample] = (stamp, np.array(block.values).reshape(block.n_samples, n_ch))
             fh.seek(0)
@@ -381,8 +475,9 @@ def read_mcap(path: str | Path) -> Trial:
         raise MocapFormatError(path, f"corrupt MCAP ({type(exc).__name__}: {exc})") from exc
     if sorted(frames) != list(range(n)):
         missing = sorted(set(range(min(n, len(frames) + 1))) - set(frames))
-        raise MocapFormatError(path, f"{len(frames)} {MARKERS_TOPIC} messages for {n} frames",
-                               frame=missing[0] if missing else None)
+        raise MocapFormatError(
+            path, f"{len(frames)} {MARKERS_TOPIC} messages for {n} frames", frame=missing[0] if missing else None
+        )
     markers = np.frombuffer(b"".join(frames[i] for i in range(n)), "<f8").reshape(n, len(names), 3).copy()
     ns = np.array([log_ns[i] for i in range(n)], np.int64)
     # our files: log time = origin + times; another writer's: times from its first frame
@@ -406,8 +501,18 @@ def read_mcap(path: str | Path) -> Trial:
     if analog_spec is not None:
         analog = _analog(path, analog_spec, blocks, attachments.get("agbr/analog/times.f64"), origin)
     source = {**source, "mcap": str(path)}
-    return Trial(times, markers, names, rate, bodies=bodies, conditions=conditions, source=source,
-                 start_time=start_time, events=events, analog=analog)
+    return Trial(
+        times,
+        markers,
+        names,
+        rate,
+        bodies=bodies,
+        conditions=conditions,
+        source=source,
+        start_time=start_time,
+        events=events,
+        analog=analog,
+    )
 
 
 def _exact(blob: bytes | None, shape: tuple[int, ...], fallback: np.ndarray | None) -> np.ndarray | None:

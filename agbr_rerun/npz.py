@@ -1,4 +1,5 @@
 """The check every `.npz` loader makes first, so numpy never gets the chance to suggest unpickling."""
+
 from __future__ import annotations
 
 import os

@@ -6,6 +6,7 @@ section (upward zero crossing of the first signal) → combine the corrected pha
 principal-component variance → one more correction and alignment of the combined phase. Fitted on
 training segments, applied to any segment.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -64,7 +65,7 @@ class PhaseEstimator:
         self.min_center_cycles = min_center_cycles
 
     # -- fitting --------------------------------------------------------------------------------
-    def fit(self, segments: list[np.ndarray], rate: float) -> "PhaseEstimator":
+    def fit(self, segments: list[np.ndarray], rate: float) -> PhaseEstimator:
         """segments: list of (L_i, d) finite shape arrays sampled at `rate` Hz."""
         segs = [np.asarray(s, float) for s in segments if len(s) > 0]
         if not segs or any(s.ndim != 2 or not np.isfinite(s).all() for s in segs):
@@ -137,14 +138,27 @@ class PhaseEstimator:
 
     # -- persistence ----------------------------------------------------------------------------
     def get_state(self):
-        arrays = {"mean": self.mean_, "std": self.std_, "signals": self.signals_, "coeffs": self.coeffs_,
-                  "offsets": self.offsets_, "weights": self.weights_, "final_coeffs": self.final_coeffs_}
-        meta = {"n_signals": self.n_signals, "order": self.order, "min_center_cycles": self.min_center_cycles,
-                "rate": self.rate_, "final_offset": self.final_offset_, "period": self.period_}
+        arrays = {
+            "mean": self.mean_,
+            "std": self.std_,
+            "signals": self.signals_,
+            "coeffs": self.coeffs_,
+            "offsets": self.offsets_,
+            "weights": self.weights_,
+            "final_coeffs": self.final_coeffs_,
+        }
+        meta = {
+            "n_signals": self.n_signals,
+            "order": self.order,
+            "min_center_cycles": self.min_center_cycles,
+            "rate": self.rate_,
+            "final_offset": self.final_offset_,
+            "period": self.period_,
+        }
         return arrays, meta
 
     @classmethod
-    def from_state(cls, arrays, meta) -> "PhaseEstimator":
+    def from_state(cls, arrays, meta) -> PhaseEstimator:
         self = cls(meta["n_signals"], meta["order"], meta["min_center_cycles"])
         self.mean_, self.std_, self.signals_ = arrays["mean"], arrays["std"], arrays["signals"].astype(int)
         self.coeffs_, self.offsets_, self.weights_ = arrays["coeffs"], arrays["offsets"], arrays["weights"]

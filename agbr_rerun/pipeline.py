@@ -1,5 +1,6 @@
 """From trials to model features and back: `MotilityPipeline` (kinematics options, shape reducer, phase
 estimator, one model) and the per-trial prediction record `TrialPrediction`."""
+
 from __future__ import annotations
 
 import os
@@ -11,8 +12,18 @@ import numpy as np
 from .errors import MocapFormatError, ModelError
 from .evaluate import stride_displacement_cov, stride_displacements
 from .kinematics import Kinematics, ShapeReducer, body_layout, compute_kinematics
-from .markers import (BodyChoice, MarkerRoles, Treadmill, add_belt_travel, choose_body, detect_up, estimate_belt,
-                      make_z_up, rename_markers, select_markers)
+from .markers import (
+    BodyChoice,
+    MarkerRoles,
+    Treadmill,
+    add_belt_travel,
+    choose_body,
+    detect_up,
+    estimate_belt,
+    make_z_up,
+    rename_markers,
+    select_markers,
+)
 from .models import GBR, MODELS, RolloutResult, load_objects, register_persistable, save_objects
 from .phase import PhaseEstimator, stride_starts
 from .se2 import stride_batch
@@ -72,8 +83,9 @@ class MotilityPipeline:
     `markers.MarkerRoles` (e.g. from a TOML marker map) that sets the first four. With nothing named,
     the trial's only 6D body, else markers named ``body*``, else the steadiest rigid marker cluster; the
     choice made on the training trials (`body_choice_`) is kept for every later trial and saved.
-    Kinematics: `max_gap` (frames interpolated), `smooth_s` (Savitzky–Golay window, s), `polyorder`. Shape: PCA keeping `shape_variance` of the variance, at most `shape_dims`
-    components. Phase: `phase_signals` leading shape signals, Fourier `phase_order`.
+    Kinematics: `max_gap` (frames interpolated), `smooth_s` (Savitzky–Golay window, s), `polyorder`.
+    Shape: PCA keeping `shape_variance` of the variance, at most `shape_dims` components.
+    Phase: `phase_signals` leading shape signals, Fourier `phase_order`.
     Model fit: every `train_every`-th valid frame (120 Hz frames are strongly correlated);
     `feature_scale` = "model" (the model's own `scale` option) or "eiv" (errors-in-variables scaling for
     mixture models: inputs by their measurement noise, propagated from the marker residuals through the
@@ -81,13 +93,29 @@ class MotilityPipeline:
     v_b does not follow from the shape is mostly unmodelled variation, not measurement noise).
     """
 
-    def __init__(self, model="agbr", *, model_params: dict | None = None, name: str | None = None,
-                 body: str | None = None, body_markers: Sequence[str] | None = None,
-                 shape_markers: Sequence[str] | None = None, rename: dict[str, str] | None = None, up: str = "auto",
-                 treadmill=None, markers: MarkerRoles | None = None, max_gap: int = 12,
-                 smooth_s: float = 0.12, polyorder: int = 3, shape_variance: float = 0.99,
-                 shape_dims: int | None = 4, phase_signals: int | None = 4, phase_order: int = 8,
-                 train_every: int = 3, feature_scale: str = "model"):
+    def __init__(
+        self,
+        model="agbr",
+        *,
+        model_params: dict | None = None,
+        name: str | None = None,
+        body: str | None = None,
+        body_markers: Sequence[str] | None = None,
+        shape_markers: Sequence[str] | None = None,
+        rename: dict[str, str] | None = None,
+        up: str = "auto",
+        treadmill=None,
+        markers: MarkerRoles | None = None,
+        max_gap: int = 12,
+        smooth_s: float = 0.12,
+        polyorder: int = 3,
+        shape_variance: float = 0.99,
+        shape_dims: int | None = 4,
+        phase_signals: int | None = 4,
+        phase_order: int = 8,
+        train_every: int = 3,
+        feature_scale: str = "model",
+    ):
         if isinstance(model, str):
             if model not in MODELS:
                 raise ModelError(f"unknown model {model!r}; choose from {sorted(MODELS)}")
@@ -122,11 +150,20 @@ class MotilityPipeline:
         """The marker roles in force: the choice made on the training trials once fitted, else the options."""
         c = getattr(self, "body_choice_", None)
         if c is not None:
-            return MarkerRoles(body_name=c["body_name"], body=None if c["body"] is None else tuple(c["body"]),
-                               shape=tuple(c["shape"]), rename=self.rename, up=c["up"])
-        return MarkerRoles(body_name=self.body, body=None if self.body_markers is None else tuple(self.body_markers),
-                           shape=None if self.shape_markers is None else tuple(self.shape_markers), rename=self.rename,
-                           up=None if self.up == "auto" else self.up)
+            return MarkerRoles(
+                body_name=c["body_name"],
+                body=None if c["body"] is None else tuple(c["body"]),
+                shape=tuple(c["shape"]),
+                rename=self.rename,
+                up=c["up"],
+            )
+        return MarkerRoles(
+            body_name=self.body,
+            body=None if self.body_markers is None else tuple(self.body_markers),
+            shape=None if self.shape_markers is None else tuple(self.shape_markers),
+            rename=self.rename,
+            up=None if self.up == "auto" else self.up,
+        )
 
     def prepare(self, trial: Trial) -> tuple[Trial, BodyChoice, str, Treadmill | None]:
         """The trial as kinematics sees it: renamed, z up, belt travel added, only body and shape markers;
@@ -138,8 +175,10 @@ class MotilityPipeline:
         except MocapFormatError as exc:
             if getattr(self, "body_choice_", None) is None:
                 raise
-            raise ModelError(f"{trial.path or 'trial'}: {exc.problem}, but model {self.name!r} was fitted on them "
-                             "(other markers than its training trials)") from None
+            raise ModelError(
+                f"{trial.path or 'trial'}: {exc.problem}, but model {self.name!r} was fitted on them "
+                "(other markers than its training trials)"
+            ) from None
         up = roles.up or (detect_up(trial, choice.body) if choice.body else "z")
         belt = None
         if self.treadmill == "auto":
@@ -154,13 +193,19 @@ class MotilityPipeline:
     def kinematics(self, trial: Trial) -> Kinematics:
         """Kinematics of a trial with this pipeline's options (and the body layout fitted on training)."""
         prepared, choice, up, belt = self.prepare(trial)
-        kin = compute_kinematics(prepared, body=choice.body_name, body_markers=choice.body or choice.on_body or None,
-                                 layout=getattr(self, "body_layout_", None), max_gap=self.max_gap,
-                                 smooth_s=self.smooth_s, polyorder=self.polyorder)
+        kin = compute_kinematics(
+            prepared,
+            body=choice.body_name,
+            body_markers=choice.body or choice.on_body or None,
+            layout=getattr(self, "body_layout_", None),
+            max_gap=self.max_gap,
+            smooth_s=self.smooth_s,
+            polyorder=self.polyorder,
+        )
         kin.body, kin.up, kin.belt = choice, up, belt
         return kin
 
-    def fit_layout(self, trials: Sequence[Trial]) -> "MotilityPipeline":
+    def fit_layout(self, trials: Sequence[Trial]) -> MotilityPipeline:
         """Choose the body on the training trials and, without a 6D body, fix the body-marker layout
         (shared body frame) from them."""
         self.body_choice_ = None
@@ -170,16 +215,23 @@ class MotilityPipeline:
         _, choice, up, _ = prepared[0]
         for (_, c, u, _), t in zip(prepared[1:], trials[1:]):
             if (c.body_name, c.body, c.shape, u) != (choice.body_name, choice.body, choice.shape, up):
-                raise ModelError(f"{t.path or 'trial'}: its body/shape markers ({c.describe()}, up {u}) differ from "
-                                 f"the first training trial's ({choice.describe()}, up {up}); name them with a marker map")
+                raise ModelError(
+                    f"{t.path or 'trial'}: its body/shape markers ({c.describe()}, up {u}) differ from "
+                    f"the first training trial's ({choice.describe()}, up {up}); name them with a marker map"
+                )
         self.body_layout_ = None
         if choice.body_name is None:
             self.body_layout_ = body_layout([p[0] for p in prepared], choice.body)
-        self.body_choice_ = {"body_name": choice.body_name, "body": choice.body, "shape": choice.shape, "up": up,
-                             "reason": choice.reason}
+        self.body_choice_ = {
+            "body_name": choice.body_name,
+            "body": choice.body,
+            "shape": choice.shape,
+            "up": up,
+            "reason": choice.reason,
+        }
         return self
 
-    def fit_frontend(self, kins: Sequence[Kinematics]) -> "MotilityPipeline":
+    def fit_frontend(self, kins: Sequence[Kinematics]) -> MotilityPipeline:
         """Fit the shape reducer and phase estimator on training kinematics."""
         if not kins:
             raise ModelError("MotilityPipeline.fit needs at least one training trial")
@@ -190,7 +242,7 @@ class MotilityPipeline:
         self.phase_ = PhaseEstimator(self.phase_signals, self.phase_order).fit(segs, self.rate_)
         return self
 
-    def fit(self, trials: Sequence[Trial], kins: Sequence[Kinematics] | None = None) -> "MotilityPipeline":
+    def fit(self, trials: Sequence[Trial], kins: Sequence[Kinematics] | None = None) -> MotilityPipeline:
         """Fit reducer, phase estimator and model on training trials (optionally their precomputed
         kinematics, computed with one shared body layout). Returns self."""
         if kins is None:
@@ -201,8 +253,13 @@ class MotilityPipeline:
             self.body_layout_ = kins[0].layout
             if kins[0].body is not None and getattr(self, "body_choice_", None) is None:
                 c = kins[0].body
-                self.body_choice_ = {"body_name": c.body_name, "body": c.body, "shape": c.shape,
-                                     "up": kins[0].up or "z", "reason": c.reason}
+                self.body_choice_ = {
+                    "body_name": c.body_name,
+                    "body": c.body,
+                    "shape": c.shape,
+                    "up": kins[0].up or "z",
+                    "reason": c.reason,
+                }
         self.fit_frontend(kins)
         feats = [self.features_from(k) for k in kins]
         X, y, ph = self.training_arrays(feats)
@@ -215,7 +272,7 @@ class MotilityPipeline:
     def eiv_scale(self, kins: Sequence[Kinematics], X: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Per-column scale (3 + 2k,) for (v_b, r, ṙ): see `feature_scale="eiv"`."""
         rms = lambda a: np.sqrt(np.mean(np.square(a), axis=0))  # noqa: E731
-        C2 = self.reducer_.components_ ** 2
+        C2 = self.reducer_.components_**2
         noise = {key: rms(np.stack([k.noise[key] for k in kins])) for key in ("v_body", "shape", "shape_vel")}
         sx = np.r_[np.sqrt(C2 @ noise["shape"] ** 2), np.sqrt(C2 @ noise["shape_vel"] ** 2)]
         K = min(20, max(1, len(X) // (4 * (X.shape[1] + 4))))
@@ -236,8 +293,10 @@ class MotilityPipeline:
         kin = self.kinematics(trial)
         expected = getattr(getattr(self, "reducer_", None), "components_", None)
         if expected is not None and kin.shape.shape[1] != expected.shape[1]:
-            raise ModelError(f"{trial.path or 'trial'}: {kin.shape.shape[1]} shape coordinates, but model "
-                             f"{self.name!r} was fitted on {expected.shape[1]} (other markers than its training trials)")
+            raise ModelError(
+                f"{trial.path or 'trial'}: {kin.shape.shape[1]} shape coordinates, but model "
+                f"{self.name!r} was fitted on {expected.shape[1]} (other markers than its training trials)"
+            )
         return self.features_from(kin)
 
     def features_from(self, kin: Kinematics) -> TrialFeatures:
@@ -250,8 +309,9 @@ class MotilityPipeline:
         starts, valid = stride_starts(phase, kin.segments)
         return TrialFeatures(kin, X, phase, starts, valid)
 
-    def predict_trial(self, trial: Trial | None = None, feats: TrialFeatures | None = None, *,
-                      correlation: float = 1.0) -> TrialPrediction:
+    def predict_trial(
+        self, trial: Trial | None = None, feats: TrialFeatures | None = None, *, correlation: float = 1.0
+    ) -> TrialPrediction:
         """One-step and per-stride free-running predictions of one trial (see `TrialPrediction`), with the
         stride displacements' covariances (`correlation`: of the velocity errors within a stride, see
         `evaluate.stride_displacement_cov`)."""
@@ -273,8 +333,13 @@ class MotilityPipeline:
         good = np.flatnonzero(valid) if S else np.zeros(0, int)
         if len(good):
             batch = stride_batch(starts, good)
-            res = self.model.rollout(batch.gather(f.X), k.v_body[starts[good] - 1], phase=batch.gather(f.phase),
-                                     return_weights=True, return_cov=with_cov)
+            res = self.model.rollout(
+                batch.gather(f.X),
+                k.v_body[starts[good] - 1],
+                phase=batch.gather(f.phase),
+                return_weights=True,
+                return_cov=with_cov,
+            )
             if isinstance(res, RolloutResult):
                 y, cov = res.y, res.cov
                 weights = batch.scatter(res.weights, T)
@@ -291,8 +356,22 @@ class MotilityPipeline:
         disp_pred = stride_displacements(vr, starts, dt)
         disp_true[~valid] = np.nan
         disp_pred[~valid] = np.nan
-        return TrialPrediction(self.name, k.times, k.pose, k.v_body, f.phase, v1, starts, vr, disp_true,
-                               disp_pred, weights, fired, valid, disp_cov)
+        return TrialPrediction(
+            self.name,
+            k.times,
+            k.pose,
+            k.v_body,
+            f.phase,
+            v1,
+            starts,
+            vr,
+            disp_true,
+            disp_pred,
+            weights,
+            fired,
+            valid,
+            disp_cov,
+        )
 
     # -- persistence ----------------------------------------------------------------------------
     def get_state(self):
@@ -307,13 +386,14 @@ class MotilityPipeline:
         return arrays, meta
 
     @classmethod
-    def from_state(cls, arrays, meta) -> "MotilityPipeline":
+    def from_state(cls, arrays, meta) -> MotilityPipeline:
         meta = {**_OPTIONAL_DEFAULTS, **meta}
         unknown = set(meta) - set(_SAVED_OPTIONS) - {"rate", "body_choice", "selection"}
         missing = set(_SAVED_OPTIONS) - set(meta)
         if unknown or missing or "rate" not in meta:
-            raise ModelError(f"pipeline metadata does not match this version: unknown {sorted(unknown)}, "
-                             f"missing {sorted(missing)}")
+            raise ModelError(
+                f"pipeline metadata does not match this version: unknown {sorted(unknown)}, missing {sorted(missing)}"
+            )
         self = cls.__new__(cls)  # the model, basis and phase estimator are attached by load_model
         for key in _SAVED_OPTIONS:
             setattr(self, key, meta[key])
@@ -325,13 +405,31 @@ class MotilityPipeline:
 
     def save(self, path: str | os.PathLike[str]):
         """Save pipeline options, shape basis, phase estimator and model to one `.npz` (no pickle)."""
-        return save_objects(path, {"pipeline": self, "model": self.model, "shape": self.reducer_,
-                                   "phase": self.phase_}, {"kind": "MotilityPipeline", "model": self.name})
+        return save_objects(
+            path,
+            {"pipeline": self, "model": self.model, "shape": self.reducer_, "phase": self.phase_},
+            {"kind": "MotilityPipeline", "model": self.name},
+        )
 
 
-_SAVED_OPTIONS = ("name", "body", "body_markers", "shape_markers", "rename", "up", "treadmill", "max_gap", "smooth_s",
-                  "polyorder", "shape_variance", "shape_dims", "phase_signals", "phase_order", "train_every",
-                  "feature_scale")
+_SAVED_OPTIONS = (
+    "name",
+    "body",
+    "body_markers",
+    "shape_markers",
+    "rename",
+    "up",
+    "treadmill",
+    "max_gap",
+    "smooth_s",
+    "polyorder",
+    "shape_variance",
+    "shape_dims",
+    "phase_signals",
+    "phase_order",
+    "train_every",
+    "feature_scale",
+)
 # options a model file written before they existed does not carry, with the value that meant then
 _OPTIONAL_DEFAULTS = {"shape_markers": None, "rename": {}, "up": "z", "treadmill": None}
 

@@ -11,6 +11,7 @@ it is never a baseline. The fair ones here see only the training strides:
 share the trial's drift and noise) and recomputes a set-level statistic of two predictions on the same
 resampled strides, so the interval of their difference accounts for the pairing.
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
@@ -97,12 +98,14 @@ def paired_bootstrap(
     """
     k = len(truth)
     if not (len(pred_a) == len(pred_b) == k) or k < 2:
-        raise ModelError(f"paired_bootstrap needs the same >= 2 trials for both predictions, got "
-                         f"{len(pred_a)}, {len(pred_b)}, {k}")
+        raise ModelError(
+            f"paired_bootstrap needs the same >= 2 trials for both predictions, got {len(pred_a)}, {len(pred_b)}, {k}"
+        )
     for i, (a, b, t) in enumerate(zip(pred_a, pred_b, truth)):
         if np.shape(a) != np.shape(t) or np.shape(b) != np.shape(t):
-            raise ModelError(f"paired_bootstrap: trial {i} has predictions {np.shape(a)}, {np.shape(b)} for "
-                             f"truth {np.shape(t)}")
+            raise ModelError(
+                f"paired_bootstrap: trial {i} has predictions {np.shape(a)}, {np.shape(b)} for truth {np.shape(t)}"
+            )
     A, B, T = (np.concatenate(x) for x in (pred_a, pred_b, truth))
     owner = np.repeat(np.arange(k), [len(t) for t in truth])
     rows = [np.flatnonzero(owner == i) for i in range(k)]
@@ -113,5 +116,11 @@ def paired_bootstrap(
         diffs[j] = statistic(A[idx], T[idx]) - statistic(B[idx], T[idx])
     tail = (1.0 - level) / 2.0
     lo, hi = np.nanquantile(diffs, [tail, 1.0 - tail])
-    return {"diff": float(statistic(A, T) - statistic(B, T)), "lo": float(lo), "hi": float(hi),
-            "p_le_0": float(np.mean(diffs <= 0)), "n_trials": k, "n_boot": n_boot}
+    return {
+        "diff": float(statistic(A, T) - statistic(B, T)),
+        "lo": float(lo),
+        "hi": float(hi),
+        "p_le_0": float(np.mean(diffs <= 0)),
+        "n_trials": k,
+        "n_boot": n_boot,
+    }

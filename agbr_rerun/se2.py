@@ -4,6 +4,7 @@ the rigid fit of markers to a layout, and the padding of strides of different le
 Poses and velocities are arrays whose last axis holds (x, y, θ) or (v_x, v_y, ω); every function
 broadcasts over the leading axes.
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -16,8 +17,10 @@ from .errors import ModelError
 def compose(g: np.ndarray, d: np.ndarray) -> np.ndarray:
     """SE(2) products g ∘ d (..., 3): the poses `d` given in the frames `g`, expressed in the world."""
     c, s = np.cos(g[..., 2]), np.sin(g[..., 2])
-    return np.stack([g[..., 0] + c * d[..., 0] - s * d[..., 1], g[..., 1] + s * d[..., 0] + c * d[..., 1],
-                     g[..., 2] + d[..., 2]], axis=-1)
+    return np.stack(
+        [g[..., 0] + c * d[..., 0] - s * d[..., 1], g[..., 1] + s * d[..., 0] + c * d[..., 1], g[..., 2] + d[..., 2]],
+        axis=-1,
+    )
 
 
 def integrate_body_velocity(v: np.ndarray, dt: float) -> np.ndarray:

@@ -1,4 +1,5 @@
 """`Trial`: the one in-memory recording type that every stage passes on. SI units throughout."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -77,8 +78,10 @@ class Trial:
         self.rate = float(self.rate)
         self.bodies = {str(k): np.asarray(v, dtype=np.float64) for k, v in self.bodies.items()}
         self.start_time = None if self.start_time is None else float(self.start_time)
-        self.events = sorted((Event(str(e[0]), float(e[1]), int(e[2]), *(str(c) for c in e[3:4])) for e in self.events),
-                             key=lambda e: (e.time, e.name))
+        self.events = sorted(
+            (Event(str(e[0]), float(e[1]), int(e[2]), *(str(c) for c in e[3:4])) for e in self.events),
+            key=lambda e: (e.time, e.name),
+        )
         self.validate()
 
     @property
@@ -98,9 +101,7 @@ class Trial:
         if self.markers.ndim != 3 or self.markers.shape[0] != n or self.markers.shape[2] != 3:
             raise MocapFormatError(path, f"markers must be (T={n}, M, 3), got {self.markers.shape}")
         if len(self.marker_names) != self.markers.shape[1]:
-            raise MocapFormatError(
-                path, f"{len(self.marker_names)} marker names for {self.markers.shape[1]} markers"
-            )
+            raise MocapFormatError(path, f"{len(self.marker_names)} marker names for {self.markers.shape[1]} markers")
         if len(set(self.marker_names)) != len(self.marker_names):
             dup = sorted({m for m in self.marker_names if self.marker_names.count(m) > 1})
             raise MocapFormatError(path, f"duplicate marker names: {dup}")
@@ -114,11 +115,13 @@ class Trial:
         a = self.analog
         if a is not None:
             if a.values.ndim != 2 or a.values.shape[1] != len(a.names) or len(a.units) != len(a.names):
-                raise MocapFormatError(path, f"analog: {len(a.names)} names and {len(a.units)} units for values "
-                                             f"of shape {a.values.shape}")
+                raise MocapFormatError(
+                    path, f"analog: {len(a.names)} names and {len(a.units)} units for values of shape {a.values.shape}"
+                )
             if a.times.shape != (a.values.shape[0],) or not (np.isfinite(a.rate) and a.rate > 0):
-                raise MocapFormatError(path, f"analog: times {a.times.shape} for {a.values.shape[0]} samples "
-                                             f"at {a.rate} Hz")
+                raise MocapFormatError(
+                    path, f"analog: times {a.times.shape} for {a.values.shape[0]} samples at {a.rate} Hz"
+                )
             if len(set(a.names)) != len(a.names):
                 raise MocapFormatError(path, "analog: duplicate channel names")
 

@@ -11,6 +11,7 @@ backend (no-op tasks: `os.getpid`).
 
 Run: `python bench/bench_batch.py [--quick]` (or `make bench`).
 """
+
 from __future__ import annotations
 
 import json
@@ -48,10 +49,15 @@ def run(quick: bool = False) -> list[dict]:
     with tempfile.TemporaryDirectory(prefix="bench_batch_") as tmp:
         src = Path(tmp) / "trials"
         src.mkdir()
-        files = [_write_recording(src / f"trial_{i:03d}.tsv", int(seconds * 120), n_markers, seed=i)
-                 for i in range(n_files)]
-        params = {"files": n_files, "frames_per_file": int(seconds * 120), "markers": n_markers,
-                  "total_tsv_MB": round(sum(f.stat().st_size for f in files) / 1e6, 1)}
+        files = [
+            _write_recording(src / f"trial_{i:03d}.tsv", int(seconds * 120), n_markers, seed=i) for i in range(n_files)
+        ]
+        params = {
+            "files": n_files,
+            "frames_per_file": int(seconds * 120),
+            "markers": n_markers,
+            "total_tsv_MB": round(sum(f.stat().st_size for f in files) / 1e6, 1),
+        }
 
         def convert(backend=None, workers: int = 1, out: str = "out"):
             report = convert_files([src], Path(tmp) / out, workers=workers, force=True, backend=backend)
@@ -69,28 +75,54 @@ def run(quick: bool = False) -> list[dict]:
         dask = DaskBackend(client, cluster=cluster, same_cwd=True)
         cluster_startup = time.perf_counter() - t0
         try:
-            pool_row = side_by_side(f"batch convert {n_files} TSV → MCAP, local pool --workers 2 vs 1 (pool kept open)",
-                                    lambda: convert(pool, out="pool2"), lambda: convert(InProcess(), out="serial"),
-                                    target="ratio ≤ 0.59 (≥ 1.7× faster)", params=dict(params), repeats=repeats,
-                                    peer_name="convert_files(workers=1)")
-            dask_row = side_by_side(f"batch convert {n_files} TSV → MCAP, Dask LocalCluster 2 workers vs local pool 2",
-                                    lambda: convert(dask, out="dask2"), lambda: convert(pool, out="pool2"),
-                                    target="ratio ≤ 1.15", params=dict(params), repeats=repeats,
-                                    peer_name="local pool, 2 workers (kept open)")
-            cold_row = side_by_side(f"batch convert {n_files} TSV → MCAP, --workers 2 vs 1, a new pool per call",
-                                    lambda: convert(workers=2, out="cold2"), lambda: convert(InProcess(), out="serial"),
-                                    target="report", params=dict(params), repeats=repeats,
-                                    peer_name="convert_files(workers=1)")
-            overhead = {"pool_task_ms": round(_per_task(pool, 200) * 1e3, 3),
-                        "dask_task_ms": round(_per_task(dask, 1000 if not quick else 200) * 1e3, 3)}
+            pool_row = side_by_side(
+                f"batch convert {n_files} TSV → MCAP, local pool --workers 2 vs 1 (pool kept open)",
+                lambda: convert(pool, out="pool2"),
+                lambda: convert(InProcess(), out="serial"),
+                target="ratio ≤ 0.59 (≥ 1.7× faster)",
+                params=dict(params),
+                repeats=repeats,
+                peer_name="convert_files(workers=1)",
+            )
+            dask_row = side_by_side(
+                f"batch convert {n_files} TSV → MCAP, Dask LocalCluster 2 workers vs local pool 2",
+                lambda: convert(dask, out="dask2"),
+                lambda: convert(pool, out="pool2"),
+                target="ratio ≤ 1.15",
+                params=dict(params),
+                repeats=repeats,
+                peer_name="local pool, 2 workers (kept open)",
+            )
+            cold_row = side_by_side(
+                f"batch convert {n_files} TSV → MCAP, --workers 2 vs 1, a new pool per call",
+                lambda: convert(workers=2, out="cold2"),
+                lambda: convert(InProcess(), out="serial"),
+                target="report",
+                params=dict(params),
+                repeats=repeats,
+                peer_name="convert_files(workers=1)",
+            )
+            overhead = {
+                "pool_task_ms": round(_per_task(pool, 200) * 1e3, 3),
+                "dask_task_ms": round(_per_task(dask, 1000 if not quick else 200) * 1e3, 3),
+            }
         finally:
             pool.close()
             dask.close()
-    pool_row["params"].update({"speedup": round(1 / pool_row["ratio"], 2), "pool_startup_s": round(pool_startup, 3),
-                               "serial_s_per_file": round(pool_row["peer_s"] / n_files, 4)})
-    dask_row["params"].update({"cluster_startup_s": round(cluster_startup, 3), **overhead,
-                               "extra_ms_per_file": round((dask_row["ours_s"] - dask_row["peer_s"]) / n_files * 1e3,
-                                                          2)})
+    pool_row["params"].update(
+        {
+            "speedup": round(1 / pool_row["ratio"], 2),
+            "pool_startup_s": round(pool_startup, 3),
+            "serial_s_per_file": round(pool_row["peer_s"] / n_files, 4),
+        }
+    )
+    dask_row["params"].update(
+        {
+            "cluster_startup_s": round(cluster_startup, 3),
+            **overhead,
+            "extra_ms_per_file": round((dask_row["ours_s"] - dask_row["peer_s"]) / n_files * 1e3, 2),
+        }
+    )
     cold_row["params"].update({"speedup": round(1 / cold_row["ratio"], 2)})
     return [pool_row, dask_row, cold_row]
 

@@ -7,6 +7,7 @@ ezc3d (10 000 frames × 40 points at 200 Hz, 16 analog channels at 1 kHz; 2 000 
 
 Run: `python bench/bench_c3d.py [--quick]` (or `make bench`).
 """
+
 from __future__ import annotations
 
 import sys
@@ -32,7 +33,9 @@ def _synthetic(path: Path, n_frames: int, n_points: int = 40, n_analog: int = 16
     rng = np.random.default_rng(seed)
     t = np.arange(n_frames) / 200.0
     pts = np.ones((4, n_points, n_frames))
-    pts[:3] = rng.uniform(-1000, 1000, (3, n_points, 1)) + 100 * np.sin(2 * np.pi * t + rng.uniform(0, 6, (3, n_points, 1)))
+    pts[:3] = rng.uniform(-1000, 1000, (3, n_points, 1)) + 100 * np.sin(
+        2 * np.pi * t + rng.uniform(0, 6, (3, n_points, 1))
+    )
     res = np.zeros((1, n_points, n_frames))
     res[0][rng.random((n_points, n_frames)) < 0.02] = -1.0
     c = ezc3d.c3d()
@@ -63,16 +66,30 @@ def run(quick: bool = False) -> list[dict]:
         files.append(_synthetic(Path(tmp) / "synthetic.c3d", 2_000 if quick else 10_000))
         for path in files:
             trial = _ours(path)
-            params = {"file": path.name, "MB": round(path.stat().st_size / 1e6, 2), "frames": trial.n_frames,
-                      "markers": len(trial.marker_names),
-                      "analog": None if trial.analog is None else list(trial.analog.values.shape)}
-            rows.append(side_by_side(f"read C3D → Trial ({path.stem})", lambda p=path: _ours(p),
-                                     lambda p=path: ezc3d.c3d(str(p)), target="≤ 1.3×", params=params,
-                                     repeats=repeats, peer_name="ezc3d.c3d(path)"))
+            params = {
+                "file": path.name,
+                "MB": round(path.stat().st_size / 1e6, 2),
+                "frames": trial.n_frames,
+                "markers": len(trial.marker_names),
+                "analog": None if trial.analog is None else list(trial.analog.values.shape),
+            }
+            rows.append(
+                side_by_side(
+                    f"read C3D → Trial ({path.stem})",
+                    lambda p=path: _ours(p),
+                    lambda p=path: ezc3d.c3d(str(p)),
+                    target="≤ 1.3×",
+                    params=params,
+                    repeats=repeats,
+                    peer_name="ezc3d.c3d(path)",
+                )
+            )
     return rows
 
 
 if __name__ == "__main__":
     for r in run(quick="--quick" in sys.argv):
-        print(f"{r['name']}: ours {r['ours_s']:.3f} s  {r['peer']} {r['peer_s']:.3f} s  ratio {r['ratio']:.3f} "
-              f"(target {r['target']})  {r['params']}")
+        print(
+            f"{r['name']}: ours {r['ours_s']:.3f} s  {r['peer']} {r['peer_s']:.3f} s  ratio {r['ratio']:.3f} "
+            f"(target {r['target']})  {r['params']}"
+        )

@@ -3,6 +3,7 @@
 
 Run: `python bench/bench_convert.py [--quick]` (or `make bench`).
 """
+
 from __future__ import annotations
 
 import sys
@@ -28,7 +29,11 @@ def _recording(n_frames: int, n_markers: int, seed: int = 0) -> Trial:
     t = np.arange(n_frames) / 120.0
     centre = rng.uniform(-1, 1, (1, n_markers, 3))
     phase = rng.uniform(0, 2 * np.pi, (1, n_markers, 1))
-    markers = centre + 0.1 * np.sin(2 * np.pi * 1.5 * t[:, None, None] + phase) + rng.normal(0, 1e-3, (n_frames, n_markers, 3))
+    markers = (
+        centre
+        + 0.1 * np.sin(2 * np.pi * 1.5 * t[:, None, None] + phase)
+        + rng.normal(0, 1e-3, (n_frames, n_markers, 3))
+    )
     markers[rng.random((n_frames, n_markers)) < 0.02] = np.nan
     return Trial(t, markers, [f"New {i:04d}" for i in range(n_markers)], 120.0)
 
@@ -52,16 +57,41 @@ def run(quick: bool = False) -> list[dict]:
                 result = convert_one(tsv, out, force=True, compression=compression)
                 assert result.status == "converted", result.reason
 
-            row = side_by_side(f"convert 3D TSV → MCAP ({compression})", ours, floor, target="≤ 2.0×",
-                               params={**params, "mcap_MB": None}, repeats=repeats, peer_name="polars.read_csv")
+            row = side_by_side(
+                f"convert 3D TSV → MCAP ({compression})",
+                ours,
+                floor,
+                target="≤ 2.0×",
+                params={**params, "mcap_MB": None},
+                repeats=repeats,
+                peer_name="polars.read_csv",
+            )
             row["params"]["mcap_MB"] = round(out.stat().st_size / 1e6, 1)
             rows.append(row)
-        rows.append(side_by_side("read 3D TSV → Trial", lambda: read_trial(tsv), floor, target="(diagnostic)",
-                                 params=params, repeats=repeats, peer_name="polars.read_csv"))
+        rows.append(
+            side_by_side(
+                "read 3D TSV → Trial",
+                lambda: read_trial(tsv),
+                floor,
+                target="(diagnostic)",
+                params=params,
+                repeats=repeats,
+                peer_name="polars.read_csv",
+            )
+        )
         mcap = Path(tmp) / "large.lz4.mcap"
         back = median_time(lambda: read_mcap(mcap), repeats)
-        rows.append({"name": "read MCAP → Trial (lz4)", "ours_s": back, "peer_s": None, "ratio": None,
-                     "target": "report", "peer": "", "params": params})
+        rows.append(
+            {
+                "name": "read MCAP → Trial (lz4)",
+                "ours_s": back,
+                "peer_s": None,
+                "ratio": None,
+                "target": "report",
+                "peer": "",
+                "params": params,
+            }
+        )
     return rows
 
 

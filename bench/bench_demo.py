@@ -5,6 +5,7 @@ Peak RSS is the largest single process (the demo or one of its conversion worker
 children), read by a small wrapper process so nothing else this benchmark ran counts.
 Run: `python bench/bench_demo.py [--quick]` (or `make bench`).
 """
+
 from __future__ import annotations
 
 import json
@@ -36,10 +37,22 @@ def run(quick: bool = False) -> list[dict]:
             raise RuntimeError(f"bench_demo: agbr demo exited {m['rc']}: {m['stderr']}")
         summary = json.loads((Path(tmp) / "out" / "summary.json").read_text())
         n_rrd = len(list((Path(tmp) / "out").rglob("*.rrd")))
-    return [{"name": "end to end: agbr demo" + (" --quick" if quick else ""), "ours_s": m["seconds"],
-             "peer_s": None, "ratio": None, "target": "report (wall time, peak RSS)", "peer": "",
-             "params": {"peak_rss_MB": round(m["peak_kb"] * 1024 / 1e6, 1), "rrd_files": n_rrd,
-                        "demo_reported_s": summary.get("seconds"), "quick": quick}}]
+    return [
+        {
+            "name": "end to end: agbr demo" + (" --quick" if quick else ""),
+            "ours_s": m["seconds"],
+            "peer_s": None,
+            "ratio": None,
+            "target": "report (wall time, peak RSS)",
+            "peer": "",
+            "params": {
+                "peak_rss_MB": round(m["peak_kb"] * 1024 / 1e6, 1),
+                "rrd_files": n_rrd,
+                "demo_reported_s": summary.get("seconds"),
+                "quick": quick,
+            },
+        }
+    ]
 
 
 if __name__ == "__main__":

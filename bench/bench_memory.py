@@ -5,6 +5,7 @@ The conversion runs in a fresh process (`convert_one`, no workers) that reports 
 (`VmHWM`), so the benchmark's own arrays do not count; the import baseline is reported beside it.
 Run: `python bench/bench_memory.py [--quick]` (or `make bench`).
 """
+
 from __future__ import annotations
 
 import json
@@ -49,20 +50,37 @@ def run(quick: bool = False) -> list[dict]:
     array_bytes = n_frames * n_markers * 3 * 8
     with tempfile.TemporaryDirectory(prefix="bench_memory_") as tmp:
         tsv = _write_recording(Path(tmp) / "hour.tsv", n_frames, n_markers)
-        out = subprocess.run([sys.executable, "-c", _CHILD, str(tsv), str(Path(tmp) / "hour.mcap")],
-                             capture_output=True, text=True, check=True)
+        out = subprocess.run(
+            [sys.executable, "-c", _CHILD, str(tsv), str(Path(tmp) / "hour.mcap")],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
         m = json.loads(out.stdout.strip().splitlines()[-1])
         if m["status"] != "converted":
             raise RuntimeError(f"bench_memory: conversion failed: {m['reason']}")
         tsv_mb, mcap_mb = tsv.stat().st_size / 1e6, (Path(tmp) / "hour.mcap").stat().st_size / 1e6
     peak = m["peak_kb"] * 1024
-    return [{"name": f"memory: convert {minutes} min × {n_markers} markers TSV → MCAP, peak RSS / float64 array",
-             "ours_s": m["seconds"], "peer_s": None, "ratio": peak / array_bytes,
-             "target": "ratio ≤ 3 (peak RSS ≤ 3× decoded float64 array)", "peer": "decoded float64 array size",
-             "params": {"frames": n_frames, "markers": n_markers, "array_MB": round(array_bytes / 1e6, 1),
-                        "peak_rss_MB": round(peak / 1e6, 1), "import_baseline_MB": round(m["baseline_kb"] * 1024 / 1e6, 1),
-                        "peak_above_baseline_MB": round((m["peak_kb"] - m["baseline_kb"]) * 1024 / 1e6, 1),
-                        "tsv_MB": round(tsv_mb, 1), "mcap_MB": round(mcap_mb, 1)}}]
+    return [
+        {
+            "name": f"memory: convert {minutes} min × {n_markers} markers TSV → MCAP, peak RSS / float64 array",
+            "ours_s": m["seconds"],
+            "peer_s": None,
+            "ratio": peak / array_bytes,
+            "target": "ratio ≤ 3 (peak RSS ≤ 3× decoded float64 array)",
+            "peer": "decoded float64 array size",
+            "params": {
+                "frames": n_frames,
+                "markers": n_markers,
+                "array_MB": round(array_bytes / 1e6, 1),
+                "peak_rss_MB": round(peak / 1e6, 1),
+                "import_baseline_MB": round(m["baseline_kb"] * 1024 / 1e6, 1),
+                "peak_above_baseline_MB": round((m["peak_kb"] - m["baseline_kb"]) * 1024 / 1e6, 1),
+                "tsv_MB": round(tsv_mb, 1),
+                "mcap_MB": round(mcap_mb, 1),
+            },
+        }
+    ]
 
 
 if __name__ == "__main__":

@@ -5,6 +5,7 @@ judge the rollout's FLOP rate.
 
 Run: `python bench/bench_models.py [--quick]` (or `make bench`).
 """
+
 from __future__ import annotations
 
 import json
@@ -66,14 +67,24 @@ def row_predict(quick: bool) -> list[dict]:
     idx = np.arange(n, D)
     params = {"components": K, "dims": D, "outputs": n, "samples": N}
     diff = float(np.abs(classic.predict(X) - peer.predict(idx, X)).max())
-    r1 = side_by_side("GBR predict (classic weights) vs gmr", lambda: classic.predict(X),
-                      lambda: peer.predict(idx, X), target="ratio ≤ 0.2 (≥ 5× faster)",
-                      params={**params, "max_abs_diff": diff}, repeats=3 if quick else 5,
-                      peer_name="gmr.GMM.predict")
-    r2 = side_by_side("GBR predict with branching (y_p) vs without", lambda: branch.predict(X, y_prev),
-                      lambda: classic.predict(X), target="ratio ≤ 1.3",
-                      params={**params, "guard": branch.guard}, repeats=3 if quick else 5,
-                      peer_name="ours, classic weights")
+    r1 = side_by_side(
+        "GBR predict (classic weights) vs gmr",
+        lambda: classic.predict(X),
+        lambda: peer.predict(idx, X),
+        target="ratio ≤ 0.2 (≥ 5× faster)",
+        params={**params, "max_abs_diff": diff},
+        repeats=3 if quick else 5,
+        peer_name="gmr.GMM.predict",
+    )
+    r2 = side_by_side(
+        "GBR predict with branching (y_p) vs without",
+        lambda: branch.predict(X, y_prev),
+        lambda: classic.predict(X),
+        target="ratio ≤ 1.3",
+        params={**params, "guard": branch.guard},
+        repeats=3 if quick else 5,
+        peer_name="ours, classic weights",
+    )
     return [r1, r2]
 
 
@@ -86,25 +97,32 @@ def row_rollout(quick: bool, gflops: float, gflops_1: float) -> list[dict]:
     X, y0 = Z[:, :, n:], Z[:, 0, :n]
 
     def one_at_a_time():
-        return np.stack([model.rollout(X[s:s + 1], y0[s:s + 1])[0] for s in range(S_)])
+        return np.stack([model.rollout(X[s : s + 1], y0[s : s + 1])[0] for s in range(S_)])
 
     diff = float(np.abs(model.rollout(X, y0) - one_at_a_time()).max())
-    row = side_by_side("GBR rollout batched over strides vs one stride at a time", lambda: model.rollout(X, y0),
-                       one_at_a_time, target="ratio ≤ 0.05 (≥ 20× from batching)",
-                       params={"strides": S_, "steps": L, "components": K, "dims": D, "max_abs_diff": diff},
-                       repeats=3, peer_name="ours, one stride per call")
+    row = side_by_side(
+        "GBR rollout batched over strides vs one stride at a time",
+        lambda: model.rollout(X, y0),
+        one_at_a_time,
+        target="ratio ≤ 0.05 (≥ 20× from batching)",
+        params={"strides": S_, "steps": L, "components": K, "dims": D, "max_abs_diff": diff},
+        repeats=3,
+        peer_name="ours, one stride per call",
+    )
     d = D - n
     # multiply-adds in one step of one stride: x-marginal Mahalanobis (d²), conditional mean and
     # Mahalanobis of y_p (d·n + n²), local slopes (d·n)
     flop = 2 * K * (d * d + 2 * d * n + n * n)
-    row["params"].update({
-        "us_per_step_per_stride": round(row["ours_s"] / (S_ * L) * 1e6, 3),
-        "us_per_step_per_stride_unbatched": round(row["peer_s"] / (S_ * L) * 1e6, 3),
-        "flop_per_step_per_stride": flop,
-        "achieved_gflops": round(flop * S_ * L / row["ours_s"] / 1e9, 2),
-        "machine_matmul_gflops": round(gflops, 2),
-        "machine_matmul_gflops_1_thread": round(gflops_1, 2),
-    })
+    row["params"].update(
+        {
+            "us_per_step_per_stride": round(row["ours_s"] / (S_ * L) * 1e6, 3),
+            "us_per_step_per_stride_unbatched": round(row["peer_s"] / (S_ * L) * 1e6, 3),
+            "flop_per_step_per_stride": flop,
+            "achieved_gflops": round(flop * S_ * L / row["ours_s"] / 1e9, 2),
+            "machine_matmul_gflops": round(gflops, 2),
+            "machine_matmul_gflops_1_thread": round(gflops_1, 2),
+        }
+    )
     # the rollout loop runs single-threaded BLAS (models/gbr.py), so the 1-thread rate is its ceiling
     row["params"]["fraction_of_matmul_rate"] = round(row["params"]["achieved_gflops"] / gflops, 3)
     row["params"]["fraction_of_1_thread_rate"] = round(row["params"]["achieved_gflops"] / gflops_1, 3)
@@ -133,13 +151,21 @@ def row_rollout_uncertainty(quick: bool) -> list[dict]:
 
     def with_cov():
         v, cov = model.rollout(X, y0, return_cov=True)
-        return (stride_displacements(batch.scatter(v, int(starts[-1])), starts, dt),
-                stride_displacement_cov(v, cov, batch.inside, dt))
+        return (
+            stride_displacements(batch.scatter(v, int(starts[-1])), starts, dt),
+            stride_displacement_cov(v, cov, batch.inside, dt),
+        )
 
     diff = float(np.abs(plain() - with_cov()[0]).max())
-    row = side_by_side("GBR rollout + stride displacement, with covariances vs without", with_cov, plain,
-                       target="ratio ≤ 2.5", repeats=3, peer_name="ours, rollout without covariances",
-                       params={"strides": S_, "max_steps": L, "components": K, "dims": D, "max_abs_diff_mean": diff})
+    row = side_by_side(
+        "GBR rollout + stride displacement, with covariances vs without",
+        with_cov,
+        plain,
+        target="ratio ≤ 2.5",
+        repeats=3,
+        peer_name="ours, rollout without covariances",
+        params={"strides": S_, "max_steps": L, "components": K, "dims": D, "max_abs_diff_mean": diff},
+    )
     return [row]
 
 
@@ -166,15 +192,27 @@ def row_agbr_fit(quick: bool) -> list[dict]:
     Zs = model._prepare(X, y)  # the scaled joint samples A-GBR's first fit sees
 
     def peer():
-        return GaussianMixture(K, covariance_type="full", reg_covar=model.reg_covar, max_iter=model.max_iter,
-                               tol=model.tol, n_init=model.n_init, random_state=model.random_state).fit(Zs)
+        return GaussianMixture(
+            K,
+            covariance_type="full",
+            reg_covar=model.reg_covar,
+            max_iter=model.max_iter,
+            tol=model.tol,
+            n_init=model.n_init,
+            random_state=model.random_state,
+        ).fit(Zs)
 
     # both sides single-threaded BLAS/OpenMP so a busy shared machine does not decide the ratio
     with threadpool_limits(limits=1):
-        row = side_by_side("A-GBR fit (GBR fit + augment + warm refit) vs one GaussianMixture fit",
-                           lambda: AGBR(K).fit(X, y), peer, target="ratio ≤ 1.6",
-                           params={"components": K, "samples": len(X), "dims": Zs.shape[1]},
-                           repeats=1 if quick else 3, peer_name="sklearn GaussianMixture(full).fit")
+        row = side_by_side(
+            "A-GBR fit (GBR fit + augment + warm refit) vs one GaussianMixture fit",
+            lambda: AGBR(K).fit(X, y),
+            peer,
+            target="ratio ≤ 1.6",
+            params={"components": K, "samples": len(X), "dims": Zs.shape[1]},
+            repeats=1 if quick else 3,
+            peer_name="sklearn GaussianMixture(full).fit",
+        )
         m, g = AGBR(K).fit(X, y), peer()
     row["params"].update({"augmented": m.n_augmented_, "refit_iter": m.n_iter_, "peer_iter": int(g.n_iter_)})
     return [row]
@@ -184,9 +222,17 @@ def run(quick: bool = False) -> list[dict]:
     gflops = matmul_gflops()
     with threadpool_limits(limits=1):
         gflops_1 = matmul_gflops()
-    rows = [{"name": "machine: float64 matmul 1500×1500", "ours_s": 2 * 1500**3 / gflops / 1e9, "peer_s": None,
-             "ratio": None, "target": "report", "peer": "",
-             "params": {"gflops": round(gflops, 2), "gflops_1_thread": round(gflops_1, 2)}}]
+    rows = [
+        {
+            "name": "machine: float64 matmul 1500×1500",
+            "ours_s": 2 * 1500**3 / gflops / 1e9,
+            "peer_s": None,
+            "ratio": None,
+            "target": "report",
+            "peer": "",
+            "params": {"gflops": round(gflops, 2), "gflops_1_thread": round(gflops_1, 2)},
+        }
+    ]
     rows += row_predict(quick)
     rows += row_rollout(quick, gflops, gflops_1)
     rows += row_rollout_uncertainty(quick)

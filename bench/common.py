@@ -1,4 +1,5 @@
 """Side-by-side timing: ours and a named peer on identical inputs, alternating, median of repeats."""
+
 from __future__ import annotations
 
 import statistics

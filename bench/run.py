@@ -3,6 +3,7 @@
 Writes bench/results.json: name -> {ours_s, peer_s, ratio, target, met, peer, params}; `met` is the ratio
 checked against the target's "ratio ≤ X" (or leading "≤ X"), None for report-only rows.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -41,7 +42,9 @@ def cpu_model() -> str:
 
 def target_met(row: dict) -> bool | None:
     """Whether row["ratio"] meets row["target"] ("... ratio ≤ X ..." or "≤ X×"); None if there is no bound."""
-    found = re.search(r"ratio\s*(?:≤|<=)\s*([0-9.]+)", row["target"]) or re.match(r"\s*(?:≤|<=)\s*([0-9.]+)", row["target"])
+    found = re.search(r"ratio\s*(?:≤|<=)\s*([0-9.]+)", row["target"]) or re.match(
+        r"\s*(?:≤|<=)\s*([0-9.]+)", row["target"]
+    )
     if found is None or row.get("ratio") is None:
         return None
     return bool(row["ratio"] <= float(found.group(1).rstrip(".")))

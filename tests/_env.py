@@ -1,4 +1,5 @@
 """The environment of a subprocess under test: this process's, minus what would change what is tested."""
+
 import os
 
 #: what changes rich's width or colour (pytest-xdist workers export COLUMNS=80; CI sets FORCE_COLOR)

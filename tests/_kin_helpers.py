@@ -1,4 +1,5 @@
 """Hand-built trials with known kinematics for the kinematics / phase / pipeline tests."""
+
 import numpy as np
 
 from agbr_rerun.trial import Trial

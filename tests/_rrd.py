@@ -1,4 +1,5 @@
 """Read a .rrd back with Rerun's own reader (`rerun.chunk.RrdReader`) into plain per-entity tables."""
+
 from __future__ import annotations
 
 import subprocess

@@ -3,12 +3,13 @@ every Python process started with that environment imports at start-up. It adds 
 spawned worker process (a local pool's or a Dask nanny's child; never a process started directly, such as
 the CLI), writes a few bytes into the temporary file of a chosen output and then SIGKILLs its own process:
 a worker dying mid-write, as the out-of-memory killer would end it. Nothing in the package knows."""
+
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-_SITECUSTOMIZE = '''\
+_SITECUSTOMIZE = """\
 import multiprocessing
 import os
 import signal
@@ -35,7 +36,7 @@ def _hook(event, args):
 
 
 sys.addaudithook(_hook)
-'''
+"""
 
 
 def worker_kill_path(folder: Path, outputs: set[str]) -> str:

@@ -1,21 +1,21 @@
 """annotate(): per-frame / per-stride tables from real fitted pipelines on a synthetic hexapod, checked
 against the simulator's ground truth, and the .rrd written from them read back with Rerun's reader."""
+
 from __future__ import annotations
 
 import numpy as np
 import polars as pl
 import pytest
 import rerun as rr
-
 from _env import child_env
+from _rrd import read_rrd, scalars, value_rows, verify
+
 import agbr_rerun as ar
 from agbr_rerun.errors import ModelError
 from agbr_rerun.evaluate import stride_displacements
 from agbr_rerun.pipeline import MotilityPipeline
 from agbr_rerun.rrd.style import model_label
 from agbr_rerun.synth.bigant import simulate_bigant
-
-from _rrd import read_rrd, scalars, value_rows, verify
 
 COORDS = ("x", "y", "theta")
 
@@ -24,8 +24,10 @@ COORDS = ("x", "y", "theta")
 def fitted(tmp_path_factory):
     train = [simulate_bigant(steer=0.5, seconds=10, seed=s).trial for s in (1, 2)]
     test = simulate_bigant(steer=0.3, seconds=8, seed=3)
-    pipes = [MotilityPipeline("geometric").fit(train),
-             MotilityPipeline("agbr", model_params={"n_components": 8}).fit(train)]
+    pipes = [
+        MotilityPipeline("geometric").fit(train),
+        MotilityPipeline("agbr", model_params={"n_components": 8}).fit(train),
+    ]
     ann = ar.annotate(test.trial, pipes)
     out = tmp_path_factory.mktemp("ann")
     path = ann.save_rrd(out / "test.rrd")
@@ -45,8 +47,9 @@ def test_strides_table_against_ground_truth(fitted):
         m = st.filter(pl.col("model") == model).drop_nulls()
         assert m.height >= S - 2 and m["valid"].all()
         true = m.select([f"true_{c}" for c in COORDS]).to_numpy()
-        gt = np.concatenate([stride_displacements(sim.truth.v_body, [s, e], dt)
-                             for s, e in zip(m["start_frame"], m["end_frame"])])
+        gt = np.concatenate(
+            [stride_displacements(sim.truth.v_body, [s, e], dt) for s, e in zip(m["start_frame"], m["end_frame"])]
+        )
         err = np.abs(true - gt)
         # a stride moves ~0.1–0.2 m and turns ~0.1 rad; noise-level agreement is far below that
         assert (err.max(axis=0) < np.array([0.005, 0.005, 0.01])).all(), err.max(axis=0)
@@ -98,8 +101,11 @@ def test_rrd_matches_tables(fitted):
     for model in ("geometric", "agbr"):
         m = ann.strides.filter(pl.col("model") == model)
         for c in COORDS:
-            for kind, entity in (("pred", f"/stride/{model}/{c}"), ("res", f"/residual/{model}/{c}"),
-                                 ("true", f"/stride/truth/{c}")):
+            for kind, entity in (
+                ("pred", f"/stride/{model}/{c}"),
+                ("res", f"/residual/{model}/{c}"),
+                ("true", f"/stride/truth/{c}"),
+            ):
                 rows = m.filter(pl.col(f"{kind}_{c}").is_not_null())
                 t = value_rows(temporal[entity])
                 assert t.column("frame").to_pylist() == rows["start_frame"].to_list()
@@ -117,7 +123,8 @@ def test_saved_model_path_gives_same_tables(fitted):
     again = ar.annotate(fitted["sim"].trial, [path])
     a, b = again.strides, fitted["ann"].strides.filter(pl.col("model") == "agbr")
     assert a.select("model", "stride", "start_frame", "end_frame", "valid").equals(
-        b.select("model", "stride", "start_frame", "end_frame", "valid"))
+        b.select("model", "stride", "start_frame", "end_frame", "valid")
+    )
     cols = [f"{k}_{c}" for k in ("true", "pred", "res") for c in COORDS]
     np.testing.assert_allclose(a.select(cols).to_numpy(), b.select(cols).to_numpy(), rtol=1e-9, atol=1e-12)
 
@@ -143,7 +150,6 @@ def test_duplicate_names_and_empty(fitted):
 
 
 def test_cli_fit_and_annotate(fitted, tmp_path):
-    import os
     import subprocess
     import sys
     from pathlib import Path
@@ -169,8 +175,16 @@ def test_cli_fit_and_annotate(fitted, tmp_path):
     assert bad.returncode == 2 and "n_components" in bad.stderr and not (tmp_path / "x.npz").exists()
     missing = run("fit", tmp_path / "nope.tsv", "--model", "phase", "-o", tmp_path / "x.npz")
     assert missing.returncode == 2 and "nope.tsv" in missing.stderr
-    res = run("annotate", test_tsv, tmp_path / "walk.mcap", "--model", tmp_path / "geo.npz", tmp_path / "agbr.npz",
-              "-o", tmp_path / "rrd")
+    res = run(
+        "annotate",
+        test_tsv,
+        tmp_path / "walk.mcap",
+        "--model",
+        tmp_path / "geo.npz",
+        tmp_path / "agbr.npz",
+        "-o",
+        tmp_path / "rrd",
+    )
     assert res.returncode == 0, res.stderr
     rrds = sorted((tmp_path / "rrd").glob("*.rrd"))
     assert [p.name for p in rrds] == [f"{tmp_path.name}_walk.mcap.rrd", f"{tmp_path.name}_walk.tsv.rrd"]
@@ -180,5 +194,6 @@ def test_cli_fit_and_annotate(fitted, tmp_path):
         assert verify(rrds[0]).returncode == 0
         # the MCAP holds the TSV's trial bit-exactly (only the array memory order differs, which moves
         # sums by an ulp), so both recordings carry the same residuals
-        np.testing.assert_allclose(scalars(a[f"/residual/{model}/x"]), scalars(b[f"/residual/{model}/x"]),
-                                   rtol=1e-10, atol=1e-15)
+        np.testing.assert_allclose(
+            scalars(a[f"/residual/{model}/x"]), scalars(b[f"/residual/{model}/x"]), rtol=1e-10, atol=1e-15
+        )

@@ -63,15 +63,23 @@ def test_remove_leftovers_takes_only_this_outputs_files_whose_writer_is_gone(tmp
     host = socket.gethostname()
     sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     try:
-        dead = [tmp_path / f".a[1].mcap.x1y2~{host}~{_dead_pid()}.tmp",  # killed writer on this host
-                tmp_path / ".a[1].mcap.q9~far.example.org~12.tmp",  # other host, untouched for 2 h
-                tmp_path / ".a[1].mcap.zz.tmp"]  # untagged (an older writer), untouched for 2 h
-        alive = [tmp_path / f".a[1].mcap.k3~{host}~{sleeper.pid}.tmp",  # a writer still running
-                 tmp_path / f".a[1].mcap.k4~{host}~{os.getpid()}.tmp",  # this process (another thread)
-                 tmp_path / ".a[1].mcap.q8~far.example.org~12.tmp",  # other host, written just now
-                 tmp_path / ".a[1].mcap.zy.tmp"]
-        others = [tmp_path / ".b.mcap.q.tmp", tmp_path / "a[1].mcap", tmp_path / ".a1.mcap.q.tmp",
-                  tmp_path / ".a[1].mcap.x.y.tmp"]  # a temp of `a[1].mcap.x`, not of `a[1].mcap`
+        dead = [
+            tmp_path / f".a[1].mcap.x1y2~{host}~{_dead_pid()}.tmp",  # killed writer on this host
+            tmp_path / ".a[1].mcap.q9~far.example.org~12.tmp",  # other host, untouched for 2 h
+            tmp_path / ".a[1].mcap.zz.tmp",
+        ]  # untagged (an older writer), untouched for 2 h
+        alive = [
+            tmp_path / f".a[1].mcap.k3~{host}~{sleeper.pid}.tmp",  # a writer still running
+            tmp_path / f".a[1].mcap.k4~{host}~{os.getpid()}.tmp",  # this process (another thread)
+            tmp_path / ".a[1].mcap.q8~far.example.org~12.tmp",  # other host, written just now
+            tmp_path / ".a[1].mcap.zy.tmp",
+        ]
+        others = [
+            tmp_path / ".b.mcap.q.tmp",
+            tmp_path / "a[1].mcap",
+            tmp_path / ".a1.mcap.q.tmp",
+            tmp_path / ".a[1].mcap.x.y.tmp",
+        ]  # a temp of `a[1].mcap.x`, not of `a[1].mcap`
         for p in dead + alive + others:
             p.write_bytes(b"x")
         old = time.time() - 7200

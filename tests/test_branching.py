@@ -1,4 +1,5 @@
 """The paper's illustrative example: GBR follows each branch of y² = (x−1)²(x+1)², classic GMR cannot."""
+
 from __future__ import annotations
 
 import numpy as np

@@ -1,5 +1,6 @@
 """Every `agbr` command on every kind of bad input ends with one line naming the file and an exit status
 (2: unusable input, 1: a batch with failures) — never a Python traceback."""
+
 from __future__ import annotations
 
 import gzip
@@ -8,9 +9,9 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from _env import CONSOLE_ENV, child_env
 from _mocap_fixtures import make_trial
+
 from agbr_rerun.cli import main
 from agbr_rerun.pipeline import MotilityPipeline
 from agbr_rerun.readers import write_qualisys_3d
@@ -63,8 +64,18 @@ def _run(capsys, argv) -> tuple[int, str]:
     return code, out.out + out.err
 
 
-NAMES = ["empty", "binary", "truncated", "bad_cell", "unknown_csv", "infinite", "gzip_cut", "c3d_cut", "qtm_angle",
-         "missing"]
+NAMES = [
+    "empty",
+    "binary",
+    "truncated",
+    "bad_cell",
+    "unknown_csv",
+    "infinite",
+    "gzip_cut",
+    "c3d_cut",
+    "qtm_angle",
+    "missing",
+]
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -96,9 +107,24 @@ def test_evaluate_on_a_bad_recordings_folder(tmp_path, capsys):
 
 def test_the_installed_command_prints_one_line(bad, tmp_path):
     """As a user runs it: a subprocess, stderr one line, exit 2."""
-    res = subprocess.run([sys.executable, "-m", "agbr_rerun.cli", "fit", str(bad["binary"]), "--model", "phase",
-                          "-o", str(tmp_path / "m.npz")], capture_output=True, text=True, stdin=subprocess.DEVNULL,
-                         env=child_env(*CONSOLE_ENV), timeout=120)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "agbr_rerun.cli",
+            "fit",
+            str(bad["binary"]),
+            "--model",
+            "phase",
+            "-o",
+            str(tmp_path / "m.npz"),
+        ],
+        capture_output=True,
+        text=True,
+        stdin=subprocess.DEVNULL,
+        env=child_env(*CONSOLE_ENV),
+        timeout=120,
+    )
     assert res.returncode == 2 and "Traceback" not in res.stderr
     lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("agbr fit: error: ") and bad["binary"].name in lines[0], res.stderr

@@ -1,5 +1,6 @@
 """CLI output off a terminal (CI logs, pipes) is not wrapped at 80 columns; on a terminal rich still fits
 the terminal's width."""
+
 from __future__ import annotations
 
 import fcntl
@@ -14,9 +15,9 @@ import termios
 from pathlib import Path
 
 import pytest
-
 from _env import CONSOLE_ENV, child_env
 from _mocap_fixtures import make_trial
+
 from agbr_rerun.cli import _console, _log_lines
 from agbr_rerun.readers import write_qualisys_3d
 
@@ -29,8 +30,14 @@ def long_input(tmp_path) -> Path:
 
 
 def _agbr(args, stdout, **env) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "agbr_rerun.cli", *args], stdout=stdout, stderr=subprocess.PIPE,
-                          stdin=subprocess.DEVNULL, env=child_env(*CONSOLE_ENV, **env), timeout=60)
+    return subprocess.run(
+        [sys.executable, "-m", "agbr_rerun.cli", *args],
+        stdout=stdout,
+        stderr=subprocess.PIPE,
+        stdin=subprocess.DEVNULL,
+        env=child_env(*CONSOLE_ENV, **env),
+        timeout=60,
+    )
 
 
 def _converted_row(text: str) -> list[str]:

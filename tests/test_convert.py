@@ -1,5 +1,6 @@
 """Batch conversion: mirrored tree, typed failures that never stop the batch, skip-if-up-to-date,
 process pool, and a SIGKILL mid-write that leaves nothing looking complete."""
+
 from __future__ import annotations
 
 import signal
@@ -42,10 +43,17 @@ def test_batch_with_a_corrupt_file(tmp_path, lab, capsys):
     out = tmp_path / "out"
     status = main(["convert", str(lab), "-o", str(out)])
     assert status == 1
-    assert _outputs(out) == {"lab/day1/walk.mcap", "lab/day1/side.mcap", "lab/day2/run.mcap",
-                             "lab/day2/Phase_Difference_110_PI/t1.mcap"}  # no broken.mcap, no temp files
-    for src, mcap in [("day1/walk.tsv", "lab/day1/walk.mcap"), ("day1/side.csv", "lab/day1/side.mcap"),
-                      ("day2/Phase_Difference_110_PI/t1.csv.gz", "lab/day2/Phase_Difference_110_PI/t1.mcap")]:
+    assert _outputs(out) == {
+        "lab/day1/walk.mcap",
+        "lab/day1/side.mcap",
+        "lab/day2/run.mcap",
+        "lab/day2/Phase_Difference_110_PI/t1.mcap",
+    }  # no broken.mcap, no temp files
+    for src, mcap in [
+        ("day1/walk.tsv", "lab/day1/walk.mcap"),
+        ("day1/side.csv", "lab/day1/side.mcap"),
+        ("day2/Phase_Difference_110_PI/t1.csv.gz", "lab/day2/Phase_Difference_110_PI/t1.mcap"),
+    ]:
         want, got = read_trial(lab / src), read_mcap(out / mcap)
         assert np.array_equal(got.markers, want.markers, equal_nan=True) and got.conditions == want.conditions
     assert list(read_mcap(out / "lab/day1/walk.mcap").bodies) == ["robot"]  # from walk_6D.tsv
@@ -74,8 +82,14 @@ def test_up_to_date_outputs_are_skipped_until_the_source_changes(tmp_path, lab):
 def test_plan_mirrors_tree_and_explicit_files(tmp_path, lab):
     pairs = plan([lab, lab / "day1" / "walk_6D.tsv"], tmp_path / "o")
     rel = [str(o.relative_to(tmp_path / "o")) for _s, o in pairs]
-    assert rel == ["lab/day1/side.mcap", "lab/day1/walk.mcap", "lab/day2/Phase_Difference_110_PI/t1.mcap",
-                   "lab/day2/broken.mcap", "lab/day2/run.mcap", "walk_6D.mcap"]
+    assert rel == [
+        "lab/day1/side.mcap",
+        "lab/day1/walk.mcap",
+        "lab/day2/Phase_Difference_110_PI/t1.mcap",
+        "lab/day2/broken.mcap",
+        "lab/day2/run.mcap",
+        "walk_6D.mcap",
+    ]
     (lab / "day1" / "side.tsv").write_bytes((lab / "day2" / "run.tsv").read_bytes())
     report = convert_files([lab / "day1"], tmp_path / "o2")
     assert len(report.failed) == 1 and "collides" in report.failed[0].reason
@@ -84,7 +98,9 @@ def test_plan_mirrors_tree_and_explicit_files(tmp_path, lab):
 def test_process_pool_gives_the_same_files(tmp_path, lab):
     one = convert_files([lab], tmp_path / "w1", workers=1)
     two = convert_files([lab], tmp_path / "w2", workers=2)
-    assert [(r.status, Path(r.source).name) for r in one.results] == [(r.status, Path(r.source).name) for r in two.results]
+    assert [(r.status, Path(r.source).name) for r in one.results] == [
+        (r.status, Path(r.source).name) for r in two.results
+    ]
     for name in _outputs(tmp_path / "w1"):
         assert (tmp_path / "w1" / name).read_bytes() == (tmp_path / "w2" / name).read_bytes()
     assert "broken.tsv" in two.failed[0].reason
@@ -103,14 +119,24 @@ def test_sigkill_mid_write_leaves_no_complete_looking_output(tmp_path):
     write_qualisys_3d(make_trial(n_frames=60_000, n_markers=12, seed=5, bodies=False), src / "zbig.tsv")
     out = tmp_path / "out"
     env = child_env()
-    cmd = [sys.executable, "-c", "import sys; from agbr_rerun.cli import main; sys.exit(main(sys.argv[1:]))",
-           "convert", str(src), "-o", str(out)]
+    cmd = [
+        sys.executable,
+        "-c",
+        "import sys; from agbr_rerun.cli import main; sys.exit(main(sys.argv[1:]))",
+        "convert",
+        str(src),
+        "-o",
+        str(out),
+    ]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     big_tmp = None
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and proc.poll() is None:
-        big_tmp = next((p for p in (out / "in").glob(".zbig.mcap.*.tmp") if _size(p) > 0), None) \
-            if (out / "in").is_dir() else None
+        big_tmp = (
+            next((p for p in (out / "in").glob(".zbig.mcap.*.tmp") if _size(p) > 0), None)
+            if (out / "in").is_dir()
+            else None
+        )
         if big_tmp:
             break
         time.sleep(0.002)
@@ -120,7 +146,10 @@ def test_sigkill_mid_write_leaves_no_complete_looking_output(tmp_path):
     assert not (out / "in" / "zbig.mcap").exists()
     assert read_mcap(out / "in" / "small.mcap").n_frames == 200
     rerun = convert_files([src], out)
-    assert [(Path(r.source).name, r.status) for r in rerun.results] == [("small.tsv", "skipped"), ("zbig.tsv", "converted")]
+    assert [(Path(r.source).name, r.status) for r in rerun.results] == [
+        ("small.tsv", "skipped"),
+        ("zbig.tsv", "converted"),
+    ]
     assert read_mcap(out / "in" / "zbig.mcap").n_frames == 60_000
     assert not list((out / "in").glob(".*.tmp")), "the killed write's temporary file was left behind"
 
@@ -144,8 +173,9 @@ def test_concurrent_runs_writing_the_same_outputs_never_break_each_other(tmp_pat
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "agbr_rerun.cli", "convert", str(src), "-o", str(out), "--force"]
     env = child_env(*CONSOLE_ENV)
-    procs = [subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for _ in range(3)]
+    procs = [
+        subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(3)
+    ]
     runs = [(p.wait(timeout=120), *p.communicate()) for p in procs]
     assert [code for code, _out, _err in runs] == [0, 0, 0], runs
     assert all("6 converted, 0 skipped, 0 failed" in stdout for _code, stdout, _err in runs), runs

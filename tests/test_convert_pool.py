@@ -1,6 +1,7 @@
 """convert_files with a pool: this process converts from the back while the spawned worker takes the front;
 a worker that really dies (SIGKILLed mid-write, injected by tests/_worker_kill.py) fails only its file; a
 pool kept open serves several batches with the same workers."""
+
 from __future__ import annotations
 
 import os
@@ -28,6 +29,7 @@ def test_pool_and_parent_convert_every_file_once_with_progress(tmp_path):
     one = convert_files([src], tmp_path / "w1", workers=1)
     assert [c[0] for c in calls] == list(range(10)) and {c[1] for c in calls} == {9}
     assert sorted(Path(c[2].source).name for c in calls[1:]) == sorted(f"t{i}.tsv" for i in range(9))
+
     def names(rep):
         return [(r.status, Path(r.source).name) for r in rep.results]
 
@@ -52,8 +54,9 @@ def test_a_dying_worker_fails_only_its_file_and_the_rest_is_converted(tmp_path, 
     monkeypatch.setenv("PYTHONPATH", worker_kill_path(tmp_path / "site", {"t0.mcap"}))  # read by spawned workers
     calls = []
     two = convert_files([src], tmp_path / "w2", workers=2, progress=lambda d, n, r: calls.append(r))
-    assert [(r.status, Path(r.source).name) for r in two.results] == \
-        [("failed", "t0.tsv")] + [("converted", f"t{i}.tsv") for i in range(1, 6)]
+    assert [(r.status, Path(r.source).name) for r in two.results] == [("failed", "t0.tsv")] + [
+        ("converted", f"t{i}.tsv") for i in range(1, 6)
+    ]
     assert str(src / "t0.tsv") in two.failed[0].reason and "died 2 times" in two.failed[0].reason
     assert sorted(Path(r.source).name for r in calls[1:]) == [f"t{i}.tsv" for i in range(6)]  # each once
     assert _files(tmp_path / "w2") == {f"trials/t{i}.mcap" for i in range(1, 6)}  # no t0, no temp file
@@ -69,8 +72,14 @@ def test_cli_exits_1_naming_every_file_whose_worker_died(tmp_path):
         write_qualisys_3d(make_trial(n_frames=40, seed=i, bodies=False), src / f"t{i}.tsv")
     # a table folded at 80 columns breaks rows
     env = child_env(*CONSOLE_ENV, PYTHONPATH=worker_kill_path(tmp_path / "site", {"t0.mcap", "t1.mcap"}))
-    proc = subprocess.run([sys.executable, "-m", "agbr_rerun.cli", "convert", str(src), "-o", str(tmp_path / "o"),
-                           "--workers", "2"], env=env, capture_output=True, text=True, timeout=300, check=False)
+    proc = subprocess.run(
+        [sys.executable, "-m", "agbr_rerun.cli", "convert", str(src), "-o", str(tmp_path / "o"), "--workers", "2"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
     assert proc.returncode == 1, proc.stderr
     rows = [line for line in proc.stdout.splitlines() if "failed" in line and ".tsv" in line]
     assert len(rows) == 2 and all("died" in row for row in rows), proc.stdout

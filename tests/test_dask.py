@@ -4,6 +4,7 @@ converted elsewhere, a file that kills its worker every time reported while the 
 
 .rrd files carry random chunk and blueprint ids, so two writes of one annotation differ in bytes; they are
 compared on the recording data read back with Rerun's RrdReader (tests/_rrd.py) instead."""
+
 from __future__ import annotations
 
 import os
@@ -69,8 +70,21 @@ def test_a_folder_converted_and_annotated_on_dask_equals_the_local_result(tmp_pa
     model = MotilityPipeline("geometric").fit([read_trial(p) for p in mcaps[:2]]).save(tmp_path / "geo.npz")
     here = annotate_files(mcaps, [str(model)], tmp_path / "rrd_local")
     # the CLI's own LocalCluster this time (`local:2`)
-    assert main(["annotate", *map(str, mcaps), "--model", str(model), "-o", str(tmp_path / "rrd_dask"),
-                 "--scheduler", "local:2"]) == 0
+    assert (
+        main(
+            [
+                "annotate",
+                *map(str, mcaps),
+                "--model",
+                str(model),
+                "-o",
+                str(tmp_path / "rrd_dask"),
+                "--scheduler",
+                "local:2",
+            ]
+        )
+        == 0
+    )
     assert [r.status for r in here] == ["annotated"] * 3
     for r in here:
         name = Path(r.output).name
@@ -94,8 +108,9 @@ def _kill_the_writer_of(folder: Path, name: str, killed: list[int], stop: thread
 
 
 @pytest.mark.slow
-def test_a_worker_killed_mid_task_its_file_is_converted_elsewhere_and_resume_skips_finished_files(tmp_path, cluster,
-                                                                                                 capsys):
+def test_a_worker_killed_mid_task_its_file_is_converted_elsewhere_and_resume_skips_finished_files(
+    tmp_path, cluster, capsys
+):
     src = tmp_path / "trials"
     for i in range(5):
         write_qualisys_3d(make_trial(n_frames=200, seed=i, bodies=False), src / f"t{i}.tsv")
@@ -145,19 +160,37 @@ def test_asking_for_dask_without_it_installed_is_a_clear_error(tmp_path):
     (fake / "__init__.py").write_text("raise ImportError('No module named distributed')\n")
     env = child_env(*CONSOLE_ENV, PYTHONPATH=str(tmp_path / "site"))
     write_qualisys_3d(make_trial(n_frames=20, bodies=False), tmp_path / "t.tsv")
-    proc = subprocess.run([sys.executable, "-m", "agbr_rerun.cli", "convert", str(tmp_path / "t.tsv"), "-o",
-                           str(tmp_path / "o"), "--scheduler", "local:2"], env=env, capture_output=True, text=True,
-                          timeout=300, check=False)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "agbr_rerun.cli",
+            "convert",
+            str(tmp_path / "t.tsv"),
+            "-o",
+            str(tmp_path / "o"),
+            "--scheduler",
+            "local:2",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
     assert "dask[distributed]" in proc.stderr and "pip install 'agbr-rerun[dask]'" in proc.stderr
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--scheduler", "local:0"], "positive whole number"),
-    (["--scheduler", "somewhere:8786"], "expected local, local:N or an address"),
-    (["--scheduler-file", "no/such/scheduler.json"], "no such scheduler file"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--scheduler", "local:0"], "positive whole number"),
+        (["--scheduler", "somewhere:8786"], "expected local, local:N or an address"),
+        (["--scheduler-file", "no/such/scheduler.json"], "no such scheduler file"),
+    ],
+)
 def test_bad_scheduler_arguments_are_named(tmp_path, capsys, args, message):
     assert main(["convert", str(tmp_path), "-o", str(tmp_path / "o"), *args]) == 2  # unusable input
     assert message in capsys.readouterr().err

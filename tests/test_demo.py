@@ -1,5 +1,6 @@
 """`agbr demo --quick` end to end on a reduced recordings set (BigANT-like, one trial per condition):
 summary.json, models, MCAP and .rrd files cross-checked against each other, and the README example."""
+
 from __future__ import annotations
 
 import json
@@ -27,8 +28,13 @@ def demo(tmp_path_factory):
     assert sorted(p["split"] for p in plan) == ["test", "test", "train"]
     build_recordings(base / "rec", plan)
     env = child_env()
-    res = subprocess.run([str(AGBR), "demo", "--out", str(base / "out"), "--recordings", str(base / "rec"), "--quick"],
-                         capture_output=True, text=True, env=env, timeout=600)
+    res = subprocess.run(
+        [str(AGBR), "demo", "--out", str(base / "out"), "--recordings", str(base / "rec"), "--quick"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     summary = json.loads((base / "out" / "summary.json").read_text())
     return dict(base=base, out=base / "out", rec=base / "rec", res=res, summary=summary, plan=plan)
@@ -54,7 +60,8 @@ def test_summary_json(demo):
     assert Path(paths["report"]) == demo["out"] / "report" / "report.md" and Path(paths["report"]).is_file()
     assert sorted(Path(p).name for p in paths["figures"]) == sorted(
         [f"{kind}_bigant_{ts}.png" for kind in ("trajectories", "distributions", "motility") for ts in sets]
-        + ["loss.png", "branching.png"])
+        + ["loss.png", "branching.png"]
+    )
     assert f"report: {paths['report']} (8 figures)" in demo["res"].stdout
 
 
@@ -71,7 +78,8 @@ def test_rrd_residuals_match_summary(demo):
     each .rrd is named after its own trial."""
     manifest = json.loads((demo["rec"] / "manifest.json").read_text())
     assert [Path(p).name for p in demo["summary"]["paths"]["rrd"]] == [
-        Path(e["file"]).name.removesuffix(".tsv") + ".rrd" for e in manifest if e["split"] == "test"]
+        Path(e["file"]).name.removesuffix(".tsv") + ".rrd" for e in manifest if e["split"] == "test"
+    ]
     for entry in (e for e in manifest if e["split"] == "test"):
         rrd = demo["out"] / "rrd" / (Path(entry["file"]).name.removesuffix(".tsv") + ".rrd")
         assert verify(rrd).returncode == 0
@@ -118,7 +126,7 @@ def test_readme_example_runs(demo, tmp_path, monkeypatch):
     code = block.split("import rerun as rr")[0]  # the rest spawns a viewer
     manifest = json.loads((demo["rec"] / "manifest.json").read_text())
     test_file = next(e["file"] for e in manifest if e["split"] == "test" and e["test_set"] == "lower")
-    code = re.sub(r'ar\.read_trial\("recordings/[^"]+"\)', f'ar.read_trial({str(demo["rec"] / test_file)!r})', code)
+    code = re.sub(r'ar\.read_trial\("recordings/[^"]+"\)', f"ar.read_trial({str(demo['rec'] / test_file)!r})", code)
     code = code.replace('"out/models/', f'"{demo["out"]}/models/')
     monkeypatch.chdir(tmp_path)
     ns: dict = {}

@@ -1,4 +1,5 @@
 """Evaluation against closed-form cases."""
+
 import numpy as np
 import pytest
 

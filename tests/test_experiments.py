@@ -1,4 +1,5 @@
 """The experiment runner on the shipped recordings (reduced: BigANT-like experiment, quick mixtures)."""
+
 import json
 from pathlib import Path
 
@@ -36,8 +37,7 @@ def test_summary_has_every_model_and_reference_rows(quick_bigant):
     assert e["train_conditions"] == [0.5] and e["test_conditions"] == {"lower": [0.25], "higher": [0.75]}
     for ts in ("lower", "higher"):
         rows = e["test_sets"][ts]
-        assert set(rows) == {"phase", "geometric", "gbr", "agbr", "gbr:paper", "train_mean", "ridge", "mean",
-                             "oracle"}
+        assert set(rows) == {"phase", "geometric", "gbr", "agbr", "gbr:paper", "train_mean", "ridge", "mean", "oracle"}
         n = {m: r["n_strides"] for m, r in rows.items()}
         assert len(set(n.values())) == 1 and n["mean"] >= 55  # same strides for every row: 2 trials × ~30
         # the mean row is 3/√2 by construction; the oracle (true v_b, measured strides) sits near 0
@@ -100,8 +100,11 @@ def test_protocol_file_is_the_tables_and_is_checked(tmp_path):
     proto = load_protocol()
     assert proto.variants == VARIANTS and proto.chosen == CHOSEN and proto.path == PROTOCOL_FILE
     assert set(CHOSEN) == {"bigant", "multipod"}
-    assert CHOSEN["multipod"] == {"geometric": "d12", "gbr": "cond-eiv-K10-classic-d12",
-                                  "agbr": "cond-eiv-K10-classic-d12-linear"}
+    assert CHOSEN["multipod"] == {
+        "geometric": "d12",
+        "gbr": "cond-eiv-K10-classic-d12",
+        "agbr": "cond-eiv-K10-classic-d12-linear",
+    }
     assert {f: len(v) for f, v in VARIANTS.items()} == {"phase": 1, "geometric": 3, "gbr": 35, "agbr": 51}
     label, opts, params = proto.variant("agbr", "cond-eiv-K10-classic-d8-refitK20")  # still a 3-tuple
     assert opts == {"feature_scale": "eiv", "shape_dims": 8}
@@ -109,10 +112,14 @@ def test_protocol_file_is_the_tables_and_is_checked(tmp_path):
     data = json.loads(PROTOCOL_FILE.read_text(encoding="utf-8"))
     bad = {
         "format": ({**data, "version": 99}, "version 1"),
-        "recipe": ({**data, "variants": {**data["variants"], "gbr": [{"label": "x", "recipe": "nope"}]}},
-                   "unknown recipe 'nope'"),
-        "dup": ({**data, "variants": {**data["variants"], "phase": [{"label": "a"}, {"label": "a"}]}},
-                "duplicate phase variant labels"),
+        "recipe": (
+            {**data, "variants": {**data["variants"], "gbr": [{"label": "x", "recipe": "nope"}]}},
+            "unknown recipe 'nope'",
+        ),
+        "dup": (
+            {**data, "variants": {**data["variants"], "phase": [{"label": "a"}, {"label": "a"}]}},
+            "duplicate phase variant labels",
+        ),
         "chosen": ({**data, "experiments": {"bigant": {"chosen": {"gbr": "nope"}}}}, "gbr has no variant 'nope'"),
         "key": ({**data, "variants": {"phase": [{"label": "a", "parms": {}}]}}, "unknown variant keys"),
         "family": ({**data, "variants": {"gpr": [{"label": "a"}]}}, "unknown model family 'gpr'"),
@@ -149,10 +156,25 @@ def test_cli_evaluate_writes_summary(tmp_path, capsys):
     md = tmp_path / "e.md"
     # a --config with a variant in the data file's form: Phase with 0 harmonics (a constant v_b)
     cfg = tmp_path / "cfg.json"
-    cfg.write_text(json.dumps({"variants": {"phase": [{"label": "h0", "params": {"n_harmonics": 0}}]},
-                               "examples": []}))
-    rc = main(["evaluate", "--recordings", str(ROOT), "--models", "phase", "geometric", "--config", str(cfg),
-               "--experiments", "bigant", "-o", str(out), "--markdown", str(md)])
+    cfg.write_text(json.dumps({"variants": {"phase": [{"label": "h0", "params": {"n_harmonics": 0}}]}, "examples": []}))
+    rc = main(
+        [
+            "evaluate",
+            "--recordings",
+            str(ROOT),
+            "--models",
+            "phase",
+            "geometric",
+            "--config",
+            str(cfg),
+            "--experiments",
+            "bigant",
+            "-o",
+            str(out),
+            "--markdown",
+            str(md),
+        ]
+    )
     assert rc == 0
     s = json.loads(out.read_text())
     rows = s["experiments"]["bigant"]["test_sets"]["higher"]
@@ -165,8 +187,11 @@ def test_cli_evaluate_writes_summary(tmp_path, capsys):
 
     ev = Evaluation.load(tmp_path / "evaluation.npz")
     es = ev.sets[("bigant", "higher")]
-    assert es.trials == [e["file"] for e in load_manifest(ROOT) if e["split"] == "test" and e["test_set"] == "higher"
-                         and e["experiment"] == "bigant"]
+    assert es.trials == [
+        e["file"]
+        for e in load_manifest(ROOT)
+        if e["split"] == "test" and e["test_set"] == "higher" and e["experiment"] == "bigant"
+    ]
     assert ev.examples == {} and ev.summary == s
     assert "wrote" in capsys.readouterr().out
 
@@ -175,10 +200,18 @@ def test_run_options_merge_the_config_and_reject_bad_keys(tmp_path, capsys):
     cfg = tmp_path / "cfg.json"
     cfg.write_text(json.dumps({"models": ["gbr"], "quick": True, "seeds": 3}))
     assert run_options(cfg, models=None, seeds=5, quick=False, select=False) == {
-        "models": ["gbr"], "quick": True, "seeds": 5, "select": False, "examples": ["branching"]}
-    for text, msg in (('{"model": ["gbr"]}', "unknown keys \\['model'\\]"), ("[1]", "must be a JSON object"),
-                      ('{"variants": {"phase": [["a", {}]]}}', "\\[label, pipeline options, params\\]"),
-                      ("{", "cannot read")):
+        "models": ["gbr"],
+        "quick": True,
+        "seeds": 5,
+        "select": False,
+        "examples": ["branching"],
+    }
+    for text, msg in (
+        ('{"model": ["gbr"]}', "unknown keys \\['model'\\]"),
+        ("[1]", "must be a JSON object"),
+        ('{"variants": {"phase": [["a", {}]]}}', "\\[label, pipeline options, params\\]"),
+        ("{", "cannot read"),
+    ):
         cfg.write_text(text)
         with pytest.raises(MocapFormatError, match=msg):
             run_options(cfg)
@@ -206,8 +239,11 @@ def test_recordings_without_ground_truth(tmp_path):
     # file keeps the missing truth as None
     from agbr_rerun.report import Evaluation, motility_data
 
-    entries = [dict(e, truth=None, file=str(ROOT / e["file"]), bodies_file=str(ROOT / e["bodies_file"]))
-               for e in load_manifest(ROOT) if e["experiment"] == "bigant" and e["seed"] % 10 == 1]
+    entries = [
+        dict(e, truth=None, file=str(ROOT / e["file"]), bodies_file=str(ROOT / e["bodies_file"]))
+        for e in load_manifest(ROOT)
+        if e["experiment"] == "bigant" and e["seed"] % 10 == 1
+    ]
     (tmp_path / "manifest.json").write_text(json.dumps(entries))
     res = run_experiments(tmp_path, models=["phase"])
     rows = res.summary["experiments"]["bigant"]["test_sets"]["lower"]

@@ -1,5 +1,6 @@
 """The benchmark-driven fast paths give the same results as the plain formulas they replace: batched TSV
 parsing, batched MCAP message assembly, GBR branch evidence from the conditional N(y | x)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -30,7 +31,9 @@ def test_batched_parse_equals_single_batch(tmp_path, monkeypatch, writer):
         np.testing.assert_allclose(np.nan_to_num(parts.markers), np.nan_to_num(trial.markers), atol=1e-9)
         assert np.isnan(parts.markers).any()  # the gaps came through the batch boundaries too
     else:
-        np.testing.assert_allclose(np.nan_to_num(parts.bodies["robot"]), np.nan_to_num(trial.bodies["robot"]), atol=1e-5)
+        np.testing.assert_allclose(
+            np.nan_to_num(parts.bodies["robot"]), np.nan_to_num(trial.bodies["robot"]), atol=1e-5
+        )
 
 
 def test_batched_parse_locates_bad_cell(tmp_path, monkeypatch):
@@ -60,10 +63,12 @@ def _joint_formula(model, X, y_prev):
     n = model.n_outputs_
     xs = (X - model.center_[n:]) / model.scale_[n:]
     ys = (y_prev - model.center_[:n]) / model.scale_[:n]
+
     def logpdf(Z, mu, S):
         d = Z[:, None, :] - mu[None]
         sol = np.linalg.solve(S[None], d[..., None])[..., 0]
         return -0.5 * (np.einsum("nkd,nkd->nk", d, sol) + np.linalg.slogdet(S)[1] + Z.shape[1] * np.log(2 * np.pi))
+
     lx = logpdf(xs, model.means_[:, n:], model.covariances_[:, n:, n:]) + np.log(model.weights_)
     lj = logpdf(np.hstack([ys, xs]), model.means_, model.covariances_) + np.log(model.weights_)
     logc = lx + model.gamma * (lj - lx)
@@ -81,8 +86,7 @@ def test_conditional_branch_evidence_equals_joint_density():
     rng = np.random.default_rng(4)
     K, D, n = 6, 9, 3
     mu = rng.normal(0, 2, (K, D))
-    A = rng.normal(size=(K, D, D)) / 3
-    S = A @ A.transpose(0, 2, 1) + 0.2 * np.eye(D)
+    rng.normal(size=(K, D, D))  # unused draw, kept so the samples below stay the ones the test was written on
     Z = mu[rng.integers(K, size=2000)] + rng.normal(size=(2000, D))
     model = GBR(K, slope="conditional", scale="std", gamma=0.7, guard=0.9).fit(Z[:, n:], Z[:, :n])
     y_prev = Z[:, :n] + rng.normal(0, 1.0, (2000, n))

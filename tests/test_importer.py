@@ -1,5 +1,6 @@
 """rerun-importer-agbr: run as the viewer runs it (path + flags, RRD on stdout) and through
 `rec.log_file_from_path`, then read what it produced with Rerun's own reader."""
+
 from __future__ import annotations
 
 import os
@@ -10,12 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rerun as rr
-
 from _env import child_env
+from _rrd import read_rrd, scalars
+
 from agbr_rerun.readers import write_qualisys_3d
 from agbr_rerun.synth.bigant import simulate_bigant
-
-from _rrd import read_rrd, scalars
 
 BIN = Path(sys.executable).with_name("rerun-importer-agbr")
 
@@ -50,8 +50,10 @@ def test_tsv_markers_pose_and_velocity_on_stdout(tsv):
     f = int(np.flatnonzero(np.isfinite(trial.markers).all(axis=(1, 2)))[0])
     # the TSV holds mm with 3 decimals: metres agree to 1e-6 (float32 in the recording)
     np.testing.assert_allclose(np.array(pos[f]), trial.markers[f], atol=2e-6)
-    names = [c["class_description"]["info"]["label"]
-             for c in next(filter(None, static["/world/markers"].column("AnnotationContext:context").to_pylist()))[0]]
+    names = [
+        c["class_description"]["info"]["label"]
+        for c in next(filter(None, static["/world/markers"].column("AnnotationContext:context").to_pylist()))[0]
+    ]
     assert names == trial.marker_names
     # body velocity from the file follows the simulator's true twist
     truth = tsv["sim"].truth.v_body

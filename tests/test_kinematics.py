@@ -1,9 +1,10 @@
 """Kinematics against a body on a known SE(2) path (and, when shipped, the hexapod recordings)."""
+
 import numpy as np
 import pytest
-
 from _kin_helpers import BODY, rigid_walker
-from agbr_rerun.errors import ModelError, MocapFormatError
+
+from agbr_rerun.errors import MocapFormatError, ModelError
 from agbr_rerun.kinematics import ShapeReducer, compute_kinematics, fill_gaps, runs
 from agbr_rerun.se2 import kabsch
 
@@ -155,8 +156,13 @@ def test_auto_window_is_longer_at_higher_noise_and_beats_the_fixed_window():
         # the choice sees only the markers; the truth only judges it
         assert (rms(auto, truth) <= rms(fixed, truth)).all(), (noise, rms(auto, truth), rms(fixed, truth))
         # and close to the best fixed window in hindsight (which needs the truth to find)
-        best = np.min([rms(compute_kinematics(trial, layout=BODY, smooth_s=w), truth)
-                       for w in (0.05, 0.1, 0.2, 0.3, 0.5, 0.7, 1.0)], axis=0)
+        best = np.min(
+            [
+                rms(compute_kinematics(trial, layout=BODY, smooth_s=w), truth)
+                for w in (0.05, 0.1, 0.2, 0.3, 0.5, 0.7, 1.0)
+            ],
+            axis=0,
+        )
         assert (rms(auto, truth) <= 1.3 * best).all(), (noise, rms(auto, truth), best)
         assert auto.windows["shape"] == fixed.windows["shape"]  # r, ṙ keep the fixed window
         np.testing.assert_array_equal(auto.shape_vel, fixed.shape_vel)

@@ -1,5 +1,6 @@
 """The package's layering rules (docs/architecture.md), checked on the source: which of its own packages
 and modules each one may import, and which third-party engines it may touch."""
+
 from __future__ import annotations
 
 import ast
@@ -12,7 +13,11 @@ BASE = {"errors", "config", "_version", "trial", "atomic", "npz"}
 
 #: unit (a top-level module or subpackage) → the other units it may import
 ALLOWED: dict[str, set[str]] = {
-    "errors": set(), "config": set(), "_version": set(), "npz": set(), "atomic": set(),
+    "errors": set(),
+    "config": set(),
+    "_version": set(),
+    "npz": set(),
+    "atomic": set(),
     "trial": {"errors"},
     "se2": {"errors"},
     "phase": {"errors"},
@@ -25,18 +30,35 @@ ALLOWED: dict[str, set[str]] = {
     "kinematics": BASE | {"markers", "se2"},
     "pipeline": BASE | {"evaluate", "kinematics", "markers", "models", "phase", "se2"},
     "synth": BASE | {"readers", "se2", "markers"},
-    "experiments": BASE | {"evaluate", "examples", "kinematics", "markers", "pipeline", "readers", "references",
-                           "se2", "synth", "models", "batch"},
+    "experiments": BASE
+    | {
+        "evaluate",
+        "examples",
+        "kinematics",
+        "markers",
+        "pipeline",
+        "readers",
+        "references",
+        "se2",
+        "synth",
+        "models",
+        "batch",
+    },
     "report": BASE | {"evaluate", "experiments", "pipeline", "se2"},
-    "rrd": BASE | {"annotation", "evaluate", "markers", "pipeline", "readers", "se2", "read_trial", "annotate",
-                   "load_model"},
+    "rrd": BASE
+    | {"annotation", "evaluate", "markers", "pipeline", "readers", "se2", "read_trial", "annotate", "load_model"},
     "annotation": BASE | {"batch", "evaluate", "pipeline", "readers", "rrd"},
     "convert": BASE | {"mcap_io", "readers", "batch"},
     "batch": BASE,
 }
 #: third-party engines and the only units that may import them
-ENGINES = {"rerun": {"rrd", "annotation", "cli"}, "matplotlib": {"report", "examples"},
-           "dask": {"batch"}, "distributed": {"batch"}, "ezc3d": {"readers"}}
+ENGINES = {
+    "rerun": {"rrd", "annotation", "cli"},
+    "matplotlib": {"report", "examples"},
+    "dask": {"batch"},
+    "distributed": {"batch"},
+    "ezc3d": {"readers"},
+}
 
 
 def _imports(path: Path, parts: list[str]) -> set[str]:

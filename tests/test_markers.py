@@ -1,5 +1,6 @@
 """Marker roles: the body named or found (most rigid steady cluster), marker maps, the vertical axis and
 treadmill belts — on synthetic robots with known layout and on the public runner data in ../shared/data."""
+
 from __future__ import annotations
 
 import subprocess
@@ -10,16 +11,23 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 import pytest
+from _env import child_env
 
 from agbr_rerun.errors import MocapFormatError, ModelError
-from agbr_rerun.markers import (MarkerRoles, Treadmill, add_belt_travel, choose_body, detect_up, estimate_belt,
-                                make_z_up, rigid_clusters)
+from agbr_rerun.markers import (
+    MarkerRoles,
+    Treadmill,
+    add_belt_travel,
+    choose_body,
+    detect_up,
+    estimate_belt,
+    make_z_up,
+    rigid_clusters,
+)
 from agbr_rerun.pipeline import MotilityPipeline, load_model
 from agbr_rerun.readers import write_qualisys_3d
 from agbr_rerun.synth import simulate_bigant
 from agbr_rerun.trial import Trial
-
-from _env import child_env
 
 GAIT = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "gait"
 needs_gait = pytest.mark.skipif(not GAIT.is_dir(), reason="../shared/data/gait (public runner data) not present")
@@ -34,8 +42,9 @@ def bigant():
 def _anonymous(trial: Trial) -> Trial:
     """The trial with its markers relabelled M00, M01, ... (no body* names), in reversed order."""
     order = list(range(len(trial.marker_names)))[::-1]
-    return replace(trial, markers=trial.markers[:, order], marker_names=[f"M{i:02d}" for i in range(len(order))],
-                   bodies={})
+    return replace(
+        trial, markers=trial.markers[:, order], marker_names=[f"M{i:02d}" for i in range(len(order))], bodies={}
+    )
 
 
 def _runner(speed: str) -> Trial:
@@ -65,7 +74,9 @@ def test_default_rule_and_named_body(bigant):
 
 def test_rigid_cluster_finds_the_body_of_an_anonymous_robot(bigant):
     anon = _anonymous(bigant)
-    truth = [f"M{len(anon.marker_names) - 1 - i:02d}" for i, n in enumerate(bigant.marker_names) if n.startswith("body")]
+    truth = [
+        f"M{len(anon.marker_names) - 1 - i:02d}" for i, n in enumerate(bigant.marker_names) if n.startswith("body")
+    ]
     c = choose_body(anon, MarkerRoles())
     assert sorted(c.body) == sorted(truth)
     assert c.reason.startswith("most rigid cluster") and "--body-markers" in c.describe()
@@ -82,13 +93,20 @@ def test_no_rigid_group_is_a_clear_error():
 
 def test_marker_map_toml(tmp_path, bigant):
     good = tmp_path / "map.toml"
-    good.write_text('body = ["front", "rear", "left"]\nup = "y"\n[rename]\nbody_front_left = "front"\n'
-                    'body_rear_left = "rear"\nbody_front_right = "left"\n')
+    good.write_text(
+        'body = ["front", "rear", "left"]\nup = "y"\n[rename]\nbody_front_left = "front"\n'
+        'body_rear_left = "rear"\nbody_front_right = "left"\n'
+    )
     roles = MarkerRoles.load(good)
     assert roles.body == ("front", "rear", "left") and roles.up == "y" and roles.rename["body_rear_left"] == "rear"
     assert MarkerRoles.from_json(roles.to_json()) == roles
-    for text, problem in (('body = ["a", "b"]', "needs >= 3 markers"), ("colour = 1", "unknown keys"),
-                          ('body = "abc"', "non-empty list"), ('up = "w"', "up axis"), ("body = [", "not a valid TOML")):
+    for text, problem in (
+        ('body = ["a", "b"]', "needs >= 3 markers"),
+        ("colour = 1", "unknown keys"),
+        ('body = "abc"', "non-empty list"),
+        ('up = "w"', "up axis"),
+        ("body = [", "not a valid TOML"),
+    ):
         bad = tmp_path / "bad.toml"
         bad.write_text(text)
         with pytest.raises(MocapFormatError, match=problem) as err:
@@ -149,8 +167,16 @@ def test_cli_fit_names_the_body_and_never_tracebacks(tmp_path, bigant):
     agbr = Path(sys.executable).with_name("agbr")
     tsv = tmp_path / "anon.tsv"
     write_qualisys_3d(_anonymous(bigant), tsv)
-    run = lambda *a: subprocess.run([str(agbr), *map(str, a)], capture_output=True, text=True,  # noqa: E731
-                                    env=child_env(), timeout=300)
+
+    def run(*a):
+        return subprocess.run(
+            [str(agbr), *map(str, a)],
+            capture_output=True,
+            text=True,  # noqa: E731
+            env=child_env(),
+            timeout=300,
+        )
+
     res = run("fit", tsv, "--model", "phase", "-o", tmp_path / "m.npz")
     assert res.returncode == 0, res.stderr
     assert "body: " in res.stdout and "(most rigid cluster; pass --body-markers to choose)" in res.stdout

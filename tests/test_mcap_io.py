@@ -1,4 +1,5 @@
 """MCAP store: bit-exact round trips, official decoders, and Rerun's own MCAP importer."""
+
 from __future__ import annotations
 
 import json
@@ -8,13 +9,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _env import child_env
+from _mocap_fixtures import make_trial
 from mcap.reader import make_reader
 from mcap.writer import Writer
 from mcap_protobuf.decoder import DecoderFactory
 from scipy.spatial.transform import Rotation
 
-from _env import child_env
-from _mocap_fixtures import make_trial
 from agbr_rerun import read_trial
 from agbr_rerun.errors import MocapFormatError
 from agbr_rerun.mcap_io import read_mcap, read_mcap_metadata, write_mcap
@@ -77,8 +78,13 @@ def test_rerun_mcap_import_gives_points_per_marker_per_frame(tmp_path, tsv_trial
     path = write_mcap(tsv_trial, tmp_path / "walk.mcap")
     rrd = tmp_path / "walk.rrd"
     env = child_env()
-    subprocess.run([str(RERUN), "mcap", "convert", str(path), "-o", str(rrd)], check=True, env=env,
-                   capture_output=True, timeout=120)
+    subprocess.run(
+        [str(RERUN), "mcap", "convert", str(path), "-o", str(rrd)],
+        check=True,
+        env=env,
+        capture_output=True,
+        timeout=120,
+    )
     positions, transforms = [], 0
     for chunk in RrdReader(str(rrd)).stream():
         batch = chunk.to_record_batch()
@@ -136,16 +142,22 @@ def test_foreign_pointcloud_layout_is_read_by_its_fields(tmp_path):
     with open(path, "wb") as fh:
         w = Writer(fh)
         w.start()
-        schema = w.register_schema("foxglove.PointCloud", "protobuf",
-                                   build_file_descriptor_set(PointCloud).SerializeToString())
+        schema = w.register_schema(
+            "foxglove.PointCloud", "protobuf", build_file_descriptor_set(PointCloud).SerializeToString()
+        )
         channel = w.register_channel("/mocap/markers", "protobuf", schema)
         for i, frame in enumerate(pts):
             padded = np.zeros((2, 5))
             padded[:, [2, 0, 4]] = frame  # x at byte 16, y at 0, z at 32; stride 40
-            msg = PointCloud(point_stride=40, data=padded.tobytes(), fields=[
-                PackedElementField(name="y", offset=0, type=PackedElementField.FLOAT64),
-                PackedElementField(name="x", offset=16, type=PackedElementField.FLOAT64),
-                PackedElementField(name="z", offset=32, type=PackedElementField.FLOAT64)])
+            msg = PointCloud(
+                point_stride=40,
+                data=padded.tobytes(),
+                fields=[
+                    PackedElementField(name="y", offset=0, type=PackedElementField.FLOAT64),
+                    PackedElementField(name="x", offset=16, type=PackedElementField.FLOAT64),
+                    PackedElementField(name="z", offset=32, type=PackedElementField.FLOAT64),
+                ],
+            )
             w.add_message(channel, i * 10_000_000, msg.SerializeToString(), i * 10_000_000, i)
         w.add_metadata("agbr.trial", {"marker_names": '["a", "b"]', "rate": "100.0", "n_frames": "2"})
         w.finish()
@@ -184,9 +196,18 @@ def _full_trial(n_frames=60, n_samples=2500, start_time=START) -> Trial:
     values[7, 1] = np.nan
     analog = Analog(1000.0, values, ["Fz", "EMG 1", "trigger"], ["N", "mV", ""], np.arange(n_samples) / 1000.0)
     events = [Event("Foot Strike", 0.1, 12, "Left"), Event("start", 0.0, 0), Event("Foot Off", 0.3125, 38, "Right")]
-    return Trial(base.times, base.markers, base.marker_names, base.rate, bodies=base.bodies,
-                 conditions=base.conditions, source={"path": "walk.c3d", "format": "c3d", "header": {"a": [1, 2]}},
-                 start_time=start_time, events=events, analog=analog)
+    return Trial(
+        base.times,
+        base.markers,
+        base.marker_names,
+        base.rate,
+        bodies=base.bodies,
+        conditions=base.conditions,
+        source={"path": "walk.c3d", "format": "c3d", "header": {"a": [1, 2]}},
+        start_time=start_time,
+        events=events,
+        analog=analog,
+    )
 
 
 def _assert_same(back: Trial, trial: Trial) -> None:
@@ -209,13 +230,18 @@ def _assert_same(back: Trial, trial: Trial) -> None:
 def test_start_time_events_and_analog_round_trip_bit_exact(tmp_path):
     trial = _full_trial()
     for compression in ("lz4", "zstd", "none"):
-        _assert_same(read_mcap(write_mcap(trial, tmp_path / f"full.{compression}.mcap", compression=compression)),
-                     trial)
+        _assert_same(
+            read_mcap(write_mcap(trial, tmp_path / f"full.{compression}.mcap", compression=compression)), trial
+        )
     meta = read_mcap_metadata(tmp_path / "full.lz4.mcap")
     assert meta["start_time"] == "1767225600.089" and meta["layout_version"] == "1"
     assert json.loads(meta["events"])[0] == ["start", 0.0, 0, ""]
-    assert json.loads(meta["analog"]) == {"rate": 1000.0, "names": ["Fz", "EMG 1", "trigger"],
-                                          "units": ["N", "mV", ""], "n_samples": 2500}
+    assert json.loads(meta["analog"]) == {
+        "rate": 1000.0,
+        "names": ["Fz", "EMG 1", "trigger"],
+        "units": ["N", "mV", ""],
+        "n_samples": 2500,
+    }
 
 
 def test_log_times_are_the_capture_clock_when_the_start_time_is_known(tmp_path):
@@ -264,8 +290,11 @@ def test_analog_channel_decodes_with_the_official_reader_in_blocks(tmp_path):
     assert [d.n_samples for _c, _m, d in blocks] == [1024, 1024, 452]
     assert list(blocks[1][2].names) == ["Fz", "EMG 1", "trigger"] and list(blocks[1][2].units) == ["N", "mV", ""]
     for _c, m, d in blocks:
-        assert d.timestamp.seconds * 10**9 + d.timestamp.nanos == m.log_time == blocks[0][1].log_time + round(
-            d.first_sample / 1000.0 * 1e9)
+        assert (
+            d.timestamp.seconds * 10**9 + d.timestamp.nanos
+            == m.log_time
+            == blocks[0][1].log_time + round(d.first_sample / 1000.0 * 1e9)
+        )
 
 
 def test_rerun_converts_a_file_with_analog_and_events(tmp_path):
@@ -274,8 +303,13 @@ def test_rerun_converts_a_file_with_analog_and_events(tmp_path):
     trial = _full_trial()
     path = write_mcap(trial, tmp_path / "full.mcap")
     rrd = tmp_path / "full.rrd"
-    done = subprocess.run([str(RERUN), "mcap", "convert", str(path), "-o", str(rrd)], env=child_env(),
-                          capture_output=True, timeout=120, check=False)
+    done = subprocess.run(
+        [str(RERUN), "mcap", "convert", str(path), "-o", str(rrd)],
+        env=child_env(),
+        capture_output=True,
+        timeout=120,
+        check=False,
+    )
     assert done.returncode == 0, done.stderr.decode()[-2000:]
     analog_rows, points = 0, 0
     for chunk in RrdReader(str(rrd)).stream():
@@ -303,11 +337,13 @@ def test_damaged_analog_blocks_or_metadata_are_typed_errors(tmp_path):
             if schema.id not in schemas:
                 schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
             if channel.id not in channels:
-                channels[channel.id] = w.register_channel(channel.topic, channel.message_encoding,
-                                                          schemas[schema.id], channel.metadata)
+                channels[channel.id] = w.register_channel(
+                    channel.topic, channel.message_encoding, schemas[schema.id], channel.metadata
+                )
             if not (channel.topic == "/mocap/analog" and message.sequence == 1):
-                w.add_message(channels[channel.id], message.log_time, message.data, message.publish_time,
-                              message.sequence)
+                w.add_message(
+                    channels[channel.id], message.log_time, message.data, message.publish_time, message.sequence
+                )
         src.seek(0)
         for record in make_reader(src).iter_metadata():
             w.add_metadata(record.name, dict(record.metadata))

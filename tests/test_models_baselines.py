@@ -1,4 +1,5 @@
 """Phase and Geometric models against constructed ground truth."""
+
 from __future__ import annotations
 
 import numpy as np

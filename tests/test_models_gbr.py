@@ -1,4 +1,5 @@
 """GBR / A-GBR against constructed ground truth and against the independent `gmr` package."""
+
 from __future__ import annotations
 
 import gmr
@@ -50,14 +51,21 @@ def test_branch_weights_are_the_papers_joint_densities():
     m = GBR.from_gmm(w, mu, S, 2, evidence="current", guard=None)
     Z = mu[rng.integers(4, size=30)] + rng.normal(size=(30, 5))
     c = np.stack([w[k] * multivariate_normal(mu[k], S[k]).pdf(Z) for k in range(4)], axis=1)
-    np.testing.assert_allclose(m.responsibilities(Z[:, 2:], y_prev=Z[:, :2]), c / c.sum(1, keepdims=True),
-                               rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(
+        m.responsibilities(Z[:, 2:], y_prev=Z[:, :2]), c / c.sum(1, keepdims=True), rtol=1e-9, atol=1e-12
+    )
     # evidence at the previous inputs: w_k N(x) N(y_p | x_prev) under component k
     Xp = Z[:, 2:] + 0.3 * rng.normal(size=(30, 3))
     mp = GBR.from_gmm(w, mu, S, 2, evidence="previous", guard=None)
     cx = np.stack([w[k] * multivariate_normal(mu[k, 2:], S[k, 2:, 2:]).pdf(Z[:, 2:]) for k in range(4)], 1)
-    cond = np.stack([multivariate_normal(mu[k], S[k]).pdf(np.hstack([Z[:, :2], Xp]))
-                     / multivariate_normal(mu[k, 2:], S[k, 2:, 2:]).pdf(Xp) for k in range(4)], 1)
+    cond = np.stack(
+        [
+            multivariate_normal(mu[k], S[k]).pdf(np.hstack([Z[:, :2], Xp]))
+            / multivariate_normal(mu[k, 2:], S[k, 2:, 2:]).pdf(Xp)
+            for k in range(4)
+        ],
+        1,
+    )
     want = cx * cond / (cx * cond).sum(1, keepdims=True)
     np.testing.assert_allclose(mp.responsibilities(Z[:, 2:], Z[:, :2], X_prev=Xp), want, rtol=1e-9, atol=1e-12)
 
@@ -223,11 +231,11 @@ def test_rollout_batched_equals_one_stride_at_a_time(gait_data):
     assert res.y.shape == (3, L, 3) and res.weights.shape == (3, L, 20)
     np.testing.assert_allclose(res.weights.sum(axis=-1), 1.0, atol=1e-12)
     for s in range(3):
-        one = m.rollout(Xs[s:s + 1], y0[s:s + 1])[0]
+        one = m.rollout(Xs[s : s + 1], y0[s : s + 1])[0]
         np.testing.assert_allclose(one, res.y[s], atol=1e-10)
-        seq, yp = [], y0[s:s + 1]  # the definition: feed each prediction back as y_prev
+        seq, yp = [], y0[s : s + 1]  # the definition: feed each prediction back as y_prev
         for t in range(L):
-            yp = m.predict(Xs[s, t:t + 1], yp)
+            yp = m.predict(Xs[s, t : t + 1], yp)
             seq.append(yp[0])
         np.testing.assert_allclose(np.array(seq), res.y[s], atol=1e-10)
     assert rms(res.y.reshape(-1, 3), vte[: 3 * L]) < 3 * 6 * NOISE
@@ -237,12 +245,10 @@ def test_guard_fires_on_absurd_start_and_recovers(gait_data):
     (Xtr, ytr, _), (Xte, _, vte) = gait_data
     Xs, v = Xte[:100][None], vte[:100]
     y0 = v[:1] + 200.0  # far from every component's conditional
-    guarded = GBR(n_components=20, guard=0.999, evidence="previous").fit(Xtr, ytr).rollout(
-        Xs, y0, return_weights=True)
+    guarded = GBR(n_components=20, guard=0.999, evidence="previous").fit(Xtr, ytr).rollout(Xs, y0, return_weights=True)
     assert guarded.guard_fired[0, 0] and 0 < guarded.guard_rate < 0.2
     assert rms(guarded.y[0, 5:], v[5:]) < 3 * 6 * NOISE
-    plain = GBR(n_components=20, guard=None, evidence="previous").fit(Xtr, ytr).rollout(
-        Xs, y0, return_weights=True)
+    plain = GBR(n_components=20, guard=None, evidence="previous").fit(Xtr, ytr).rollout(Xs, y0, return_weights=True)
     assert not plain.guard_fired.any()
 
 
@@ -280,8 +286,9 @@ def test_agbr_augmentation_follows_paper_steps():
     aug, counts = first.augment(Z, np.random.default_rng(0))
     # The unit-sphere weights keep each member's covariance; v and ṙ deviations are scaled by β,
     # r not. Members (m ≤ 1) are a truncated Gaussian: compare with the members' own spread.
-    members = Z[np.einsum("nd,de,ne->n", Z - gb.means_[0], np.linalg.inv(gb.covariances_[0]),
-                          Z - gb.means_[0]) / 3 <= 1]
+    members = Z[
+        np.einsum("nd,de,ne->n", Z - gb.means_[0], np.linalg.inv(gb.covariances_[0]), Z - gb.means_[0]) / 3 <= 1
+    ]
     ratio = aug.std(axis=0) / members.std(axis=0)
     np.testing.assert_allclose(ratio, [1.5, 1.0, 1.5], rtol=0.06)
     assert counts.sum() == len(aug)
@@ -298,7 +305,8 @@ def test_agbr_extrapolates_to_faster_strides_better_than_gbr():
             m = cls(n_components=30, evidence="previous", random_state=seed).fit(Xtr, ytr)
             errs.setdefault((name, "classic"), []).append(rms(m.predict(Xhi), vhi))
             errs.setdefault((name, "branching"), []).append(
-                rms(m.predict(Xhi, previous(yhi), X_prev=previous(Xhi)), vhi))
+                rms(m.predict(Xhi, previous(yhi), X_prev=previous(Xhi)), vhi)
+            )
     for weights in ("classic", "branching"):
         assert np.mean(errs["agbr", weights]) < np.mean(errs["gbr", weights])
         assert np.mean(errs["agbr", weights]) < 5 * 6 * NOISE  # still a usable model out of range
@@ -322,8 +330,11 @@ def two_linear_components(n=8000, seed=7):
 
 def mixture_of(Z, lab):
     ks = np.unique(lab)
-    return (np.array([np.mean(lab == k) for k in ks]), np.array([Z[lab == k].mean(0) for k in ks]),
-            np.array([np.cov(Z[lab == k].T) for k in ks]))
+    return (
+        np.array([np.mean(lab == k) for k in ks]),
+        np.array([Z[lab == k].mean(0) for k in ks]),
+        np.array([np.cov(Z[lab == k].T) for k in ks]),
+    )
 
 
 def ols_slopes(Z, n_out=2):
@@ -345,7 +356,7 @@ def test_agbr_augmented_points_follow_each_components_linear_relation(mode):
     member = m.members(Z)
     off = np.r_[0, np.cumsum(counts)]
     for k in range(2):
-        mem, new = Z[member[:, k]], aug[off[k]:off[k + 1]]
+        mem, new = Z[member[:, k]], aug[off[k] : off[k + 1]]
         assert len(new) == len(mem) == counts[k] and (lab[member[:, k]] == k).all()
         B, res = ols_slopes(new)
         want_r = beta * A[k][:, 0] if mode == "paper" else A[k][:, 0]
@@ -370,8 +381,12 @@ def test_agbr_membership_and_counts_match_a_direct_computation():
     g = GBR(n_components=3, scale="std", slope="conditional").fit(X, y)  # = A-GBR's first fit
     Zs = (np.hstack([y, X]) - g.center_) / g.scale_
     D = Zs.shape[1]
-    N = np.array([sum((z - g.means_[k]) @ np.linalg.inv(g.covariances_[k]) @ (z - g.means_[k]) / D <= 1 for z in Zs)
-                  for k in range(3)])
+    N = np.array(
+        [
+            sum((z - g.means_[k]) @ np.linalg.inv(g.covariances_[k]) @ (z - g.means_[k]) / D <= 1 for z in Zs)
+            for k in range(3)
+        ]
+    )
     want = np.where(N >= c, np.ceil(alpha * N), 0).astype(int)
     assert (N < c).any() and (N >= c).any()  # both branches of the N_k ≥ c rule are exercised
     np.testing.assert_array_equal(a.augmented_per_component_, want)
@@ -402,12 +417,15 @@ def test_agbr_paper_recipe_is_the_papers_steps_3_and_4():
             b = bt[j] / np.sqrt(np.sum(bt[j] ** 2))
             pts = Ck[picks[j]]
             v = mu[k, :n_v] + beta * sum(b[i] * (pts[i, :n_v] - mu[k, :n_v]) for i in range(c))
-            r = mu[k, n_v:n_v + n_r] + sum(b[i] * (pts[i, n_v:n_v + n_r] - mu[k, n_v:n_v + n_r]) for i in range(c))
-            rd = mu[k, n_v + n_r:] + beta * sum(b[i] * (pts[i, n_v + n_r:] - mu[k, n_v + n_r:]) for i in range(c))
+            r = mu[k, n_v : n_v + n_r] + sum(
+                b[i] * (pts[i, n_v : n_v + n_r] - mu[k, n_v : n_v + n_r]) for i in range(c)
+            )
+            rd = mu[k, n_v + n_r :] + beta * sum(b[i] * (pts[i, n_v + n_r :] - mu[k, n_v + n_r :]) for i in range(c))
             ref.append(np.r_[v, r, rd])
     np.testing.assert_allclose(got, np.array(ref), rtol=0, atol=1e-10)
     from agbr_rerun.experiments import VARIANTS
-    (_, opts, params), = [v for v in VARIANTS["agbr"] if v[0] == "paper"]
+
+    ((_, opts, params),) = [v for v in VARIANTS["agbr"] if v[0] == "paper"]
     paper = AGBR(**params)
     assert opts == {} and paper.n_components == 60 and (paper.alpha, paper.beta, paper.c) == (1.0, 1.2, 5)
     assert (paper.slope, paper.tls, paper.scale, paper.guard, paper.gamma) == ("tls", "plain", "std", None, 1.0)
@@ -496,26 +514,31 @@ def test_every_parameter_has_a_constraint():
         assert set(cls._parameter_constraints) == set(cls().get_params()), cls.__name__
 
 
-@pytest.mark.parametrize(("model", "message"), [
-    (GBR(slope="x"), "GBR: slope must be one of 'tls', 'conditional', 'eiv', got 'x'"),
-    (GBR(n_components=0), "GBR: n_components must be an integer >= 1, got 0"),
-    (GBR(n_components=2.0), "GBR: n_components must be an integer >= 1, got 2.0"),
-    (GBR(guard=1.0), "GBR: guard must be None or a number in (0, 1), got 1.0"),
-    (GBR(scale="mad"), ("GBR: scale must be one of 'noise', 'std', 'none' or an array (D,) of positive column "
-                        "scales, got 'mad'")),
-    (GBR(branching="yes"), "GBR: branching must be True or False, got 'yes'"),
-    (GBR(tls_max_gain=0), "GBR: tls_max_gain must be None or a number > 0, got 0"),
-    (GBR(evidence="next"), "GBR: evidence must be one of 'current', 'previous', got 'next'"),
-    (GBR(slope="eiv", scale="none"), "GBR: slope='eiv' needs noise-scaled coordinates"),
-    (AGBR(alpha=0), "AGBR: alpha must be a number > 0, got 0"),
-    (AGBR(c=2.5), "AGBR: c must be an integer >= 1, got 2.5"),
-    (AGBR(extrapolate="r"), "AGBR: extrapolate must be one of 'paper', 'all', 'linear', got 'r'"),
-    (AGBR(velocity_columns=[1.5]), "AGBR: velocity_columns must be None or an array of column indices into X"),
-    (AGBR(slope="ols"), "AGBR: slope must be one of"),
-    (PhaseModel(n_harmonics=-1), "PhaseModel: n_harmonics must be an integer >= 0, got -1"),
-    (GeometricModel(n_bins=0), "GeometricModel: n_bins must be an integer >= 1, got 0"),
-    (GeometricModel(ridge=float("nan")), "GeometricModel: ridge must be a number >= 0, got nan"),
-])
+@pytest.mark.parametrize(
+    ("model", "message"),
+    [
+        (GBR(slope="x"), "GBR: slope must be one of 'tls', 'conditional', 'eiv', got 'x'"),
+        (GBR(n_components=0), "GBR: n_components must be an integer >= 1, got 0"),
+        (GBR(n_components=2.0), "GBR: n_components must be an integer >= 1, got 2.0"),
+        (GBR(guard=1.0), "GBR: guard must be None or a number in (0, 1), got 1.0"),
+        (
+            GBR(scale="mad"),
+            ("GBR: scale must be one of 'noise', 'std', 'none' or an array (D,) of positive column scales, got 'mad'"),
+        ),
+        (GBR(branching="yes"), "GBR: branching must be True or False, got 'yes'"),
+        (GBR(tls_max_gain=0), "GBR: tls_max_gain must be None or a number > 0, got 0"),
+        (GBR(evidence="next"), "GBR: evidence must be one of 'current', 'previous', got 'next'"),
+        (GBR(slope="eiv", scale="none"), "GBR: slope='eiv' needs noise-scaled coordinates"),
+        (AGBR(alpha=0), "AGBR: alpha must be a number > 0, got 0"),
+        (AGBR(c=2.5), "AGBR: c must be an integer >= 1, got 2.5"),
+        (AGBR(extrapolate="r"), "AGBR: extrapolate must be one of 'paper', 'all', 'linear', got 'r'"),
+        (AGBR(velocity_columns=[1.5]), "AGBR: velocity_columns must be None or an array of column indices into X"),
+        (AGBR(slope="ols"), "AGBR: slope must be one of"),
+        (PhaseModel(n_harmonics=-1), "PhaseModel: n_harmonics must be an integer >= 0, got -1"),
+        (GeometricModel(n_bins=0), "GeometricModel: n_bins must be an integer >= 1, got 0"),
+        (GeometricModel(ridge=float("nan")), "GeometricModel: ridge must be a number >= 0, got nan"),
+    ],
+)
 def test_bad_parameters_are_named_before_any_work(model, message):
     X, y = np.zeros((5, 4)), np.zeros((5, 3))  # far too few rows: the parameters are checked first
     with pytest.raises(ModelError) as err:

@@ -1,8 +1,9 @@
 """Phase estimation against the known leg phase of hand-built walkers (and shipped recordings when present)."""
+
 import numpy as np
 import pytest
-
 from _kin_helpers import rigid_walker
+
 from agbr_rerun.errors import ModelError
 from agbr_rerun.kinematics import ShapeReducer, compute_kinematics
 from agbr_rerun.phase import PhaseEstimator, stride_starts
@@ -65,7 +66,9 @@ def test_jitter_at_section_does_not_add_strides():
 
 def test_bad_inputs():
     with pytest.raises(ModelError, match="cycles"):
-        PhaseEstimator().fit([np.random.default_rng(0).normal(size=(10, 3)).cumsum(0) * 0 + np.arange(10)[:, None]], 120)
+        PhaseEstimator().fit(
+            [np.random.default_rng(0).normal(size=(10, 3)).cumsum(0) * 0 + np.arange(10)[:, None]], 120
+        )
     with pytest.raises(ModelError):
         PhaseEstimator().fit([np.full((100, 2), np.nan)], 120)
     with pytest.raises(ModelError, match="not fitted"):
@@ -93,8 +96,14 @@ def _shipped(experiment):
     for t, e in zip(trials, entries):
         f = p.features(t)
         with np.load(root / e["truth"], allow_pickle=False) as z:
-            out.append((e["file"], circ_rms_after_offset(f.phase, z["phase"]),
-                        len(f.stride_starts) - 1, len(z["stride_starts"]) - 1))
+            out.append(
+                (
+                    e["file"],
+                    circ_rms_after_offset(f.phase, z["phase"]),
+                    len(f.stride_starts) - 1,
+                    len(z["stride_starts"]) - 1,
+                )
+            )
     return out
 
 

@@ -1,4 +1,5 @@
 """MotilityPipeline on the shipped BigANT-like recordings (ground truth from the .truth.npz files)."""
+
 import json
 from pathlib import Path
 
@@ -67,13 +68,14 @@ def test_prediction_record_is_consistent(fitted):
     assert S >= 25 and pr.stride_valid.sum() >= S - 3
     inside = np.zeros(T, bool)
     for i in np.flatnonzero(pr.stride_valid):
-        inside[pr.stride_starts[i]:pr.stride_starts[i + 1]] = True
+        inside[pr.stride_starts[i] : pr.stride_starts[i + 1]] = True
     assert np.isfinite(pr.v_rollout[inside]).all() and np.isnan(pr.v_rollout[~inside]).all()
     np.testing.assert_allclose(pr.weights[inside].sum(axis=1), 1.0, atol=1e-9)
     assert pr.guard_fired.dtype == bool and pr.guard_fired.shape == (T,)
     # disp_true is the measured v_b integrated over each stride from the stride's start frame
-    np.testing.assert_allclose(pr.disp_true[pr.stride_valid],
-                               stride_displacements(pr.v_body, pr.stride_starts, 1 / held.rate)[pr.stride_valid])
+    np.testing.assert_allclose(
+        pr.disp_true[pr.stride_valid], stride_displacements(pr.v_body, pr.stride_starts, 1 / held.rate)[pr.stride_valid]
+    )
     # the measured stride displacement agrees with the true v_b integrated over the same frames
     truth_disp = stride_displacements(held_v, pr.stride_starts, 1 / held.rate)[pr.stride_valid]
     assert np.abs(truth_disp - pr.disp_true[pr.stride_valid]).max(axis=0)[0] < 0.01  # m, per stride
@@ -91,13 +93,17 @@ def test_prediction_record_carries_the_stride_covariances(fitted):
         assert (np.linalg.eigvalsh(pr.disp_cov[ok]) > 0).all()
         f = p.features(held)
         batch = stride_batch(pr.stride_starts, np.flatnonzero(ok))
-        y, cov = p.model.rollout(batch.gather(f.X), pr.v_body[pr.stride_starts[:-1][ok] - 1],
-                                 phase=batch.gather(f.phase), return_cov=True)
-        np.testing.assert_allclose(pr.disp_cov[ok], stride_displacement_cov(y, cov, batch.inside, 1 / held.rate),
-                                   rtol=1e-12, atol=0)
+        y, cov = p.model.rollout(
+            batch.gather(f.X), pr.v_body[pr.stride_starts[:-1][ok] - 1], phase=batch.gather(f.phase), return_cov=True
+        )
+        np.testing.assert_allclose(
+            pr.disp_cov[ok], stride_displacement_cov(y, cov, batch.inside, 1 / held.rate), rtol=1e-12, atol=0
+        )
         white = p.predict_trial(held, correlation=0.0)
         np.testing.assert_array_equal(white.disp_pred, pr.disp_pred)
-        assert (np.diagonal(white.disp_cov[ok], axis1=1, axis2=2) < np.diagonal(pr.disp_cov[ok], axis1=1, axis2=2)).all()
+        assert (
+            np.diagonal(white.disp_cov[ok], axis1=1, axis2=2) < np.diagonal(pr.disp_cov[ok], axis1=1, axis2=2)
+        ).all()
         try:
             p.model.set_disp_cov_scale([2.0, 1.0, 0.5])
             scaled = p.predict_trial(held)
@@ -159,8 +165,9 @@ def test_agbr_warm_start_on_eiv_scaled_features(hexapod):
     params = {"n_components": 30, "slope": "conditional", "branching": False}
     err, iters = {}, {}
     for warm in (True, False):
-        p = MotilityPipeline("agbr", model_params={**params, "warm_start": warm}, feature_scale="eiv",
-                             shape_dims=8).fit([tr])
+        p = MotilityPipeline(
+            "agbr", model_params={**params, "warm_start": warm}, feature_scale="eiv", shape_dims=8
+        ).fit([tr])
         err[warm], iters[warm] = _map_error(p.predict_trial(held).v_onestep, held_v), p.model.n_iter_
         assert p.model.n_augmented_ > 0 and p.model.converged_
     # measured: map error 0.487 (warm) vs 0.664 (cold); refit EM iterations 12 vs 24
@@ -183,8 +190,18 @@ def test_trial_with_other_markers_names_file_and_model(fitted):
 
     pipes, held, _ = fitted
     keep = [i for i, n in enumerate(held.marker_names) if n != held.marker_names[-1]]  # drop one foot marker
-    fewer = Trial(held.times, held.markers[:, keep], [held.marker_names[i] for i in keep], held.rate,
-                  held.bodies, held.conditions, {**held.source, "path": "/lab/fewer.tsv"})
-    with pytest.raises(ModelError, match=r"/lab/fewer\.tsv: shape markers \['\w+'\] are not in the file, but model "
-                                         r"'phase' was fitted on them"):
+    fewer = Trial(
+        held.times,
+        held.markers[:, keep],
+        [held.marker_names[i] for i in keep],
+        held.rate,
+        held.bodies,
+        held.conditions,
+        {**held.source, "path": "/lab/fewer.tsv"},
+    )
+    with pytest.raises(
+        ModelError,
+        match=r"/lab/fewer\.tsv: shape markers \['\w+'\] are not in the file, but model "
+        r"'phase' was fitted on them",
+    ):
         pipes["phase"].predict_trial(fewer)

@@ -1,5 +1,6 @@
 """The frozen protocol: protocol seed and replicate experiments in the data file, replicate seeds disjoint
 from the shipped recordings, model configurations named, and selection averaged over seeds."""
+
 from __future__ import annotations
 
 import json
@@ -23,8 +24,11 @@ def test_the_data_file_freezes_a_protocol_seed_and_four_replicate_experiments():
     assert speed["slow"] == {"conditions": [0.5], "freq_factor": 0.6}
     assert speed["fast"] == {"conditions": [0.5], "freq_factor": 1.6}
     # the multipod test conditions are the shipped ones, one replicate set per Δφ
-    shipped = {(e["test_set"], e["conditions"]["phase_offset_pi"]) for e in load_manifest(ROOT)
-               if e["experiment"] == "multipod" and e["split"] == "test"}
+    shipped = {
+        (e["test_set"], e["conditions"]["phase_offset_pi"])
+        for e in load_manifest(ROOT)
+        if e["experiment"] == "multipod" and e["split"] == "test"
+    }
     spec = PROTOCOL.replicates["multipod"]["test_sets"]
     assert {(ts, c) for ts, s in spec.items() for c in s["conditions"]} == shipped
 
@@ -35,15 +39,19 @@ def test_replicate_seeds_never_repeat_a_shipped_recording():
     for spec in PROTOCOL.replicates.values():
         for ts in spec["test_sets"].values():
             for c in ts["conditions"]:
-                seeds = replicate_seeds(PROTOCOL.protocol_seed, spec["robot"], c, 8,
-                                        freq_factor=ts.get("freq_factor", 1.0))
+                seeds = replicate_seeds(
+                    PROTOCOL.protocol_seed, spec["robot"], c, 8, freq_factor=ts.get("freq_factor", 1.0)
+                )
                 assert len(set(seeds)) == 8 and not set(seeds) & shipped
 
 
 def test_a_bad_protocol_seed_or_replicates_block_is_a_typed_error(tmp_path):
     data = json.loads(PROTOCOL_FILE.read_text(encoding="utf-8"))
-    for key, value, msg in (("protocol_seed", -1, "protocol_seed"), ("protocol_seed", "x", "protocol_seed"),
-                            ("replicates", {"bigant": {"fit": "recordings"}}, "replicates")):
+    for key, value, msg in (
+        ("protocol_seed", -1, "protocol_seed"),
+        ("protocol_seed", "x", "protocol_seed"),
+        ("replicates", {"bigant": {"fit": "recordings"}}, "replicates"),
+    ):
         bad = dict(data, **{key: value})
         path = tmp_path / "v.json"
         path.write_text(json.dumps(bad), encoding="utf-8")
@@ -55,17 +63,34 @@ def test_branching_contrast_flips_only_the_weights():
     family, branch = _variant(PROTOCOL, "bigant", "gbr:branching")
     _, classic = _variant(PROTOCOL, "bigant", "gbr")
     assert family == "gbr" and classic.params["branching"] is False and branch.params["branching"] is True
-    assert {k: v for k, v in branch.params.items() if k != "branching"} == \
-        {k: v for k, v in classic.params.items() if k != "branching"} and branch.pipeline == classic.pipeline
+    assert {k: v for k, v in branch.params.items() if k != "branching"} == {
+        k: v for k, v in classic.params.items() if k != "branching"
+    } and branch.pipeline == classic.pipeline
     assert {a for a, b in CONTRASTS.values()} | {b for a, b in CONTRASTS.values()} <= set(REPLICATE_MODELS)
 
 
 def test_model_config_names_weights_slope_k_and_augmentation():
-    assert model_config("gbr", {"feature_scale": "eiv", "shape_dims": 8},
-                        {"branching": False, "slope": "conditional", "n_components": 10}) == \
-        "classic GMR, slope conditional, K=10, scale eiv, d=8"
-    cfg = model_config("agbr", {}, {"branching": True, "slope": "tls", "n_components": 60, "scale": "std",
-                                    "extrapolate": "paper", "beta": 1.2, "warm_start": False})
+    assert (
+        model_config(
+            "gbr",
+            {"feature_scale": "eiv", "shape_dims": 8},
+            {"branching": False, "slope": "conditional", "n_components": 10},
+        )
+        == "classic GMR, slope conditional, K=10, scale eiv, d=8"
+    )
+    cfg = model_config(
+        "agbr",
+        {},
+        {
+            "branching": True,
+            "slope": "tls",
+            "n_components": 60,
+            "scale": "std",
+            "extrapolate": "paper",
+            "beta": 1.2,
+            "warm_start": False,
+        },
+    )
     assert cfg == "branching, slope tls, K=60, scale std, aug paper β=1.2 cold"
 
 

@@ -1,5 +1,6 @@
 """C3D reader: real files checked against ezc3d's own arrays, and synthetic files (written with ezc3d) for
 each quirk: units, gaps, duplicates, model outputs, events, analog channels, the time origin, damage."""
+
 from __future__ import annotations
 
 import warnings
@@ -18,8 +19,22 @@ WBDS = GAIT / "fukuchi2018_WBDS01_walkT01.c3d"
 needs_data = pytest.mark.skipif(not RIC.exists() or not WBDS.exists(), reason="../shared/data/gait not present")
 
 
-def _write_c3d(path, points, labels, *, rate=100.0, units="mm", residuals=None, first_frame=1, analog=None,
-               analog_labels=(), analog_units=(), analog_rate=None, events=(), point_groups=None) -> Path:
+def _write_c3d(
+    path,
+    points,
+    labels,
+    *,
+    rate=100.0,
+    units="mm",
+    residuals=None,
+    first_frame=1,
+    analog=None,
+    analog_labels=(),
+    analog_units=(),
+    analog_rate=None,
+    events=(),
+    point_groups=None,
+) -> Path:
     """A C3D written by ezc3d: points (T, M, 3) in file units; residuals (T, M); analog (N, C)."""
     c = ezc3d.c3d()
     n_frames, n_points = points.shape[:2]
@@ -29,8 +44,10 @@ def _write_c3d(path, points, labels, *, rate=100.0, units="mm", residuals=None, 
     data[:3] = np.transpose(points, (2, 1, 0))
     c["data"]["points"] = data
     if residuals is not None:
-        c["data"]["meta_points"] = {"residuals": np.asarray(residuals, float).T[None],
-                                    "camera_masks": np.zeros((7, n_points, n_frames), bool)}
+        c["data"]["meta_points"] = {
+            "residuals": np.asarray(residuals, float).T[None],
+            "camera_masks": np.zeros((7, n_points, n_frames), bool),
+        }
     if units is not None:
         c.add_parameter("POINT", "UNITS", [units])
     if analog is not None:
@@ -167,8 +184,14 @@ def test_duplicate_points_dropped_and_repeated_labels_suffixed(tmp_path):
 def test_model_outputs_are_not_markers(tmp_path):
     pts = _grid(n_points=4)
     labels = ["LKNE", "LKneeAngles", "LHipMoment", "RKNE"]
-    trial = _read(_write_c3d(tmp_path / "model.c3d", pts, labels,
-                             point_groups={"ANGLES": ["LKneeAngles"], "MOMENTS": ["LHipMoment", "absent"]}))
+    trial = _read(
+        _write_c3d(
+            tmp_path / "model.c3d",
+            pts,
+            labels,
+            point_groups={"ANGLES": ["LKneeAngles"], "MOMENTS": ["LHipMoment", "absent"]},
+        )
+    )
     assert trial.marker_names == ["LKNE", "RKNE"]
     assert np.array_equal(trial.markers, pts[:, [0, 3]] / 1000)
     assert trial.source["header"]["model_outputs"] == {"angles": ["LKneeAngles"], "moments": ["LHipMoment"]}
@@ -177,9 +200,18 @@ def test_model_outputs_are_not_markers(tmp_path):
 def test_time_origin_events_and_analog_on_the_capture_clock(tmp_path):
     pts = _grid(n_frames=10, n_points=2)
     analog = np.arange(20 * 2, dtype=float).reshape(20, 2) * 0.5  # 2 samples per frame, exact in float32
-    path = _write_c3d(tmp_path / "late.c3d", pts, ["a", "b"], rate=100.0, first_frame=101, analog=analog,
-                      analog_labels=["Fz", "EMG"], analog_units=["N", "V"], analog_rate=200.0,
-                      events=[("Foot Strike", 1.0625, "Left"), ("Foot Off", 1.03125, "Right"), ("Far", 9.5, "")])
+    path = _write_c3d(
+        tmp_path / "late.c3d",
+        pts,
+        ["a", "b"],
+        rate=100.0,
+        first_frame=101,
+        analog=analog,
+        analog_labels=["Fz", "EMG"],
+        analog_units=["N", "V"],
+        analog_rate=200.0,
+        events=[("Foot Strike", 1.0625, "Left"), ("Foot Off", 1.03125, "Right"), ("Far", 9.5, "")],
+    )
     trial = _read(path)
     assert np.array_equal(trial.times, (100 + np.arange(10)) / 100.0) and trial.times[0] == 1.0
     assert trial.source["header"]["first_frame"] == 101
@@ -211,8 +243,15 @@ def test_absurd_or_infinite_coordinates_are_errors_naming_point_and_frame(tmp_pa
 @pytest.fixture
 def good(tmp_path):
     analog = np.arange(12 * 2, dtype=float).reshape(12, 2)
-    return _write_c3d(tmp_path / "good.c3d", _grid(), ["a", "b", "c"], analog=analog, analog_labels=["x", "y"],
-                      analog_units=["V", "V"], analog_rate=200.0)
+    return _write_c3d(
+        tmp_path / "good.c3d",
+        _grid(),
+        ["a", "b", "c"],
+        analog=analog,
+        analog_labels=["x", "y"],
+        analog_units=["V", "V"],
+        analog_rate=200.0,
+    )
 
 
 def test_truncated_files_are_typed_errors(tmp_path, good):
@@ -220,8 +259,12 @@ def test_truncated_files_are_typed_errors(tmp_path, good):
     data_start = (int.from_bytes(raw[16:18], "little") - 1) * 512  # header word 9: first block of the data
     end = data_start + 6 * (3 * 4 + 2 * 2) * 4  # 6 frames × (3 points × 4 words + 2 × 2 analog) × float32
     assert len(raw) >= end  # (ezc3d pads the file to whole 512-byte blocks)
-    cases = {100: "shorter than the 512-byte header", 600: "cut inside the parameter section",
-             data_start + 10: "0 whole frames are present", end - 4: "5 whole frames are present"}
+    cases = {
+        100: "shorter than the 512-byte header",
+        600: "cut inside the parameter section",
+        data_start + 10: "0 whole frames are present",
+        end - 4: "5 whole frames are present",
+    }
     for size, problem in cases.items():
         cut = tmp_path / f"cut{size}.c3d"
         cut.write_bytes(raw[:size])

@@ -1,4 +1,5 @@
 """The fair references (training mean stride, per-stride ridge) and the paired cluster bootstrap."""
+
 from __future__ import annotations
 
 import numpy as np

@@ -2,6 +2,7 @@
 real PNG, the report references it, and each figure's saved data is recomputed here from the evaluation
 objects (`run_experiments`' predictions, the `.truth.npz` files, the branching example). The report
 draws from the evaluation file alone: it never imports the simulator or the examples."""
+
 from __future__ import annotations
 
 import json
@@ -41,10 +42,17 @@ def run(tmp_path_factory):
     ev_dir = base / "eval"
     report.save_evaluation(result, ev_dir / "summary.json")
     # `agbr report` in a fresh interpreter, which then lists the package modules it imported
-    code = ("import sys; from agbr_rerun.cli import main; rc = main(sys.argv[1:]); "
-            "print('MODULES', sorted(m for m in sys.modules if m.startswith('agbr_rerun'))); sys.exit(rc)")
-    res = subprocess.run([sys.executable, "-c", code, "report", str(ev_dir), "-o", str(base / "out")],
-                         capture_output=True, text=True, env=_env(), timeout=300)
+    code = (
+        "import sys; from agbr_rerun.cli import main; rc = main(sys.argv[1:]); "
+        "print('MODULES', sorted(m for m in sys.modules if m.startswith('agbr_rerun'))); sys.exit(rc)"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", code, "report", str(ev_dir), "-o", str(base / "out")],
+        capture_output=True,
+        text=True,
+        env=_env(),
+        timeout=300,
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     index = json.loads((base / "out" / "report.json").read_text())
     manifest = json.loads((base / "rec" / "manifest.json").read_text())
@@ -110,8 +118,9 @@ def test_trajectory_data_matches_the_predictions(run, ts):
         starts = p.stride_starts[s]
         np.testing.assert_allclose(rows.select("true_x", "true_y", "true_theta").to_numpy(), p.disp_true[s], rtol=1e-12)
         np.testing.assert_allclose(rows.select("pred_x", "pred_y", "pred_theta").to_numpy(), p.disp_pred[s], rtol=1e-12)
-        np.testing.assert_allclose(rows.select("start_x", "start_y", "start_theta").to_numpy(), p.pose[starts],
-                                   rtol=1e-12)
+        np.testing.assert_allclose(
+            rows.select("start_x", "start_y", "start_theta").to_numpy(), p.pose[starts], rtol=1e-12
+        )
         ends = np.array([_pose(_se2(p.pose[a]) @ _se2(dp)) for a, dp in zip(starts, p.disp_pred[s])])
         got = rows.select("end_x", "end_y", "end_theta").to_numpy()
         np.testing.assert_allclose(got[:, :2], ends[:, :2], atol=1e-9)
@@ -214,8 +223,9 @@ def test_motility_data_matches_the_true_motility_map(run, ts):
         got = d["models"][model]
         np.testing.assert_allclose(got["error"], err, rtol=1e-9)
         assert got["n_frames"] == ok.sum() > 0.8 * len(tv)
-        np.testing.assert_allclose(got["error"], [summary[model][f"map_error_{c}"] for c in ("x", "y", "theta")],
-                                   rtol=1e-9)
+        np.testing.assert_allclose(
+            got["error"], [summary[model][f"map_error_{c}"] for c in ("x", "y", "theta")], rtol=1e-9
+        )
 
 
 def test_evaluation_file_round_trips(run):
@@ -229,15 +239,27 @@ def test_evaluation_file_round_trips(run):
             np.testing.assert_array_equal(got, t.truth_v_body)
     for (exp, ts, model), preds in run["result"].predictions.items():
         (q,) = ev.sets[(exp, ts)].predictions[model]
-        for name in ("times", "pose", "v_body", "phase", "v_onestep", "v_rollout", "stride_starts", "disp_true",
-                     "disp_pred", "stride_valid"):
+        for name in (
+            "times",
+            "pose",
+            "v_body",
+            "phase",
+            "v_onestep",
+            "v_rollout",
+            "stride_starts",
+            "disp_true",
+            "disp_pred",
+            "stride_valid",
+        ):
             np.testing.assert_array_equal(getattr(q, name), getattr(preds[0], name), err_msg=name)
         if model in ("gbr", "agbr"):
             np.testing.assert_array_equal(q.guard_fired, preds[0].guard_fired)
         else:
             assert q.guard_fired is None and preds[0].guard_fired is None
-    assert ev.summary["experiments"]["bigant"]["test_sets"]["lower"]["agbr"]["loss"] == \
-        run["result"].summary["experiments"]["bigant"]["test_sets"]["lower"]["agbr"]["loss"]
+    assert (
+        ev.summary["experiments"]["bigant"]["test_sets"]["lower"]["agbr"]["loss"]
+        == run["result"].summary["experiments"]["bigant"]["test_sets"]["lower"]["agbr"]["loss"]
+    )
 
 
 def test_bad_sources_are_typed_errors(tmp_path):
@@ -252,16 +274,23 @@ def test_bad_sources_are_typed_errors(tmp_path):
     (tmp_path / "s.json").write_text('{"experiments": 3}')
     with pytest.raises(MocapFormatError, match="s.json"):
         report.write_report(tmp_path / "s.json", tmp_path / "out")
-    res = subprocess.run([str(AGBR), "report", str(tmp_path / "missing.json"), "-o", str(tmp_path / "o")],
-                         capture_output=True, text=True, env=_env(), timeout=60)
+    res = subprocess.run(
+        [str(AGBR), "report", str(tmp_path / "missing.json"), "-o", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        env=_env(),
+        timeout=60,
+    )
     assert res.returncode == 2 and "missing.json" in res.stderr and "Traceback" not in res.stderr
 
 
 def test_summary_alone_gives_the_loss_figure_without_a_display(run, tmp_path):
     (tmp_path / "summary.json").write_text((run["ev"] / "summary.json").read_text())
-    code = ("import sys; from agbr_rerun.report import write_report; "
-            f"f = write_report({str(tmp_path / 'summary.json')!r}, {str(tmp_path / 'out')!r}); "
-            "assert 'matplotlib.pyplot' not in sys.modules; print([x.name for x in f])")
+    code = (
+        "import sys; from agbr_rerun.report import write_report; "
+        f"f = write_report({str(tmp_path / 'summary.json')!r}, {str(tmp_path / 'out')!r}); "
+        "assert 'matplotlib.pyplot' not in sys.modules; print([x.name for x in f])"
+    )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=_env(), timeout=120)
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.strip() == "['loss']"
@@ -282,9 +311,10 @@ def test_a_model_without_predictions_leaves_the_others_drawn(run):
 
     ev = report.Evaluation.load(run["ev"] / report.EVALUATION_FILE)
     es = ev.sets[("bigant", "lower")]
-    es.predictions["agbr"] = [dataclasses.replace(p, disp_pred=np.full_like(p.disp_pred, np.nan),
-                                                  v_rollout=np.full_like(p.v_rollout, np.nan))
-                              for p in es.predictions["agbr"]]
+    es.predictions["agbr"] = [
+        dataclasses.replace(p, disp_pred=np.full_like(p.disp_pred, np.nan), v_rollout=np.full_like(p.v_rollout, np.nan))
+        for p in es.predictions["agbr"]
+    ]
     d = report.distribution_data(es)
     assert d["coords"]["theta"]["values"]["sources"]["agbr"]["n"] == 0
     assert d["coords"]["theta"]["values"]["sources"]["agbr"]["density"] is None

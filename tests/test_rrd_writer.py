@@ -1,4 +1,5 @@
 """rrd.writer: arrays → .rrd, read back with Rerun's own reader and checked against known geometry."""
+
 from __future__ import annotations
 
 import os
@@ -26,10 +27,18 @@ def _prediction(name, trial, pose, v_true, v_pred, starts, weights):
 
     dt = 1 / RATE
     return TrialPrediction(
-        model_name=name, times=trial.times, pose=pose, v_body=v_true, phase=np.zeros(len(pose)),
-        v_onestep=v_pred, stride_starts=starts, v_rollout=v_pred,
-        disp_true=stride_displacements(v_true, starts, dt), disp_pred=stride_displacements(v_pred, starts, dt),
-        weights=weights, guard_fired=None if weights is None else np.zeros(len(pose), bool),
+        model_name=name,
+        times=trial.times,
+        pose=pose,
+        v_body=v_true,
+        phase=np.zeros(len(pose)),
+        v_onestep=v_pred,
+        stride_starts=starts,
+        v_rollout=v_pred,
+        disp_true=stride_displacements(v_true, starts, dt),
+        disp_pred=stride_displacements(v_pred, starts, dt),
+        weights=weights,
+        guard_fired=None if weights is None else np.zeros(len(pose), bool),
     )
 
 
@@ -52,7 +61,7 @@ def scene(tmp_path_factory):
     starts = np.array([0, 100, 190, 300, 420, 599])
     w = rng.random((T, 4)) ** 3
     w /= w.sum(1, keepdims=True)
-    w[:starts[0]] = np.nan
+    w[: starts[0]] = np.nan
     gapped, w_gapped = v_pred.copy(), w.copy()
     gapped[GAP], w_gapped[GAP] = np.nan, np.nan
     agbr = _prediction("agbr", trial, pose, v_true, v_pred, starts, w)
@@ -71,17 +80,30 @@ def scene(tmp_path_factory):
 
 def test_entity_paths_and_blueprint(scene):
     temporal, static, reader = scene["data"]
-    expected = {"/world/markers", "/world/body", "/world/path/truth", "/world/path/agbr", "/world/path/phase",
-                "/world/skeleton", "/world/stride_start", "/world/uncertainty/agbr",
-                *(f"/velocity/{s}/{c}" for s in ("truth", "agbr", "phase") for c in ro.COORDS_V),
-                *(f"/stride/{s}/{c}" for s in ("truth", "agbr", "phase") for c in ro.COORDS_D),
-                *(f"/residual/{s}/{c}" for s in ("agbr", "phase") for c in ro.COORDS_D),
-                "/branch/agbr/weights", "/branch/agbr/dominant", "/branch/agbr/entropy", "/branch/agbr/stride_mean"}
+    expected = {
+        "/world/markers",
+        "/world/body",
+        "/world/path/truth",
+        "/world/path/agbr",
+        "/world/path/phase",
+        "/world/skeleton",
+        "/world/stride_start",
+        "/world/uncertainty/agbr",
+        *(f"/velocity/{s}/{c}" for s in ("truth", "agbr", "phase") for c in ro.COORDS_V),
+        *(f"/stride/{s}/{c}" for s in ("truth", "agbr", "phase") for c in ro.COORDS_D),
+        *(f"/residual/{s}/{c}" for s in ("agbr", "phase") for c in ro.COORDS_D),
+        "/branch/agbr/weights",
+        "/branch/agbr/dominant",
+        "/branch/agbr/entropy",
+        "/branch/agbr/stride_mean",
+    }
     assert expected <= set(temporal), expected - set(temporal)
     assert not any(e.startswith("/branch/phase") for e in temporal)  # no weights → no branch entities
     assert "/world/uncertainty/phase" not in temporal  # no covariance → no ellipses
     assert not any("stride" in t.column_names for t in temporal.values())  # the stride timeline is gone
-    assert "/summary" in static and static["/summary"].column("TextDocument:text").to_pylist()[0][0].startswith("# Summary")
+    assert "/summary" in static and static["/summary"].column("TextDocument:text").to_pylist()[0][0].startswith(
+        "# Summary"
+    )
     assert [s.recording_id for s in reader.recordings()] == [ro.recording_id_for(scene["trial"])]
     assert reader.recordings()[0].application_id == ro.APP_ID
     assert len(reader.blueprints()) == 1
@@ -103,10 +125,14 @@ def test_stride_values_and_residuals(scene):
             truth = temporal[f"/stride/truth/{c}"]
             assert value_rows(truth).column("frame").to_pylist() == starts[:-1][ok].tolist()
             np.testing.assert_allclose(scalars(truth)[:, 0], p.disp_true[ok, j], rtol=0, atol=1e-12)
-            np.testing.assert_allclose(scalars(temporal[f"/stride/{p.model_name}/{c}"])[:, 0], p.disp_pred[good, j],
-                                       atol=1e-12)
-            np.testing.assert_allclose(scalars(temporal[f"/residual/{p.model_name}/{c}"])[:, 0],
-                                       p.disp_pred[good, j] - p.disp_true[good, j], atol=1e-12)
+            np.testing.assert_allclose(
+                scalars(temporal[f"/stride/{p.model_name}/{c}"])[:, 0], p.disp_pred[good, j], atol=1e-12
+            )
+            np.testing.assert_allclose(
+                scalars(temporal[f"/residual/{p.model_name}/{c}"])[:, 0],
+                p.disp_pred[good, j] - p.disp_true[good, j],
+                atol=1e-12,
+            )
     # the truth displacement of a constant twist is a chord of the circle: θ = ω L dt
     L = np.diff(starts) / RATE
     np.testing.assert_allclose(scalars(temporal["/stride/truth/theta"])[:, 0], OMEGA * L[ok], rtol=1e-9)
@@ -134,7 +160,7 @@ def test_predicted_paths_start_at_true_pose_and_follow_the_arc(scene):
     truth = temporal["/world/path/truth"].column("LineStrips3D:strips").to_pylist()
     last = np.array(truth[-1][0])
     assert len(last) == starts[-1] - starts[-2] + 1
-    np.testing.assert_allclose(last[:, :2], pose[starts[-2]:starts[-1] + 1, :2], atol=2e-6)
+    np.testing.assert_allclose(last[:, :2], pose[starts[-2] : starts[-1] + 1, :2], atol=2e-6)
 
 
 def test_branch_weights(scene):
@@ -151,7 +177,7 @@ def test_branch_weights(scene):
     assert (ent >= 0).all() and (ent <= np.log(4) + 1e-12).all()
     sm = scalars(temporal["/branch/agbr/stride_mean"])
     s = scene["starts"]
-    np.testing.assert_allclose(sm[1], scene["w"][s[1]:s[2]].mean(0), atol=1e-12)
+    np.testing.assert_allclose(sm[1], scene["w"][s[1] : s[2]].mean(0), atol=1e-12)
     np.testing.assert_allclose(sm.sum(1), 1.0, atol=1e-12)
     static = scene["data"][1]
     names = static["/branch/agbr/weights"].column("SeriesLines:names").to_pylist()[0]
@@ -240,10 +266,20 @@ def test_blueprint_views_point_at_logged_entities(scene):
     entities = set(temporal) | set(static)
     views = _views(reader)
     names = {v["name"] for v in views.values()}
-    assert {"velocity vx (m/s)", "velocity omega (rad/s)", "residual theta (rad)", "stride y (m)",
-            "A-GBR branch weights (current strides)", "A-GBR mean weight per stride (all strides)",
-            "A-GBR dominant branch", "A-GBR weight entropy (nats)", "summary", "legend",
-            "3D (current stride)", "paths (all strides, from above)"} <= names
+    assert {
+        "velocity vx (m/s)",
+        "velocity omega (rad/s)",
+        "residual theta (rad)",
+        "stride y (m)",
+        "A-GBR branch weights (current strides)",
+        "A-GBR mean weight per stride (all strides)",
+        "A-GBR dominant branch",
+        "A-GBR weight entropy (nats)",
+        "summary",
+        "legend",
+        "3D (current stride)",
+        "paths (all strides, from above)",
+    } <= names
     assert not any("Phase" in n and "weight" in n for n in names)
     for v in views.values():
         assert v["queries"], v
@@ -265,8 +301,9 @@ def test_blueprint_views_point_at_logged_entities(scene):
     # time series follow the cursor with a window of a few strides; per-stride plots show every stride
     stride_s = np.median(np.diff(scene["starts"])) / RATE
     for name in ("velocity vx (m/s)", "A-GBR branch weights (current strides)", "A-GBR weight entropy (nats)"):
-        (start, end), = [(r["range"]["start"], r["range"]["end"]) for r in ranges_of(views, name)
-                         if r["timeline"] == "time"]
+        ((start, end),) = [
+            (r["range"]["start"], r["range"]["end"]) for r in ranges_of(views, name) if r["timeline"] == "time"
+        ]
         # the boundary union reads back as its value: a cursor offset in ns (Infinite reads as None)
         assert (start, end) == (-round(2 * stride_s * 1e9), round(stride_s * 1e9)), name
     for name in ("stride x (m)", "residual y (m)", "A-GBR mean weight per stride (all strides)"):
@@ -278,13 +315,21 @@ def test_each_distinct_segmentation_logs_its_truth_once(scene, tmp_path):
     trial, pose = scene["trial"], scene["pose"]
     v = np.tile([VX, 0.0, OMEGA], (len(pose), 1))
     other = np.array([0, 150, 300, 450, 599])
-    preds = [_prediction("a", trial, pose, v, v, scene["starts"], None),
-             _prediction("b", trial, pose, v, v, other, None),
-             _prediction("c", trial, pose, v, v, other, None)]
+    preds = [
+        _prediction("a", trial, pose, v, v, scene["starts"], None),
+        _prediction("b", trial, pose, v, v, other, None),
+        _prediction("c", trial, pose, v, v, other, None),
+    ]
     temporal, _, _ = read_rrd(ro.write_rrd(tmp_path / "seg.rrd", trial, preds))
     truths = sorted(e for e in temporal if e.startswith("/stride/truth"))
-    assert truths == ["/stride/truth/theta", "/stride/truth/x", "/stride/truth/y",
-                      "/stride/truth_b/theta", "/stride/truth_b/x", "/stride/truth_b/y"]
+    assert truths == [
+        "/stride/truth/theta",
+        "/stride/truth/x",
+        "/stride/truth/y",
+        "/stride/truth_b/theta",
+        "/stride/truth_b/x",
+        "/stride/truth_b/y",
+    ]
 
 
 def _static_color(static, entity, archetype):
@@ -294,10 +339,14 @@ def _static_color(static, entity, archetype):
 def test_one_colour_per_model_on_every_entity(scene):
     static = scene["data"][1]
     red, blue = rgba(MODEL_COLORS["agbr"]), rgba(MODEL_COLORS["phase"])
-    packed = {name: int.from_bytes(bytes(c), "big") for name, c in (("agbr", red), ("phase", blue),
-                                                                    ("truth", rgba(TRUTH_COLOR)))}
+    packed = {
+        name: int.from_bytes(bytes(c), "big")
+        for name, c in (("agbr", red), ("phase", blue), ("truth", rgba(TRUTH_COLOR)))
+    }
     for model in ("agbr", "phase", "truth"):
-        series = [e for e in static if e.split("/")[1] in ("velocity", "stride", "residual") and e.split("/")[2] == model]
+        series = [
+            e for e in static if e.split("/")[1] in ("velocity", "stride", "residual") and e.split("/")[2] == model
+        ]
         assert len(series) == (6 if model == "truth" else 9), series
         for e in series:
             assert _static_color(static, e, "SeriesLines") == [packed[model]], e
@@ -347,7 +396,9 @@ def test_uncertainty_ellipses_are_the_90_percent_region(scene):
         # back into the stride-start frame (rotate by −θ0 about the start position)
         x0, y0, th = pose[starts[i]]
         d = pts[:, :2] - [x0, y0]
-        local = np.column_stack([np.cos(th) * d[:, 0] + np.sin(th) * d[:, 1], -np.sin(th) * d[:, 0] + np.cos(th) * d[:, 1]])
+        local = np.column_stack(
+            [np.cos(th) * d[:, 0] + np.sin(th) * d[:, 1], -np.sin(th) * d[:, 0] + np.cos(th) * d[:, 1]]
+        )
         r = local - p.disp_pred[i, :2]
         m2 = np.einsum("ni,ij,nj->n", r, np.linalg.inv(p.disp_cov[i, :2, :2]), r)
         np.testing.assert_allclose(m2, 4.605170185988091, rtol=2e-4)  # chi2(2).ppf(0.9), points stored as float32

@@ -1,4 +1,5 @@
 """Persistence: one .npz without pickle, JSON header, version and content hash."""
+
 from __future__ import annotations
 
 import json
@@ -36,10 +37,12 @@ def data():
 @pytest.fixture(scope="module")
 def models(data):
     X, y, ph = data
-    return {"gbr": GBR(n_components=8, guard=None).fit(X, y),
-            "agbr": AGBR(n_components=8, evidence="previous").fit(X, y),
-            "phase": PhaseModel(n_harmonics=3).fit(X, y, phase=ph),
-            "geometric": GeometricModel(n_bins=12, n_harmonics=3).fit(X, y, phase=ph)}
+    return {
+        "gbr": GBR(n_components=8, guard=None).fit(X, y),
+        "agbr": AGBR(n_components=8, evidence="previous").fit(X, y),
+        "phase": PhaseModel(n_harmonics=3).fit(X, y, phase=ph),
+        "geometric": GeometricModel(n_bins=12, n_harmonics=3).fit(X, y, phase=ph),
+    }
 
 
 def predictions(models, X, y, ph):
@@ -139,9 +142,15 @@ def test_non_model_files_are_refused(tmp_path):
     with zipfile.ZipFile(tmp_path / "broken.npz", "w") as zf:
         zf.writestr("__agbr__.npy", b"not an array")
     (tmp_path / "table.csv").write_text("name,age\nbob,3\n")
-    for name, msg in [("text.npz", "not an .npz archive"), ("table.csv", "not an .npz archive"), ("bare.npy", "bare .npy"), ("plain.npz", "no __agbr__"),
-                      ("objects.npz", "no __agbr__|not a valid"), ("broken.npz", "corrupt model header|not a valid"),
-                      ("missing.npz", "not a readable")]:
+    for name, msg in [
+        ("text.npz", "not an .npz archive"),
+        ("table.csv", "not an .npz archive"),
+        ("bare.npy", "bare .npy"),
+        ("plain.npz", "no __agbr__"),
+        ("objects.npz", "no __agbr__|not a valid"),
+        ("broken.npz", "corrupt model header|not a valid"),
+        ("missing.npz", "not a readable"),
+    ]:
         with pytest.raises(ModelError, match=msg) as err:
             load_objects(tmp_path / name)
         assert "pickle" not in str(err.value)  # never advise unpickling a file we refused

@@ -1,4 +1,5 @@
 """Synthetic robots: physics properties, ground truth consistency, real-format files read back."""
+
 from __future__ import annotations
 
 import hashlib
@@ -33,7 +34,7 @@ def multipod_runs():
 def _stride_displacements(truth):
     dt = truth.times[1] - truth.times[0]
     s = truth.stride_starts
-    return np.array([integrate_se2(truth.v_body[a:b + 1], dt)[-1] for a, b in zip(s[:-1], s[1:])])
+    return np.array([integrate_se2(truth.v_body[a : b + 1], dt)[-1] for a, b in zip(s[:-1], s[1:])])
 
 
 # --- physics --------------------------------------------------------------------------------------
@@ -56,11 +57,17 @@ def test_newton_matches_a_generic_minimiser():
     eps = 0.01
     v = solve_body_velocity(p, pdot, c, eps)
     for n in range(5):
+
         def f(x, n=n):
             u = np.stack([x[0] - x[2] * p[n, :, 1], x[1] + x[2] * p[n, :, 0]], -1) + pdot[n]
             return np.sum(c[n] * np.sqrt(np.sum(u * u, -1) + eps**2))
-        ref = minimize(f, np.zeros(3), method="Nelder-Mead", options={"xatol": 1e-11, "fatol": 1e-14,
-                                                                     "maxiter": 20000, "maxfev": 40000})
+
+        ref = minimize(
+            f,
+            np.zeros(3),
+            method="Nelder-Mead",
+            options={"xatol": 1e-11, "fatol": 1e-14, "maxiter": 20000, "maxfev": 40000},
+        )
         assert f(v[n]) <= ref.fun + 1e-12
         np.testing.assert_allclose(v[n], ref.x, atol=1e-5)
     # the gradient of the objective is minus the net force and moment: both vanish
@@ -116,8 +123,9 @@ def test_bigant_turning_rate_increases_with_steering(bigant_runs):
     dtheta = _stride_displacements(bigant_runs[0.0].truth)[:, 2]
     assert abs(dtheta.mean()) < 3 * dtheta.std(ddof=1) / np.sqrt(len(dtheta)), dtheta
     # ... and none at all for the perfectly symmetric (jitter-free) gait
-    still = simulate_bigant(steer=0.0, seconds=6.0, seed=1, sweep_jitter=0, phase_jitter=0, freq_jitter=0,
-                            friction_jitter=0).truth
+    still = simulate_bigant(
+        steer=0.0, seconds=6.0, seed=1, sweep_jitter=0, phase_jitter=0, freq_jitter=0, friction_jitter=0
+    ).truth
     assert abs(_stride_displacements(still)[:, 2]).max() < 1e-3 * rates[1]
     fwd = [bigant_runs[s].truth.v_body[:, 0].mean() for s in (0.0, 0.25, 0.5, 0.75)]
     assert all(0.15 < v < 0.35 for v in fwd), fwd  # walks forward at about 0.2 m/s
@@ -131,8 +139,10 @@ def test_multipod_forward_displacement_increases_with_phase_offset(multipod_runs
     each step of 0.15π is more than 2 standard errors, 0.85π → 1.3π more than 5.
     """
     clean = dict(freq_jitter=0, amplitude_jitter=0, phase_jitter=0, friction_jitter=0, seconds=4.2, seed=0)
-    fwd = [_stride_displacements(simulate_multipod(phase_offset=r * math.pi, **clean).truth)[:, 0].mean()
-           for r in (0.85, 1.0, 1.15, 1.3)]
+    fwd = [
+        _stride_displacements(simulate_multipod(phase_offset=r * math.pi, **clean).truth)[:, 0].mean()
+        for r in (0.85, 1.0, 1.15, 1.3)
+    ]
     assert np.all(np.diff(fwd) > 0.02) and fwd[0] < 0 < fwd[2], fwd
     means, ses = [], []
     for r in (0.85, 1.0, 1.15, 1.3):
@@ -151,7 +161,7 @@ def test_variability_is_mostly_observable(bigant_runs, multipod_runs):
         nominal = sim.robot.body_velocity(t.shape, t.shape_vel, None)
         s = t.stride_starts
         d_true = _stride_displacements(t)
-        d_nom = np.array([integrate_se2(nominal[a:b + 1], dt)[-1] for a, b in zip(s[:-1], s[1:])])
+        d_nom = np.array([integrate_se2(nominal[a : b + 1], dt)[-1] for a, b in zip(s[:-1], s[1:])])
         hidden = np.var(d_true - d_nom, axis=0) / np.var(d_true, axis=0)
         assert np.all(hidden < 0.25), hidden
         assert np.all(np.std(d_true, axis=0) > 0)  # strides do differ
@@ -164,8 +174,9 @@ def test_truth_is_self_consistent(bigant_runs):
     # body-frame velocity from central differences of the pose agrees with v_body
     dp = (t.pose[2:] - t.pose[:-2]) / (2 * dt)
     th = t.pose[1:-1, 2]
-    vb = np.column_stack([np.cos(th) * dp[:, 0] + np.sin(th) * dp[:, 1],
-                          -np.sin(th) * dp[:, 0] + np.cos(th) * dp[:, 1], dp[:, 2]])
+    vb = np.column_stack(
+        [np.cos(th) * dp[:, 0] + np.sin(th) * dp[:, 1], -np.sin(th) * dp[:, 0] + np.cos(th) * dp[:, 1], dp[:, 2]]
+    )
     assert RMS(vb - t.v_body[1:-1]).max() < 0.02 * RMS(t.v_body).max()
     # shape_vel is the derivative of shape
     q = np.unwrap(t.shape, axis=0)
@@ -216,9 +227,13 @@ def test_markers_follow_the_truth_within_noise(bigant_runs):
 
 
 def test_files_read_back_through_read_trial(tmp_path):
-    for sim, name in [(simulate_bigant(steer=0.5, seconds=4.0, seed=5), "b/trial.tsv"),
-                      (simulate_multipod(phase_offset=1.1 * math.pi, seconds=4.0, seed=5, gaps_per_minute=30.0),
-                       "m/Multipod_3_Segments_Phase_Difference_110_PI_Trial_5.csv.gz")]:
+    for sim, name in [
+        (simulate_bigant(steer=0.5, seconds=4.0, seed=5), "b/trial.tsv"),
+        (
+            simulate_multipod(phase_offset=1.1 * math.pi, seconds=4.0, seed=5, gaps_per_minute=30.0),
+            "m/Multipod_3_Segments_Phase_Difference_110_PI_Trial_5.csv.gz",
+        ),
+    ]:
         files = write_simulation(sim, tmp_path / name)
         back = read_trial(files[0])
         assert back.marker_names == sim.trial.marker_names and back.rate == 120.0
@@ -240,11 +255,28 @@ def test_files_read_back_through_read_trial(tmp_path):
 
 
 def test_regeneration_is_byte_identical(tmp_path):
-    plan = [{"robot": "bigant", "condition": 0.5, "seed": 3, "seconds": 3.0, "file": "bigant/a.tsv",
-             "split": "train", "experiment": "bigant", "test_set": None},
-            {"robot": "multipod", "condition": 1.2, "seed": 4, "seconds": 3.0,
-             "file": "multipod/Phase_Difference_120_PI/b.csv.gz", "split": "test", "experiment": "multipod",
-             "test_set": "higher"}]
+    plan = [
+        {
+            "robot": "bigant",
+            "condition": 0.5,
+            "seed": 3,
+            "seconds": 3.0,
+            "file": "bigant/a.tsv",
+            "split": "train",
+            "experiment": "bigant",
+            "test_set": None,
+        },
+        {
+            "robot": "multipod",
+            "condition": 1.2,
+            "seed": 4,
+            "seconds": 3.0,
+            "file": "multipod/Phase_Difference_120_PI/b.csv.gz",
+            "split": "test",
+            "experiment": "multipod",
+            "test_set": "higher",
+        },
+    ]
     import agbr_rerun.synth.recordings as rec
 
     old = dict(rec.MIN_STRIDES)
@@ -254,8 +286,9 @@ def test_regeneration_is_byte_identical(tmp_path):
         for run in ("one", "two"):
             build_recordings(tmp_path / run, plan)
             files = sorted(p for p in (tmp_path / run).rglob("*") if p.is_file())
-            digests.append({str(p.relative_to(tmp_path / run)): hashlib.sha256(p.read_bytes()).hexdigest()
-                            for p in files})
+            digests.append(
+                {str(p.relative_to(tmp_path / run)): hashlib.sha256(p.read_bytes()).hexdigest() for p in files}
+            )
     finally:
         rec.MIN_STRIDES.clear()
         rec.MIN_STRIDES.update(old)
@@ -277,14 +310,35 @@ def test_bad_truth_file_is_a_typed_error(tmp_path):
 
 
 def test_cli_simulate_writes_readable_files(tmp_path, capsys):
-    assert main(["simulate", "bigant", "--out", str(tmp_path), "--steer", "0.25", "0.75", "--seconds", "3",
-                 "--seed", "9"]) == 0
+    assert (
+        main(["simulate", "bigant", "--out", str(tmp_path), "--steer", "0.25", "0.75", "--seconds", "3", "--seed", "9"])
+        == 0
+    )
     files = sorted((tmp_path / "bigant").glob("*.tsv"))
-    assert [f.name for f in files] == ["bigant_steer_025_seed_9.tsv", "bigant_steer_025_seed_9_6D.tsv",
-                                       "bigant_steer_075_seed_9.tsv", "bigant_steer_075_seed_9_6D.tsv"]
+    assert [f.name for f in files] == [
+        "bigant_steer_025_seed_9.tsv",
+        "bigant_steer_025_seed_9_6D.tsv",
+        "bigant_steer_075_seed_9.tsv",
+        "bigant_steer_075_seed_9_6D.tsv",
+    ]
     assert read_trial(files[0]).n_frames == 360
-    assert main(["simulate", "multipod", "--out", str(tmp_path), "--phase-offset", "0.97", "--seconds", "2",
-                 "--trials", "2"]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "multipod",
+                "--out",
+                str(tmp_path),
+                "--phase-offset",
+                "0.97",
+                "--seconds",
+                "2",
+                "--trials",
+                "2",
+            ]
+        )
+        == 0
+    )
     gz = sorted((tmp_path / "multipod").rglob("*.csv.gz"))
     assert len(gz) == 2 and "Phase_Difference_097_PI" in str(gz[0])
     assert read_trial(gz[1]).conditions["phase_offset"] == pytest.approx(0.97 * math.pi)

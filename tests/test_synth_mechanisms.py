@@ -1,5 +1,6 @@
 """Ground truth for the two mechanisms of the paper: speed (a principally kinematic robot at other stride
 frequencies) and a multi-valued map (the patchy-ground hexapod); replicate seeds for fresh trials."""
+
 from __future__ import annotations
 
 import json
@@ -26,7 +27,7 @@ def _strides(truth) -> np.ndarray:
     """(S, 3) per-stride displacement (x, y, θ) in the stride-start body frame."""
     dt = truth.times[1] - truth.times[0]
     s = truth.stride_starts
-    return np.array([integrate_se2(truth.v_body[a:b + 1], dt)[-1] for a, b in zip(s[:-1], s[1:])])
+    return np.array([integrate_se2(truth.v_body[a : b + 1], dt)[-1] for a, b in zip(s[:-1], s[1:])])
 
 
 # --- speed: the same gait at other stride frequencies ----------------------------------------------
@@ -118,8 +119,9 @@ def test_patchant_truth_is_self_consistent(patch_runs):
         t = sim.truth
         assert t.lateral.shape == t.friction.shape and t.patch.shape == t.times.shape
         assert set(np.unique(np.round(t.lateral[(t.patch == 0) | (t.patch == 1)], 9))) <= {1.0, 2.0}
-        np.testing.assert_allclose(sim.robot.body_velocity(t.shape, t.shape_vel, t.friction, t.lateral), t.v_body,
-                                   atol=1e-10)
+        np.testing.assert_allclose(
+            sim.robot.body_velocity(t.shape, t.shape_vel, t.friction, t.lateral), t.v_body, atol=1e-10
+        )
         p, pdot, c = sim.robot.balance_inputs(t.shape, t.shape_vel, t.friction)
         assert np.abs(balance_residual(t.v_body, p, pdot, c, sim.robot.eps, t.lateral)).max() <= 1e-9
         # every stance foot keeps its ground: a foot's ground only changes while it is (nearly) lifted
@@ -154,8 +156,10 @@ def test_patch_map_is_multi_valued_at_the_same_shape_motion(patch_runs):
     d = _strides(t)
     pure, label = _pure(t)
     s = t.stride_starts
-    kind = np.array([label[a] if pure[a:b].all() and (label[a:b] == label[a]).all() else -1
-                     for a, b in zip(s[:-1], s[1:])], dtype=int)
+    kind = np.array(
+        [label[a] if pure[a:b].all() and (label[a:b] == label[a]).all() else -1 for a, b in zip(s[:-1], s[1:])],
+        dtype=int,
+    )
     on_a, on_b = d[kind == 0, 2], d[kind == 1, 2]
     assert len(on_a) >= 5 and len(on_b) >= 5 and on_b.max() < on_a.min(), (on_a, on_b)
 
@@ -215,7 +219,10 @@ def test_previous_output_identifies_the_patch(twin_runs, patch_runs):
     distinct = np.sqrt(np.sum(((now_in[0] - now_in[1]) / sd) ** 2, axis=1)) > 0.5
     assert by_prev_input.mean() >= 0.95, by_prev_input.mean()
     assert distinct.mean() > 0.6 and by_input[distinct].mean() >= 0.94 and by_input.mean() >= 0.85, (
-        distinct.mean(), by_input[distinct].mean(), by_input.mean())
+        distinct.mean(),
+        by_input[distinct].mean(),
+        by_input.mean(),
+    )
     blind = KNeighborsClassifier(5).fit(X, L).predict(_features(test)[1:][keep]) == lab
     chance = max(lab.mean(), 1 - lab.mean())
     assert blind.mean() < chance + 0.05 and by_input.mean() > blind.mean() + 0.3, (blind.mean(), chance)
@@ -235,7 +242,10 @@ def test_previous_output_identifies_the_patch(twin_runs, patch_runs):
     by_input = _branch_distance([f[1:][keep] for f in branch], v_prev, sd).argmin(axis=0) == lab
     distinct = np.sqrt(np.sum(((branch[0] - branch[1])[1:][keep] / sd) ** 2, axis=1)) > 0.5
     assert by_prev_input.mean() >= 0.99 and by_input[distinct].mean() >= 0.95, (
-        by_prev_input.mean(), by_input[distinct].mean(), by_input.mean())
+        by_prev_input.mean(),
+        by_input[distinct].mean(),
+        by_input.mean(),
+    )
 
 
 def test_patch_layout_alternates_with_smooth_edges():
@@ -279,12 +289,19 @@ def test_patchant_files_read_back_and_old_truth_files_still_load(tmp_path):
 
 def test_cli_simulates_patchant_and_other_frequencies(tmp_path):
     assert main(["simulate", "patchant", "--out", str(tmp_path), "--seconds", "3", "--seed", "2"]) == 0
-    assert main(["simulate", "bigant", "--out", str(tmp_path), "--seconds", "3", "--stride-freq", "1.6",
-                 "--seed", "2"]) == 0
+    assert (
+        main(["simulate", "bigant", "--out", str(tmp_path), "--seconds", "3", "--stride-freq", "1.6", "--seed", "2"])
+        == 0
+    )
     names = sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*") if p.is_file())
-    assert names == ["bigant/bigant_steer_050_freq_1p6_seed_2.truth.npz", "bigant/bigant_steer_050_freq_1p6_seed_2.tsv",
-                     "bigant/bigant_steer_050_freq_1p6_seed_2_6D.tsv", "patchant/patchant_steer_050_seed_2.truth.npz",
-                     "patchant/patchant_steer_050_seed_2.tsv", "patchant/patchant_steer_050_seed_2_6D.tsv"]
+    assert names == [
+        "bigant/bigant_steer_050_freq_1p6_seed_2.truth.npz",
+        "bigant/bigant_steer_050_freq_1p6_seed_2.tsv",
+        "bigant/bigant_steer_050_freq_1p6_seed_2_6D.tsv",
+        "patchant/patchant_steer_050_seed_2.truth.npz",
+        "patchant/patchant_steer_050_seed_2.tsv",
+        "patchant/patchant_steer_050_seed_2_6D.tsv",
+    ]
     fast = GroundTruth.load(tmp_path / "bigant/bigant_steer_050_freq_1p6_seed_2.truth.npz")
     assert fast.meta["gait"]["stride_freq"] == 1.6 and fast.n_strides >= 3
     assert main(["simulate", "bigant", "--out", str(tmp_path), "--seconds", "3", "--stride-freq", "-1"]) == 1
@@ -297,8 +314,12 @@ def test_replicate_seeds_are_deterministic_distinct_and_never_shipped():
     a = replicate_seeds(2024, "bigant", 0.25, 30)
     assert a == replicate_seeds(2024, "bigant", 0.25, 30) and len(set(a)) == 30
     assert replicate_seeds(2024, "bigant", 0.25, 10) == a[:10]  # trial j's seed does not depend on N
-    others = [replicate_seeds(2024, "bigant", 0.75, 30), replicate_seeds(2024, "bigant", 0.25, 30, freq_factor=1.6),
-              replicate_seeds(2025, "bigant", 0.25, 30), replicate_seeds(2024, "patchant", 0.25, 30)]
+    others = [
+        replicate_seeds(2024, "bigant", 0.75, 30),
+        replicate_seeds(2024, "bigant", 0.25, 30, freq_factor=1.6),
+        replicate_seeds(2025, "bigant", 0.25, 30),
+        replicate_seeds(2024, "patchant", 0.25, 30),
+    ]
     assert all(not set(a) & set(o) for o in others)
     shipped = {e["seed"] for e in recording_plan()}
     assert shipped <= reserved_seeds() and not set(a) & shipped

@@ -1,5 +1,6 @@
 """Predictive covariances of the four models, their propagation to the stride displacement, and the
 calibration helpers, against cases with a known answer."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -82,9 +83,13 @@ def test_coverage_of_a_mixture_with_a_gaussian_answer_matches_the_nominal_level(
     Gaussian and the nominal central intervals must cover their level of fresh samples."""
     rng = np.random.default_rng(7)
     mu = np.array([[0.0, 1.0, -12.0], [2.0, -1.0, 0.0], [-1.0, 0.5, 12.0]])  # (y1, y2, x)
-    S = np.array([[[0.5, 0.1, 0.3], [0.1, 0.2, -0.2], [0.3, -0.2, 1.0]],
-                  [[0.3, -0.05, -0.4], [-0.05, 0.6, 0.5], [-0.4, 0.5, 1.0]],
-                  [[1.0, 0.2, 0.6], [0.2, 0.4, 0.1], [0.6, 0.1, 1.0]]])
+    S = np.array(
+        [
+            [[0.5, 0.1, 0.3], [0.1, 0.2, -0.2], [0.3, -0.2, 1.0]],
+            [[0.3, -0.05, -0.4], [-0.05, 0.6, 0.5], [-0.4, 0.5, 1.0]],
+            [[1.0, 0.2, 0.6], [0.2, 0.4, 0.1], [0.6, 0.1, 1.0]],
+        ]
+    )
     w = np.array([0.3, 0.4, 0.3])
     N = 20000
     k = rng.choice(3, size=N, p=w)
@@ -153,8 +158,9 @@ def test_phase_models_predict_their_residual_covariance_per_phase_bin(cls):
     np.testing.assert_allclose(cov, want, rtol=0.1, atol=4e-3)
 
 
-@pytest.mark.parametrize(("cls", "kw", "N"), [(PhaseModel, {"n_harmonics": 3}, 25),
-                                              (GeometricModel, {"n_bins": 8, "n_harmonics": 2}, 40)])
+@pytest.mark.parametrize(
+    ("cls", "kw", "N"), [(PhaseModel, {"n_harmonics": 3}, 25), (GeometricModel, {"n_bins": 8, "n_harmonics": 2}, 40)]
+)
 def test_phase_models_predicted_std_is_positive_and_shrinks_with_more_training_data(cls, kw, N):
     """Constant noise: averaged over 20 refits, the predictive variance from N samples exceeds the one
     from 100 N by the leverage term (f(φ)ᵀ(FᵀF)⁻¹f(φ) ≈ 7/25 for Phase, (1 + d²)/n_b ≈ 3/5 for Geometric);
@@ -186,7 +192,7 @@ def test_rollout_covariance_is_each_steps_predictive_covariance(kw):
     the rollout's own prediction at t − 1; the means are those of the rollout without covariances."""
     m, X, y = gait_fit(**kw)
     S, L = 3, 60
-    Xs, y0, x0 = X[: S * L].reshape(S, L, 4), y[: S * L: L], X[: S * L: L]
+    Xs, y0, x0 = X[: S * L].reshape(S, L, 4), y[: S * L : L], X[: S * L : L]
     res = m.rollout(Xs, y0, x0=x0, return_weights=True, return_cov=True)
     ys, cov = m.rollout(Xs, y0, x0=x0, return_cov=True)
     np.testing.assert_array_equal(ys, res.y)
@@ -194,12 +200,12 @@ def test_rollout_covariance_is_each_steps_predictive_covariance(kw):
     np.testing.assert_array_equal(m.rollout(Xs, y0, x0=x0), ys)
     assert m.rollout(Xs, y0, x0=x0, return_weights=True).cov is None
     for s in range(S):
-        yp, xp = y0[s:s + 1], x0[s:s + 1]
+        yp, xp = y0[s : s + 1], x0[s : s + 1]
         for t in range(L):
-            mean, c = m.predict(Xs[s, t:t + 1], yp, X_prev=xp if m.evidence == "previous" else None, return_cov=True)
+            mean, c = m.predict(Xs[s, t : t + 1], yp, X_prev=xp if m.evidence == "previous" else None, return_cov=True)
             np.testing.assert_allclose(mean[0], ys[s, t], atol=1e-10)
             np.testing.assert_allclose(c[0], cov[s, t], rtol=1e-10, atol=1e-14)
-            yp, xp = mean, Xs[s, t:t + 1]
+            yp, xp = mean, Xs[s, t : t + 1]
 
 
 def test_phase_model_rollout_covariance_and_old_files(tmp_path):
@@ -223,19 +229,27 @@ def test_save_and_load_keep_the_predictive_covariance_identical(tmp_path):
     m_gbr, X, y = gait_fit(evidence="previous")
     m_agbr, _, _ = gait_fit(AGBR, slope="conditional")
     ph = np.mod(np.arange(len(X)) * 0.07, 2 * np.pi)
-    models = {"gbr": m_gbr, "agbr": m_agbr, "phase": PhaseModel(n_harmonics=3).fit(X, y, phase=ph),
-              "geometric": GeometricModel(n_bins=10, n_harmonics=3).fit(X, y, phase=ph)}
+    models = {
+        "gbr": m_gbr,
+        "agbr": m_agbr,
+        "phase": PhaseModel(n_harmonics=3).fit(X, y, phase=ph),
+        "geometric": GeometricModel(n_bins=10, n_harmonics=3).fit(X, y, phase=ph),
+    }
     models["agbr"].set_disp_cov_scale([0.5, 2.0, 1.5])
     loaded = load_objects(save_objects(tmp_path / "m.npz", models))
     yp, Xp = np.vstack([y[:1], y[:-1]]), np.vstack([X[:1], X[:-1]])
     Xs, y0 = X[:400].reshape(4, 100, 4), y[:400:100]
     for name, m in models.items():
         b = loaded[name]
-        for got, want in zip(b.predict(X, yp, phase=ph, X_prev=Xp, return_cov=True),
-                             m.predict(X, yp, phase=ph, X_prev=Xp, return_cov=True)):
+        for got, want in zip(
+            b.predict(X, yp, phase=ph, X_prev=Xp, return_cov=True),
+            m.predict(X, yp, phase=ph, X_prev=Xp, return_cov=True),
+        ):
             np.testing.assert_array_equal(got, want)
-        for got, want in zip(b.rollout(Xs, y0, phase=ph[:400].reshape(4, 100), return_cov=True),
-                             m.rollout(Xs, y0, phase=ph[:400].reshape(4, 100), return_cov=True)):
+        for got, want in zip(
+            b.rollout(Xs, y0, phase=ph[:400].reshape(4, 100), return_cov=True),
+            m.rollout(Xs, y0, phase=ph[:400].reshape(4, 100), return_cov=True),
+        ):
             np.testing.assert_array_equal(got, want)
     np.testing.assert_array_equal(loaded["agbr"].disp_cov_scale_, [0.5, 2.0, 1.5])
     assert not hasattr(loaded["gbr"], "disp_cov_scale_")
@@ -258,8 +272,9 @@ def test_constant_velocity_stride_covariance_is_the_first_order_answer():
     inside = np.ones((2, L), bool)
     T = L * dt
     M = np.array([[T, 0, 0], [0, T, vx * T**2 / 2], [0, 0, T]])
-    np.testing.assert_allclose(stride_displacement_cov(v, cov, inside, dt, correlation=1.0)[0], M @ Sigma @ M.T,
-                               rtol=1e-5)
+    np.testing.assert_allclose(
+        stride_displacement_cov(v, cov, inside, dt, correlation=1.0)[0], M @ Sigma @ M.T, rtol=1e-5
+    )
     arm = vx * (L - 0.5 - np.arange(L)) * dt
     J = np.zeros((L, 3, 3))
     J[:, 0, 0] = J[:, 1, 1] = J[:, 2, 2] = dt
@@ -304,13 +319,15 @@ def test_stride_covariance_is_batched_over_strides_of_different_lengths():
     got = stride_displacement_cov(batch.gather(v), batch.gather(cov), batch.inside, 0.01, correlation=0.5)
     for s in range(3):
         seg = slice(starts[s], starts[s + 1])
-        one = stride_displacement_cov(v[None, seg], cov[None, seg], np.ones((1, starts[s + 1] - starts[s]), bool),
-                                      0.01, correlation=0.5)
+        one = stride_displacement_cov(
+            v[None, seg], cov[None, seg], np.ones((1, starts[s + 1] - starts[s]), bool), 0.01, correlation=0.5
+        )
         np.testing.assert_allclose(got[s], one[0], rtol=1e-10, atol=1e-18)
     with pytest.raises(ModelError, match="correlation"):
         stride_displacement_cov(batch.gather(v), batch.gather(cov), batch.inside, 0.01, correlation=1.5)
-    np.testing.assert_array_equal(stride_displacements(v, starts, 0.01),
-                                  integrate_body_velocity(batch.gather(v, fill=0.0), 0.01)[:, -1])
+    np.testing.assert_array_equal(
+        stride_displacements(v, starts, 0.01), integrate_body_velocity(batch.gather(v, fill=0.0), 0.01)[:, -1]
+    )
 
 
 # ---- calibration helpers -------------------------------------------------------------------------

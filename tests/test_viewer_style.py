@@ -1,5 +1,6 @@
 """rrd.style and rrd.summary: one look per source, readable names, distinct component colours, and a
 summary panel whose tables and parameters stay short."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -48,10 +49,14 @@ def test_loss_table_shows_ci_and_coverage_when_present():
     lines = loss_table(plain)
     assert lines[0] == "| model | loss | RMS x (m) | RMS y (m) | RMS θ (rad) | strides |"
     assert lines[2] == "| A-GBR | 1.234 | 0.010 | 0.020 | 0.030 | 20 |"
-    rich = [{**plain[0], "loss_ci": (1.1, 1.4), "coverage_90_x": 0.874, "coverage_50_x": 0.5},
-            {"model": "phase", "loss": 4.0, "rms_x": 0.1, "rms_y": 0.2, "rms_theta": 0.3, "n_strides": 20}]
+    rich = [
+        {**plain[0], "loss_ci": (1.1, 1.4), "coverage_90_x": 0.874, "coverage_50_x": 0.5},
+        {"model": "phase", "loss": 4.0, "rms_x": 0.1, "rms_y": 0.2, "rms_theta": 0.3, "n_strides": 20},
+    ]
     lines = loss_table(rich)
-    assert lines[0] == ("| model | loss | loss 95 % CI | RMS x (m) | RMS y (m) | RMS θ (rad) | coverage 50 x | "
-                        "coverage 90 x | strides |")
+    assert lines[0] == (
+        "| model | loss | loss 95 % CI | RMS x (m) | RMS y (m) | RMS θ (rad) | coverage 50 x | "
+        "coverage 90 x | strides |"
+    )
     assert lines[2] == "| A-GBR | 1.234 | [1.100, 1.400] | 0.010 | 0.020 | 0.030 | 50 % | 87 % | 20 |"
     assert lines[3] == "| Phase | 4.000 | – | 0.100 | 0.200 | 0.300 | – | – | 20 |"

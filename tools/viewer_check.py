@@ -15,6 +15,7 @@ Usage: python tools/viewer_check.py [RRD ...] [--out out/viewer] [--wait 45]
 Without RRD files it annotates one BigANT and one Multipod test recording of `recordings/` with models
 fitted in quick mode (`agbr demo --quick --out out/viewer-demo`, reused when present).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -47,18 +48,36 @@ class Browser:
     def __init__(self, chromium: str, user_dir: Path):
         r_in, w_in = os.pipe()  # we write → chromium reads on fd 3
         r_out, w_out = os.pipe()  # chromium writes on fd 4 → we read
-        args = [chromium, "--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-                "--remote-debugging-pipe", "--disable-background-networking", "--disable-component-update",
-                "--disable-sync", "--no-first-run", "--no-default-browser-check", "--disable-extensions",
-                f"--window-size={WIDTH},{HEIGHT}", f"--user-data-dir={user_dir}", "about:blank"]
+        args = [
+            chromium,
+            "--headless=new",
+            "--no-sandbox",
+            "--use-angle=swiftshader",
+            "--enable-unsafe-swiftshader",
+            "--remote-debugging-pipe",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--no-first-run",
+            "--no-default-browser-check",
+            "--disable-extensions",
+            f"--window-size={WIDTH},{HEIGHT}",
+            f"--user-data-dir={user_dir}",
+            "about:blank",
+        ]
 
         def fds():
             os.dup2(r_in, 3)
             os.dup2(w_out, 4)
 
         # the pipe ends must sit on fds 3 and 4 in the child; this script runs no threads, so preexec is safe
-        self.proc = subprocess.Popen(args, pass_fds=(3, 4), preexec_fn=fds,  # noqa: PLW1509 stdout=subprocess.DEVNULL,
-                                     stderr=subprocess.DEVNULL, start_new_session=True)
+        self.proc = subprocess.Popen(
+            args,
+            pass_fds=(3, 4),
+            preexec_fn=fds,  # noqa: PLW1509 stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )
         os.close(r_in)
         os.close(w_out)
         self._w, self._r = os.fdopen(w_in, "wb", buffering=0), os.fdopen(r_out, "rb", buffering=0)
@@ -93,7 +112,9 @@ class Browser:
             reply = self._recv()
             method_ = reply.get("method")
             if method_ == "Runtime.consoleAPICalled":
-                self.console.append(" ".join(str(a.get("value", a.get("description", ""))) for a in reply["params"]["args"]))
+                self.console.append(
+                    " ".join(str(a.get("value", a.get("description", ""))) for a in reply["params"]["args"])
+                )
             elif method_ == "Runtime.exceptionThrown":
                 self.console.append("exception: " + json.dumps(reply["params"]["exceptionDetails"])[:2000])
             if reply.get("id") == self._id:
@@ -144,8 +165,21 @@ class Server:
         rerun = Path(sys.executable).with_name("rerun")
         with open(log, "wb") as fh:
             self.proc = subprocess.Popen(
-                [str(rerun), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(self.web), "--port",
-                 str(self.grpc), str(rrd)], stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
+                [
+                    str(rerun),
+                    "--serve-web",
+                    "--bind",
+                    "127.0.0.1",
+                    "--web-viewer-port",
+                    str(self.web),
+                    "--port",
+                    str(self.grpc),
+                    str(rrd),
+                ],
+                stdout=fh,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
         wait_port(self.web)
         wait_port(self.grpc)
 
@@ -212,8 +246,11 @@ def prepare(recordings: Path, demo_dir: Path, out: Path, say) -> list[Case]:
         trial = ar.read_trial(recordings / entry["file"])
         if entry.get("bodies_file"):
             trial.bodies = ar.read_trial(recordings / entry["bodies_file"]).bodies
-        models = {m: ar.load_model(p) for m in ("phase", "geometric", "gbr", "agbr")
-                  if (p := models_dir / f"{exp}_{m}.npz").is_file()}
+        models = {
+            m: ar.load_model(p)
+            for m in ("phase", "geometric", "gbr", "agbr")
+            if (p := models_dir / f"{exp}_{m}.npz").is_file()
+        }
         ann = ar.annotate(trial, models)
         rrd = ann.save_rrd(out / f"{exp}.rrd")
         say(f"wrote {rrd} ({Path(entry['file']).name}, models {', '.join(models)})")
@@ -283,7 +320,7 @@ def recording_drawn(img: np.ndarray) -> bool:
     panel) shows coloured pixels, whose channels spread by more than 80: markers, paths. The UI itself is
     grey, so until the recording's data arrive there are none."""
     H, W = img.shape[:2]
-    box = img[int(0.08 * H):int(0.6 * H), int(0.2 * W): W // 2]
+    box = img[int(0.08 * H) : int(0.6 * H), int(0.2 * W) : W // 2]
     return bool(((box.max(axis=2) - box.min(axis=2)) > 80).mean() > 0.001)
 
 
@@ -331,8 +368,16 @@ def check_case(case: Case, chromium: str, out: Path, *, load_timeout: float, min
         out_rows = []
         for name, box in view_boxes(tab, weights).items():
             frac = changed_fraction(view, blank, box, top, bottom)
-            out_rows.append({"recording": case.title, "tab": tab, "view": name, "changed": round(frac, 4),
-                             "empty": frac < min_changed, "screenshot": str(path)})
+            out_rows.append(
+                {
+                    "recording": case.title,
+                    "tab": tab,
+                    "view": name,
+                    "changed": round(frac, 4),
+                    "empty": frac < min_changed,
+                    "screenshot": str(path),
+                }
+            )
         return out_rows
 
     try:
@@ -346,7 +391,9 @@ def check_case(case: Case, chromium: str, out: Path, *, load_timeout: float, min
             while i == 0 and not recording_drawn(view):
                 # until markers and paths are drawn, the recording has not arrived
                 if time.monotonic() - t0 > load_timeout:
-                    raise RuntimeError(f"{case.title}: the viewer did not show the recording within {load_timeout:.0f} s")
+                    raise RuntimeError(
+                        f"{case.title}: the viewer did not show the recording within {load_timeout:.0f} s"
+                    )
                 say(f"{case.title}: not loaded yet after {time.monotonic() - t0:.0f} s")
                 time.sleep(20.0)
                 view, png = capture(i, "")
@@ -375,8 +422,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--demo-dir", type=Path, default=ROOT / "out" / "viewer-demo")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "viewer")
     ap.add_argument("--load-timeout", type=float, default=900.0, help="seconds to wait for the viewer to load")
-    ap.add_argument("--min-changed", type=float, default=0.003,
-                    help="a view is empty when fewer than this fraction of its pixels differ from the blank layout")
+    ap.add_argument(
+        "--min-changed",
+        type=float,
+        default=0.003,
+        help="a view is empty when fewer than this fraction of its pixels differ from the blank layout",
+    )
     args = ap.parse_args(argv)
     say = lambda msg: print(f"viewer-check: {msg}", flush=True)  # noqa: E731
     chromium = find_chromium()
@@ -384,8 +435,9 @@ def main(argv: list[str] | None = None) -> int:
     cases = prepare(args.recordings, args.demo_dir, args.out, say)
     rows = []
     for case in cases:
-        rows += check_case(case, chromium, args.out, load_timeout=args.load_timeout, min_changed=args.min_changed,
-                           say=say)
+        rows += check_case(
+            case, chromium, args.out, load_timeout=args.load_timeout, min_changed=args.min_changed, say=say
+        )
     (args.out / "report.json").write_text(json.dumps(rows, indent=1) + "\n")
     empty = [r for r in rows if r["empty"]]
     for r in empty:

@@ -3,6 +3,7 @@
 `python -m agbr_rerun.examples.branching [--sigma 0.05 0.15] [--seeds 5]` prints the branch-following
 errors (the numbers in docs/models.md).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -34,8 +35,9 @@ def fit(x: np.ndarray, y: np.ndarray, n_components: int = 12, seed: int = 0, **p
     """A GBR of y on x. Defaults follow the paper: TLS slopes over all directions, no rescaling (both
     coordinates carry the same noise, which is what TLS assumes)."""
     params = {**PAPER_RECIPE, "scale": "none", **params}
-    return GBR(n_components=n_components, random_state=seed, **params).fit(np.asarray(x)[:, None],
-                                                                           np.asarray(y)[:, None])
+    return GBR(n_components=n_components, random_state=seed, **params).fit(
+        np.asarray(x)[:, None], np.asarray(y)[:, None]
+    )
 
 
 def follow(model: GBR, x_path: np.ndarray, y_start: float) -> np.ndarray:
@@ -61,8 +63,14 @@ def branch_errors(model: GBR, x_path: np.ndarray | None = None) -> dict[str, flo
     return out
 
 
-def measure(sigmas: Iterable[float] = (0.05, 0.15), seeds: Iterable[int] = range(5), n: int = 1000,
-            n_components: int = 12, start: float = X_START, **params) -> list[dict]:
+def measure(
+    sigmas: Iterable[float] = (0.05, 0.15),
+    seeds: Iterable[int] = range(5),
+    n: int = 1000,
+    n_components: int = 12,
+    start: float = X_START,
+    **params,
+) -> list[dict]:
     """Branch errors for every (σ, seed) on the path start → −start: a list of dicts with sigma, seed
     and `branch_errors` keys. slope="eiv" scales both coordinates by σ (their known noise)."""
     rows = []
@@ -89,8 +97,10 @@ def main(argv=None) -> int:
     rows = measure(a.sigma, range(a.seeds), a.n, a.components, a.start, slope=a.slope, gamma=a.gamma)
     print("sigma seed  gbr_plus gbr_minus  classic_plus classic_minus")
     for r in rows:
-        print(f"{r['sigma']:5.2f} {r['seed']:4d}  {r['gbr_plus']:8.3f} {r['gbr_minus']:9.3f}  "
-              f"{r['classic_plus']:12.3f} {r['classic_minus']:13.3f}")
+        print(
+            f"{r['sigma']:5.2f} {r['seed']:4d}  {r['gbr_plus']:8.3f} {r['gbr_minus']:9.3f}  "
+            f"{r['classic_plus']:12.3f} {r['classic_minus']:13.3f}"
+        )
     return 0
 
 

@@ -11,6 +11,7 @@ coverage of the nominal 50 % and 90 % central intervals of `TrialPrediction.disp
 and the scale fitted on all held-out trials (what `model.set_disp_cov_scale` would store for the test sets).
 Test trials are not read.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -66,22 +67,29 @@ def main(argv=None) -> int:
     p.add_argument("--correlation", type=float, default=1.0)
     p.add_argument("--json", help="also write the numbers to this file")
     a = p.parse_args(argv)
-    print("| experiment | model | strides | raw 50 % (x/y/θ) | raw 90 % | calibrated 50 % | calibrated 90 % "
-          "| scale (x/y/θ) |\n|---|---|---:|---|---|---|---|---|")
+    print(
+        "| experiment | model | strides | raw 50 % (x/y/θ) | raw 90 % | calibrated 50 % | calibrated 90 % "
+        "| scale (x/y/θ) |\n|---|---|---:|---|---|---|---|---|"
+    )
     record = {}
     for exp in ("bigant", "multipod"):
         for model in ex.MODEL_NAMES:
             label, folds = held_out(Path(a.recordings), exp, model, a.quick, a.correlation)
             r = calibration_rows(folds)
-            print(f"| {exp} | {model} ({label}) | {r['n']} | {_pct(r['raw'][0.5])} | {_pct(r['raw'][0.9])} | "
-                  f"{_pct(r['calibrated'][0.5])} | {_pct(r['calibrated'][0.9])} | "
-                  f"{'/'.join(f'{s:.2f}' for s in r['scale'])} |", flush=True)
-            record[f"{exp}/{model}"] = {"variant": label, "n": r["n"], "scale": r["scale"].tolist(),
-                                        **{f"{k}_{int(100 * lv)}": r[k][lv].tolist()
-                                           for k in ("raw", "calibrated") for lv in LEVELS}}
+            print(
+                f"| {exp} | {model} ({label}) | {r['n']} | {_pct(r['raw'][0.5])} | {_pct(r['raw'][0.9])} | "
+                f"{_pct(r['calibrated'][0.5])} | {_pct(r['calibrated'][0.9])} | "
+                f"{'/'.join(f'{s:.2f}' for s in r['scale'])} |",
+                flush=True,
+            )
+            record[f"{exp}/{model}"] = {
+                "variant": label,
+                "n": r["n"],
+                "scale": r["scale"].tolist(),
+                **{f"{k}_{int(100 * lv)}": r[k][lv].tolist() for k in ("raw", "calibrated") for lv in LEVELS},
+            }
     if a.json:
-        Path(a.json).write_text(json.dumps({"correlation": a.correlation, "quick": a.quick, "rows": record},
-                                           indent=1))
+        Path(a.json).write_text(json.dumps({"correlation": a.correlation, "quick": a.quick, "rows": record}, indent=1))
     return 0
 
 

@@ -3,6 +3,7 @@
 `python -m agbr_rerun.examples.motility` prints the one-step, rollout and extrapolation errors of
 GBR / A-GBR variants, Phase and Geometric (the table in docs/models.md).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -74,18 +75,23 @@ def measure(seeds=range(3), n_components: int = 30, stride: int = 100) -> dict[s
         for name, (cls, params) in variants.items():
             if params is None:
                 m = cls().fit(Xtr, ytr, phase=ptr)
-                one = lambda X, y, ph: m.predict(X, phase=ph)  # noqa: E731
-                ro = m.rollout(Xte[: S * stride].reshape(S, stride, 4), yte[:S],
-                               phase=pte[: S * stride].reshape(S, stride))
+                one = lambda X, y, ph, m=m: m.predict(X, phase=ph)  # noqa: E731
+                ro = m.rollout(
+                    Xte[: S * stride].reshape(S, stride, 4), yte[:S], phase=pte[: S * stride].reshape(S, stride)
+                )
                 guard = 0.0
             else:
                 m = cls(n_components=n_components, random_state=seed, **params).fit(Xtr, ytr)
                 prev = lambda a: np.vstack([a[:1], a[:-1]])  # noqa: E731
-                one = lambda X, y, ph: m.predict(X, prev(y), X_prev=prev(X))  # noqa: E731
+                one = lambda X, y, ph, m=m, prev=prev: m.predict(X, prev(y), X_prev=prev(X))  # noqa: E731
                 # each stride starts from the observed sample just before it
                 starts = np.arange(S) * stride
-                res = m.rollout(Xte[: S * stride].reshape(S, stride, 4), yte[np.maximum(starts - 1, 0)],
-                                x0=Xte[np.maximum(starts - 1, 0)], return_weights=True)
+                res = m.rollout(
+                    Xte[: S * stride].reshape(S, stride, 4),
+                    yte[np.maximum(starts - 1, 0)],
+                    x0=Xte[np.maximum(starts - 1, 0)],
+                    return_weights=True,
+                )
                 ro, guard = res.y, res.guard_rate
             rec = out[name]
             rec.setdefault("one-step", []).append(_rms(one(Xte, yte, pte), vte))

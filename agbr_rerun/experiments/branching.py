@@ -1,5 +1,6 @@
 """The paper's illustrative example (`examples.branching`) as figure data: the report draws it from the
 evaluation file, so it never runs the example itself."""
+
 from __future__ import annotations
 
 from typing import Any
@@ -10,9 +11,12 @@ import numpy as np
 BRANCHING_PARAMS = {"n": 1000, "sigma": 0.05, "seed": 0, "n_components": 12}
 
 
-def branching_example(n: int = BRANCHING_PARAMS["n"], sigma: float = BRANCHING_PARAMS["sigma"],
-                      seed: int = BRANCHING_PARAMS["seed"],
-                      n_components: int = BRANCHING_PARAMS["n_components"]) -> dict[str, Any]:
+def branching_example(
+    n: int = BRANCHING_PARAMS["n"],
+    sigma: float = BRANCHING_PARAMS["sigma"],
+    seed: int = BRANCHING_PARAMS["seed"],
+    n_components: int = BRANCHING_PARAMS["n_components"],
+) -> dict[str, Any]:
     """Samples of y² = (x−1)²(x+1)², the fitted mixture in data coordinates (means (K, 2) and
     covariances (K, 2, 2) of (x, y)), GBR followed from each branch and classic GMR along
     x ∈ [-0.8, 0.8], and the largest branch errors; JSON-able (lists and floats)."""
@@ -26,10 +30,17 @@ def branching_example(n: int = BRANCHING_PARAMS["n"], sigma: float = BRANCHING_P
     covs = S @ model.covariances_[:, order][:, :, order] @ S
     xp = np.linspace(br.X_START, br.X_END, br.N_STEPS)
     truth = br.branch_values(xp)
-    return {"params": {"n": n, "sigma": sigma, "seed": seed, "n_components": n_components},
-            "samples": {"x": x.tolist(), "y": y.tolist()}, "weights": model.weights_.tolist(),
-            "means": means.tolist(), "covariances": covs.tolist(), "x_path": xp.tolist(),
-            "branch_plus": truth[0].tolist(), "branch_minus": truth[1].tolist(),
-            "gbr_plus": br.follow(model, xp, truth[0, 0]).tolist(),
-            "gbr_minus": br.follow(model, xp, truth[1, 0]).tolist(),
-            "classic": br.classic(model, xp).tolist(), "errors": br.branch_errors(model, xp)}
+    return {
+        "params": {"n": n, "sigma": sigma, "seed": seed, "n_components": n_components},
+        "samples": {"x": x.tolist(), "y": y.tolist()},
+        "weights": model.weights_.tolist(),
+        "means": means.tolist(),
+        "covariances": covs.tolist(),
+        "x_path": xp.tolist(),
+        "branch_plus": truth[0].tolist(),
+        "branch_minus": truth[1].tolist(),
+        "gbr_plus": br.follow(model, xp, truth[0, 0]).tolist(),
+        "gbr_minus": br.follow(model, xp, truth[1, 0]).tolist(),
+        "classic": br.classic(model, xp).tolist(),
+        "errors": br.branch_errors(model, xp),
+    }

@@ -17,6 +17,7 @@ and stays the paper's recipe when `config.PAPER_RECIPE` changes. `note` is for r
 Per-experiment settings live under `experiments`; keys other than `chosen` are kept in
 `Protocol.experiments` untouched, for settings the runner does not read yet.
 """
+
 from __future__ import annotations
 
 import json
@@ -140,8 +141,9 @@ def load_protocol(path: str | Path = PROTOCOL_FILE) -> Protocol:
         if seed is not None and not (isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0):
             raise ValueError(f"protocol_seed must be a non-negative integer, got {seed!r}")
         reps = data.get("replicates", {})
-        if not isinstance(reps, dict) or not all(isinstance(e, dict) and "robot" in e and "test_sets" in e
-                                                 for e in reps.values()):
+        if not isinstance(reps, dict) or not all(
+            isinstance(e, dict) and "robot" in e and "test_sets" in e for e in reps.values()
+        ):
             raise ValueError("replicates must be an object {experiment: {robot, fit, test_sets, ...}}")
     except (TypeError, ValueError) as exc:
         raise MocapFormatError(path, str(exc)) from None

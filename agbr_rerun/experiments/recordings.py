@@ -1,5 +1,6 @@
 """Reading the experiments' recordings: `manifest.json`, each entry's trial and ground truth, and the true
 v_b expressed in the measured body frame."""
+
 from __future__ import annotations
 
 import json
@@ -98,8 +99,10 @@ def load_recordings(recordings_dir: str | Path, entries: Sequence[dict], fronten
         tv = None
         if truth is not None:
             if truth["v_body"].shape != (len(kin.pose), 3):
-                raise MocapFormatError(root / e["truth"], f"true v_body has shape {truth['v_body'].shape}, "
-                                                          f"the trial has {len(kin.pose)} frames")
+                raise MocapFormatError(
+                    root / e["truth"],
+                    f"true v_body has shape {truth['v_body'].shape}, the trial has {len(kin.pose)} frames",
+                )
             tv = oracle_velocity(kin, truth)
         out.append(Recording(e, kin, truth, tv))
     return out

@@ -14,6 +14,7 @@ RMS ṙ and duration → displacement; its alpha is chosen on the validation fol
 from `RIDGE_ALPHAS`). Two use the test data and only say how hard a set is: `mean` (the test set's own
 mean displacement; loss 3/√2 by construction) and `oracle` (the true v_b over each measured stride).
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
@@ -25,8 +26,9 @@ from ..pipeline import MotilityPipeline, TrialPrediction
 from ..references import StrideRidge, stride_features, training_mean
 from .recordings import Recording
 
-Reference = Callable[[MotilityPipeline, Sequence[Recording], Sequence[Recording], Sequence[TrialPrediction]],
-                     "np.ndarray | None"]
+Reference = Callable[
+    [MotilityPipeline, Sequence[Recording], Sequence[Recording], Sequence[TrialPrediction]], "np.ndarray | None"
+]
 #: the ridge penalties (per training stride, on standardised features) tried on the validation folds
 RIDGE_ALPHAS = (1e-3, 1e-2, 1e-1, 1.0, 10.0)
 
@@ -43,8 +45,9 @@ def _strides(pipeline: MotilityPipeline, rec: Recording) -> tuple[np.ndarray, np
     return feats, disp
 
 
-def mean_of_test_set(pipeline: MotilityPipeline, train: Sequence[Recording], tests: Sequence[Recording],
-                     preds: Sequence[TrialPrediction]) -> np.ndarray:
+def mean_of_test_set(
+    pipeline: MotilityPipeline, train: Sequence[Recording], tests: Sequence[Recording], preds: Sequence[TrialPrediction]
+) -> np.ndarray:
     """Every test stride predicted as the test set's own mean displacement (uses the test data; its
     loss is 3/√2 by construction)."""
     dt = np.concatenate([q.disp_true for q in preds])
@@ -52,8 +55,9 @@ def mean_of_test_set(pipeline: MotilityPipeline, train: Sequence[Recording], tes
     return np.where(ok[:, None], np.nanmean(dt, axis=0), np.nan)
 
 
-def train_mean(pipeline: MotilityPipeline, train: Sequence[Recording], tests: Sequence[Recording],
-               preds: Sequence[TrialPrediction]) -> np.ndarray:
+def train_mean(
+    pipeline: MotilityPipeline, train: Sequence[Recording], tests: Sequence[Recording], preds: Sequence[TrialPrediction]
+) -> np.ndarray:
     """Every test stride predicted as the training strides' mean displacement."""
     disp = np.concatenate([_strides(pipeline, r)[1] for r in train])
     n = sum(len(q.disp_true) for q in preds)
@@ -87,13 +91,15 @@ def ridge_alpha(pipeline: MotilityPipeline, train: Sequence[Recording]) -> float
     return float(RIDGE_ALPHAS[int(np.nanargmin(scores))])
 
 
-def ridge(pipeline: MotilityPipeline, train: Sequence[Recording], tests: Sequence[Recording],
-          preds: Sequence[TrialPrediction]) -> np.ndarray:
+def ridge(
+    pipeline: MotilityPipeline, train: Sequence[Recording], tests: Sequence[Recording], preds: Sequence[TrialPrediction]
+) -> np.ndarray:
     """`StrideRidge` fitted on the training strides (alpha from `ridge_alpha`), predicting each test
     stride from its own features."""
     per = [_strides(pipeline, r) for r in train]
-    model = StrideRidge(ridge_alpha(pipeline, train)).fit(np.concatenate([p[0] for p in per]),
-                                                          np.concatenate([p[1] for p in per]))
+    model = StrideRidge(ridge_alpha(pipeline, train)).fit(
+        np.concatenate([p[0] for p in per]), np.concatenate([p[1] for p in per])
+    )
     dt = 1.0 / tests[0].kin.rate
     feats = []
     for r, q in zip(tests, preds):
@@ -104,8 +110,9 @@ def ridge(pipeline: MotilityPipeline, train: Sequence[Recording], tests: Sequenc
     return model.predict(np.concatenate(feats))
 
 
-def oracle(pipeline: MotilityPipeline, train: Sequence[Recording], tests: Sequence[Recording],
-           preds: Sequence[TrialPrediction]) -> np.ndarray | None:
+def oracle(
+    pipeline: MotilityPipeline, train: Sequence[Recording], tests: Sequence[Recording], preds: Sequence[TrialPrediction]
+) -> np.ndarray | None:
     """The true v_b (in the measured body frame) integrated over each measured stride: the
     measurement-noise floor. None when a test trial has no ground truth."""
     if any(r.truth_v_body is None for r in tests):
@@ -119,8 +126,16 @@ def oracle(pipeline: MotilityPipeline, train: Sequence[Recording], tests: Sequen
 
 
 #: the reference rows of every test set, in table order: key → reference
-REFERENCES: dict[str, Reference] = {"train_mean": train_mean, "ridge": ridge, "mean": mean_of_test_set,
-                                    "oracle": oracle}
+REFERENCES: dict[str, Reference] = {
+    "train_mean": train_mean,
+    "ridge": ridge,
+    "mean": mean_of_test_set,
+    "oracle": oracle,
+}
 #: each reference's name in tables (the `mean` key is kept for readers of older evaluation files)
-REFERENCE_LABELS: dict[str, str] = {"train_mean": "training mean stride", "ridge": "per-stride ridge",
-                                    "mean": "test-set mean (uses test data)", "oracle": "oracle (uses truth)"}
+REFERENCE_LABELS: dict[str, str] = {
+    "train_mean": "training mean stride",
+    "ridge": "per-stride ridge",
+    "mean": "test-set mean (uses test data)",
+    "oracle": "oracle (uses truth)",
+}

@@ -17,6 +17,7 @@ seeds come first in the same seed sequence as the test trials', so the two never
 Every experiment also fits `gbr:branching`: its chosen GBR variant with `branching=True` (the chosen
 GBR is classic GMR), for the branching − classic contrast on otherwise identical models.
 """
+
 from __future__ import annotations
 
 import time
@@ -40,10 +41,12 @@ from .references import REFERENCE_LABELS, REFERENCES
 from .runner import _condition, _evaluate, _loss_row, _make, model_config
 
 #: the differences that carry the claims: name → (model a, model b); the interval is of loss(a) − loss(b)
-CONTRASTS: dict[str, tuple[str, str]] = {"agbr - geometric": ("agbr", "geometric"),
-                                         "geometric - phase": ("geometric", "phase"),
-                                         "agbr - gbr": ("agbr", "gbr"),
-                                         "branching - classic": ("gbr:branching", "gbr")}
+CONTRASTS: dict[str, tuple[str, str]] = {
+    "agbr - geometric": ("agbr", "geometric"),
+    "geometric - phase": ("geometric", "phase"),
+    "agbr - gbr": ("agbr", "gbr"),
+    "branching - classic": ("gbr:branching", "gbr"),
+}
 #: the models every replicate experiment fits, in table order
 REPLICATE_MODELS: tuple[str, ...] = ("phase", "geometric", "gbr", "gbr:branching", "gbr:paper", "agbr")
 
@@ -97,8 +100,9 @@ def run_replicates(
     bootstrap result}}}, "chosen", "seconds"}}, "seconds"}.
     """
     if not (isinstance(n, int) and n >= 2):
-        raise ModelError(f"--replicates needs at least 2 trials per condition (the bootstrap resamples trials), "
-                         f"got {n!r}")
+        raise ModelError(
+            f"--replicates needs at least 2 trials per condition (the bootstrap resamples trials), got {n!r}"
+        )
     proto = protocol or PROTOCOL
     if not proto.replicates or (protocol_seed is None and proto.protocol_seed is None):
         raise ModelError("the experiments data file has no replicates block or no protocol_seed")
@@ -137,21 +141,28 @@ def run_replicates(
                 family, variant = _variant(proto, spec.get("variants_of", source), model)
                 p = _make(family, variant, False, None).fit(None, kins=[r.kin for r in train])
                 p.name = model
-                params = {k: v.tolist() if isinstance(v, np.ndarray) else v
-                          for k, v in p.model.get_params(deep=False).items()}
+                params = {
+                    k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in p.model.get_params(deep=False).items()
+                }
                 pipes[model] = p
                 chosen[model] = {"variant": variant.label, "config": model_config(family, variant.pipeline, params)}
                 say(f"{exp}: fitted {model} ({variant.label})")
             fitted[key] = (frontend, train, pipes, chosen)
         frontend, train, pipes, chosen = fitted[key]
-        es: dict[str, Any] = {"robot": robot, "train": [r.name for r in train], "chosen": chosen,
-                              "train_conditions": sorted({_condition(r.entry) for r in train}), "test_sets": {}}
+        es: dict[str, Any] = {
+            "robot": robot,
+            "train": [r.name for r in train],
+            "chosen": chosen,
+            "train_conditions": sorted({_condition(r.entry) for r in train}),
+            "test_sets": {},
+        }
         for ts, tspec in spec["test_sets"].items():
             recs = []
             for cond, factor in _sets_of(tspec):
                 length = tspec.get("seconds", DEFAULT_SECONDS[robot] / factor)
-                for s in simulate_replicates(seed0, robot, cond, n, freq_factor=factor, seconds=length,
-                                             reserved=reserved):
+                for s in simulate_replicates(
+                    seed0, robot, cond, n, freq_factor=factor, seconds=length, reserved=reserved
+                ):
                     recs.append(_recording(s, frontend, _entry(exp, "test", ts, s, robot)))
             es["test_sets"][ts] = _score(pipes, chosen, train, recs, n_boot, tspec)
             es["test_sets"][ts]["n_trials"] = len(recs)
@@ -163,8 +174,14 @@ def run_replicates(
     return out
 
 
-def _score(pipes: Mapping[str, MotilityPipeline], chosen: Mapping[str, dict], train: Sequence[Recording],
-           recs: Sequence[Recording], n_boot: int, tspec: Mapping[str, Any]) -> dict[str, Any]:
+def _score(
+    pipes: Mapping[str, MotilityPipeline],
+    chosen: Mapping[str, dict],
+    train: Sequence[Recording],
+    recs: Sequence[Recording],
+    n_boot: int,
+    tspec: Mapping[str, Any],
+) -> dict[str, Any]:
     """Loss rows of every model and reference on one replicate test set, and the contrasts' intervals."""
     rows: dict[str, dict] = {}
     per_trial: dict[str, list[np.ndarray]] = {}
@@ -186,32 +203,48 @@ def _score(pipes: Mapping[str, MotilityPipeline], chosen: Mapping[str, dict], tr
     contrasts = {}
     for name, (a, b) in CONTRASTS.items():
         contrasts[name] = paired_bootstrap(stride_loss, per_trial[a], per_trial[b], truth, n_boot=n_boot) | {
-            "a": a, "b": b, "rel": float(rows[a]["loss"] / rows[b]["loss"] - 1.0)}
+            "a": a,
+            "b": b,
+            "rel": float(rows[a]["loss"] / rows[b]["loss"] - 1.0),
+        }
     return {"conditions": [list(c) for c in _sets_of(tspec)], "rows": rows, "contrasts": contrasts}
 
 
 def replicate_markdown(summary: Mapping[str, Any]) -> str:
     """One markdown table per replicate experiment: every row's loss, map error and configuration, then
     the contrasts (difference, 95 % interval, relative change)."""
-    lines: list[str] = [f"Replicates: protocol seed {summary['protocol_seed']}, {summary['n']} fresh trials per "
-                        f"test condition, {summary['n_boot']} bootstrap resamples of trials."]
+    lines: list[str] = [
+        f"Replicates: protocol seed {summary['protocol_seed']}, {summary['n']} fresh trials per "
+        f"test condition, {summary['n_boot']} bootstrap resamples of trials."
+    ]
     for exp, es in summary["experiments"].items():
         sets = list(es["test_sets"])
         counts = ", ".join(f"{ts}: {es['test_sets'][ts]['n_trials']} trials" for ts in sets)
         trained = ", ".join(map(str, es["train_conditions"]))
-        lines += ["", f"### {exp} (trained on {trained}; {counts})", "",
-                  "| model | config | " + " | ".join(f"{ts} loss | {ts} map error" for ts in sets) + " |",
-                  "|---|---|" + "---:|---:|" * len(sets)]
+        lines += [
+            "",
+            f"### {exp} (trained on {trained}; {counts})",
+            "",
+            "| model | config | " + " | ".join(f"{ts} loss | {ts} map error" for ts in sets) + " |",
+            "|---|---|" + "---:|---:|" * len(sets),
+        ]
         for m in es["test_sets"][sets[0]]["rows"]:
             cells = []
             for ts in sets:
                 r = es["test_sets"][ts]["rows"][m]
                 cells += [f"{r['loss']:.3f}", f"{r['map_error']:.3f}" if "map_error" in r else ""]
             lines.append(f"| {m} | {es['test_sets'][sets[0]]['rows'][m]['config']} | " + " | ".join(cells) + " |")
-        lines += ["", "| contrast (loss a − b) | " + " | ".join(f"{ts}: diff [95 % CI] (rel)" for ts in sets) + " |",
-                  "|---|" + "---:|" * len(sets)]
+        lines += [
+            "",
+            "| contrast (loss a − b) | " + " | ".join(f"{ts}: diff [95 % CI] (rel)" for ts in sets) + " |",
+            "|---|" + "---:|" * len(sets),
+        ]
         for c in es["test_sets"][sets[0]]["contrasts"]:
-            cells = [(lambda r: f"{r['diff']:+.3f} [{r['lo']:+.3f}, {r['hi']:+.3f}] ({100 * r['rel']:+.0f} %)")(
-                es["test_sets"][ts]["contrasts"][c]) for ts in sets]
+            cells = [
+                (lambda r: f"{r['diff']:+.3f} [{r['lo']:+.3f}, {r['hi']:+.3f}] ({100 * r['rel']:+.0f} %)")(
+                    es["test_sets"][ts]["contrasts"][c]
+                )
+                for ts in sets
+            ]
             lines.append(f"| {c} | " + " | ".join(cells) + " |")
     return "\n".join(lines)

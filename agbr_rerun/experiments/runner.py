@@ -16,6 +16,7 @@ Variants come from the protocol (`protocol.VARIANTS`, `protocol.CHOSEN`, read fr
 validate on the third outer one, both ways) and keeps the variant with the lowest validation loss. Test
 trials are never looked at before the final fit.
 """
+
 from __future__ import annotations
 
 import json
@@ -45,8 +46,11 @@ def model_config(family: str, pipeline: Mapping[str, Any], params: Mapping[str, 
     (extrapolate mode, β, refit K); the shape dimensions when set."""
     parts = []
     if family in MIXTURES:
-        parts += ["branching" if params.get("branching", True) else "classic GMR",
-                  f"slope {params.get('slope', '?')}", f"K={params.get('n_components', '?')}"]
+        parts += [
+            "branching" if params.get("branching", True) else "classic GMR",
+            f"slope {params.get('slope', '?')}",
+            f"K={params.get('n_components', '?')}",
+        ]
         if params.get("scale") not in (None, "eiv") or pipeline.get("feature_scale"):
             parts.append(f"scale {pipeline.get('feature_scale') or params.get('scale')}")
     if family == "agbr":
@@ -120,16 +124,18 @@ def _condition(entry: dict) -> float:
     return float(c.get("steer", c.get("phase_offset", 0.0)))
 
 
-def _make(model: str, variant: Variant, quick: bool, n_components: int | None,
-          random_state: int | None = None) -> MotilityPipeline:
+def _make(
+    model: str, variant: Variant, quick: bool, n_components: int | None, random_state: int | None = None
+) -> MotilityPipeline:
     params, opts = dict(variant.params), dict(variant.pipeline)
     if random_state is not None:
         params["random_state"] = random_state
     if quick:
         opts.setdefault("train_every", QUICK["train_every"])
     if model in MIXTURES:
-        params["n_components"] = n_components or (QUICK["n_components"] if quick else
-                                                  params.get("n_components", DEFAULT_COMPONENTS))
+        params["n_components"] = n_components or (
+            QUICK["n_components"] if quick else params.get("n_components", DEFAULT_COMPONENTS)
+        )
         params.setdefault("max_iter", QUICK["max_iter"] if quick else DEFAULT_MAX_ITER)
     try:
         return MotilityPipeline(model, model_params=params, name=model, **opts)
@@ -157,8 +163,11 @@ def _evaluate(p: MotilityPipeline, recs: Sequence[Recording]) -> tuple[dict, lis
 def _loss_row(pred: np.ndarray, truth: np.ndarray) -> dict:
     ok = np.isfinite(pred).all(axis=1) & np.isfinite(truth).all(axis=1)
     rms = residual_rms(pred, truth) if ok.any() else np.full(3, np.nan)
-    return {"loss": stride_loss(pred, truth), **{f"rms_{c}": float(r) for c, r in zip(COORDS, rms)},
-            "n_strides": int(ok.sum())}
+    return {
+        "loss": stride_loss(pred, truth),
+        **{f"rms_{c}": float(r) for c, r in zip(COORDS, rms)},
+        "n_strides": int(ok.sum()),
+    }
 
 
 def _folds(recs: Sequence[Recording]) -> list[tuple[list[Recording], list[Recording]]]:
@@ -167,8 +176,10 @@ def _folds(recs: Sequence[Recording]) -> list[tuple[list[Recording], list[Record
     conds = sorted({_condition(r.entry) for r in recs})
     if len(conds) == 1:
         return [([r for r in recs if r is not v], [v]) for v in recs] if len(recs) > 1 else []
-    return [([r for r in recs if _condition(r.entry) != c], [r for r in recs if _condition(r.entry) == c])
-            for c in (conds[0], conds[-1])]
+    return [
+        ([r for r in recs if _condition(r.entry) != c], [r for r in recs if _condition(r.entry) == c])
+        for c in (conds[0], conds[-1])
+    ]
 
 
 def _variant_table(protocol: Protocol, variants: Mapping | None) -> tuple[dict[str, list[Variant]], set[str]]:
@@ -191,8 +202,10 @@ def _check_models(models: Sequence[str], table: Mapping[str, list[Variant]]) -> 
         if family not in MODEL_NAMES or (sep and label not in {v.label for v in table.get(family, [])}):
             unknown.add(m)
     if unknown or not models:
-        raise ModelError(f"unknown models {sorted(unknown)}; choose from {MODEL_NAMES} "
-                         "(or FAMILY:VARIANT with a variant label of the protocol)")
+        raise ModelError(
+            f"unknown models {sorted(unknown)}; choose from {MODEL_NAMES} "
+            "(or FAMILY:VARIANT with a variant label of the protocol)"
+        )
 
 
 def run_experiments(
@@ -243,8 +256,14 @@ def run_experiments(
     entries = load_manifest(root)
     frontend = MotilityPipeline("phase")
     exps = experiments or sorted({e["experiment"] for e in entries})
-    summary: dict[str, Any] = {"recordings": str(root), "quick": quick, "select": select, "seeds": seeds,
-                               "select_seeds": select_seeds, "experiments": {}}
+    summary: dict[str, Any] = {
+        "recordings": str(root),
+        "quick": quick,
+        "select": select,
+        "seeds": seeds,
+        "select_seeds": select_seeds,
+        "experiments": {},
+    }
     result = ExperimentResult(summary, recordings=root)
     for exp in exps:
         mine = [e for e in entries if e["experiment"] == exp]
@@ -260,24 +279,44 @@ def run_experiments(
         if not train or not tests:
             raise MocapFormatError(root / "manifest.json", f"experiment {exp!r} needs train and test entries")
         es: dict[str, Any] = {
-            "train": [r.name for r in train], "train_conditions": sorted({_condition(r.entry) for r in train}),
+            "train": [r.name for r in train],
+            "train_conditions": sorted({_condition(r.entry) for r in train}),
             "test_conditions": {k: sorted({_condition(r.entry) for r in v}) for k, v in tests.items()},
-            "variants": {}, "chosen": {}, "test_sets": {k: {} for k in tests}}
+            "variants": {},
+            "chosen": {},
+            "test_sets": {k: {} for k in tests},
+        }
         for ts, trecs in tests.items():
             result.test_sets[(exp, ts)] = [TrialResult(r.entry, r.truth_v_body) for r in trecs]
         folds = _folds(train)
         for model in models:
             family = model.partition(":")[0]
-            variant = _choose(exp, model, table, proto.chosen if family not in replaced else {}, select, quick,
-                              n_components, folds, es, say, select_seeds)
+            variant = _choose(
+                exp,
+                model,
+                table,
+                proto.chosen if family not in replaced else {},
+                select,
+                quick,
+                n_components,
+                folds,
+                es,
+                say,
+                select_seeds,
+            )
             t1 = time.perf_counter()
             p = _make(family, variant, quick, n_components).fit(None, kins=[r.kin for r in train])
             p.name = model
-            params = {k: v.tolist() if isinstance(v, np.ndarray) else v
-                      for k, v in p.model.get_params(deep=False).items()}
+            params = {
+                k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in p.model.get_params(deep=False).items()
+            }
             config = model_config(family, variant.pipeline, params)
-            es["chosen"][model] = {"variant": variant.label, "config": config, "pipeline": dict(variant.pipeline),
-                                   "params": params}
+            es["chosen"][model] = {
+                "variant": variant.label,
+                "config": config,
+                "pipeline": dict(variant.pipeline),
+                "params": params,
+            }
             result.pipelines[(exp, model)] = p
             for ts, trecs in tests.items():
                 row, preds = _evaluate(p, trecs)
@@ -285,17 +324,26 @@ def run_experiments(
                 es["test_sets"][ts][model] = row
                 for tr, q in zip(result.test_sets[(exp, ts)], preds):
                     tr.predictions[model] = q
-                say(f"{exp}/{ts}/{model} ({variant.label}): loss {row['loss']:.3f}"
-                    + (f", map error {row['map_error']:.3f}" if "map_error" in row else ""))
+                say(
+                    f"{exp}/{ts}/{model} ({variant.label}): loss {row['loss']:.3f}"
+                    + (f", map error {row['map_error']:.3f}" if "map_error" in row else "")
+                )
             r0 = params.get("random_state")
             if seeds > 1 and isinstance(r0, int):  # the spread over EM / augmentation seeds, test sets only
-                extra = [_make(family, variant, quick, n_components, random_state=r0 + k)
-                         .fit(None, kins=[r.kin for r in train]) for k in range(1, seeds)]
+                extra = [
+                    _make(family, variant, quick, n_components, random_state=r0 + k).fit(
+                        None, kins=[r.kin for r in train]
+                    )
+                    for k in range(1, seeds)
+                ]
                 for ts, trecs in tests.items():
                     row = es["test_sets"][ts][model]
                     losses = [row["loss"]] + [_evaluate(q, trecs)[0]["loss"] for q in extra]
-                    row |= {"seed_losses": losses, "loss_mean": float(np.mean(losses)),
-                            "loss_se": float(np.std(losses, ddof=1) / np.sqrt(seeds))}
+                    row |= {
+                        "seed_losses": losses,
+                        "loss_mean": float(np.mean(losses)),
+                        "loss_se": float(np.std(losses, ddof=1) / np.sqrt(seeds)),
+                    }
                     say(f"{exp}/{ts}/{model}: loss over {seeds} seeds {row['loss_mean']:.3f} ± {row['loss_se']:.3f}")
             es["chosen"][model]["seconds"] = round(time.perf_counter() - t1, 2)
         for ts, trecs in tests.items():
@@ -313,9 +361,19 @@ def run_experiments(
     return result
 
 
-def _choose(exp: str, model: str, table: Mapping[str, list[Variant]], chosen: Mapping[str, Mapping[str, str]],
-            select: bool, quick: bool, n_components: int | None, folds, es: dict, say,
-            select_seeds: int = 1) -> Variant:
+def _choose(
+    exp: str,
+    model: str,
+    table: Mapping[str, list[Variant]],
+    chosen: Mapping[str, Mapping[str, str]],
+    select: bool,
+    quick: bool,
+    n_components: int | None,
+    folds,
+    es: dict,
+    say,
+    select_seeds: int = 1,
+) -> Variant:
     """The variant `model` runs with: a fixed "family:variant"; else with `select` the candidate with the
     lowest mean validation loss over `folds` and `select_seeds` random_states of the mixtures (scores go
     to `es["variants"]`); else the protocol's choice
@@ -334,9 +392,14 @@ def _choose(exp: str, model: str, table: Mapping[str, list[Variant]], chosen: Ma
     for v in cands:  # a single candidate is scored too, for the record
         r0 = int(v.params.get("random_state", 0) or 0)
         states = [r0 + k for k in range(select_seeds)] if family in MIXTURES else [None]
-        losses = [_evaluate(_make(family, v, quick, n_components, random_state=rs)
-                            .fit(None, kins=[r.kin for r in fit_recs]), val_recs)[0]["loss"]
-                  for rs in states for fit_recs, val_recs in folds]
+        losses = [
+            _evaluate(
+                _make(family, v, quick, n_components, random_state=rs).fit(None, kins=[r.kin for r in fit_recs]),
+                val_recs,
+            )[0]["loss"]
+            for rs in states
+            for fit_recs, val_recs in folds
+        ]
         scores[v.label] = float(np.mean(losses))
         say(f"{exp}/{model}/{v.label}: validation loss {scores[v.label]:.3f}")
     es["variants"][model] = scores
@@ -346,8 +409,18 @@ def _choose(exp: str, model: str, table: Mapping[str, list[Variant]], chosen: Ma
 
 
 #: keys of an `agbr evaluate --config` file: keyword options of `run_experiments`
-RUN_OPTIONS = ("models", "experiments", "quick", "select", "variants", "n_components", "seeds", "select_seeds",
-               "protocol", "examples")
+RUN_OPTIONS = (
+    "models",
+    "experiments",
+    "quick",
+    "select",
+    "variants",
+    "n_components",
+    "seeds",
+    "select_seeds",
+    "protocol",
+    "examples",
+)
 
 
 def run_options(config: str | Path | None = None, **overrides: Any) -> dict[str, Any]:

@@ -1,4 +1,5 @@
 """The loss table of an experiment summary, as markdown and as a rich table."""
+
 from __future__ import annotations
 
 from collections.abc import Mapping
@@ -8,17 +9,27 @@ def loss_table(summary: Mapping) -> tuple[list[str], list[list[str]]]:
     """Header and rows (one per experiment, test set and model or reference) of the loss table, each
     naming the model's configuration or the reference; a seeds column when the summary has one."""
     seeds = summary.get("seeds", 1)
-    head = ["experiment", "test set", "model", "config", "loss"] + ([f"loss, {seeds} seeds"] if seeds > 1 else []) + \
-        ["rms x (m)", "rms y (m)", "rms θ (rad)", "strides", "map error"]
+    head = (
+        ["experiment", "test set", "model", "config", "loss"]
+        + ([f"loss, {seeds} seeds"] if seeds > 1 else [])
+        + ["rms x (m)", "rms y (m)", "rms θ (rad)", "strides", "map error"]
+    )
     rows = []
     for exp, e in summary["experiments"].items():
         for ts, models in e["test_sets"].items():
             for model, r in models.items():
-                spread = ([f"{r['loss_mean']:.3f} ± {r['loss_se']:.3f}" if "loss_mean" in r else ""]
-                          if seeds > 1 else [])
-                rows.append([exp, ts, model, str(r.get("config", "")), f"{r['loss']:.3f}"] + spread +
-                            [f"{r['rms_x']:.4f}", f"{r['rms_y']:.4f}", f"{r['rms_theta']:.4f}", str(r["n_strides"]),
-                             f"{r['map_error']:.3f}" if "map_error" in r else ""])
+                spread = [f"{r['loss_mean']:.3f} ± {r['loss_se']:.3f}" if "loss_mean" in r else ""] if seeds > 1 else []
+                rows.append(
+                    [exp, ts, model, str(r.get("config", "")), f"{r['loss']:.3f}"]
+                    + spread
+                    + [
+                        f"{r['rms_x']:.4f}",
+                        f"{r['rms_y']:.4f}",
+                        f"{r['rms_theta']:.4f}",
+                        str(r["n_strides"]),
+                        f"{r['map_error']:.3f}" if "map_error" in r else "",
+                    ]
+                )
     return head, rows
 
 

@@ -7,6 +7,7 @@ Modules: `gaussian` (Gaussian kernels), `slopes` (slope estimators), `scaling` (
 (the GBR estimator), `agbr` (A-GBR), `baselines` (Phase, Geometric), `store` (persistence), `_common`
 (input and parameter checks, `RolloutResult`, the save/load mixin).
 """
+
 from __future__ import annotations
 
 from ..config import MODEL_NAMES, PAPER_RECIPE
@@ -22,6 +23,21 @@ _CLASSES = {"phase": PhaseModel, "geometric": GeometricModel, "gbr": GBR, "agbr"
 #: model name (`config.MODEL_NAMES`, in that order) → class
 MODELS = {name: _CLASSES[name] for name in MODEL_NAMES}
 
-__all__ = ["AGBR", "GBR", "MODELS", "PAPER_RECIPE", "GeometricModel", "PhaseModel", "RolloutResult",
-           "conditional_slopes", "eiv_slopes", "fourier_basis", "load_objects", "noise_scale", "read_header",
-           "register_persistable", "save_objects", "tls_slopes"]
+__all__ = [
+    "AGBR",
+    "GBR",
+    "MODELS",
+    "PAPER_RECIPE",
+    "GeometricModel",
+    "PhaseModel",
+    "RolloutResult",
+    "conditional_slopes",
+    "eiv_slopes",
+    "fourier_basis",
+    "load_objects",
+    "noise_scale",
+    "read_header",
+    "register_persistable",
+    "save_objects",
+    "tls_slopes",
+]

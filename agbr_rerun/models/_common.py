@@ -1,5 +1,6 @@
 """What the four models share: input checks, the declarative parameter checks, the rollout result,
 and the save/load mixin."""
+
 from __future__ import annotations
 
 import math
@@ -74,8 +75,9 @@ class Interval:
             return False
         if self.low is not None and (value < self.low or (value == self.low and self.closed in ("right", "neither"))):
             return False
-        return self.high is None or not (value > self.high or (value == self.high and self.closed in ("left",
-                                                                                                        "neither")))
+        return self.high is None or not (
+            value > self.high or (value == self.high and self.closed in ("left", "neither"))
+        )
 
     def __str__(self) -> str:
         what = "an integer" if self.kind is int else "a number"
@@ -129,8 +131,9 @@ Constraint = Any
 Rule = tuple[Callable[[dict[str, Any]], bool], str]
 
 
-def check_params(owner: str, params: Mapping[str, Any], constraints: Mapping[str, Constraint],
-                 rules: tuple[Rule, ...] = ()) -> None:
+def check_params(
+    owner: str, params: Mapping[str, Any], constraints: Mapping[str, Constraint], rules: tuple[Rule, ...] = ()
+) -> None:
     """Check `params` against the table `constraints` {name: constraint or tuple of alternatives} and
     the cross-parameter `rules`; ModelError "<owner>: <name> must be <what>, got <value>" for the first
     parameter that breaks its constraint. Every parameter needs an entry (TypeError otherwise: a
@@ -177,8 +180,9 @@ class ModelBase(BaseEstimator):
 
     def _validate_params(self) -> None:
         """ModelError unless every parameter satisfies the class's table."""
-        check_params(type(self).__name__, self.get_params(deep=False), self._parameter_constraints,
-                     self._parameter_rules)
+        check_params(
+            type(self).__name__, self.get_params(deep=False), self._parameter_constraints, self._parameter_rules
+        )
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "n_features_in_"):
@@ -227,8 +231,9 @@ class ModelBase(BaseEstimator):
             elif isinstance(v, (list, tuple)):
                 v = [x.item() if isinstance(x, np.generic) else x for x in v]
             elif v is not None and not isinstance(v, (bool, int, float, str)):
-                raise ModelError(f"{type(self).__name__}: parameter {k}={v!r} cannot be saved "
-                                 "(use an int random_state)")
+                raise ModelError(
+                    f"{type(self).__name__}: parameter {k}={v!r} cannot be saved (use an int random_state)"
+                )
             out[k] = v
         return out
 

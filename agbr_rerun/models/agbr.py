@@ -1,5 +1,6 @@
 """The augmented GBR (A-GBR) of Hu & Revzen (Methods, steps 1–5): fit a GBR, add an augmenting set
 that extrapolates each component, refit."""
+
 from __future__ import annotations
 
 import math
@@ -37,17 +38,49 @@ class AGBR(GBR):
     counted on the first mixture, before a refit with refit_components).
     """
 
-    def __init__(self, n_components: int = DEFAULT_COMPONENTS, slope: str = "tls", branching: bool = True, *,
-                 alpha: float = 1.0, beta: float = 1.2, c: int = 5, velocity_columns=None,
-                 extrapolate: str = "paper", warm_start: bool = True, refit_components: int | None = None,
-                 tls: str = "rank", tls_floor: float = 1e-3,
-                 tls_max_gain: float | None = 3.0, scale="noise", gamma: float = 1.0,
-                 guard: float | None = 0.999, evidence: str = "current", reg_covar: float = 1e-6,
-                 n_init: int = 1, max_iter: int = DEFAULT_MAX_ITER, tol: float = 1e-3, random_state: int | None = 0):
-        super().__init__(n_components, slope, branching, tls=tls, tls_floor=tls_floor,
-                         tls_max_gain=tls_max_gain, scale=scale,
-                         gamma=gamma, guard=guard, evidence=evidence, reg_covar=reg_covar, n_init=n_init,
-                         max_iter=max_iter, tol=tol, random_state=random_state)
+    def __init__(
+        self,
+        n_components: int = DEFAULT_COMPONENTS,
+        slope: str = "tls",
+        branching: bool = True,
+        *,
+        alpha: float = 1.0,
+        beta: float = 1.2,
+        c: int = 5,
+        velocity_columns=None,
+        extrapolate: str = "paper",
+        warm_start: bool = True,
+        refit_components: int | None = None,
+        tls: str = "rank",
+        tls_floor: float = 1e-3,
+        tls_max_gain: float | None = 3.0,
+        scale="noise",
+        gamma: float = 1.0,
+        guard: float | None = 0.999,
+        evidence: str = "current",
+        reg_covar: float = 1e-6,
+        n_init: int = 1,
+        max_iter: int = DEFAULT_MAX_ITER,
+        tol: float = 1e-3,
+        random_state: int | None = 0,
+    ):
+        super().__init__(
+            n_components,
+            slope,
+            branching,
+            tls=tls,
+            tls_floor=tls_floor,
+            tls_max_gain=tls_max_gain,
+            scale=scale,
+            gamma=gamma,
+            guard=guard,
+            evidence=evidence,
+            reg_covar=reg_covar,
+            n_init=n_init,
+            max_iter=max_iter,
+            tol=tol,
+            random_state=random_state,
+        )
         self.alpha = alpha
         self.beta = beta
         self.c = c
@@ -72,8 +105,9 @@ class AGBR(GBR):
         d = self.n_features_in_
         if self.velocity_columns is None:
             if d % 2:
-                raise ModelError(f"AGBR: X has {d} columns; X = (r, ṙ) needs an even count "
-                                 "or explicit velocity_columns")
+                raise ModelError(
+                    f"AGBR: X has {d} columns; X = (r, ṙ) needs an even count or explicit velocity_columns"
+                )
             vel = np.arange(d // 2, d)
         else:
             vel = np.asarray(self.velocity_columns, dtype=int).ravel()
@@ -90,9 +124,13 @@ class AGBR(GBR):
         if np.ndim(Zs) != 2 or np.shape(Zs)[1] != D:
             raise ModelError(f"AGBR.members: Zs must be (N, {D}) scaled joint samples, got {np.shape(Zs)}")
         rows = max(1, CHUNK_FLOATS // (K * D))
-        return np.concatenate([mahalanobis_logpdf(Zs[i:i + rows], self.means_, self._joint_prec_chol,
-                                                  self._joint_half_logdet)[0] / D <= 1.0
-                               for i in range(0, len(Zs), rows)])
+        return np.concatenate(
+            [
+                mahalanobis_logpdf(Zs[i : i + rows], self.means_, self._joint_prec_chol, self._joint_half_logdet)[0] / D
+                <= 1.0
+                for i in range(0, len(Zs), rows)
+            ]
+        )
 
     def augment(self, Zs: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """The paper's steps 3–4 on scaled joint samples Zs (N, D) with the current mixture:
@@ -101,8 +139,11 @@ class AGBR(GBR):
         K, D = self.means_.shape
         n, vel = self.n_outputs_, self._velocity_columns()
         factor = np.ones(D)
-        factor[np.r_[np.arange(n), n + vel] if self.extrapolate == "paper" else
-               (slice(None) if self.extrapolate == "all" else n + vel)] = self.beta
+        factor[
+            np.r_[np.arange(n), n + vel]
+            if self.extrapolate == "paper"
+            else (slice(None) if self.extrapolate == "all" else n + vel)
+        ] = self.beta
         member = self.members(Zs)
         out, counts = [], np.zeros(K, dtype=int)
         for k in range(K):  # per component, vectorised over its new points
@@ -130,16 +171,21 @@ class AGBR(GBR):
         aug, self.augmented_per_component_ = self.augment(Zs, np.random.default_rng(self.random_state))
         self.n_augmented_ = len(aug)
         if len(Zs) + len(aug) < K2 * (Zs.shape[1] + 1):
-            raise ModelError(f"AGBR.fit: {len(Zs) + len(aug)} samples (with the augmenting set) are too few "
-                             f"for a refit with {K2} components in {Zs.shape[1]} dimensions")
+            raise ModelError(
+                f"AGBR.fit: {len(Zs) + len(aug)} samples (with the augmenting set) are too few "
+                f"for a refit with {K2} components in {Zs.shape[1]} dimensions"
+            )
         init = {}
         if self.warm_start and K2 == self.n_components:
             # S⁻¹ = P Pᵀ from the Cholesky factor, made exactly symmetric: np.linalg.inv(S) of near-singular
             # EIV-scaled covariances (entries ~1e6) came out asymmetric by ~0.5 and indefinite, and sklearn
             # rejected it
             prec = self._joint_prec_chol @ np.swapaxes(self._joint_prec_chol, 1, 2)
-            init = {"weights_init": self.weights_, "means_init": self.means_,
-                    "precisions_init": 0.5 * (prec + np.swapaxes(prec, 1, 2))}
+            init = {
+                "weights_init": self.weights_,
+                "means_init": self.means_,
+                "precisions_init": 0.5 * (prec + np.swapaxes(prec, 1, 2)),
+            }
         self._fit_mixture(np.vstack([Zs, aug]), K2, **init)
         return self
 

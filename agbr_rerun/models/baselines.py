@@ -3,6 +3,7 @@
 
 Both predict a covariance too: the second moment of their training residuals per phase bin, times the
 classic prediction-interval factor 1 + h of the least-squares fit (h the leverage of the new point)."""
+
 from __future__ import annotations
 
 from typing import Any, ClassVar
@@ -55,8 +56,10 @@ def fourier_basis(phase: np.ndarray, n_harmonics: int) -> np.ndarray:
 class _PhaseBase(ModelBase):
     def _check_H(self, n_points: int, what: str) -> None:
         if n_points < 2 * self.n_harmonics + 1:
-            raise ModelError(f"{type(self).__name__}.fit: {n_points} {what} are too few for "
-                             f"{self.n_harmonics} harmonics (need {2 * self.n_harmonics + 1})")
+            raise ModelError(
+                f"{type(self).__name__}.fit: {n_points} {what} are too few for "
+                f"{self.n_harmonics} harmonics (need {2 * self.n_harmonics + 1})"
+            )
 
     # the predictive covariance's arrays: optional, files saved before they existed lack them
     _optional_arrays: ClassVar[tuple[str, ...]] = ("resid_cov_",)
@@ -78,8 +81,10 @@ class _PhaseBase(ModelBase):
     def _cov_at(self, X: np.ndarray, phase: np.ndarray, method: str) -> np.ndarray:
         """Predictive covariances (N, n_out, n_out) at inputs X (N, n_in) and phases (N,)."""
         if not self.can_predict_cov:
-            raise ModelError(f"{type(self).__name__}.{method}: this model was saved without residual "
-                             "covariances (a file from before they existed); refit it to predict covariances")
+            raise ModelError(
+                f"{type(self).__name__}.{method}: this model was saved without residual "
+                "covariances (a file from before they existed); refit it to predict covariances"
+            )
         lev = self._leverage(X, phase)
         return self.resid_cov_[phase_bins(phase, self._residual_bins())] * (1.0 + lev)[:, None, None]
 
@@ -113,8 +118,11 @@ class _PhaseBase(ModelBase):
         self._check_fitted()
         keys = self._arrays + tuple(k for k in self._optional_arrays if hasattr(self, k))
         arrays = {k.rstrip("_"): getattr(self, k) for k in keys} | self._calibration_arrays()
-        return arrays, {"params": self._json_params(), "n_outputs": self.n_outputs_,
-                        "n_features_in": self.n_features_in_}
+        return arrays, {
+            "params": self._json_params(),
+            "n_outputs": self.n_outputs_,
+            "n_features_in": self.n_features_in_,
+        }
 
     @classmethod
     def from_state(cls, arrays, meta):
@@ -132,8 +140,10 @@ class PhaseModel(_PhaseBase):
 
     _arrays = ("coef_",)
     _optional_arrays = ("resid_cov_", "gram_inv_")
-    _parameter_constraints: ClassVar[dict[str, Any]] = {"n_harmonics": Interval(int, 0, None),
-                                                         "ridge": Interval(float, 0, None)}
+    _parameter_constraints: ClassVar[dict[str, Any]] = {
+        "n_harmonics": Interval(int, 0, None),
+        "ridge": Interval(float, 0, None),
+    }
 
     def __init__(self, n_harmonics: int = 5, ridge: float = 1e-6):
         self.n_harmonics = n_harmonics
@@ -170,9 +180,11 @@ class GeometricModel(_PhaseBase):
 
     _arrays = ("coef_", "x_scale_")
     _optional_arrays = ("resid_cov_", "bin_x_prec_", "bin_counts_")
-    _parameter_constraints: ClassVar[dict[str, Any]] = {"n_bins": Interval(int, 1, None),
-                                                         "n_harmonics": Interval(int, 0, None),
-                                                         "ridge": Interval(float, 0, None)}
+    _parameter_constraints: ClassVar[dict[str, Any]] = {
+        "n_bins": Interval(int, 1, None),
+        "n_harmonics": Interval(int, 0, None),
+        "ridge": Interval(float, 0, None),
+    }
 
     def __init__(self, n_bins: int = 20, n_harmonics: int = 4, ridge: float = 1e-2):
         self.n_bins = n_bins
@@ -222,7 +234,7 @@ class GeometricModel(_PhaseBase):
         The Fourier interpolation across bins, which averages neighbouring bins, is not credited."""
         n, d = self.n_outputs_, self.n_features_in_
         b = phase_bins(phase, self.n_bins)
-        xm = fourier_basis(phase, self.n_harmonics) @ self.coef_[:, n:n + d]
+        xm = fourier_basis(phase, self.n_harmonics) @ self.coef_[:, n : n + d]
         dx = X / self.x_scale_ - xm
         d2 = np.einsum("nd,nde,ne->n", dx, self.bin_x_prec_[b], dx, optimize=True)
         return (1.0 + d2) / np.maximum(self.bin_counts_[b], 1)
@@ -231,5 +243,5 @@ class GeometricModel(_PhaseBase):
         """(N, n_out) from X (N, n_in) and phase (N,) rad."""
         n, d = self.n_outputs_, self.n_features_in_
         P = fourier_basis(phase, self.n_harmonics) @ self.coef_
-        ym, xm, B = P[:, :n], P[:, n:n + d], P[:, n + d:].reshape(-1, d, n)
+        ym, xm, B = P[:, :n], P[:, n : n + d], P[:, n + d :].reshape(-1, d, n)
         return ym + np.einsum("nd,ndo->no", X / self.x_scale_ - xm, B)

@@ -2,6 +2,7 @@
 factors, squared Mahalanobis distances and log densities of many rows at once, the conditional
 Gaussians N(y | x) of a joint (y, x), and a row-wise log-sum-exp. Pure functions on arrays.
 """
+
 from __future__ import annotations
 
 import functools
@@ -51,8 +52,9 @@ def row_logsumexp(a: np.ndarray) -> np.ndarray:
     return m + np.log(np.exp(a - m).sum(axis=1, keepdims=True))
 
 
-def mahalanobis_logpdf(Z: np.ndarray, means: np.ndarray, prec_chol: np.ndarray,
-                       half_logdet: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def mahalanobis_logpdf(
+    Z: np.ndarray, means: np.ndarray, prec_chol: np.ndarray, half_logdet: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Squared Mahalanobis distances and log densities of rows Z (N, D) under K Gaussians.
 
     Parameters
@@ -77,8 +79,9 @@ def mahalanobis_logpdf(Z: np.ndarray, means: np.ndarray, prec_chol: np.ndarray,
     return maha, half_logdet[None] - 0.5 * (D * LOG_2PI + maha)
 
 
-def conditional_whitener(means: np.ndarray, cov: np.ndarray, n_out: int,
-                         owner: str = "GBR") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def conditional_whitener(
+    means: np.ndarray, cov: np.ndarray, n_out: int, owner: str = "GBR"
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The conditionals N(y | x) of K joint Gaussians over z = (y, x), set up for `conditional_logpdf`.
 
     N(y, x) = N(x) N(y | x), with E[y | x] = μ_y + B (x − μ_x), B = S_yx S_xx⁻¹, and covariance
@@ -111,8 +114,9 @@ def conditional_whitener(means: np.ndarray, cov: np.ndarray, n_out: int,
     return whitener, whitened_mean, half_logdet
 
 
-def conditional_logpdf(ys: np.ndarray, xs: np.ndarray, whitener: np.ndarray, whitened_mean: np.ndarray,
-                       half_logdet: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def conditional_logpdf(
+    ys: np.ndarray, xs: np.ndarray, whitener: np.ndarray, whitened_mean: np.ndarray, half_logdet: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Conditional squared Mahalanobis distances (N, K) and log N_k(y | x) (N, K) of rows ys (N, n_out)
     given xs (N, n_in), with the arrays of `conditional_whitener`."""
     n, K = whitened_mean.shape
@@ -140,8 +144,9 @@ def line_scatter_cov(cov: np.ndarray, slopes: np.ndarray) -> np.ndarray:
     return 0.5 * (out + np.swapaxes(out, 1, 2))
 
 
-def mixture_cov(resp: np.ndarray, local: np.ndarray, mean: np.ndarray, within: np.ndarray,
-                factor: np.ndarray | None = None) -> np.ndarray:
+def mixture_cov(
+    resp: np.ndarray, local: np.ndarray, mean: np.ndarray, within: np.ndarray, factor: np.ndarray | None = None
+) -> np.ndarray:
     """Covariance (N, n, n) of a mixture of Gaussians per row:
     Σ_k c_k f_k S_k + Σ_k c_k (m_k − m)(m_k − m)ᵀ.
 

@@ -5,6 +5,7 @@ X = (r, ṙ). All mixture quantities (`means_`, `covariances_`, `slopes_`) live 
 z_s = (z - center_) / scale_; inputs and outputs of the public methods are in data units. The Gaussian
 kernels are in `gaussian.py`, the slope estimators in `slopes.py`, the column scalings in `scaling.py`.
 """
+
 from __future__ import annotations
 
 import math
@@ -50,11 +51,25 @@ class GBR(ModelBase):
     x0) is the further remedy for fast-changing outputs.
     """
 
-    def __init__(self, n_components: int = DEFAULT_COMPONENTS, slope: str = "tls", branching: bool = True, *,
-                 tls: str = "rank", tls_floor: float = 1e-3, tls_max_gain: float | None = 3.0,
-                 scale="noise", gamma: float = 1.0, guard: float | None = 0.999, evidence: str = "current",
-                 reg_covar: float = 1e-6, n_init: int = 1, max_iter: int = DEFAULT_MAX_ITER, tol: float = 1e-3,
-                 random_state: int | None = 0):
+    def __init__(
+        self,
+        n_components: int = DEFAULT_COMPONENTS,
+        slope: str = "tls",
+        branching: bool = True,
+        *,
+        tls: str = "rank",
+        tls_floor: float = 1e-3,
+        tls_max_gain: float | None = 3.0,
+        scale="noise",
+        gamma: float = 1.0,
+        guard: float | None = 0.999,
+        evidence: str = "current",
+        reg_covar: float = 1e-6,
+        n_init: int = 1,
+        max_iter: int = DEFAULT_MAX_ITER,
+        tol: float = 1e-3,
+        random_state: int | None = 0,
+    ):
         self.n_components = n_components
         self.slope = slope
         self.branching = branching
@@ -89,8 +104,10 @@ class GBR(ModelBase):
         "random_state": (None, Interval(int, 0, None)),
     }
     _parameter_rules: ClassVar[tuple[Rule, ...]] = (
-        (lambda p: p["slope"] != "eiv" or not isinstance(p["scale"], str) or p["scale"] == "noise",
-         "slope='eiv' needs noise-scaled coordinates (scale='noise' or an array of per-column noise std)"),
+        (
+            lambda p: p["slope"] != "eiv" or not isinstance(p["scale"], str) or p["scale"] == "noise",
+            "slope='eiv' needs noise-scaled coordinates (scale='noise' or an array of per-column noise std)",
+        ),
     )
 
     can_predict_cov = True  # `predict`/`rollout` can return covariances
@@ -108,8 +125,10 @@ class GBR(ModelBase):
         N, D = Z.shape
         need = self.n_components * (D + 1)
         if N < need:
-            raise ModelError(f"{type(self).__name__}.fit: {N} samples are too few for {self.n_components} "
-                             f"full-covariance components in {D} dimensions (need at least {need})")
+            raise ModelError(
+                f"{type(self).__name__}.fit: {N} samples are too few for {self.n_components} "
+                f"full-covariance components in {D} dimensions (need at least {need})"
+            )
         center, scale = column_scaling(Z, self.scale, type(self).__name__)
         self.n_outputs_, self.n_features_in_ = y.shape[1], X.shape[1]
         self.center_, self.scale_ = center, scale
@@ -117,9 +136,16 @@ class GBR(ModelBase):
         return (Z - center) / scale
 
     def _fit_mixture(self, Zs: np.ndarray, n_components: int | None = None, **init) -> None:
-        gm = GaussianMixture(n_components or self.n_components, covariance_type="full", reg_covar=self.reg_covar,
-                             n_init=self.n_init, max_iter=self.max_iter, tol=self.tol,
-                             random_state=self.random_state, **init)
+        gm = GaussianMixture(
+            n_components or self.n_components,
+            covariance_type="full",
+            reg_covar=self.reg_covar,
+            n_init=self.n_init,
+            max_iter=self.max_iter,
+            tol=self.tol,
+            random_state=self.random_state,
+            **init,
+        )
         # EM works on D×D blocks: threads (BLAS, OpenMP k-means) only add contention, up to 10× slower
         with threadpool_limits(limits=1):
             try:
@@ -151,11 +177,11 @@ class GBR(ModelBase):
         owner = type(self).__name__
         self._log_weights = np.log(self.weights_)
         self._joint_prec_chol, self._joint_half_logdet = gauss.precision_cholesky(self.covariances_, owner)
-        self._input_prec_chol, self._input_half_logdet = gauss.precision_cholesky(self.covariances_[:, n:, n:],
-                                                                                   owner)
+        self._input_prec_chol, self._input_half_logdet = gauss.precision_cholesky(self.covariances_[:, n:, n:], owner)
         # N(y, x) = N(x) N(y | x): the branch evidence needs only the n×n conditional, not the D×D joint
         self._cond_whitener, self._cond_whitened_mean, self._cond_half_logdet = gauss.conditional_whitener(
-            self.means_, self.covariances_, n, owner)
+            self.means_, self.covariances_, n, owner
+        )
         # each component's scatter of y about its own slope line: the within-component predictive covariance
         self._line_scatter_cov = gauss.line_scatter_cov(self.covariances_, self.slopes_)
 
@@ -173,9 +199,11 @@ class GBR(ModelBase):
         S = as_matrix(covariances, "covariances", f"{cls.__name__}.from_gmm", ndim=3)
         K, D = mu.shape
         if w.shape != (K,) or S.shape != (K, D, D) or not 0 < n_outputs < D or (w <= 0).any():
-            raise ModelError(f"{cls.__name__}.from_gmm: need positive weights (K,), means (K, D), "
-                             f"covariances (K, D, D) and 0 < n_outputs < D; got {w.shape}, {mu.shape}, "
-                             f"{S.shape}, n_outputs={n_outputs}")
+            raise ModelError(
+                f"{cls.__name__}.from_gmm: need positive weights (K,), means (K, D), "
+                f"covariances (K, D, D) and 0 < n_outputs < D; got {w.shape}, {mu.shape}, "
+                f"{S.shape}, n_outputs={n_outputs}"
+            )
         model = cls(n_components=K, **params)
         model.n_outputs_, model.n_features_in_ = n_outputs, D - n_outputs
         model.center_, model.scale_ = np.zeros(D), np.ones(D)
@@ -185,8 +213,9 @@ class GBR(ModelBase):
         return model
 
     # ---- prediction ---------------------------------------------------------------------------
-    def _step(self, xs: np.ndarray, ys_prev: np.ndarray | None, xs_prev: np.ndarray | None = None,
-              want_cov: bool = False):
+    def _step(
+        self, xs: np.ndarray, ys_prev: np.ndarray | None, xs_prev: np.ndarray | None = None, want_cov: bool = False
+    ):
         """Scaled inputs (N, n_in) [and previous outputs (N, n_out), previous inputs (N, n_in)] →
         scaled predictions (N, n_out), weights (N, K), guard flags (N,), and with `want_cov` the
         predictive covariances (N, n_out, n_out) in scaled units (else None)."""
@@ -202,8 +231,9 @@ class GBR(ModelBase):
             # branch evidence log N_k(y_p | x_e): x_e = x (the paper) or the previous input
             xe = xs if xs_prev is None else xs_prev
             # = joint minus x-marginal, exactly
-            maha_c, lc = gauss.conditional_logpdf(ys_prev, xe, self._cond_whitener, self._cond_whitened_mean,
-                                                  self._cond_half_logdet)
+            maha_c, lc = gauss.conditional_logpdf(
+                ys_prev, xe, self._cond_whitener, self._cond_whitened_mean, self._cond_half_logdet
+            )
             logc = lx + self.gamma * lc
             if self.guard is not None:
                 lxe = lx if xs_prev is None else gauss.mahalanobis_logpdf(xe, mu_x, prec_x, hld_x)[1] + log_w
@@ -231,7 +261,7 @@ class GBR(ModelBase):
 
     def _scaled_x(self, X, method: str, ndim: int = 2) -> np.ndarray:
         X = self._check_X(X, method, ndim)
-        return (X - self.center_[self.n_outputs_:]) / self.scale_[self.n_outputs_:]
+        return (X - self.center_[self.n_outputs_ :]) / self.scale_[self.n_outputs_ :]
 
     def _scaled_y(self, y, name: str, method: str, rows: int) -> np.ndarray:
         y = as_matrix(y, name, f"{type(self).__name__}.{method}", cols=self.n_outputs_)
@@ -251,20 +281,25 @@ class GBR(ModelBase):
         xps = None
         if yps is not None and self.evidence == "previous":
             if X_prev is None:
-                raise ModelError(f"{type(self).__name__}.{method}: evidence='previous' needs X_prev "
-                                 "(the inputs at the time of y_prev)")
+                raise ModelError(
+                    f"{type(self).__name__}.{method}: evidence='previous' needs X_prev "
+                    "(the inputs at the time of y_prev)"
+                )
             xps = self._scaled_x(X_prev, method)
             if xps.shape != xs.shape:
                 raise ModelError(f"{type(self).__name__}.{method}: X_prev has shape {xps.shape}, X {xs.shape}")
         rows = max(1, gauss.CHUNK_FLOATS // self.means_.size)  # the mixture's K (A-GBR may refit another)
-        cut = lambda a, i: None if a is None else a[i:i + rows]  # noqa: E731
+        cut = lambda a, i: None if a is None else a[i : i + rows]  # noqa: E731
         with threadpool_limits(limits=1):
-            parts = [self._step(xs[i:i + rows], cut(yps, i), cut(xps, i), want_cov)
-                     for i in range(0, len(xs), rows)]
+            parts = [self._step(xs[i : i + rows], cut(yps, i), cut(xps, i), want_cov) for i in range(0, len(xs), rows)]
         n, K = self.n_outputs_, self.means_.shape[0]
         if not parts:
-            return (np.empty((0, n)), np.empty((0, K)), np.empty(0, dtype=bool),
-                    np.empty((0, n, n)) if want_cov else None)
+            return (
+                np.empty((0, n)),
+                np.empty((0, K)),
+                np.empty(0, dtype=bool),
+                np.empty((0, n, n)) if want_cov else None,
+            )
         ys, resp, fired = (np.concatenate(p) for p in list(zip(*parts))[:3])
         cov = self._to_data_cov(np.concatenate([p[3] for p in parts])) if want_cov else None
         return ys * self.scale_[:n] + self.center_[:n], resp, fired, cov
@@ -309,8 +344,9 @@ class GBR(ModelBase):
             if self.evidence == "previous":
                 xp = xs[:, 0] if x0 is None else self._scaled_x(x0, "rollout")
                 if xp.shape != xs[:, 0].shape:
-                    raise ModelError(f"{type(self).__name__}.rollout: x0 has shape {xp.shape}, "
-                                     f"expected {xs[:, 0].shape}")
+                    raise ModelError(
+                        f"{type(self).__name__}.rollout: x0 has shape {xp.shape}, expected {xs[:, 0].shape}"
+                    )
             ys, w, g = np.empty((S, L, n)), np.empty((S, L, K)), np.zeros((S, L), dtype=bool)
             cs = np.empty((S, L, n, n)) if return_cov else None
             with threadpool_limits(limits=1):
@@ -330,19 +366,31 @@ class GBR(ModelBase):
         """Log density (N,) of the joint samples (y, X) under the mixture, in scaled coordinates."""
         xs = self._scaled_x(X, "score_samples")
         ys = self._scaled_y(y, "y", "score_samples", len(xs))
-        _, lj = gauss.mahalanobis_logpdf(np.hstack([ys, xs]), self.means_, self._joint_prec_chol,
-                                         self._joint_half_logdet)
+        _, lj = gauss.mahalanobis_logpdf(
+            np.hstack([ys, xs]), self.means_, self._joint_prec_chol, self._joint_half_logdet
+        )
         return logsumexp(lj + self._log_weights, axis=1)
 
     # ---- persistence --------------------------------------------------------------------------
     def get_state(self):
         self._check_fitted()
-        arrays = {"weights": self.weights_, "means": self.means_, "covariances": self.covariances_,
-                  "center": self.center_, "scale": self.scale_, **self._calibration_arrays()}
-        meta = {"params": self._json_params(), "n_outputs": self.n_outputs_,
-                "n_features_in": self.n_features_in_, "converged": self.converged_, "n_iter": self.n_iter_,
-                "n_fit_samples": getattr(self, "n_fit_samples_", None),
-                "layout": "z = (y, X) scaled as (z - center) / scale; X = (r, r_dot)"}
+        arrays = {
+            "weights": self.weights_,
+            "means": self.means_,
+            "covariances": self.covariances_,
+            "center": self.center_,
+            "scale": self.scale_,
+            **self._calibration_arrays(),
+        }
+        meta = {
+            "params": self._json_params(),
+            "n_outputs": self.n_outputs_,
+            "n_features_in": self.n_features_in_,
+            "converged": self.converged_,
+            "n_iter": self.n_iter_,
+            "n_fit_samples": getattr(self, "n_fit_samples_", None),
+            "layout": "z = (y, X) scaled as (z - center) / scale; X = (r, r_dot)",
+        }
         return arrays, meta
 
     @classmethod

@@ -1,5 +1,6 @@
 """Per-column centring and scaling of joint samples z = (y, x) before a mixture fit: by the noise level
 (from second differences), by the spread, not at all, or by given scales. Pure functions on arrays."""
+
 from __future__ import annotations
 
 import math
@@ -45,8 +46,9 @@ def column_scaling(Z: np.ndarray, scale, owner: str) -> tuple[np.ndarray, np.nda
         elif scale == "none":
             out = np.ones(D)
         else:
-            raise ModelError(f"{owner}: scale must be one of {', '.join(map(repr, SCALINGS))} or an array, "
-                             f"got {scale!r}")
+            raise ModelError(
+                f"{owner}: scale must be one of {', '.join(map(repr, SCALINGS))} or an array, got {scale!r}"
+            )
         return (Z.mean(axis=0) if scale != "none" else np.zeros(D)), out
     out = as_matrix(scale, "scale", owner, ndim=1)
     if out.shape != (D,) or (out <= 0).any():

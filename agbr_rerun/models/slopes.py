@@ -1,6 +1,7 @@
 """Per-component slope estimators of y on x from joint covariances (K, D, D) ordered z = (y, x): total
 least squares (the paper), the classic conditional slope, and the errors-in-variables slope. Pure
 functions on arrays."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -12,8 +13,9 @@ def conditional_slopes(cov: np.ndarray, n_out: int) -> np.ndarray:
     return np.swapaxes(np.linalg.solve(cov[:, n_out:, n_out:], cov[:, n_out:, :n_out]), 1, 2)
 
 
-def tls_slopes(cov: np.ndarray, n_out: int, *, rank_floor: float | None = 1e-3,
-               max_gain: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+def tls_slopes(
+    cov: np.ndarray, n_out: int, *, rank_floor: float | None = 1e-3, max_gain: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Per-component TLS slopes A (K, n_out, n_in) of y on x from joint covariances (K, D, D) ordered (y, x).
 
     `rank_floor=None`: the paper's eq. (TLS), A = -U_yy⁻¹ U_yx from the eigenvectors of the n_out

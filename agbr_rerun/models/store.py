@@ -5,6 +5,7 @@ File layout: every array of object `name` is stored under the key `name/<array k
 caller's `meta`, and a sha256 over all arrays and the metadata). Objects are rebuilt only from classes
 registered with `register_persistable`, so a file can never make us run code we did not write.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -103,8 +104,9 @@ def _read(path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     if fmt != FORMAT:
         raise ModelError(f"{path}: unknown file format {fmt!r} (expected {FORMAT!r})")
     if version != _version():
-        raise ModelError(f"{path}: written by agbr-rerun {version}, this is {_version()}; refit or "
-                         "use the matching version")
+        raise ModelError(
+            f"{path}: written by agbr-rerun {version}, this is {_version()}; refit or use the matching version"
+        )
     if _digest(arrays, header) != stored_hash:
         raise ModelError(f"{path}: content hash mismatch: the file was modified or damaged")
     if not isinstance(objects, dict):

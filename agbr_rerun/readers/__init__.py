@@ -1,8 +1,8 @@
 """Mocap readers and writers; `read_trial` picks the reader by sniffing the content, not the suffix.
 
-One module per format: `c3d` (C3D, with ezc3d), `qualisys` (QTM TSV 3D/6D), `motive` (OptiTrack Motive CSV), `vicon` (Vicon Nexus
-CSV), `trc` (OpenSim TRC), `multipod` (the Multipod dataset's csv.gz), `csv` (generic marker tables, comma-
-or tab-separated); `_table` holds what they share. MCAP is read by `mcap_io`.
+One module per format: `c3d` (C3D, with ezc3d), `qualisys` (QTM TSV 3D/6D), `motive` (OptiTrack Motive
+CSV), `vicon` (Vicon Nexus CSV), `trc` (OpenSim TRC), `multipod` (the Multipod dataset's csv.gz), `csv`
+(generic marker tables, comma- or tab-separated); `_table` holds what they share. MCAP is read by `mcap_io`.
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ from pathlib import Path
 
 from ..errors import MocapFormatError
 from ..trial import Trial
-from . import csv as _csv
 from . import c3d, motive, multipod, qualisys, trc, vicon
+from . import csv as _csv
 from .c3d import read_c3d
 from .csv import read_csv, write_csv
 from .motive import read_motive
@@ -170,8 +170,15 @@ def read_trial(
     An option the chosen format does not use is ignored: the file states that itself (a Qualisys TSV its
     rate and units).
     """
-    given = {"allow_truncated": allow_truncated, "merge_6d": merge_6d, "units": units, "rate": rate,
-             "time_column": time_column, "zero_is_gap": zero_is_gap, "constraint_markers": constraint_markers}
+    given = {
+        "allow_truncated": allow_truncated,
+        "merge_6d": merge_6d,
+        "units": units,
+        "rate": rate,
+        "time_column": time_column,
+        "zero_is_gap": zero_is_gap,
+        "constraint_markers": constraint_markers,
+    }
     kind = sniff_format(path)
     if kind == "mcap":
         from ..mcap_io import read_mcap

@@ -23,6 +23,7 @@ Before ezc3d sees a file, its header and parameter section are checked here: ezc
 file cut inside its parameter section and silently returns fewer frames on one cut inside its data, so
 a truncated or malformed file is refused first, as a `MocapFormatError` saying what is wrong.
 """
+
 from __future__ import annotations
 
 import os
@@ -42,8 +43,16 @@ BLOCK = 512
 _PROCESSORS = {84: "Intel", 85: "DEC", 86: "MIPS"}  # parameter header byte 4 = 83 + processor type
 MODEL_OUTPUT_GROUPS = ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "REACTIONS")
 # what ezc3d raises on a file it cannot parse (its C++ exceptions arrive as these)
-_EZC3D_ERRORS = (RuntimeError, OSError, ValueError, IndexError, TypeError, UnicodeDecodeError, MemoryError,
-                 OverflowError)
+_EZC3D_ERRORS = (
+    RuntimeError,
+    OSError,
+    ValueError,
+    IndexError,
+    TypeError,
+    UnicodeDecodeError,
+    MemoryError,
+    OverflowError,
+)
 
 
 def looks_like_c3d(head: bytes) -> bool:
@@ -98,14 +107,19 @@ def _scan(path, size: int, head: bytes) -> tuple[_Layout, dict[str, tuple[int, t
         raise MocapFormatError(path, f"truncated C3D: {size} bytes, the parameter section starts at byte {start}")
     n_blocks, processor = head[start + 2], head[start + 3]
     if processor not in _PROCESSORS:
-        raise MocapFormatError(path, f"malformed C3D: processor type {processor} in the parameter header "
-                                     f"(byte {start + 4}), expected 84 (Intel), 85 (DEC) or 86 (MIPS)")
+        raise MocapFormatError(
+            path,
+            f"malformed C3D: processor type {processor} in the parameter header "
+            f"(byte {start + 4}), expected 84 (Intel), 85 (DEC) or 86 (MIPS)",
+        )
     end = start + n_blocks * BLOCK
     if n_blocks == 0:
         raise MocapFormatError(path, "malformed C3D: the parameter section has 0 blocks")
     if size < end:
-        raise MocapFormatError(path, f"truncated C3D: {size} bytes, cut inside the parameter section "
-                                     f"({n_blocks} blocks, bytes {start}..{end})")
+        raise MocapFormatError(
+            path,
+            f"truncated C3D: {size} bytes, cut inside the parameter section ({n_blocks} blocks, bytes {start}..{end})",
+        )
     e = ">" if processor == 86 else "<"
     words = struct.unpack(e + "12H", head[:24])
     groups: dict[int, str] = {}
@@ -119,15 +133,16 @@ def _scan(path, size: int, head: bytes) -> tuple[_Layout, dict[str, tuple[int, t
         where = f"malformed C3D: parameter record at byte {pos}"
         if pos + 5 + n > end:
             raise MocapFormatError(path, f"{where} runs past its section")
-        raw_name = head[pos + 2:pos + 2 + n]
+        raw_name = head[pos + 2 : pos + 2 + n]
         if not all(0x20 < c < 0x7F for c in raw_name):
             raise MocapFormatError(path, f"{where} has a name that is not printable ASCII: {raw_name!r}")
         name = raw_name.decode("ascii").upper()
         (offset,) = struct.unpack_from(e + "h", head, pos + 2 + n)
         nxt = pos + 2 + n + offset if offset else end
         if nxt <= pos or nxt > end:
-            raise MocapFormatError(path, f"{where} ({name}) points to byte {nxt}, outside the parameter section "
-                                         f"(bytes {start}..{end})")
+            raise MocapFormatError(
+                path, f"{where} ({name}) points to byte {nxt}, outside the parameter section (bytes {start}..{end})"
+            )
         body = pos + 4 + n
         if gid < 0:
             if -gid in groups:
@@ -141,8 +156,7 @@ def _scan(path, size: int, head: bytes) -> tuple[_Layout, dict[str, tuple[int, t
             desc_at = data_at + count * abs(kind)
             if kind not in (-1, 1, 2, 4) or count < 0 or desc_at >= nxt:
                 raise MocapFormatError(path, f"{where}: parameter {name} (type {kind}) does not fit in its record")
-            records.append((gid, name, kind, struct.unpack_from(f"{ndim}B", head, body + 2),
-                            head[data_at:desc_at]))
+            records.append((gid, name, kind, struct.unpack_from(f"{ndim}B", head, body + 2), head[data_at:desc_at]))
         if desc_at >= nxt or desc_at + 1 + head[desc_at] > nxt:
             raise MocapFormatError(path, f"{where}: the description of {name} does not fit in its record")
         if offset == 0:
@@ -184,13 +198,22 @@ def _scan(path, size: int, head: bytes) -> tuple[_Layout, dict[str, tuple[int, t
             frames = long_frames
         elif frames is None:
             frames = words[4] - words[3] + 1
-    layout = _Layout(first_frame=words[3], n_frames=int(frames), n_points=words[1], analog_per_frame=words[2],
-                     data_offset=(words[8] - 1) * BLOCK, word=4 if scale < 0 else 2)
+    layout = _Layout(
+        first_frame=words[3],
+        n_frames=int(frames),
+        n_points=words[1],
+        analog_per_frame=words[2],
+        data_offset=(words[8] - 1) * BLOCK,
+        word=4 if scale < 0 else 2,
+    )
     if layout.n_frames < 0 or not np.isfinite(frames):
         raise MocapFormatError(path, f"malformed C3D: frame count {frames}")
     if layout.data_offset < end:
-        raise MocapFormatError(path, f"malformed C3D: the data section (block {words[8]}) starts inside the "
-                                     f"parameter section (blocks {head[0]}..{end // BLOCK})")
+        raise MocapFormatError(
+            path,
+            f"malformed C3D: the data section (block {words[8]}) starts inside the "
+            f"parameter section (blocks {head[0]}..{end // BLOCK})",
+        )
     return layout, params
 
 
@@ -235,8 +258,11 @@ def _events(params: Any, times: np.ndarray, rate: float, header_events: dict) ->
     group = params.get("EVENT")
     if group is not None and "TIMES" in group:
         used = _number(group, "USED")
-        t = np.asarray(group["TIMES"]["value"], dtype=np.float64).reshape(2, -1) if np.size(
-            group["TIMES"]["value"]) else np.zeros((2, 0))
+        t = (
+            np.asarray(group["TIMES"]["value"], dtype=np.float64).reshape(2, -1)
+            if np.size(group["TIMES"]["value"])
+            else np.zeros((2, 0))
+        )
         n = t.shape[1] if used is None else min(int(used), t.shape[1])
         seconds = t[0, :n] * 60.0 + t[1, :n]
         labels, contexts = _strings(group, "LABELS"), _strings(group, "CONTEXTS")
@@ -250,8 +276,10 @@ def _events(params: Any, times: np.ndarray, rate: float, header_events: dict) ->
     if times.size:
         frames = np.clip(np.rint((seconds - times[0]) * rate), 0, times.size - 1).astype(np.int64)
     pad = [""] * n
-    return [Event(name, float(s), int(f), ctx)
-            for name, s, f, ctx in zip((labels + pad)[:n], seconds, frames, (contexts + pad)[:n])]
+    return [
+        Event(name, float(s), int(f), ctx)
+        for name, s, f, ctx in zip((labels + pad)[:n], seconds, frames, (contexts + pad)[:n])
+    ]
 
 
 def read_c3d(path: str | Path, *, allow_truncated: bool = False, units: str | None = None) -> Trial:
@@ -283,8 +311,10 @@ def read_c3d(path: str | Path, *, allow_truncated: bool = False, units: str | No
     n_frames = layout.n_frames
     if size < need:
         whole = max(0, (size - layout.data_offset) // frame_bytes) if frame_bytes else 0
-        problem = (f"truncated C3D: {size} bytes, but {layout.n_frames} frames of {layout.n_points} points and "
-                   f"{layout.analog_per_frame} analog samples need {need}; {whole} whole frames are present")
+        problem = (
+            f"truncated C3D: {size} bytes, but {layout.n_frames} frames of {layout.n_points} points and "
+            f"{layout.analog_per_frame} analog samples need {need}; {whole} whole frames are present"
+        )
         if not allow_truncated:
             raise MocapFormatError(path, problem)
         warnings.warn(f"{path}: {problem}: reading those", stacklevel=2)
@@ -301,11 +331,23 @@ def read_c3d(path: str | Path, *, allow_truncated: bool = False, units: str | No
     return _trial(path, layout, n_frames, params, points, residuals, analogs, header, units)
 
 
-def _trial(path, layout: _Layout, n_frames: int, params, points: np.ndarray, residuals: np.ndarray,
-           analogs: np.ndarray, header, units: str | None) -> Trial:
+def _trial(
+    path,
+    layout: _Layout,
+    n_frames: int,
+    params,
+    points: np.ndarray,
+    residuals: np.ndarray,
+    analogs: np.ndarray,
+    header,
+    units: str | None,
+) -> Trial:
     if points.shape[2] != n_frames or points.shape[1] != layout.n_points:
-        raise MocapFormatError(path, f"ezc3d read {points.shape[2]} frames of {points.shape[1]} points; the file "
-                                     f"declares {n_frames} frames of {layout.n_points}")
+        raise MocapFormatError(
+            path,
+            f"ezc3d read {points.shape[2]} frames of {points.shape[1]} points; the file "
+            f"declares {n_frames} frames of {layout.n_points}",
+        )
     point = params["POINT"]
     rate = _number(point, "RATE") or float(header["points"]["frame_rate"])
     if not (np.isfinite(rate) and rate > 0):
@@ -337,9 +379,12 @@ def _trial(path, layout: _Layout, n_frames: int, params, points: np.ndarray, res
     if xyz.size and max(np.fmax.reduce(xyz, axis=None), -np.fmin.reduce(xyz, axis=None)) > MAX_COORDINATE_M:
         bad = ~(np.abs(xyz) <= MAX_COORDINATE_M) & ~gap.T[..., None]  # inf too; NaN (a gap) is not
         f, j, _ = np.argwhere(bad)[0]
-        raise MocapFormatError(path, f"point {labels[keep[j]]!r} is at {(xyz[f, j] * UNITS[unit]).tolist()} {unit}: "
-                                     f"not a position (non-finite or farther than {MAX_COORDINATE_M:g} m)",
-                               frame=int(f))
+        raise MocapFormatError(
+            path,
+            f"point {labels[keep[j]]!r} is at {(xyz[f, j] * UNITS[unit]).tolist()} {unit}: "
+            f"not a position (non-finite or farther than {MAX_COORDINATE_M:g} m)",
+            frame=int(f),
+        )
     # duplicates: identical samples (with data) → dropped; repeated labels → suffixed. Candidates share the
     # values at a few frames and the gap count; only those are compared in full.
     probe = xyz[np.linspace(0, n_frames - 1, min(n_frames, 8)).astype(int)]
@@ -371,13 +416,22 @@ def _trial(path, layout: _Layout, n_frames: int, params, points: np.ndarray, res
         per_frame = layout.analog_per_frame // n_ch  # samples per 3D frame: the first one is at times[0]
         anames, arenamed = _unique((_strings(agroup, "LABELS") + [""] * n_ch)[:n_ch], "analog")
         aunits = (_strings(agroup, "UNITS") + [""] * n_ch)[:n_ch]
-        analog = Analog(rate=arate, values=np.ascontiguousarray(analogs[0].T, dtype=np.float64), names=anames,
-                        units=aunits, times=(first0 * per_frame + np.arange(n_samp)) / arate)
+        analog = Analog(
+            rate=arate,
+            values=np.ascontiguousarray(analogs[0].T, dtype=np.float64),
+            names=anames,
+            units=aunits,
+            times=(first0 * per_frame + np.arange(n_samp)) / arate,
+        )
         if arenamed:
             renamed |= {f"analog {k}": v for k, v in arenamed.items()}
     events = _events(params, times, rate, header.get("events", {}))
-    info: dict[str, Any] = {"first_frame": layout.first_frame, "POINT:RATE": rate, "POINT:UNITS": raw_units,
-                            "units_read": unit}
+    info: dict[str, Any] = {
+        "first_frame": layout.first_frame,
+        "POINT:RATE": rate,
+        "POINT:UNITS": raw_units,
+        "units_read": unit,
+    }
     if analog is not None:
         info["ANALOG:RATE"] = analog.rate
     for group, key in (("SUBJECTS", "NAMES"), ("MANUFACTURER", "COMPANY"), ("MANUFACTURER", "SOFTWARE")):

@@ -10,6 +10,7 @@ May import: atomic, config, errors, evaluate, npz, pipeline (TrialPrediction), s
 (the loss table). Never the simulator (`synth`) or the examples: everything it draws is in the
 evaluation file.
 """
+
 from __future__ import annotations
 
 from .data import chained_paths, distribution_data, loss_rows, motility_data, stride_table, stride_window
@@ -27,7 +28,28 @@ from .figures import COLORS, branching_figure, distribution_figure, loss_figure,
 from .markdown import ReportFigure, report_markdown
 from .writer import write_report
 
-__all__ = ["COLORS", "EVALUATION_FILE", "FORMAT_VERSION", "EvalSet", "Evaluation", "ReportFigure", "branching_figure",
-           "chained_paths", "distribution_data", "distribution_figure", "experiment_summary", "json_default",
-           "loss_figure", "loss_rows", "motility_data", "motility_figure", "report_markdown", "resolve_source",
-           "save_evaluation", "stride_table", "stride_window", "trajectory_figure", "write_report"]
+__all__ = [
+    "COLORS",
+    "EVALUATION_FILE",
+    "FORMAT_VERSION",
+    "EvalSet",
+    "Evaluation",
+    "ReportFigure",
+    "branching_figure",
+    "chained_paths",
+    "distribution_data",
+    "distribution_figure",
+    "experiment_summary",
+    "json_default",
+    "loss_figure",
+    "loss_rows",
+    "motility_data",
+    "motility_figure",
+    "report_markdown",
+    "resolve_source",
+    "save_evaluation",
+    "stride_table",
+    "stride_window",
+    "trajectory_figure",
+    "write_report",
+]

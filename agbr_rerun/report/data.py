@@ -1,5 +1,6 @@
 """Figure data: the numbers each report figure is drawn from, computed from an `Evaluation`'s test sets
 and the experiment summary. Every figure saves its data beside its PNG (CSV or JSON)."""
+
 from __future__ import annotations
 
 from collections.abc import Mapping
@@ -14,6 +15,7 @@ from ..se2 import compose, integrate_body_velocity, stride_batch
 from .evaluation import EvalSet, experiment_summary
 
 # ---- per-stride geometry ------------------------------------------------------------------------
+
 
 def _local_paths(pred: TrialPrediction, idx: np.ndarray) -> np.ndarray:
     """Paths (len(idx), L+1, 3) of strides `idx` integrated from the identity with the model's
@@ -82,15 +84,27 @@ def stride_table(es: EvalSet, windows: Mapping[int, np.ndarray] | None = None) -
             w = np.asarray(windows.get(t, np.zeros(0, int)), int)
             if len(w) and np.isin(w, i).all():
                 chain[np.searchsorted(i, w)] = chained_paths(p, w)[:, -1]
-            cols = {"start_frame": starts[i], "t_start": p.times[starts[i]], "phase_start": p.phase[starts[i]],
-                    **{f"start_{c}": g0[:, k] for k, c in enumerate(COORDS)},
-                    **{f"true_{c}": p.disp_true[i, k] for k, c in enumerate(COORDS)},
-                    **{f"pred_{c}": p.disp_pred[i, k] for k, c in enumerate(COORDS)},
-                    **{f"end_{c}": end[:, k] for k, c in enumerate(COORDS)},
-                    **{f"chain_{c}": chain[:, k] for k, c in enumerate(COORDS)}}
+            cols = {
+                "start_frame": starts[i],
+                "t_start": p.times[starts[i]],
+                "phase_start": p.phase[starts[i]],
+                **{f"start_{c}": g0[:, k] for k, c in enumerate(COORDS)},
+                **{f"true_{c}": p.disp_true[i, k] for k, c in enumerate(COORDS)},
+                **{f"pred_{c}": p.disp_pred[i, k] for k, c in enumerate(COORDS)},
+                **{f"end_{c}": end[:, k] for k, c in enumerate(COORDS)},
+                **{f"chain_{c}": chain[:, k] for k, c in enumerate(COORDS)},
+            }
             for j, s in enumerate(i):
-                rows.append({"experiment": es.experiment, "test_set": es.test_set, "trial": trial, "model": model,
-                             "stride": int(s), **{k: float(v[j]) for k, v in cols.items()}})
+                rows.append(
+                    {
+                        "experiment": es.experiment,
+                        "test_set": es.test_set,
+                        "trial": trial,
+                        "model": model,
+                        "stride": int(s),
+                        **{k: float(v[j]) for k, v in cols.items()},
+                    }
+                )
     return rows
 
 
@@ -107,9 +121,13 @@ def _kde_block(samples: Mapping[str, np.ndarray], n_grid: int = 256) -> dict:
     grid = np.linspace(lo - pad, hi + pad, n_grid)
     out = {"grid": grid.tolist(), "sources": {}}
     for name, v in samples.items():
-        d: dict[str, Any] = {"n": len(v), "median": float(np.median(v)) if len(v) else None,
-                             "n_outside": int(((v < grid[0]) | (v > grid[-1])).sum()), "bandwidth": None,
-                             "density": None}
+        d: dict[str, Any] = {
+            "n": len(v),
+            "median": float(np.median(v)) if len(v) else None,
+            "n_outside": int(((v < grid[0]) | (v > grid[-1])).sum()),
+            "bandwidth": None,
+            "density": None,
+        }
         try:
             kde = gaussian_kde(v)
         except (np.linalg.LinAlgError, ValueError):
@@ -137,8 +155,11 @@ def distribution_data(es: EvalSet) -> dict:
             ok = np.isfinite(pred[m]).all(axis=1) & np.isfinite(true[m]).all(axis=1)
             vals[m] = pred[m][ok, k]
             res[m] = pred[m][ok, k] - true[m][ok, k]
-        out["coords"][c] = {"values": _kde_block(vals), "residuals": _kde_block(res),
-                            "observed": {m: v.tolist() for m, v in vals.items()}}
+        out["coords"][c] = {
+            "values": _kde_block(vals),
+            "residuals": _kde_block(res),
+            "observed": {m: v.tolist() for m, v in vals.items()},
+        }
     return out
 
 
@@ -146,9 +167,12 @@ def loss_rows(summary: Mapping) -> list[dict]:
     """Flat loss table rows (experiment, test_set, model, loss, rms_x, rms_y, rms_theta, n_strides,
     map_error) from an experiment summary."""
     keys = ("loss", "rms_x", "rms_y", "rms_theta", "n_strides", "map_error")
-    return [{"experiment": exp, "test_set": ts, "model": model, **{k: r.get(k) for k in keys}}
-            for exp, e in experiment_summary(summary)["experiments"].items()
-            for ts, models in e["test_sets"].items() for model, r in models.items()]
+    return [
+        {"experiment": exp, "test_set": ts, "model": model, **{k: r.get(k) for k in keys}}
+        for exp, e in experiment_summary(summary)["experiments"].items()
+        for ts, models in e["test_sets"].items()
+        for model, r in models.items()
+    ]
 
 
 def motility_data(es: EvalSet) -> dict | None:
@@ -157,14 +181,22 @@ def motility_data(es: EvalSet) -> dict | None:
     if not es.truth_v_body or any(v is None for v in es.truth_v_body):
         return None
     tv = np.concatenate(es.truth_v_body)
-    out: dict[str, Any] = {"experiment": es.experiment, "test_set": es.test_set, "components": ["vx", "vy", "omega"],
-                           "models": {}}
+    out: dict[str, Any] = {
+        "experiment": es.experiment,
+        "test_set": es.test_set,
+        "components": ["vx", "vy", "omega"],
+        "models": {},
+    }
     for m in es.models:
         v1 = np.concatenate([p.v_onestep for p in es.predictions[m]])
         ok = np.isfinite(v1).all(axis=1) & np.isfinite(tv).all(axis=1)
         rms = np.sqrt(np.mean((v1[ok] - tv[ok]) ** 2, axis=0))
         sd = tv[ok].std(axis=0)
-        out["models"][m] = {"n_frames": int(ok.sum()), "rms": rms.tolist(), "truth_std": sd.tolist(),
-                            "error": (rms / sd).tolist(), "map_error": float(np.mean(rms / sd))}
+        out["models"][m] = {
+            "n_frames": int(ok.sum()),
+            "rms": rms.tolist(),
+            "truth_std": sd.tolist(),
+            "error": (rms / sd).tolist(),
+            "map_error": float(np.mean(rms / sd)),
+        }
     return out
-

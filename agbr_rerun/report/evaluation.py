@@ -7,6 +7,7 @@ figure data of the illustrative examples (`examples`, e.g. "branching"). `Evalua
 compressed arrays plus a JSON `__meta__` (no pickle); `save_evaluation` writes the whole output of
 `agbr evaluate` (summary JSON, `evaluation.npz` beside it, optional markdown table).
 """
+
 from __future__ import annotations
 
 import json
@@ -79,10 +80,19 @@ class Evaluation:
         arrays: dict[str, np.ndarray] = {}
         sets = []
         for (exp, ts), s in self.sets.items():
-            absent = {m: sorted({n for p in ps for n in _FIELDS if getattr(p, n) is None})
-                      for m, ps in s.predictions.items()}
-            sets.append({"experiment": exp, "test_set": ts, "trials": s.trials, "models": s.models,
-                         "truth": [v is not None for v in s.truth_v_body], "absent": absent})
+            absent = {
+                m: sorted({n for p in ps for n in _FIELDS if getattr(p, n) is None}) for m, ps in s.predictions.items()
+            }
+            sets.append(
+                {
+                    "experiment": exp,
+                    "test_set": ts,
+                    "trials": s.trials,
+                    "models": s.models,
+                    "truth": [v is not None for v in s.truth_v_body],
+                    "absent": absent,
+                }
+            )
             for i, v in enumerate(s.truth_v_body):
                 if v is not None:
                     arrays[f"{exp}|{ts}|{i}|truth_v_body"] = v
@@ -96,8 +106,13 @@ class Evaluation:
                             arrays[shared] = value
                         elif not np.array_equal(arrays[shared], value, equal_nan=value.dtype.kind == "f"):
                             arrays[f"{exp}|{ts}|{i}|{model}|{name}"] = value
-        meta = {"format": FORMAT, "version": FORMAT_VERSION, "summary": self.summary, "sets": sets,
-                "examples": self.examples}
+        meta = {
+            "format": FORMAT,
+            "version": FORMAT_VERSION,
+            "summary": self.summary,
+            "sets": sets,
+            "examples": self.examples,
+        }
         arrays["__meta__"] = np.array(json.dumps(meta, default=json_default))
         with atomic_open(path, "wb") as fh:
             np.savez_compressed(fh, **arrays)
@@ -119,8 +134,10 @@ class Evaluation:
                     truth = [z[f"{exp}|{ts}|{i}|truth_v_body"] if has else None for i, has in enumerate(s["truth"])]
                     es = ev.sets[(exp, ts)] = EvalSet(exp, ts, list(s["trials"]), truth)
                     for model in s["models"]:
-                        es.predictions[model] = [_prediction(z, f"{exp}|{ts}|{i}|{model}|", model, s["absent"][model])
-                                                 for i in range(len(s["trials"]))]
+                        es.predictions[model] = [
+                            _prediction(z, f"{exp}|{ts}|{i}|{model}|", model, s["absent"][model])
+                            for i in range(len(s["trials"]))
+                        ]
         except (OSError, ValueError, KeyError) as exc:
             if isinstance(exc, MocapFormatError):
                 raise
@@ -131,8 +148,10 @@ class Evaluation:
 def _prediction(z, prefix: str, model: str, absent: Sequence[str]) -> TrialPrediction:
     """A model's fields of one trial: its own array where it differs from the shared one, else shared."""
     shared = prefix.rsplit("|", 2)[0] + "|@"
-    get = {name: None if name in absent else z[prefix + name] if prefix + name in z.files else z[shared + name]
-           for name in _FIELDS}
+    get = {
+        name: None if name in absent else z[prefix + name] if prefix + name in z.files else z[shared + name]
+        for name in _FIELDS
+    }
     return TrialPrediction(model_name=model, weights=None, **get)
 
 
@@ -153,8 +172,9 @@ def experiment_summary(summary: Mapping) -> dict:
     return dict(s)
 
 
-def save_evaluation(result: ExperimentResult, summary_path: str | os.PathLike[str], *,
-                    markdown: str | os.PathLike[str] | None = None) -> Path:
+def save_evaluation(
+    result: ExperimentResult, summary_path: str | os.PathLike[str], *, markdown: str | os.PathLike[str] | None = None
+) -> Path:
     """Write `result.summary` as JSON to `summary_path`, the `Evaluation` beside it (`EVALUATION_FILE`)
     and, given `markdown`, the loss table there (all atomic). Returns the evaluation's path."""
     from ..experiments.tables import markdown_table

@@ -1,5 +1,6 @@
 """The report's figures, drawn with matplotlib's object API (`Figure`, no pyplot, no display): each
 function returns the figure and the data it was drawn from (`data`)."""
+
 from __future__ import annotations
 
 from collections.abc import Mapping
@@ -130,8 +131,9 @@ def loss_figure(summary: Mapping) -> tuple[Figure, list[dict]]:
         for i, g in enumerate(groups):
             y = get.get((g[0], g[1], ref))
             if y is not None and np.isfinite(y):
-                ax.hlines(y, i - 0.45, i + 0.45, colors=COLORS[ref], linestyles=ls, lw=1.5,
-                          label=ref if i == 0 else None)
+                ax.hlines(
+                    y, i - 0.45, i + 0.45, colors=COLORS[ref], linestyles=ls, lw=1.5, label=ref if i == 0 else None
+                )
     if log:
         ax.set_yscale("log")
     ax.set_xticks(np.arange(len(groups)), [f"{e}\n{t}" for e, t in groups])
@@ -157,13 +159,21 @@ def branching_figure(data: Mapping[str, Any]) -> tuple[Figure, Mapping[str, Any]
     for mu, cov in zip(np.asarray(d["means"]), np.asarray(d["covariances"])):
         ev, vec = np.linalg.eigh(cov)
         ang = np.degrees(np.arctan2(vec[1, -1], vec[0, -1]))
-        axes[0].add_patch(Ellipse(mu, *(4 * np.sqrt(np.maximum(ev[::-1], 0))), angle=ang, fill=False,
-                                  color="tab:blue", lw=0.8, alpha=0.7))
+        axes[0].add_patch(
+            Ellipse(
+                mu, *(4 * np.sqrt(np.maximum(ev[::-1], 0))), angle=ang, fill=False, color="tab:blue", lw=0.8, alpha=0.7
+            )
+        )
     e = d["errors"]
     axes[0].plot(xp, d["gbr_plus"], color="tab:red", lw=2, label=f"GBR from + branch (max err {e['gbr_plus']:.3f})")
     axes[0].plot(xp, d["gbr_minus"], color="tab:green", lw=2, label=f"GBR from − branch (max err {e['gbr_minus']:.3f})")
-    axes[1].plot(xp, d["classic"], color="tab:purple", lw=2,
-                 label=f"classic GMR (max err {max(e['classic_plus'], e['classic_minus']):.3f})")
+    axes[1].plot(
+        xp,
+        d["classic"],
+        color="tab:purple",
+        lw=2,
+        label=f"classic GMR (max err {max(e['classic_plus'], e['classic_minus']):.3f})",
+    )
     axes[0].set_title(f"GBR, K = {d['params']['n_components']} (ellipses: 2σ)")
     axes[1].set_title("classic GMR (weights from x alone)")
     axes[0].set_ylabel("y")
@@ -199,4 +209,3 @@ def motility_figure(es: EvalSet, max_points: int = 3000) -> tuple[Figure, dict] 
             ax.tick_params(labelsize=7)
     fig.suptitle(f"{es.experiment} / {es.test_set}: motility map, predicted vs true v_b on test frames")
     return fig, data
-

@@ -1,4 +1,5 @@
 """`report.md`: the report's text, embedding every figure with its caption and a link to its data."""
+
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
@@ -23,12 +24,19 @@ class ReportFigure:
 def report_markdown(summary: Mapping, figs: Sequence[ReportFigure], no_eval: bool) -> str:
     """The markdown of `report.md`: a header naming the run, then per section its figures (the Loss
     section also has the loss table); `no_eval` says that only the loss figure could be drawn."""
-    run = (f"Recordings: `{summary.get('recordings', '?')}`; quick run: {summary.get('quick', '?')}; "
-           f"variant selection: {summary.get('select', '?')}.")
+    run = (
+        f"Recordings: `{summary.get('recordings', '?')}`; quick run: {summary.get('quick', '?')}; "
+        f"variant selection: {summary.get('select', '?')}."
+    )
     lines = ["# agbr evaluation report", "", run, ""]
     if no_eval:
-        lines += [(f"Only the loss table is drawn: no `{EVALUATION_FILE}` was found beside the summary "
-                   "(it holds the per-stride and per-frame arrays the other figures need)."), ""]
+        lines += [
+            (
+                f"Only the loss table is drawn: no `{EVALUATION_FILE}` was found beside the summary "
+                "(it holds the per-stride and per-frame arrays the other figures need)."
+            ),
+            "",
+        ]
     section = None
     for f in figs:
         if f.section != section:

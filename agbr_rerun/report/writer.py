@@ -1,5 +1,6 @@
 """`write_report`: every figure as PNG with its data (CSV or JSON), `report.md` and the figure index
 `report.json`, all written atomically."""
+
 from __future__ import annotations
 
 import json
@@ -33,13 +34,22 @@ def _save_csv(rows: Sequence[dict], path: Path) -> None:
 
 
 def _branching_caption(params: dict) -> str:
-    return (f"The paper's illustrative example y² = (x−1)²(x+1)² (σ = {params['sigma']:g}, {params['n']} samples, "
-            f"K = {params['n_components']}): GBR fed its own previous output follows the branch it starts on; "
-            "classic GMR averages the two branches.")
+    return (
+        f"The paper's illustrative example y² = (x−1)²(x+1)² (σ = {params['sigma']:g}, {params['n']} samples, "
+        f"K = {params['n_components']}): GBR fed its own previous output follows the branch it starts on; "
+        "classic GMR averages the two branches."
+    )
 
 
-def write_report(source, out_dir: str | os.PathLike[str], *, max_trials: int = 2, n_strides: int = 6,
-                 dpi: int = 110, branching: bool = True) -> list[ReportFigure]:
+def write_report(
+    source,
+    out_dir: str | os.PathLike[str],
+    *,
+    max_trials: int = 2,
+    n_strides: int = 6,
+    dpi: int = 110,
+    branching: bool = True,
+) -> list[ReportFigure]:
     """Draw every figure into `out_dir` (PNG + its data as CSV/JSON) and write `out_dir/report.md` and
     `out_dir/report.json` (the figure index). `source`: see `evaluation.resolve_source`. The branching
     example is drawn when the evaluation carries its data and `branching` is set; without an evaluation
@@ -57,36 +67,60 @@ def write_report(source, out_dir: str | os.PathLike[str], *, max_trials: int = 2
 
     sets = list(ev.sets.values()) if ev is not None else []
     for es in sets:
-        add(f"trajectories_{es.experiment}_{es.test_set}", trajectory_figure(es, max_trials, n_strides), "csv",
+        add(
+            f"trajectories_{es.experiment}_{es.test_set}",
+            trajectory_figure(es, max_trials, n_strides),
+            "csv",
             "Trajectories",
             f"{es.experiment}, test set {es.test_set}: measured body path over {n_strides} consecutive strides "
             "(thick black, triangles at every stride start, i.e. the same phase of each cycle) and each model's "
             "stride-by-stride prediction chained from the measured start (each stride's free-running path "
             "begins where the model's previous stride ended; open markers at the predicted stride ends); "
             f"first {min(max_trials, len(es.trials))} of {len(es.trials)} test trials. The CSV has one row per "
-            "model and stride: displacements, the end pose from the measured start and the chained pose.")
+            "model and stride: displacements, the end pose from the measured start and the chained pose.",
+        )
     for es in sets:
-        add(f"distributions_{es.experiment}_{es.test_set}", distribution_figure(es), "json", "Per-stride distributions",
+        add(
+            f"distributions_{es.experiment}_{es.test_set}",
+            distribution_figure(es),
+            "json",
+            "Per-stride distributions",
             f"{es.experiment}, test set {es.test_set}: gaussian_kde densities (Scott's rule) of the per-stride "
             "displacement x, y, θ in the stride-start frame — truth grey, models in colour (top) — and of each "
             "model's residual next to the truth minus its mean, the spread a model must beat (bottom). θ: ticks "
             "are the observed values (truth first row, then each model), dashed lines the medians, the bar the "
-            "truth's kernel width.")
-    add("loss", loss_figure(summary), "csv", "Loss",
+            "truth's kernel width.",
+        )
+    add(
+        "loss",
+        loss_figure(summary),
+        "csv",
+        "Loss",
         "Per-stride loss Σ_c RMS(residual_c)/(√2·std(truth_c)) per experiment, test set and model; dashed: the "
-        "`mean` reference (3/√2 ≈ 2.12), dotted: the `oracle` (true motility map, the measurement-noise floor).")
+        "`mean` reference (3/√2 ≈ 2.12), dotted: the `oracle` (true motility map, the measurement-noise floor).",
+    )
     example = ev.examples.get("branching") if ev is not None else None
     if branching and example is not None:
         add("branching", branching_figure(example), "json", "Branching example", _branching_caption(example["params"]))
     for es in sets:
         fd = motility_figure(es)
         if fd is not None:
-            add(f"motility_{es.experiment}_{es.test_set}", fd, "json", "Motility map vs truth",
+            add(
+                f"motility_{es.experiment}_{es.test_set}",
+                fd,
+                "json",
+                "Motility map vs truth",
                 f"{es.experiment}, test set {es.test_set}: one-step v_b predicted from observed shape, shape "
                 "velocity and previous v_b vs the simulator's true v_b on every test frame; panel titles give "
-                "RMS error / std of the truth (the summary's map error).")
+                "RMS error / std of the truth (the summary's map error).",
+            )
     with atomic_open(out / "report.md", "w", encoding="utf-8") as fh:
         fh.write(report_markdown(summary, figs, ev is None))
-    _save_json([{"name": f.name, "png": f.png.name, "data": f.data.name, "section": f.section, "caption": f.caption}
-                for f in figs], out / "report.json")
+    _save_json(
+        [
+            {"name": f.name, "png": f.png.name, "data": f.data.name, "section": f.section, "caption": f.caption}
+            for f in figs
+        ],
+        out / "report.json",
+    )
     return figs

@@ -7,6 +7,7 @@ Without a model the body is chosen as `agbr fit` chooses it; `AGBR_MARKERS=map.t
 Protocol (Rerun 0.41): the file path is the only positional argument; the RRD stream goes to stdout and
 nothing else does; exit code 66 means "not a file for this importer" (MCAP is left to Rerun's own importer).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -80,8 +81,9 @@ def _run(args) -> int:
 
             preds, summary = {}, summary_markdown(trial, [], {})
             pose, v = _kinematics(trial)
-        rec = writer.new_recording(trial, application_id=args.application_id or writer.APP_ID,
-                               recording_id=args.recording_id)
+        rec = writer.new_recording(
+            trial, application_id=args.application_id or writer.APP_ID, recording_id=args.recording_id
+        )
     except AgbrError as exc:  # includes RERUN=off: a message, not a traceback
         print(f"rerun-importer-agbr: {exc}", file=sys.stderr)
         return 1
@@ -104,11 +106,14 @@ def _kinematics(trial):
     try:
         roles = MarkerRoles.load(os.environ["AGBR_MARKERS"]) if os.environ.get("AGBR_MARKERS") else None
         belt = Treadmill.parse(os.environ["AGBR_TREADMILL"]) if os.environ.get("AGBR_TREADMILL") else None
-        frontend = MotilityPipeline("phase", markers=roles,
-                                    treadmill=belt if belt in (None, "auto") else [belt.speed, belt.axis])
+        frontend = MotilityPipeline(
+            "phase", markers=roles, treadmill=belt if belt in (None, "auto") else [belt.speed, belt.axis]
+        )
         k = frontend.fit_layout([trial]).kinematics(trial)
     except (MocapFormatError, ValueError) as exc:
-        print(f"rerun-importer-agbr: no body pose ({getattr(exc, 'problem', exc)}); showing markers only", file=sys.stderr)
+        print(
+            f"rerun-importer-agbr: no body pose ({getattr(exc, 'problem', exc)}); showing markers only", file=sys.stderr
+        )
         return None, None
     print(f"rerun-importer-agbr: {k.body.describe()}", file=sys.stderr)
     return k.pose, k.v_body

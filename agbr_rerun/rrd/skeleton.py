@@ -1,6 +1,7 @@
 """A stick figure of a robot from its marker roles only: the body markers (`config.is_body_marker`) joined
 as a closed polygon, and every other marker joined to its nearest marker nearer the body centre (body →
 segment → foot). No robot-specific names are used."""
+
 from __future__ import annotations
 
 from collections.abc import Sequence

@@ -1,6 +1,7 @@
 """How each source looks in a recording: one colour, display name and line width per model (the report's
 palette, `config.MODEL_COLORS`), the truth drawn as a thick neutral line, and the colours of mixture
 components. Every entity of one source gets its style from here, so a model has one colour in every view."""
+
 from __future__ import annotations
 
 import math
@@ -47,7 +48,7 @@ def model_label(name: str) -> str:
     """Readable name: 'agbr' → 'A-GBR', 'agbr:paper' → 'A-GBR (paper)', 'agbr_2' → 'A-GBR 2'."""
     fam = family(name)
     label = MODEL_LABELS.get(fam, fam)
-    rest = name[len(fam):]
+    rest = name[len(fam) :]
     if rest.startswith(":"):
         return f"{label} ({rest[1:]})"
     if rest.startswith("_"):

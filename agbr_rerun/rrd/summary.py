@@ -1,6 +1,7 @@
 """The summary panel of a recording (`/summary`, markdown): the loss table of this trial (with confidence
 intervals and interval coverage when the loss rows carry them), each model's parameters in a short form,
 and the data's provenance."""
+
 from __future__ import annotations
 
 import json
@@ -81,20 +82,29 @@ def summary_markdown(trial: Trial, losses: Sequence[Mapping[str, Any]], params: 
     from .._version import __version__
 
     src = trial.source or {}
-    lines = [f"# {Path(str(trial.path or 'trial')).name}", "",
-             "## Loss per model (this trial)", "",
-             "Loss = Σ_c RMS(residual_c) / (√2 · std(truth_c)); 0 perfect, ≈ 2.12 predicting the mean, → 3 random.", ""]
+    lines = [
+        f"# {Path(str(trial.path or 'trial')).name}",
+        "",
+        "## Loss per model (this trial)",
+        "",
+        "Loss = Σ_c RMS(residual_c) / (√2 · std(truth_c)); 0 perfect, ≈ 2.12 predicting the mean, → 3 random.",
+        "",
+    ]
     lines += loss_table(losses) if losses else ["(no model)"]
     lines += ["", "## Models", ""]
     for name, p in params.items():
         text = ", ".join(f"`{k}={short(v)}`" for k, v in p.items()) or "(no parameters exposed)"
         lines.append(f"- **{model_label(name)}** (`{name}`): {text}")
     header = src.get("header") or {}
-    lines += ["", "## Data", "",
-              f"- source: `{src.get('path', '?')}` ({src.get('format', '?')})",
-              f"- {trial.n_frames} frames at {trial.rate:g} Hz, {len(trial.marker_names)} markers, "
-              f"bodies: {', '.join(trial.bodies) or 'none'}",
-              f"- conditions: `{json.dumps(trial.conditions, sort_keys=True)}`"]
+    lines += [
+        "",
+        "## Data",
+        "",
+        f"- source: `{src.get('path', '?')}` ({src.get('format', '?')})",
+        f"- {trial.n_frames} frames at {trial.rate:g} Hz, {len(trial.marker_names)} markers, "
+        f"bodies: {', '.join(trial.bodies) or 'none'}",
+        f"- conditions: `{json.dumps(trial.conditions, sort_keys=True)}`",
+    ]
     if header:
         lines.append("- header: " + ", ".join(f"`{k}`: {short(v)}" for k, v in list(header.items())[:12]))
     lines.append(f"- written by agbr-rerun {__version__}")

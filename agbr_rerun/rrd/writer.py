@@ -6,6 +6,7 @@ trial's content, so the same inputs give the same data. Entity paths are relativ
 logged as static components on each of its entities. A scalar series gets an empty row at the first
 missing frame of every gap, which the viewer draws as a break in the line.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -54,9 +55,7 @@ def recording_id_for(trial: Trial, salt: str = "") -> str:
     return str(uuid.uuid5(_NS, h.hexdigest()))
 
 
-def new_recording(
-    trial: Trial, *, application_id: str = APP_ID, recording_id: str | None = None
-) -> rr.RecordingStream:
+def new_recording(trial: Trial, *, application_id: str = APP_ID, recording_id: str | None = None) -> rr.RecordingStream:
     """A RecordingStream with a fixed id and `log_time` disabled. Raises AgbrError when RERUN=off."""
     # send_properties=False: the automatic properties carry the wall-clock start time
     rec = rr.RecordingStream(
@@ -81,10 +80,16 @@ def log_mocap(rec: rr.RecordingStream, trial: Trial, *, prefix: str = "", extent
     extent = body_extent(trial.markers) if extent is None else extent
     rec.log(
         path,
-        rr.AnnotationContext([
-            rr.ClassDescription(info=rr.AnnotationInfo(
-                id=i, label=n, color=rgba(BODY_MARKER_COLOR if is_body_marker(n) else SHAPE_MARKER_COLOR)))
-            for i, n in enumerate(trial.marker_names)]),
+        rr.AnnotationContext(
+            [
+                rr.ClassDescription(
+                    info=rr.AnnotationInfo(
+                        id=i, label=n, color=rgba(BODY_MARKER_COLOR if is_body_marker(n) else SHAPE_MARKER_COLOR)
+                    )
+                )
+                for i, n in enumerate(trial.marker_names)
+            ]
+        ),
         static=True,
     )
     rec.log(path, rr.Points3D.from_fields(radii=[0.025 * extent], show_labels=False), static=True)
@@ -92,8 +97,13 @@ def log_mocap(rec: rr.RecordingStream, trial: Trial, *, prefix: str = "", extent
         positions=trial.markers[ok], class_ids=np.broadcast_to(np.arange(M, dtype=np.uint16), (T, M))[ok]
     )
     rec.send_columns(path, indexes=_index(trial.times, np.arange(T)), columns=cols.partition(ok.sum(axis=1)))
-    log_skeleton(rec, prefixed(prefix, "/world/skeleton"), trial.times, trial.markers,
-                 skeleton_edges(trial.markers, trial.marker_names))
+    log_skeleton(
+        rec,
+        prefixed(prefix, "/world/skeleton"),
+        trial.times,
+        trial.markers,
+        skeleton_edges(trial.markers, trial.marker_names),
+    )
     for name, g in trial.bodies.items():
         _log_transforms(rec, prefixed(prefix, f"/world/bodies/{name}"), trial.times, g[:, :3, 3], g[:, :3, :3])
 
@@ -103,16 +113,21 @@ def log_skeleton(rec, path: str, times: np.ndarray, markers: np.ndarray, edges: 
     with a missing end is left out of that frame."""
     if not len(edges):
         return
-    rec.log(path, rr.LineStrips3D.from_fields(colors=[rgba(SKELETON_COLOR)], radii=rr.Radius.ui_points([1.5])),
-            static=True)
+    rec.log(
+        path, rr.LineStrips3D.from_fields(colors=[rgba(SKELETON_COLOR)], radii=rr.Radius.ui_points([1.5])), static=True
+    )
     seg = markers[:, edges]  # (T, E, 2, 3)
     ok = _finite_rows(seg.reshape(len(seg), len(edges), 6))
     n = int(ok.sum())
     pts = seg[ok].reshape(2 * n, 3)
-    strips = pa.ListArray.from_arrays(np.arange(0, 2 * n + 1, 2, dtype=np.int32), Vec3DBatch(pts).as_arrow_array(),
-                                      type=_STRIP_TYPE)
-    rec.send_columns(path, indexes=_index(times, np.arange(len(times))),
-                     columns=rr.LineStrips3D.columns(strips=strips).partition(ok.sum(axis=1)))
+    strips = pa.ListArray.from_arrays(
+        np.arange(0, 2 * n + 1, 2, dtype=np.int32), Vec3DBatch(pts).as_arrow_array(), type=_STRIP_TYPE
+    )
+    rec.send_columns(
+        path,
+        indexes=_index(times, np.arange(len(times))),
+        columns=rr.LineStrips3D.columns(strips=strips).partition(ok.sum(axis=1)),
+    )
 
 
 def _log_transforms(rec, path: str, times: np.ndarray, t: np.ndarray, R: np.ndarray, axis_length: float = 0.1):
@@ -121,7 +136,9 @@ def _log_transforms(rec, path: str, times: np.ndarray, t: np.ndarray, R: np.ndar
     if ok.size:
         # quaternions: Rerun converts mat3x3 row by row in Python (~100x slower); scipy gives x, y, z, w
         q = Rotation.from_matrix(R[ok]).as_quat()
-        rec.send_columns(path, indexes=_index(times, ok), columns=rr.Transform3D.columns(translation=t[ok], quaternion=q))
+        rec.send_columns(
+            path, indexes=_index(times, ok), columns=rr.Transform3D.columns(translation=t[ok], quaternion=q)
+        )
 
 
 def log_body_pose(
@@ -169,8 +186,14 @@ def gap_rows(ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return rows, ok[rows]
 
 
-def send_series(rec, path: str, times: np.ndarray, frames: np.ndarray, values: np.ndarray,
-                gaps: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+def send_series(
+    rec,
+    path: str,
+    times: np.ndarray,
+    frames: np.ndarray,
+    values: np.ndarray,
+    gaps: tuple[np.ndarray, np.ndarray] | None = None,
+) -> None:
     """Scalars `values` (N,) or (N, K) at `frames` (N,) to `path`: rows with a NaN are skipped and every gap
     in the data gets one empty row (see `gap_rows`; pass `gaps` when already computed)."""
     values = np.asarray(values, float)
@@ -181,25 +204,46 @@ def send_series(rec, path: str, times: np.ndarray, frames: np.ndarray, values: n
     K = 1 if values.ndim == 1 else values.shape[1]
     data = values[ok] if values.ndim == 1 else values[ok].ravel()
     cols = rr.Scalars.columns(scalars=data)
-    rec.send_columns(path, indexes=_index(times, frames[rows]),
-                     columns=cols if has.all() and K == 1 else cols.partition(np.where(has, K, 0)))
+    rec.send_columns(
+        path,
+        indexes=_index(times, frames[rows]),
+        columns=cols if has.all() and K == 1 else cols.partition(np.where(has, K, 0)),
+    )
 
 
-def log_series_style(rec, path: str, style: Style, *, names: Sequence[str] | None = None,
-                     colors: np.ndarray | None = None, points: bool = False) -> None:
+def log_series_style(
+    rec,
+    path: str,
+    style: Style,
+    *,
+    names: Sequence[str] | None = None,
+    colors: np.ndarray | None = None,
+    points: bool = False,
+) -> None:
     """Static SeriesLines (or SeriesPoints when `points`) of `style` at `path` (several series: `names`,
     `colors`)."""
     if points:
         rec.log(path, rr.SeriesPoints(colors=[style.color], names=[style.label], marker_sizes=[2.5]), static=True)
         return
-    rec.log(path, rr.SeriesLines(colors=[style.color] if colors is None else colors,
-                                 names=[style.label] if names is None else list(names),
-                                 widths=[style.width] * (1 if names is None else len(names))), static=True)
+    rec.log(
+        path,
+        rr.SeriesLines(
+            colors=[style.color] if colors is None else colors,
+            names=[style.label] if names is None else list(names),
+            widths=[style.width] * (1 if names is None else len(names)),
+        ),
+        static=True,
+    )
 
 
 def log_scalars(
-    rec: rr.RecordingStream, path: str, times: np.ndarray, frames: np.ndarray, values: np.ndarray,
-    names: Sequence[str], style: Style | None = None,
+    rec: rr.RecordingStream,
+    path: str,
+    times: np.ndarray,
+    frames: np.ndarray,
+    values: np.ndarray,
+    names: Sequence[str],
+    style: Style | None = None,
 ) -> None:
     """One entity per column: `<path>/<names[j]>` gets values[:, j] at `frames` (N,); rows with NaN are
     skipped and each gap gets an empty row (a line break); with `style` also the static SeriesLines."""
@@ -217,14 +261,22 @@ def log_scalars(
             send_series(rec, f"{path}/{n}", times, frames, values[:, j], gaps)
 
 
-def log_velocity(rec: rr.RecordingStream, source: str, times: np.ndarray, v: np.ndarray, *, prefix: str = "",
-                 style: Style | None = None) -> None:
+def log_velocity(
+    rec: rr.RecordingStream,
+    source: str,
+    times: np.ndarray,
+    v: np.ndarray,
+    *,
+    prefix: str = "",
+    style: Style | None = None,
+) -> None:
     """Per-frame body velocity (T, 3) at /velocity/<source>/{vx,vy,omega} (m/s, m/s, rad/s)."""
     log_scalars(rec, prefixed(prefix, f"/velocity/{source}"), times, np.arange(len(times)), v, COORDS_V, style)
 
 
-def log_stride_values(rec, path: str, times: np.ndarray, stride_starts: np.ndarray, values: np.ndarray,
-                      style: Style | None = None) -> None:
+def log_stride_values(
+    rec, path: str, times: np.ndarray, stride_starts: np.ndarray, values: np.ndarray, style: Style | None = None
+) -> None:
     """Per-stride (S, 3) values at `<path>/{x,y,theta}`, stamped at each stride's start frame/time (a stride
     without a value, e.g. across a data gap, breaks the line)."""
     s = np.asarray(stride_starts[:-1], np.int64)
@@ -258,13 +310,20 @@ def _strips(paths: Sequence[np.ndarray], height: float) -> tuple[pa.Array, np.nd
     lengths = np.bincount(sid[ok], minlength=len(paths))
     pts = np.column_stack([flat[ok, :2], np.full(ok.sum(), height)])
     # one Arrow list array from the flat points and offsets: a list of strips is converted strip by strip
-    strips = pa.ListArray.from_arrays(np.r_[0, np.cumsum(lengths)].astype(np.int32), Vec3DBatch(pts).as_arrow_array(),
-                                      type=_STRIP_TYPE)
+    strips = pa.ListArray.from_arrays(
+        np.r_[0, np.cumsum(lengths)].astype(np.int32), Vec3DBatch(pts).as_arrow_array(), type=_STRIP_TYPE
+    )
     return strips, lengths
 
 
 def log_paths(
-    rec, path: str, times: np.ndarray, stride_starts: np.ndarray, paths: Sequence[np.ndarray], *, height: float = 0.0,
+    rec,
+    path: str,
+    times: np.ndarray,
+    stride_starts: np.ndarray,
+    paths: Sequence[np.ndarray],
+    *,
+    height: float = 0.0,
     style: Style | None = None,
 ) -> None:
     """One LineStrips3D row per stride (planar paths drawn at z = `height`, stamped at the stride's start
@@ -272,8 +331,11 @@ def log_paths(
     if not len(paths):
         return
     if style is not None:
-        rec.log(path, rr.LineStrips3D.from_fields(colors=[style.color], radii=rr.Radius.ui_points([style.width])),
-                static=True)
+        rec.log(
+            path,
+            rr.LineStrips3D.from_fields(colors=[style.color], radii=rr.Radius.ui_points([style.width])),
+            static=True,
+        )
     strips, _ = _strips(paths, height)
     rec.send_columns(
         path,
@@ -282,8 +344,9 @@ def log_paths(
     )
 
 
-def uncertainty_ellipses(pose: np.ndarray, stride_starts: np.ndarray, disp: np.ndarray, cov: np.ndarray,
-                         n: int = ELLIPSE_POINTS) -> np.ndarray:
+def uncertainty_ellipses(
+    pose: np.ndarray, stride_starts: np.ndarray, disp: np.ndarray, cov: np.ndarray, n: int = ELLIPSE_POINTS
+) -> np.ndarray:
     """(S, n, 2) world-frame outline of the 90 % region of each stride's predicted end (x, y): the ellipse
     {d : (d − disp)ᵀ Σ⁻¹ (d − disp) = chi2₂(0.9)} with Σ = cov[:, :2, :2] in the stride-start frame, moved
     into the world by the true stride-start pose. Strides without a finite covariance are NaN."""
@@ -297,14 +360,17 @@ def uncertainty_ellipses(pose: np.ndarray, stride_starts: np.ndarray, disp: np.n
     circle = np.stack([np.cos(a), np.sin(a)])  # (2, n)
     local = np.asarray(disp, float)[:, None, :2] + np.einsum("sij,jn->sni", axes, circle)
     c, si = np.cos(pose[s, 2])[:, None], np.sin(pose[s, 2])[:, None]
-    world = np.stack([pose[s, 0:1] + c * local[..., 0] - si * local[..., 1],
-                      pose[s, 1:2] + si * local[..., 0] + c * local[..., 1]], axis=-1)
+    world = np.stack(
+        [pose[s, 0:1] + c * local[..., 0] - si * local[..., 1], pose[s, 1:2] + si * local[..., 0] + c * local[..., 1]],
+        axis=-1,
+    )
     world[~good] = np.nan
     return world
 
 
-def log_stride_starts(rec, path: str, times: np.ndarray, pose: np.ndarray, stride_starts: np.ndarray, *,
-                      height: float, radius: float) -> None:
+def log_stride_starts(
+    rec, path: str, times: np.ndarray, pose: np.ndarray, stride_starts: np.ndarray, *, height: float, radius: float
+) -> None:
     """One point per stride at its true start pose (stamped at the start frame): the stride starts."""
     s = np.asarray(stride_starts[:-1], np.int64)
     ok = _finite_rows(pose[s, :2])
@@ -315,8 +381,14 @@ def log_stride_starts(rec, path: str, times: np.ndarray, pose: np.ndarray, strid
     rec.send_columns(path, indexes=_index(times, s[ok]), columns=rr.Points3D.columns(positions=pts))
 
 
-def log_weights(rec, path: str, times: np.ndarray, weights: np.ndarray, stride_starts: np.ndarray | None = None,
-                style: Style | None = None) -> None:
+def log_weights(
+    rec,
+    path: str,
+    times: np.ndarray,
+    weights: np.ndarray,
+    stride_starts: np.ndarray | None = None,
+    style: Style | None = None,
+) -> None:
     """Branch weights (T, K) at `<path>/weights` (one named, coloured series per component k00…, rows with
     NaN skipped, gaps broken), the dominant component at `<path>/dominant` (points), the weight entropy
     (nats) at `<path>/entropy`, and per stride the mean weights at `<path>/stride_mean`."""
@@ -327,8 +399,9 @@ def log_weights(rec, path: str, times: np.ndarray, weights: np.ndarray, stride_s
     ok = _finite_rows(W)
     for e in ("weights", "stride_mean"):
         rec.log(f"{path}/{e}", rr.SeriesLines(names=names, colors=colors, widths=[1.5] * K), static=True)
-    log_series_style(rec, f"{path}/dominant", Style(f"{style.label} dominant branch", style.color, style.width),
-                     points=True)
+    log_series_style(
+        rec, f"{path}/dominant", Style(f"{style.label} dominant branch", style.color, style.width), points=True
+    )
     log_series_style(rec, f"{path}/entropy", Style(f"{style.label} entropy (nats)", style.color, style.width))
     if not ok.any():
         return
@@ -366,7 +439,7 @@ def log_summary(rec, markdown: str, *, prefix: str = "") -> None:
     rec.log(prefixed(prefix, "/summary"), rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN), static=True)
 
 
-def _as_dict(predictions) -> dict[str, "TrialPrediction"]:
+def _as_dict(predictions) -> dict[str, TrialPrediction]:
     return dict(predictions) if isinstance(predictions, Mapping) else {p.model_name: p for p in predictions}
 
 
@@ -376,13 +449,24 @@ def log_legend(rec, path: str, sources: Mapping[str, Style]) -> None:
     st = list(sources.values())
     x = 4.0 * np.arange(len(st))
     strips = [np.array([[xi, 0.0], [xi + 1.0, 0.0]]) for xi in x]
-    rec.log(path, rr.LineStrips2D(strips, colors=[s.color for s in st], radii=rr.Radius.ui_points([2 * s.width for s in st])),
-            static=True)
-    rec.log(f"{path}/labels", rr.Points2D(np.column_stack([x + 0.5, np.full(len(st), 0.3)]), radii=[0.001],
-                                          labels=[s.label for s in st], colors=[s.color for s in st]), static=True)
+    rec.log(
+        path,
+        rr.LineStrips2D(strips, colors=[s.color for s in st], radii=rr.Radius.ui_points([2 * s.width for s in st])),
+        static=True,
+    )
+    rec.log(
+        f"{path}/labels",
+        rr.Points2D(
+            np.column_stack([x + 0.5, np.full(len(st), 0.3)]),
+            radii=[0.001],
+            labels=[s.label for s in st],
+            colors=[s.color for s in st],
+        ),
+        static=True,
+    )
 
 
-def framing(trial: Trial, predictions: Mapping[str, "TrialPrediction"], pose: np.ndarray | None = None) -> Framing:
+def framing(trial: Trial, predictions: Mapping[str, TrialPrediction], pose: np.ndarray | None = None) -> Framing:
     """What the layout needs to frame this trial: the robot's size and height, where the body starts, the
     bounds of the whole path and the median stride duration."""
     first = next(iter(predictions.values()), None)
@@ -397,22 +481,32 @@ def framing(trial: Trial, predictions: Mapping[str, "TrialPrediction"], pose: np
         ok = _finite_rows(pose[:, :2])
         xy = pose[ok, :2]
         lo, hi, start = xy.min(axis=0), xy.max(axis=0), (*xy[0], height)
-    return Framing(extent=extent, height=height, rate=float(trial.rate), stride_s=stride_s,
-                   path_lo=None if lo is None else tuple(lo), path_hi=None if hi is None else tuple(hi),
-                   body_start=start)
+    return Framing(
+        extent=extent,
+        height=height,
+        rate=float(trial.rate),
+        stride_s=stride_s,
+        path_lo=None if lo is None else tuple(lo),
+        path_hi=None if hi is None else tuple(hi),
+        body_start=start,
+    )
 
 
 def recording_blueprint(trial: Trial, predictions=(), *, pose: np.ndarray | None = None, prefix: str = ""):
     """The default layout of this trial's recording (`blueprint.blueprint`, framed by `framing`)."""
     preds = _as_dict(predictions)
-    return blueprint(list(preds), [n for n, p in preds.items() if p.weights is not None], prefix=prefix,
-                     framing=framing(trial, preds, pose))
+    return blueprint(
+        list(preds),
+        [n for n, p in preds.items() if p.weights is not None],
+        prefix=prefix,
+        framing=framing(trial, preds, pose),
+    )
 
 
 def log_annotated_trial(
     rec: rr.RecordingStream,
     trial: Trial,
-    predictions: Sequence["TrialPrediction"] | Mapping[str, "TrialPrediction"] = (),
+    predictions: Sequence[TrialPrediction] | Mapping[str, TrialPrediction] = (),
     *,
     summary: str | None = None,
     pose: np.ndarray | None = None,
@@ -451,11 +545,13 @@ def log_annotated_trial(
             tstyle = truth_style(tname)
             logged_segmentations.append(starts)
             log_stride_values(rec, P(f"/stride/{tname}"), times, starts, p.disp_true, tstyle)
-            log_paths(rec, P(f"/world/path/{tname}"), times, starts, true_paths(p.pose, starts), height=height,
-                      style=tstyle)
+            log_paths(
+                rec, P(f"/world/path/{tname}"), times, starts, true_paths(p.pose, starts), height=height, style=tstyle
+            )
             if tname == "truth" and len(starts) > 1:
-                log_stride_starts(rec, P("/world/stride_start"), times, p.pose, starts, height=height,
-                                  radius=0.04 * extent)
+                log_stride_starts(
+                    rec, P("/world/stride_start"), times, p.pose, starts, height=height, radius=0.04 * extent
+                )
         log_stride_values(rec, P(f"/stride/{name}"), times, starts, p.disp_pred, sty[name])
         resid = np.asarray(p.disp_pred) - np.asarray(p.disp_true)
         log_stride_values(rec, P(f"/residual/{name}"), times, starts, resid, sty[name])
@@ -464,8 +560,15 @@ def log_annotated_trial(
         cov = getattr(p, "disp_cov", None)
         if cov is not None and len(starts) > 1:
             ell = uncertainty_ellipses(p.pose, starts, p.disp_pred, cov)
-            log_paths(rec, P(f"/world/uncertainty/{name}"), times, starts, list(ell), height=height,
-                      style=Style(sty[name].label, sty[name].color, 1.0))
+            log_paths(
+                rec,
+                P(f"/world/uncertainty/{name}"),
+                times,
+                starts,
+                list(ell),
+                height=height,
+                style=Style(sty[name].label, sty[name].color, 1.0),
+            )
         if p.weights is not None:
             log_weights(rec, P(f"/branch/{name}"), times, p.weights, starts, style=sty[name])
         legend[name] = sty[name]
@@ -475,13 +578,18 @@ def log_annotated_trial(
         log_summary(rec, summary, prefix=prefix)
 
 
-def check_prediction(name: str, p: "TrialPrediction", n_frames: int) -> None:
+def check_prediction(name: str, p: TrialPrediction, n_frames: int) -> None:
     """AgbrError unless `p` describes `n_frames` frames and len(stride_starts) − 1 strides, so a malformed
     prediction fails before anything is logged, naming the model and the field."""
     starts = np.asarray(p.stride_starts)
     S = max(len(starts) - 1, 0)
-    shapes = {"pose": (n_frames, 3), "v_body": (n_frames, 3), "v_rollout": (n_frames, 3),
-              "disp_true": (S, 3), "disp_pred": (S, 3)}
+    shapes = {
+        "pose": (n_frames, 3),
+        "v_body": (n_frames, 3),
+        "v_rollout": (n_frames, 3),
+        "disp_true": (S, 3),
+        "disp_pred": (S, 3),
+    }
     if getattr(p, "disp_cov", None) is not None:
         shapes["disp_cov"] = (S, 3, 3)
     bad = [f"{k} {np.shape(getattr(p, k))} (expected {v})" for k, v in shapes.items() if np.shape(getattr(p, k)) != v]
@@ -503,7 +611,7 @@ def _body_height(trial: Trial) -> float:
 def write_rrd(
     path: str | Path,
     trial: Trial,
-    predictions: Sequence["TrialPrediction"] | Mapping[str, "TrialPrediction"] = (),
+    predictions: Sequence[TrialPrediction] | Mapping[str, TrialPrediction] = (),
     *,
     summary: str | None = None,
     pose: np.ndarray | None = None,

@@ -4,6 +4,7 @@
 `truth`, `robot`); `robot.body_velocity(shape, shape_vel, friction=None, lateral=None)` is the true
 motility map the simulator used. `synth.replicates` derives fresh trial seeds and simulates them in memory.
 """
+
 from __future__ import annotations
 
 from .bigant import BigAnt, simulate_bigant
@@ -13,8 +14,18 @@ from .truth import GroundTruth, Simulation
 
 ROBOTS = {"bigant": BigAnt, "multipod": Multipod, "patchant": PatchAnt}
 
-__all__ = ["BigAnt", "Multipod", "PatchAnt", "GroundTruth", "Simulation", "simulate_bigant", "simulate_multipod",
-           "simulate_patchant", "robot_from_truth", "ROBOTS"]
+__all__ = [
+    "BigAnt",
+    "Multipod",
+    "PatchAnt",
+    "GroundTruth",
+    "Simulation",
+    "simulate_bigant",
+    "simulate_multipod",
+    "simulate_patchant",
+    "robot_from_truth",
+    "ROBOTS",
+]
 
 
 def robot_from_truth(truth: GroundTruth):

@@ -1,4 +1,5 @@
 """What every synthetic robot shares: the true motility map and the simulate-to-mocap pipeline."""
+
 from __future__ import annotations
 
 import inspect
@@ -26,8 +27,16 @@ class PlanarRobot:
     foot_names: list[str] = []
     shape_names: list[str] = []
 
-    def __init__(self, *, eps: float, mu: float, contact_height: float, contact_width: float,
-                 contact_floor: float, body_height: float) -> None:
+    def __init__(
+        self,
+        *,
+        eps: float,
+        mu: float,
+        contact_height: float,
+        contact_width: float,
+        contact_floor: float,
+        body_height: float,
+    ) -> None:
         self.eps = eps
         self.mu = mu
         self.contact_height = contact_height
@@ -43,11 +52,17 @@ class PlanarRobot:
     def contact(self, shape: np.ndarray) -> np.ndarray:
         """(N, F) contact weights in [floor, 1] from the feet's heights above the ground."""
         local, _ = self.foot_kinematics(shape)
-        return contact_weight(local[..., 2] + self.body_height, self.contact_height, self.contact_width,
-                              self.contact_floor)
+        return contact_weight(
+            local[..., 2] + self.body_height, self.contact_height, self.contact_width, self.contact_floor
+        )
 
-    def body_velocity(self, shape: np.ndarray, shape_vel: np.ndarray, friction: np.ndarray | None = None,
-                      lateral: np.ndarray | None = None) -> np.ndarray:
+    def body_velocity(
+        self,
+        shape: np.ndarray,
+        shape_vel: np.ndarray,
+        friction: np.ndarray | None = None,
+        lateral: np.ndarray | None = None,
+    ) -> np.ndarray:
         """The true motility map: body twist (N, 3) (v_x, v_y m/s, ω rad/s) for shape (N, n), ṙ (N, n) rad/s.
 
         `friction`: per-foot coefficients (F,) or (N, F); None uses the nominal `mu`.
@@ -62,12 +77,14 @@ class PlanarRobot:
         shape_vel = np.atleast_2d(np.asarray(shape_vel, dtype=np.float64))
         n = len(self.shape_names)
         if shape.shape != shape_vel.shape or shape.ndim != 2 or shape.shape[1] != n:
-            raise ValueError(f"{self.name}: shape and shape_vel must both be (N, {n}), got {shape.shape} "
-                             f"and {shape_vel.shape}")
+            raise ValueError(
+                f"{self.name}: shape and shape_vel must both be (N, {n}), got {shape.shape} and {shape_vel.shape}"
+            )
         local, jac = self.foot_kinematics(shape)
         pdot = np.einsum("nfaj,nj->nfa", jac, shape_vel)
-        w = contact_weight(local[..., 2] + self.body_height, self.contact_height, self.contact_width,
-                           self.contact_floor)
+        w = contact_weight(
+            local[..., 2] + self.body_height, self.contact_height, self.contact_width, self.contact_floor
+        )
         mu = np.broadcast_to(self.mu if friction is None else np.asarray(friction, dtype=np.float64), w.shape)
         return local[..., :2], pdot, mu * w
 
@@ -78,10 +95,24 @@ class PlanarRobot:
 GaitFn = Callable[[np.ndarray], tuple[np.ndarray, ...]]
 
 
-def simulate(robot: PlanarRobot, gait: GaitFn, *, seconds: float, rate: float, oversample: int,
-             noise: float, gaps_per_minute: float, gap_mean_frames: float, gap_max_frames: int,
-             rng_mocap: np.random.Generator, rng_gaps: np.random.Generator, pose0: tuple[float, float, float],
-             conditions: dict[str, Any], body_layout: np.ndarray | None, meta: dict[str, Any]) -> Simulation:
+def simulate(
+    robot: PlanarRobot,
+    gait: GaitFn,
+    *,
+    seconds: float,
+    rate: float,
+    oversample: int,
+    noise: float,
+    gaps_per_minute: float,
+    gap_mean_frames: float,
+    gap_max_frames: int,
+    rng_mocap: np.random.Generator,
+    rng_gaps: np.random.Generator,
+    pose0: tuple[float, float, float],
+    conditions: dict[str, Any],
+    body_layout: np.ndarray | None,
+    meta: dict[str, Any],
+) -> Simulation:
     """Run `gait` (t → shape, shape_vel, friction (·, F), phase Φ unwrapped[, lateral (·, F)]) through the
     robot to a trial; a gait that returns `lateral` (per-foot sideways/fore-aft friction ratio) gets it into
     the balance and into `truth.lateral`.
@@ -103,20 +134,43 @@ def simulate(robot: PlanarRobot, gait: GaitFn, *, seconds: float, rate: float, o
     times = np.arange(n) / rate
     cycle = np.floor(Phi / (2 * np.pi))
     stride_starts = np.flatnonzero(np.diff(cycle) > 0) + 1
-    truth = GroundTruth(times=times, pose=pose, v_body=v, phase=np.mod(Phi, 2 * np.pi),
-                        stride_starts=stride_starts.astype(np.int64), shape=robot.wrap_shape(shape),
-                        shape_vel=shape_vel, friction=np.ascontiguousarray(friction), contact=robot.contact(shape),
-                        meta=meta, lateral=lateral)
+    truth = GroundTruth(
+        times=times,
+        pose=pose,
+        v_body=v,
+        phase=np.mod(Phi, 2 * np.pi),
+        stride_starts=stride_starts.astype(np.int64),
+        shape=robot.wrap_shape(shape),
+        shape_vel=shape_vel,
+        friction=np.ascontiguousarray(friction),
+        contact=robot.contact(shape),
+        meta=meta,
+        lateral=lateral,
+    )
     names, local = robot.marker_layout(shape)
     clean = to_world(pose, local, robot.body_height)
     markers = clean + noise * rng_mocap.standard_normal(clean.shape)
     feet = np.array([i for i, m in enumerate(names) if m.startswith("foot")])
-    markers = add_gaps(markers, feet, rng_gaps, rate=rate, per_minute=gaps_per_minute,
-                       mean_frames=gap_mean_frames, max_frames=gap_max_frames)
+    markers = add_gaps(
+        markers,
+        feet,
+        rng_gaps,
+        rate=rate,
+        per_minute=gaps_per_minute,
+        mean_frames=gap_mean_frames,
+        max_frames=gap_max_frames,
+    )
     bodies = {}
     if body_layout is not None:
         body_idx = [i for i, m in enumerate(names) if is_body_marker(m)]
         bodies["body"] = rigid_body_poses(markers[:, body_idx], body_layout)
-    trial = Trial(times=times, markers=markers, marker_names=names, rate=rate, bodies=bodies,
-                  conditions=conditions, source={"path": None, "format": "synthetic", "header": {}})
+    trial = Trial(
+        times=times,
+        markers=markers,
+        marker_names=names,
+        rate=rate,
+        bodies=bodies,
+        conditions=conditions,
+        source={"path": None, "format": "synthetic", "header": {}},
+    )
     return Simulation(trial=trial, truth=truth, robot=robot)

@@ -1,4 +1,5 @@
 """BigANT-like hexapod: six 1-DoF cranks, tripod gait on a Buehler-style clock, steering by sweep asymmetry."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -23,12 +24,30 @@ class BigAnt(PlanarRobot):
     foot_names = [f"foot_{leg}" for leg in LEGS]
     shape_names = [f"crank_{leg}" for leg in LEGS]
 
-    def __init__(self, *, hip_x: float = 0.2, foot_y: float = 0.2, crank_length: float = 0.1, lift: float = 0.06,
-                 body_length: float = 0.5, body_width: float = 0.3, body_height: float = 0.08, mu: float = 0.6,
-                 eps: float = 0.0005, contact_height: float = 0.003, contact_width: float = 0.001,
-                 contact_floor: float = 1e-4) -> None:
-        super().__init__(eps=eps, mu=mu, contact_height=contact_height, contact_width=contact_width,
-                         contact_floor=contact_floor, body_height=body_height)
+    def __init__(
+        self,
+        *,
+        hip_x: float = 0.2,
+        foot_y: float = 0.2,
+        crank_length: float = 0.1,
+        lift: float = 0.06,
+        body_length: float = 0.5,
+        body_width: float = 0.3,
+        body_height: float = 0.08,
+        mu: float = 0.6,
+        eps: float = 0.0005,
+        contact_height: float = 0.003,
+        contact_width: float = 0.001,
+        contact_floor: float = 1e-4,
+    ) -> None:
+        super().__init__(
+            eps=eps,
+            mu=mu,
+            contact_height=contact_height,
+            contact_width=contact_width,
+            contact_floor=contact_floor,
+            body_height=body_height,
+        )
         self.hip_x = hip_x
         self.foot_y = foot_y
         self.crank_length = crank_length
@@ -79,9 +98,20 @@ def buehler_clock(psi: np.ndarray, half_sweep: np.ndarray) -> tuple[np.ndarray, 
     return q, dq_dpsi, dq_drho * 0.5 / np.cos(half_sweep / 2.0) ** 2
 
 
-def tripod_gait(steer: float, seconds: float, rng: np.random.Generator, *, mu: float, stride_freq: float,
-                half_sweep: float, steer_gain: float, freq_jitter: float, sweep_jitter: float, phase_jitter: float,
-                friction_jitter: float):
+def tripod_gait(
+    steer: float,
+    seconds: float,
+    rng: np.random.Generator,
+    *,
+    mu: float,
+    stride_freq: float,
+    half_sweep: float,
+    steer_gain: float,
+    freq_jitter: float,
+    sweep_jitter: float,
+    phase_jitter: float,
+    friction_jitter: float,
+):
     """The jittered tripod gait: t → (crank angles q (T, 6), q̇ (T, 6), per-foot μ (T, 6), phase Φ (T,)).
 
     Draws, in this order from `rng`, the stride clock, per-stride half-sweeps, clock phases and frictions.
@@ -115,12 +145,26 @@ def check_bigant_args(steer: float, seconds: float, rate: float, stride_freq: fl
         raise ValueError(f"stride_freq must be in (0, 10] Hz, got {stride_freq}")
 
 
-def simulate_bigant(steer: float = 0.5, seconds: float = 33.0, seed: int = 0, *, rate: float = 120.0,
-                    stride_freq: float = 1.0, half_sweep: float = 0.6, steer_gain: float = 0.6,
-                    freq_jitter: float = 0.10, sweep_jitter: float = 0.15, phase_jitter: float = 0.15,
-                    friction_jitter: float = 0.05, noise: float = 0.3e-3, gaps_per_minute: float = 2.0,
-                    gap_mean_frames: float = 8.0, gap_max_frames: int = 40, oversample: int = 4,
-                    **robot_params) -> Simulation:
+def simulate_bigant(
+    steer: float = 0.5,
+    seconds: float = 33.0,
+    seed: int = 0,
+    *,
+    rate: float = 120.0,
+    stride_freq: float = 1.0,
+    half_sweep: float = 0.6,
+    steer_gain: float = 0.6,
+    freq_jitter: float = 0.10,
+    sweep_jitter: float = 0.15,
+    phase_jitter: float = 0.15,
+    friction_jitter: float = 0.05,
+    noise: float = 0.3e-3,
+    gaps_per_minute: float = 2.0,
+    gap_mean_frames: float = 8.0,
+    gap_max_frames: int = 40,
+    oversample: int = 4,
+    **robot_params,
+) -> Simulation:
     """Simulate a BigANT-like trial: steering s ∈ [0, 1] scales the left/right half-sweeps by (1 ∓ gain·s).
 
     Per stride and leg the half-sweep is jittered by `sweep_jitter` (relative) and the clock phase by
@@ -133,17 +177,42 @@ def simulate_bigant(steer: float = 0.5, seconds: float = 33.0, seed: int = 0, *,
     robot = BigAnt(**robot_params)
     seeds = np.random.SeedSequence(seed).spawn(4)
     rng_gait, rng_mocap, rng_gaps, rng_pose = (np.random.default_rng(s) for s in seeds)
-    gait_params = {"stride_freq": stride_freq, "half_sweep": half_sweep, "steer_gain": steer_gain,
-                   "freq_jitter": freq_jitter, "sweep_jitter": sweep_jitter, "phase_jitter": phase_jitter,
-                   "friction_jitter": friction_jitter}
+    gait_params = {
+        "stride_freq": stride_freq,
+        "half_sweep": half_sweep,
+        "steer_gain": steer_gain,
+        "freq_jitter": freq_jitter,
+        "sweep_jitter": sweep_jitter,
+        "phase_jitter": phase_jitter,
+        "friction_jitter": friction_jitter,
+    }
     gait = tripod_gait(steer, seconds, rng_gait, mu=robot.mu, **gait_params)
     pose0 = (rng_pose.uniform(-0.5, 0.5), rng_pose.uniform(-0.5, 0.5), rng_pose.uniform(-np.pi, np.pi))
     conditions = {"robot": "bigant", "steer": float(steer), "seed": int(seed)}
     if stride_freq != 1.0:
         conditions["stride_freq"] = float(stride_freq)
-    meta = {"robot": "bigant", "robot_params": robot.get_params(), "steer": float(steer), "seed": int(seed),
-            "gait": gait_params, "mocap": {"rate": rate, "noise": noise, "gaps_per_minute": gaps_per_minute}}
-    return simulate(robot, gait, seconds=seconds, rate=rate, oversample=oversample, noise=noise,
-                    gaps_per_minute=gaps_per_minute, gap_mean_frames=gap_mean_frames,
-                    gap_max_frames=gap_max_frames, rng_mocap=rng_mocap, rng_gaps=rng_gaps, pose0=pose0,
-                    conditions=conditions, body_layout=robot.body_markers()[1], meta=meta)
+    meta = {
+        "robot": "bigant",
+        "robot_params": robot.get_params(),
+        "steer": float(steer),
+        "seed": int(seed),
+        "gait": gait_params,
+        "mocap": {"rate": rate, "noise": noise, "gaps_per_minute": gaps_per_minute},
+    }
+    return simulate(
+        robot,
+        gait,
+        seconds=seconds,
+        rate=rate,
+        oversample=oversample,
+        noise=noise,
+        gaps_per_minute=gaps_per_minute,
+        gap_mean_frames=gap_mean_frames,
+        gap_max_frames=gap_max_frames,
+        rng_mocap=rng_mocap,
+        rng_gaps=rng_gaps,
+        pose0=pose0,
+        conditions=conditions,
+        body_layout=robot.body_markers()[1],
+        meta=meta,
+    )

@@ -1,4 +1,5 @@
 """Gait clocks with stride-to-stride variability: a smooth global phase and smooth per-stride parameters."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -38,8 +39,9 @@ class StrideClock:
         return cls(knots=start + np.concatenate([[0.0], np.cumsum(periods)]), phase0=0.0)
 
 
-def stride_parameters(nominal: np.ndarray, n_strides: int, rel_jitter: float, abs_jitter: float,
-                      rng: np.random.Generator) -> np.ndarray:
+def stride_parameters(
+    nominal: np.ndarray, n_strides: int, rel_jitter: float, abs_jitter: float, rng: np.random.Generator
+) -> np.ndarray:
     """(n_strides, n) per-stride values: nominal·(1 + rel·N) + abs·N, normal draws clipped at ±2.5σ."""
     nominal = np.asarray(nominal, dtype=np.float64)
     z1 = np.clip(rng.standard_normal((n_strides,) + nominal.shape), -2.5, 2.5)

@@ -1,4 +1,5 @@
 """Mocap synthesis: markers in the world from body pose and body-frame points, noise, gaps, 6D bodies."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -18,8 +19,16 @@ def to_world(pose: np.ndarray, local: np.ndarray, body_height: float) -> np.ndar
     return out
 
 
-def add_gaps(markers: np.ndarray, candidates: np.ndarray, rng: np.random.Generator, *, rate: float,
-             per_minute: float, mean_frames: float, max_frames: int) -> np.ndarray:
+def add_gaps(
+    markers: np.ndarray,
+    candidates: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    rate: float,
+    per_minute: float,
+    mean_frames: float,
+    max_frames: int,
+) -> np.ndarray:
     """Copy of `markers` (T, M, 3) with occlusion gaps (NaN) on the marker columns `candidates`.
 
     Gaps start as a Poisson process (`per_minute` per marker) and last 1 + geometric frames

@@ -1,4 +1,5 @@
 """Multipod-like robot: three segments with a leg pair each, yaw (bending) and roll (leg lifting) waves."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -25,11 +26,27 @@ class Multipod(PlanarRobot):
     foot_names = [f"foot_{side}{j}" for j in range(3) for side in "LR"]
     shape_names = ["yaw_0", "yaw_1", "roll_0", "roll_1", "roll_2"]
 
-    def __init__(self, *, spacing: float = 0.16, half_span: float = 0.12, lift_smoothing: float = 0.02,
-                 body_height: float = 0.06, mu: float = 0.6, eps: float = 0.0005, contact_height: float = 0.003,
-                 contact_width: float = 0.001, contact_floor: float = 1e-4) -> None:
-        super().__init__(eps=eps, mu=mu, contact_height=contact_height, contact_width=contact_width,
-                         contact_floor=contact_floor, body_height=body_height)
+    def __init__(
+        self,
+        *,
+        spacing: float = 0.16,
+        half_span: float = 0.12,
+        lift_smoothing: float = 0.02,
+        body_height: float = 0.06,
+        mu: float = 0.6,
+        eps: float = 0.0005,
+        contact_height: float = 0.003,
+        contact_width: float = 0.001,
+        contact_floor: float = 1e-4,
+    ) -> None:
+        super().__init__(
+            eps=eps,
+            mu=mu,
+            contact_height=contact_height,
+            contact_width=contact_width,
+            contact_floor=contact_floor,
+            body_height=body_height,
+        )
         self.spacing = spacing
         self.half_span = half_span
         self.lift_smoothing = lift_smoothing
@@ -60,8 +77,7 @@ class Multipod(PlanarRobot):
                 xy = centre + R @ np.array([0.0, side * self.half_span])
                 local[:, f, :2] = xy
                 x = side * sb
-                local[:, f, 2] = (self.half_span * 0.5 * (x + np.sqrt(x * x + self.lift_smoothing**2))
-                                  - self.body_height)
+                local[:, f, 2] = self.half_span * 0.5 * (x + np.sqrt(x * x + self.lift_smoothing**2)) - self.body_height
                 if j != 1:  # outer segments swing about their joint
                     jac[:, f, :, 0 if j == 0 else 1] = (xy - joint) @ _J.T
         return local, jac
@@ -91,13 +107,28 @@ class Multipod(PlanarRobot):
         return ["body_a", "body_b", "body_c"], _BODY_LAYOUT
 
 
-def simulate_multipod(phase_offset: float = 1.1 * np.pi, seconds: float = 24.0, seed: int = 0, *,
-                      rate: float = 120.0, stride_freq: float = 1.0, yaw_amplitude: float = 0.35,
-                      roll_amplitude: float = 0.25, yaw_roll_lag: float = -np.pi / 2, rear_yaw_ratio: float = 1.0,
-                      freq_jitter: float = 0.10, amplitude_jitter: float = 0.15, phase_jitter: float = 0.15,
-                      friction_jitter: float = 0.002, noise: float = 0.3e-3, gaps_per_minute: float = 2.0,
-                      gap_mean_frames: float = 8.0, gap_max_frames: int = 40, oversample: int = 4,
-                      **robot_params) -> Simulation:
+def simulate_multipod(
+    phase_offset: float = 1.1 * np.pi,
+    seconds: float = 24.0,
+    seed: int = 0,
+    *,
+    rate: float = 120.0,
+    stride_freq: float = 1.0,
+    yaw_amplitude: float = 0.35,
+    roll_amplitude: float = 0.25,
+    yaw_roll_lag: float = -np.pi / 2,
+    rear_yaw_ratio: float = 1.0,
+    freq_jitter: float = 0.10,
+    amplitude_jitter: float = 0.15,
+    phase_jitter: float = 0.15,
+    friction_jitter: float = 0.002,
+    noise: float = 0.3e-3,
+    gaps_per_minute: float = 2.0,
+    gap_mean_frames: float = 8.0,
+    gap_max_frames: int = 40,
+    oversample: int = 4,
+    **robot_params,
+) -> Simulation:
     """Simulate a Multipod-like trial with traveling waves of phase offset Δφ = `phase_offset` rad.
 
     roll_j = B sin(Φ − jΔφ), yaw_j = A sin(Φ − (j + ½)Δφ + lag) (joint j between segments j and j+1);
@@ -116,8 +147,15 @@ def simulate_multipod(phase_offset: float = 1.1 * np.pi, seconds: float = 24.0, 
     clock = StrideClock.random(seconds, stride_freq, freq_jitter, rng_gait)
     k = len(clock.knots) + 1
     amp0 = np.array([yaw_amplitude, rear_yaw_ratio * yaw_amplitude] + [roll_amplitude] * 3)
-    offsets = np.array([-0.5 * phase_offset + yaw_roll_lag, -1.5 * phase_offset + yaw_roll_lag,
-                        0.0, -phase_offset, -2.0 * phase_offset])
+    offsets = np.array(
+        [
+            -0.5 * phase_offset + yaw_roll_lag,
+            -1.5 * phase_offset + yaw_roll_lag,
+            0.0,
+            -phase_offset,
+            -2.0 * phase_offset,
+        ]
+    )
     amps = stride_parameters(amp0, k, amplitude_jitter, 0.0, rng_gait)
     phases = stride_parameters(np.zeros(5), k, 0.0, phase_jitter, rng_gait)
     frictions = stride_parameters(np.full(6, robot.mu), k, friction_jitter, 0.0, rng_gait)
@@ -134,17 +172,45 @@ def simulate_multipod(phase_offset: float = 1.1 * np.pi, seconds: float = 24.0, 
 
     pose0 = (rng_pose.uniform(-0.5, 0.5), rng_pose.uniform(-0.5, 0.5), rng_pose.uniform(-np.pi, np.pi))
     ratio = float(phase_offset / np.pi)
-    conditions = {"robot": "multipod", "phase_offset": float(phase_offset), "phase_offset_pi": round(ratio, 6),
-                  "seed": int(seed)}
+    conditions = {
+        "robot": "multipod",
+        "phase_offset": float(phase_offset),
+        "phase_offset_pi": round(ratio, 6),
+        "seed": int(seed),
+    }
     if stride_freq != 1.0:
         conditions["stride_freq"] = float(stride_freq)
-    meta = {"robot": "multipod", "robot_params": robot.get_params(), "phase_offset": float(phase_offset),
-            "seed": int(seed),
-            "gait": {"stride_freq": stride_freq, "yaw_amplitude": yaw_amplitude, "roll_amplitude": roll_amplitude,
-                     "yaw_roll_lag": yaw_roll_lag, "freq_jitter": freq_jitter, "amplitude_jitter": amplitude_jitter,
-                     "phase_jitter": phase_jitter, "friction_jitter": friction_jitter},
-            "mocap": {"rate": rate, "noise": noise, "gaps_per_minute": gaps_per_minute}}
-    return simulate(robot, gait, seconds=seconds, rate=rate, oversample=oversample, noise=noise,
-                    gaps_per_minute=gaps_per_minute, gap_mean_frames=gap_mean_frames,
-                    gap_max_frames=gap_max_frames, rng_mocap=rng_mocap, rng_gaps=rng_gaps, pose0=pose0,
-                    conditions=conditions, body_layout=None, meta=meta)
+    meta = {
+        "robot": "multipod",
+        "robot_params": robot.get_params(),
+        "phase_offset": float(phase_offset),
+        "seed": int(seed),
+        "gait": {
+            "stride_freq": stride_freq,
+            "yaw_amplitude": yaw_amplitude,
+            "roll_amplitude": roll_amplitude,
+            "yaw_roll_lag": yaw_roll_lag,
+            "freq_jitter": freq_jitter,
+            "amplitude_jitter": amplitude_jitter,
+            "phase_jitter": phase_jitter,
+            "friction_jitter": friction_jitter,
+        },
+        "mocap": {"rate": rate, "noise": noise, "gaps_per_minute": gaps_per_minute},
+    }
+    return simulate(
+        robot,
+        gait,
+        seconds=seconds,
+        rate=rate,
+        oversample=oversample,
+        noise=noise,
+        gaps_per_minute=gaps_per_minute,
+        gap_mean_frames=gap_mean_frames,
+        gap_max_frames=gap_max_frames,
+        rng_mocap=rng_mocap,
+        rng_gaps=rng_gaps,
+        pose0=pose0,
+        conditions=conditions,
+        body_layout=None,
+        meta=meta,
+    )

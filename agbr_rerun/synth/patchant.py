@@ -12,6 +12,7 @@ same shape motion (r, ṙ) turns the robot about 6 times less on patch B: v_b is
 (r, ṙ) alone. The mocap does not see the ground; the previous output v_b does (the locomotion form of
 the two branches of y² = (x − 1)²(x + 1)²).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -66,15 +67,19 @@ class PatchLayout:
         return before + (after - before) * _smoothstep((s - e[m]) / self.edge_width + 0.5)
 
     @classmethod
-    def random(cls, extent: float, lengths: tuple[float, float], edge_width: float,
-               rng: np.random.Generator) -> PatchLayout:
+    def random(
+        cls, extent: float, lengths: tuple[float, float], edge_width: float, rng: np.random.Generator
+    ) -> PatchLayout:
         """Patches of lengths uniform in `lengths` (m) covering [0, extent]; 0 falls inside the first one."""
         lo, hi = lengths
         n = int(np.ceil(extent / lo)) + 2
         sizes = rng.uniform(lo, hi, n)
         first_edge = rng.uniform(0.0, sizes[0])
-        return cls(edges=first_edge + np.concatenate([[0.0], np.cumsum(sizes[1:])]),
-                   first=int(rng.integers(2)), edge_width=edge_width)
+        return cls(
+            edges=first_edge + np.concatenate([[0.0], np.cumsum(sizes[1:])]),
+            first=int(rng.integers(2)),
+            edge_width=edge_width,
+        )
 
     def to_json(self) -> dict:
         return {"edges": [float(x) for x in self.edges], "first": self.first, "edge_width": self.edge_width}
@@ -85,14 +90,31 @@ def patch_label(b: np.ndarray, contact: np.ndarray) -> np.ndarray:
     return np.sum(b * contact, axis=1) / np.sum(contact, axis=1)
 
 
-def simulate_patchant(steer: float = 0.5, seconds: float = 33.0, seed: int = 0, *, rate: float = 120.0,
-                      stride_freq: float = 1.0, half_sweep: float = 0.6, steer_gain: float = 0.6,
-                      freq_jitter: float = 0.10, sweep_jitter: float = 0.15, phase_jitter: float = 0.15,
-                      friction_jitter: float = 0.05, lateral_a: float = 1.0, lateral_b: float = 2.0,
-                      patch_lengths: tuple[float, float] = (1.5, 3.0), edge_width: float = 0.05,
-                      stride_length: float = 0.24, noise: float = 0.3e-3, gaps_per_minute: float = 2.0,
-                      gap_mean_frames: float = 8.0, gap_max_frames: int = 40, oversample: int = 4,
-                      **robot_params) -> Simulation:
+def simulate_patchant(
+    steer: float = 0.5,
+    seconds: float = 33.0,
+    seed: int = 0,
+    *,
+    rate: float = 120.0,
+    stride_freq: float = 1.0,
+    half_sweep: float = 0.6,
+    steer_gain: float = 0.6,
+    freq_jitter: float = 0.10,
+    sweep_jitter: float = 0.15,
+    phase_jitter: float = 0.15,
+    friction_jitter: float = 0.05,
+    lateral_a: float = 1.0,
+    lateral_b: float = 2.0,
+    patch_lengths: tuple[float, float] = (1.5, 3.0),
+    edge_width: float = 0.05,
+    stride_length: float = 0.24,
+    noise: float = 0.3e-3,
+    gaps_per_minute: float = 2.0,
+    gap_mean_frames: float = 8.0,
+    gap_max_frames: int = 40,
+    oversample: int = 4,
+    **robot_params,
+) -> Simulation:
     """Simulate the BigANT-like hexapod walking over alternating ground patches A and B.
 
     Gait, steering, jitter and mocap are those of `simulate_bigant` (same seed → same gait and markers
@@ -109,19 +131,28 @@ def simulate_patchant(steer: float = 0.5, seconds: float = 33.0, seed: int = 0, 
     check_bigant_args(steer, seconds, rate, stride_freq)
     lo, hi = patch_lengths
     if not (0.0 < lo <= hi and edge_width > 0.0 and stride_length > 0.0 and lateral_a > 0 and lateral_b > 0):
-        raise ValueError(f"patch_lengths {patch_lengths} must satisfy 0 < lo <= hi; edge_width {edge_width}, "
-                         f"stride_length {stride_length}, lateral_a {lateral_a}, lateral_b {lateral_b} must be > 0")
+        raise ValueError(
+            f"patch_lengths {patch_lengths} must satisfy 0 < lo <= hi; edge_width {edge_width}, "
+            f"stride_length {stride_length}, lateral_a {lateral_a}, lateral_b {lateral_b} must be > 0"
+        )
     robot = PatchAnt(**robot_params)
     # The first four streams are simulate_bigant's, so a seed draws the same gait and noise; the fifth lays the ground.
     seeds = np.random.SeedSequence(seed).spawn(5)
     rng_gait, rng_mocap, rng_gaps, rng_pose, rng_ground = (np.random.default_rng(s) for s in seeds)
-    gait_params = {"stride_freq": stride_freq, "half_sweep": half_sweep, "steer_gain": steer_gain,
-                   "freq_jitter": freq_jitter, "sweep_jitter": sweep_jitter, "phase_jitter": phase_jitter,
-                   "friction_jitter": friction_jitter}
+    gait_params = {
+        "stride_freq": stride_freq,
+        "half_sweep": half_sweep,
+        "steer_gain": steer_gain,
+        "freq_jitter": freq_jitter,
+        "sweep_jitter": sweep_jitter,
+        "phase_jitter": phase_jitter,
+        "friction_jitter": friction_jitter,
+    }
     base_gait = tripod_gait(steer, seconds, rng_gait, mu=robot.mu, **gait_params)
     # the path covers < 2 strides per nominal period plus the body's reach
-    layout = PatchLayout.random(stride_length * (2.0 * seconds * stride_freq + 2.0) + 1.0, (lo, hi), edge_width,
-                                rng_ground)
+    layout = PatchLayout.random(
+        stride_length * (2.0 * seconds * stride_freq + 2.0) + 1.0, (lo, hi), edge_width, rng_ground
+    )
     hips = np.tile([robot.hip_x, 0.0, -robot.hip_x], 2)
     share = {}
 
@@ -145,14 +176,38 @@ def simulate_patchant(steer: float = 0.5, seconds: float = 33.0, seed: int = 0, 
     conditions = {"robot": "patchant", "steer": float(steer), "seed": int(seed)}
     if stride_freq != 1.0:
         conditions["stride_freq"] = float(stride_freq)
-    ground = {"lateral_a": lateral_a, "lateral_b": lateral_b, "patch_lengths": [lo, hi],
-              "stride_length": stride_length, **layout.to_json()}
-    meta = {"robot": "patchant", "robot_params": robot.get_params(), "steer": float(steer), "seed": int(seed),
-            "gait": gait_params, "ground": ground,
-            "mocap": {"rate": rate, "noise": noise, "gaps_per_minute": gaps_per_minute}}
-    sim = simulate(robot, gait, seconds=seconds, rate=rate, oversample=oversample, noise=noise,
-                   gaps_per_minute=gaps_per_minute, gap_mean_frames=gap_mean_frames,
-                   gap_max_frames=gap_max_frames, rng_mocap=rng_mocap, rng_gaps=rng_gaps, pose0=pose0,
-                   conditions=conditions, body_layout=robot.body_markers()[1], meta=meta)
+    ground = {
+        "lateral_a": lateral_a,
+        "lateral_b": lateral_b,
+        "patch_lengths": [lo, hi],
+        "stride_length": stride_length,
+        **layout.to_json(),
+    }
+    meta = {
+        "robot": "patchant",
+        "robot_params": robot.get_params(),
+        "steer": float(steer),
+        "seed": int(seed),
+        "gait": gait_params,
+        "ground": ground,
+        "mocap": {"rate": rate, "noise": noise, "gaps_per_minute": gaps_per_minute},
+    }
+    sim = simulate(
+        robot,
+        gait,
+        seconds=seconds,
+        rate=rate,
+        oversample=oversample,
+        noise=noise,
+        gaps_per_minute=gaps_per_minute,
+        gap_mean_frames=gap_mean_frames,
+        gap_max_frames=gap_max_frames,
+        rng_mocap=rng_mocap,
+        rng_gaps=rng_gaps,
+        pose0=pose0,
+        conditions=conditions,
+        body_layout=robot.body_markers()[1],
+        meta=meta,
+    )
     sim.truth.patch = patch_label(share["b"][::oversample], sim.truth.contact)
     return sim

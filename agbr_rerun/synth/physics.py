@@ -3,6 +3,7 @@
 Every function is vectorised over frames: frame n's solution depends on that frame's inputs only.
 Shapes: N frames, F feet. Foot positions and velocities are in the body frame (m, m/s).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -43,8 +44,9 @@ def _slip_maps(p: np.ndarray, pdot: np.ndarray, lateral: np.ndarray | None) -> t
     return B * scale[..., None], pdot * scale
 
 
-def viscous_body_velocity(p: np.ndarray, pdot: np.ndarray, c: np.ndarray, lateral: np.ndarray | None = None
-                          ) -> np.ndarray:
+def viscous_body_velocity(
+    p: np.ndarray, pdot: np.ndarray, c: np.ndarray, lateral: np.ndarray | None = None
+) -> np.ndarray:
     """(N, 3) body twist of the viscous limit ε → ∞ (forces −c S²u): a weighted least-squares solve."""
     B, pdot = _slip_maps(p, pdot, lateral)
     return _viscous(B, pdot, c)
@@ -56,8 +58,9 @@ def _viscous(B: np.ndarray, pdot: np.ndarray, c: np.ndarray) -> np.ndarray:
     return np.linalg.solve(H, rhs[..., None])[..., 0]
 
 
-def friction_forces(v: np.ndarray, p: np.ndarray, pdot: np.ndarray, c: np.ndarray, eps: float,
-                    lateral: np.ndarray | None = None) -> np.ndarray:
+def friction_forces(
+    v: np.ndarray, p: np.ndarray, pdot: np.ndarray, c: np.ndarray, eps: float, lateral: np.ndarray | None = None
+) -> np.ndarray:
     """(N, F, 2) regularised Coulomb forces −c S²u/√(|S u|²+ε²) (per unit normal load) on each foot.
 
     S = diag(1, k) with k = `lateral` (N, F) (None: isotropic, S = I); body-frame components.
@@ -70,8 +73,9 @@ def friction_forces(v: np.ndarray, p: np.ndarray, pdot: np.ndarray, c: np.ndarra
     return -c[..., None] * s2u / np.sqrt(np.sum(su * su, axis=-1, keepdims=True) + eps * eps)
 
 
-def balance_residual(v: np.ndarray, p: np.ndarray, pdot: np.ndarray, c: np.ndarray, eps: float,
-                     lateral: np.ndarray | None = None) -> np.ndarray:
+def balance_residual(
+    v: np.ndarray, p: np.ndarray, pdot: np.ndarray, c: np.ndarray, eps: float, lateral: np.ndarray | None = None
+) -> np.ndarray:
     """(N, 3) relative residual of horizontal force and moment balance.
 
     Force components are divided by Σ c_i (the largest total friction possible), the moment by Σ c_i |p_i|.
@@ -136,8 +140,7 @@ def solve_body_velocity(
         for _ in range(40):
             f1 = objective(v[active[pending]] + t[pending, None] * d[pending], active[pending])
             # Near the optimum the decrease drops below rounding of f; the pure Newton step is then safe.
-            ok = (f1 <= f0[pending] + 1e-4 * t[pending] * slope[pending]) | (
-                -slope[pending] <= 1e-13 * f0[pending])
+            ok = (f1 <= f0[pending] + 1e-4 * t[pending] * slope[pending]) | (-slope[pending] <= 1e-13 * f0[pending])
             pending = pending[~ok]
             if pending.size == 0:
                 break

@@ -1,4 +1,5 @@
 """Write simulated trials in real file formats, and (re)build the shipped `recordings/` with its manifest."""
+
 from __future__ import annotations
 
 import json
@@ -46,8 +47,10 @@ def multipod_name(ratio: float, seed: int, freq: float = 1.0) -> str:
     """Multipod dataset style: gait parameters in folder and file names (`..._Phase_Difference_110_PI_...`)."""
     code = f"{round(ratio * 100):03d}"
     f = _freq_code(freq)
-    return (f"multipod/3_Segments_Phase_Difference_{code}_PI/"
-            f"Multipod_3_Segments_Phase_Difference_{code}_PI_Freq_{f}_Hz_Trial_{seed}.csv.gz")
+    return (
+        f"multipod/3_Segments_Phase_Difference_{code}_PI/"
+        f"Multipod_3_Segments_Phase_Difference_{code}_PI_Freq_{f}_Hz_Trial_{seed}.csv.gz"
+    )
 
 
 def write_simulation(sim: Simulation, path: str | Path) -> list[Path]:
@@ -89,20 +92,39 @@ def recording_plan() -> list[dict[str, Any]]:
     for steer, test_set in BIGANT_STEERS.items():
         for trial in (1, 2):
             seed = round(steer * 10000) + trial
-            plan.append({"robot": "bigant", "condition": steer, "seed": seed, "seconds": BIGANT_SECONDS,
-                         "file": bigant_name(steer, seed), "split": "test" if test_set else "train",
-                         "experiment": "bigant", "test_set": test_set})
+            plan.append(
+                {
+                    "robot": "bigant",
+                    "condition": steer,
+                    "seed": seed,
+                    "seconds": BIGANT_SECONDS,
+                    "file": bigant_name(steer, seed),
+                    "split": "test" if test_set else "train",
+                    "experiment": "bigant",
+                    "test_set": test_set,
+                }
+            )
     for ratio in MULTIPOD_OFFSETS:
         seed = 100 + round(ratio * 100)
         test_set = None if ratio in MULTIPOD_TRAIN else ("lower" if ratio < min(MULTIPOD_TRAIN) else "higher")
-        plan.append({"robot": "multipod", "condition": ratio, "seed": seed, "seconds": MULTIPOD_SECONDS,
-                     "file": multipod_name(ratio, seed), "split": "test" if test_set else "train",
-                     "experiment": "multipod", "test_set": test_set})
+        plan.append(
+            {
+                "robot": "multipod",
+                "condition": ratio,
+                "seed": seed,
+                "seconds": MULTIPOD_SECONDS,
+                "file": multipod_name(ratio, seed),
+                "split": "test" if test_set else "train",
+                "experiment": "multipod",
+                "test_set": test_set,
+            }
+        )
     return plan
 
 
-def simulate_entry(robot: str, condition: float, seed: int, seconds: float, stride_freq: float = 1.0,
-                   **params: Any) -> Simulation:
+def simulate_entry(
+    robot: str, condition: float, seed: int, seconds: float, stride_freq: float = 1.0, **params: Any
+) -> Simulation:
     """One plan entry's simulation (BigANT-like and patchy-ground: condition = steer; Multipod: Δφ/π).
 
     `stride_freq` (Hz) and `params` (any keyword of the robot's simulate function) pass through.
@@ -112,8 +134,9 @@ def simulate_entry(robot: str, condition: float, seed: int, seconds: float, stri
     if robot == "patchant":
         return simulate_patchant(steer=condition, seconds=seconds, seed=seed, stride_freq=stride_freq, **params)
     if robot == "multipod":
-        return simulate_multipod(phase_offset=condition * math.pi, seconds=seconds, seed=seed,
-                                 stride_freq=stride_freq, **params)
+        return simulate_multipod(
+            phase_offset=condition * math.pi, seconds=seconds, seed=seed, stride_freq=stride_freq, **params
+        )
     raise ValueError(f"unknown robot {robot!r} (bigant, multipod or patchant)")
 
 
@@ -128,14 +151,25 @@ def build_recordings(out_dir: str | Path, plan: list[dict[str, Any]] | None = No
         freq = item.get("stride_freq", 1.0)
         sim = simulate_entry(item["robot"], item["condition"], item["seed"], item["seconds"], freq)
         if sim.truth.n_strides < MIN_STRIDES[item["robot"]]:
-            raise AgbrError(f"{item['file']}: {sim.truth.n_strides} strides, the shipped set needs "
-                            f"{MIN_STRIDES[item['robot']]}; lengthen its seconds")
+            raise AgbrError(
+                f"{item['file']}: {sim.truth.n_strides} strides, the shipped set needs "
+                f"{MIN_STRIDES[item['robot']]}; lengthen its seconds"
+            )
         files = write_simulation(sim, out_dir / item["file"])
-        entry = {"file": item["file"], "truth": str(truth_path(Path(item["file"]))), "robot": item["robot"],
-                 "conditions": sim.trial.conditions, "split": item["split"], "experiment": item["experiment"],
-                 "test_set": item["test_set"], "seed": item["seed"],
-                 "command": simulate_command(item["robot"], item["condition"], item["seed"], item["seconds"], freq),
-                 "n_strides": sim.truth.n_strides, "n_frames": sim.trial.n_frames, "rate": sim.trial.rate}
+        entry = {
+            "file": item["file"],
+            "truth": str(truth_path(Path(item["file"]))),
+            "robot": item["robot"],
+            "conditions": sim.trial.conditions,
+            "split": item["split"],
+            "experiment": item["experiment"],
+            "test_set": item["test_set"],
+            "seed": item["seed"],
+            "command": simulate_command(item["robot"], item["condition"], item["seed"], item["seconds"], freq),
+            "n_strides": sim.truth.n_strides,
+            "n_frames": sim.trial.n_frames,
+            "rate": sim.trial.rate,
+        }
         if len(files) == 3:
             entry["bodies_file"] = str(Path(item["file"]).with_name(Path(item["file"]).stem + "_6D.tsv"))
         manifest.append(entry)

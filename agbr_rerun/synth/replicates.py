@@ -6,6 +6,7 @@ else (not on which other conditions were drawn, nor on the numpy version). Seeds
 (`recordings.recording_plan()`, plus any `manifest.json` given) are skipped, so a replicate never
 repeats a training or test recording. `simulate_replicates` builds the trials in memory (no files).
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -47,12 +48,26 @@ def reserved_seeds(manifests: Iterable[str | Path] = ()) -> set[int]:
 
 
 def _key(protocol_seed: int, robot: str, condition: float, freq_factor: float) -> str:
-    return json.dumps({"protocol_seed": int(protocol_seed), "robot": robot, "condition": round(float(condition), 9),
-                       "freq_factor": round(float(freq_factor), 9)}, sort_keys=True)
+    return json.dumps(
+        {
+            "protocol_seed": int(protocol_seed),
+            "robot": robot,
+            "condition": round(float(condition), 9),
+            "freq_factor": round(float(freq_factor), 9),
+        },
+        sort_keys=True,
+    )
 
 
-def replicate_seeds(protocol_seed: int, robot: str, condition: float, n: int, *, freq_factor: float = 1.0,
-                    reserved: set[int] | None = None) -> list[int]:
+def replicate_seeds(
+    protocol_seed: int,
+    robot: str,
+    condition: float,
+    n: int,
+    *,
+    freq_factor: float = 1.0,
+    reserved: set[int] | None = None,
+) -> list[int]:
     """`n` trial seeds for one test condition, deterministic in (protocol_seed, robot, condition, freq_factor).
 
     condition: steer s (bigant, patchant) or Δφ/π (multipod), as in `recordings.simulate_entry`.
@@ -78,9 +93,17 @@ def replicate_seeds(protocol_seed: int, robot: str, condition: float, n: int, *,
     return out
 
 
-def simulate_replicates(protocol_seed: int, robot: str, condition: float, n: int, *, freq_factor: float = 1.0,
-                        seconds: float | None = None, reserved: set[int] | None = None,
-                        **params: Any) -> list[Simulation]:
+def simulate_replicates(
+    protocol_seed: int,
+    robot: str,
+    condition: float,
+    n: int,
+    *,
+    freq_factor: float = 1.0,
+    seconds: float | None = None,
+    reserved: set[int] | None = None,
+    **params: Any,
+) -> list[Simulation]:
     """Simulate `n` fresh trials of one test condition in memory (trial + truth; nothing is written).
 
     The stride frequency is `freq_factor` × 1 Hz. `seconds` defaults to the shipped trial length of the

@@ -1,4 +1,5 @@
 """Ground truth of a simulated trial, its byte-deterministic `.truth.npz` file, and `Simulation`."""
+
 from __future__ import annotations
 
 import io
@@ -21,8 +22,14 @@ _OPTIONAL = ("lateral", "patch")
 _FIXED_DATE = (1980, 1, 1, 0, 0, 0)
 # Stored narrower to keep the shipped recordings small: measured markers carry 0.3 mm noise, far above
 # float32 rounding; pose, v_body, phase and times stay float64.
-_STORED_AS = {"shape": np.float32, "shape_vel": np.float32, "friction": np.float32, "contact": np.float16,
-              "lateral": np.float32, "patch": np.float32}
+_STORED_AS = {
+    "shape": np.float32,
+    "shape_vel": np.float32,
+    "friction": np.float32,
+    "contact": np.float16,
+    "lateral": np.float32,
+    "patch": np.float32,
+}
 
 
 def write_npz_deterministic(path: str | os.PathLike[str], arrays: dict[str, np.ndarray]) -> None:
@@ -35,8 +42,7 @@ def write_npz_deterministic(path: str | os.PathLike[str], arrays: dict[str, np.n
         for name in sorted(arrays):
             buf = io.BytesIO()
             arr = np.asarray(arrays[name])
-            np.lib.format.write_array(buf, arr if arr.flags.c_contiguous else arr.copy(order="C"),
-                                      allow_pickle=False)
+            np.lib.format.write_array(buf, arr if arr.flags.c_contiguous else arr.copy(order="C"), allow_pickle=False)
             info = zipfile.ZipInfo(f"{name}.npy", date_time=_FIXED_DATE)
             info.compress_type = zipfile.ZIP_DEFLATED
             info.external_attr = 0o644 << 16
@@ -107,13 +113,15 @@ class GroundTruth:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, GroundTruth):
             return NotImplemented
+
         def same(a, b) -> bool:
             if a is None or b is None:
                 return a is None and b is None
             return np.array_equal(a, b, equal_nan=True)
 
         return self.meta == other.meta and all(
-            same(getattr(self, f.name), getattr(other, f.name)) for f in fields(self) if f.name != "meta")
+            same(getattr(self, f.name), getattr(other, f.name)) for f in fields(self) if f.name != "meta"
+        )
 
 
 @dataclass(eq=False)
