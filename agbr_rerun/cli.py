@@ -8,12 +8,13 @@ from collections.abc import Callable, Sequence
 
 from .config import DEFAULT_COMPONENTS, MODEL_NAMES
 
-# Each entry adds one subcommand: it receives the subparsers object and must set `func=` via
-# `parser.set_defaults(func=...)`; `func(args) -> int` returns the exit status.
-_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = []
+# Each entry adds one subcommand: it receives the object `ArgumentParser.add_subparsers()` returns (its
+# `add_parser` makes the subcommand's parser) and must set `func=` via `parser.set_defaults(func=...)`;
+# `func(args) -> int` returns the exit status.
+_COMMANDS: list[Callable[[object], None]] = []
 
 
-def command(add: Callable[[argparse._SubParsersAction], None]):
+def command(add: Callable[[object], None]):
     _COMMANDS.append(add)
     return add
 
