@@ -270,6 +270,7 @@ def annotate_task(
     models: tuple[tuple[str | None, Any], ...],
     keep: bool = False,
     live: Callable[[Trial], rr.RecordingStream] | None = None,
+    read_options: dict | None = None,
 ) -> AnnotatedFile:
     """Annotate one recording and write its .rrd (the batch task, run by a worker). `models`: (display name
     or None, model file path or, in this process only, a model object) pairs. `keep`: return the Annotation."""
@@ -279,7 +280,7 @@ def annotate_task(
 
     t0 = time.perf_counter()
     try:
-        trial = read_trial(path)
+        trial = read_trial(path, **(read_options or {}))
         ann = annotate(trial, _models_for_task(models))
         ann.save_rrd(rrd)
         if live is not None:
@@ -312,6 +313,7 @@ def annotate_files(
     on_done: Callable[[AnnotatedFile], None] | None = None,
     backend: Backend | None = None,
     resume: bool = False,
+    read_options: dict | None = None,
 ) -> list[AnnotatedFile]:
     """Annotate each recording file and write `<out_dir>/<name>.rrd` (one task per file on `backend`, by
     default this process); file names that repeat get their parent folder's name prefixed. A file that
@@ -355,7 +357,14 @@ def annotate_files(
         else:
             todo.append(i)
     tasks = [
-        (backend.task_path(paths[i]), backend.task_path(out / names[i]), task_models, backend.in_process, live)
+        (
+            backend.task_path(paths[i]),
+            backend.task_path(out / names[i]),
+            task_models,
+            backend.in_process,
+            live,
+            read_options,
+        )
         for i in todo
     ]
     try:

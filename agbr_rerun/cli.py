@@ -100,6 +100,29 @@ def _add_backend_args(p, what: str) -> None:
     )
 
 
+def _add_reader_args(p) -> None:
+    """Options for files that do not state everything themselves."""
+    g = p.add_argument_group("reading")
+    g.add_argument(
+        "--units",
+        choices=["mm", "cm", "m"],
+        help="length unit of files that do not state it (marker tables such as Time + <marker>X/Y/Z, "
+        "TRC, Vicon, Motive); never guessed",
+    )
+    g.add_argument(
+        "--no-merge-6d",
+        dest="merge_6d",
+        action="store_false",
+        help="Qualisys: do not add the rigid bodies of a file's _6D twin export",
+    )
+
+
+def _reader_options(args) -> dict:
+    """`read_trial` options from `_add_reader_args` (only those that differ from the defaults)."""
+    out = {"units": args.units} if args.units else {}
+    return out | ({} if args.merge_6d else {"merge_6d": False})
+
+
 def _open_backend(args, preload: str):
     from .batch import open_backend
 
@@ -114,10 +137,14 @@ def _open_backend(args, preload: str):
 
 @command
 def _add_convert(sub) -> None:
-    p = sub.add_parser("convert", help="convert mocap files and folders (Qualisys TSV, CSV, csv.gz) to MCAP")
+    p = sub.add_parser(
+        "convert",
+        help="convert mocap files and folders (C3D, Qualisys, Motive, Vicon, TRC, marker tables, csv.gz) to MCAP",
+    )
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="files or folders (searched recursively)")
     p.add_argument("-o", "--out", required=True, metavar="OUTDIR", help="output folder; mirrors the inputs")
     _add_backend_args(p, "converting")
+    _add_reader_args(p)
     p.add_argument("--force", action="store_true", help="convert even when the output is up to date")
     p.add_argument(
         "--compression",
@@ -170,6 +197,7 @@ def _run_convert(args) -> int:
                     compression=args.compression,
                     backend=backend,
                     retries=args.retries,
+                    read_options=_reader_options(args),
                 )
             finally:
                 if backend is not None:
@@ -299,6 +327,7 @@ def _add_fit(sub) -> None:
     )
     p.add_argument("--shape-dims", type=int, help="shape PCA components kept (pipeline option)")
     _add_body_options(p)
+    _add_reader_args(p)
     p.set_defaults(func=_run_fit)
 
 
@@ -381,7 +410,7 @@ def _run_fit(args) -> int:
             task = bar.add_task("reading", total=len(args.train))
             trials = []
             for path in args.train:
-                trials.append(read_trial(path))
+                trials.append(read_trial(path, **_reader_options(args)))
                 bar.advance(task)
             kins = None
             if args.select:
@@ -435,6 +464,7 @@ def _add_annotate(sub) -> None:
     p.add_argument("--model", nargs="+", required=True, help="model files written by `agbr fit`")
     p.add_argument("-o", "--output", required=True, help="folder for the .rrd files")
     _add_backend_args(p, "annotating")
+    _add_reader_args(p)
     p.add_argument(
         "--resume",
         action="store_true",
@@ -499,6 +529,7 @@ def _run_annotate(args) -> int:
                 on_done=lambda *_: bar.advance(task),
                 backend=backend,
                 resume=args.resume,
+                read_options=_reader_options(args),
             )
     except AgbrError as exc:
         return _fail("annotate", exc)

@@ -7,6 +7,7 @@ the batch.
 from __future__ import annotations
 
 import hashlib
+import json
 import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
@@ -106,7 +107,15 @@ def source_fingerprint(path: str | Path) -> dict[str, str]:
     return out
 
 
-def is_up_to_date(source: str | Path, output: str | Path, fingerprint: dict[str, str] | None = None) -> bool:
+def options_fingerprint(read_options: dict | None) -> dict[str, str]:
+    """{"read_options": canonical JSON} of the reader options a conversion used (none: {}), so a file
+    converted with other options (e.g. units) is not taken as up to date."""
+    return {"read_options": json.dumps(read_options, sort_keys=True)} if read_options else {}
+
+
+def is_up_to_date(
+    source: str | Path, output: str | Path, fingerprint: dict[str, str] | None = None, read_options: dict | None = None
+) -> bool:
     """True when `output` is a complete MCAP recording this exact source (size and hashes) and layout."""
     from .mcap_io import LAYOUT_VERSION, read_mcap_metadata
 
@@ -118,9 +127,9 @@ def is_up_to_date(source: str | Path, output: str | Path, fingerprint: dict[str,
         return False  # damaged or foreign: convert again
     if meta.get("source_size") != str(Path(source).stat().st_size) or meta.get("layout_version") != LAYOUT_VERSION:
         return False
-    fingerprint = fingerprint or source_fingerprint(source)
-    return all(meta.get(k) == v for k, v in fingerprint.items()) and (
-        "sibling_6d_sha256" in fingerprint or "sibling_6d_sha256" not in meta
+    fingerprint = (fingerprint or source_fingerprint(source)) | options_fingerprint(read_options)
+    return all(meta.get(k) == v for k, v in fingerprint.items()) and all(
+        key in fingerprint or key not in meta for key in ("sibling_6d_sha256", "read_options")
     )
 
 
@@ -134,17 +143,19 @@ def convert_one(source: str | Path, output: str | Path, force: bool = False, com
     return convert_task(str(source), str(output), str(source), compression)
 
 
-def _up_to_date(source: str | Path, output: str | Path) -> bool:
+def _up_to_date(source: str | Path, output: str | Path, read_options: dict | None = None) -> bool:
     try:
-        return is_up_to_date(source, output)
+        return is_up_to_date(source, output, read_options=read_options)
     except OSError:  # the source is missing or unreadable: the conversion reports it
         return False
 
 
-def convert_task(source: str, output: str, source_label: str, compression: str = "lz4") -> FileResult:
-    """Convert `source` to `output` (the batch task, run by a worker): read, write atomically.
-    `source_label` is the source as the user named it (recorded as `source_path`, so every backend writes
-    the same bytes)."""
+def convert_task(
+    source: str, output: str, source_label: str, compression: str = "lz4", read_options: dict | None = None
+) -> FileResult:
+    """Convert `source` to `output` (the batch task, run by a worker): read (with `read_options` for
+    `read_trial`, e.g. units), write atomically. `source_label` is the source as the user named it
+    (recorded as `source_path`, so every backend writes the same bytes)."""
     from ._version import __version__
     from .mcap_io import write_mcap
     from .readers import read_trial
@@ -155,8 +166,8 @@ def convert_task(source: str, output: str, source_label: str, compression: str =
         return FileResult(source_label, output, "failed", reason, time.perf_counter() - t0)
 
     try:
-        fingerprint = source_fingerprint(source)
-        trial = read_trial(source)
+        fingerprint = source_fingerprint(source) | options_fingerprint(read_options)
+        trial = read_trial(source, **(read_options or {}))
     except AgbrError as exc:
         return failed(str(exc))
     except OSError as exc:
@@ -181,6 +192,7 @@ def convert_files(
     *,
     backend: Backend | None = None,
     retries: int = 1,
+    read_options: dict | None = None,
 ) -> ConversionReport:
     """Convert files and folders to MCAP under `out_dir`; `progress(done, total, result)` after each file
     (first called with result None once the plan is known). Outputs are written atomically; up-to-date
@@ -192,6 +204,7 @@ def convert_files(
     backend:     where the conversions run (`agbr_rerun.batch`: a LocalPool kept for several batches, a Dask
                  cluster); by default this process, or a LocalPool of `workers` made for this call.
     retries:     more runs of a file whose worker process died, for the backend made here.
+    read_options: options for `read_trial` (units, merge_6d, ...), recorded in each output's metadata.
     """
     pairs = plan(inputs, out_dir)
     report = ConversionReport()
@@ -215,7 +228,7 @@ def convert_files(
     if not force and jobs:
         todo = []
         with ThreadPoolExecutor(min(UP_TO_DATE_THREADS, len(jobs))) as threads:  # hashing frees the GIL
-            for (src, out), (fresh, seconds) in zip(jobs, threads.map(lambda j: _timed_check(*j), jobs)):
+            for (src, out), (fresh, seconds) in zip(jobs, threads.map(lambda j: _timed_check(*j, read_options), jobs)):
                 if fresh:
                     record(FileResult(str(src), str(out), "skipped", "up to date", seconds))
                 else:
@@ -224,7 +237,9 @@ def convert_files(
     if own:
         backend = open_backend(min(workers, len(todo)) or 1, retries=retries, preload=(__name__,))
     try:
-        tasks = [(backend.task_path(src), backend.task_path(out), str(src), compression) for src, out in todo]
+        tasks = [
+            (backend.task_path(src), backend.task_path(out), str(src), compression, read_options) for src, out in todo
+        ]
         for i, result in backend.map_unordered(convert_task, tasks):
             src, out = todo[i]
             if isinstance(result, TaskFailure):
@@ -243,9 +258,9 @@ def convert_files(
     return report
 
 
-def _timed_check(src: Path, out: Path) -> tuple[bool, float]:
+def _timed_check(src: Path, out: Path, read_options: dict | None = None) -> tuple[bool, float]:
     t0 = time.perf_counter()
-    return _up_to_date(src, out), time.perf_counter() - t0
+    return _up_to_date(src, out, read_options), time.perf_counter() - t0
 
 
 def report_table(report: ConversionReport, max_rows: int = 30):
