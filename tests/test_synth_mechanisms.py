@@ -287,7 +287,7 @@ def test_cli_simulates_patchant_and_other_frequencies(tmp_path):
                      "patchant/patchant_steer_050_seed_2.tsv", "patchant/patchant_steer_050_seed_2_6D.tsv"]
     fast = GroundTruth.load(tmp_path / "bigant/bigant_steer_050_freq_1p6_seed_2.truth.npz")
     assert fast.meta["gait"]["stride_freq"] == 1.6 and fast.n_strides >= 3
-    assert main(["simulate", "bigant", "--out", str(tmp_path), "--seconds", "3", "--stride-freq", "-1"]) == 1
+    assert main(["simulate", "bigant", "--out", str(tmp_path), "--seconds", "3", "--stride-freq", "-1"]) == 2
 
 
 # --- replicate seeds ---------------------------------------------------------------------------------
