@@ -19,8 +19,9 @@ from .batch import Backend, TaskFailure, open_backend
 from .errors import AgbrError
 
 #: file names a folder scan picks up (explicitly named files are always tried: content decides)
-# suffixes a folder scan takes (the content, not the suffix, decides the reader)
-MOCAP_SUFFIXES = (".tsv", ".csv", ".csv.gz", ".tsv.gz", ".c3d", ".trc", ".txt")
+# suffixes a folder scan takes (the content, not the suffix, decides the reader); .txt is left out (notes,
+# force tables): name such marker tables on the command line
+MOCAP_SUFFIXES = (".tsv", ".csv", ".csv.gz", ".tsv.gz", ".c3d", ".trc")
 #: threads checking outputs against their sources (reading metadata, hashing sources) before submission
 UP_TO_DATE_THREADS = 4
 
@@ -61,7 +62,7 @@ class ConversionReport:
 
 
 def _stem(name: str) -> str:
-    for suffix in sorted(MOCAP_SUFFIXES + (".gz",), key=len, reverse=True):
+    for suffix in sorted(MOCAP_SUFFIXES + (".gz", ".txt"), key=len, reverse=True):
         if name.lower().endswith(suffix):
             return name[: -len(suffix)]
     return name

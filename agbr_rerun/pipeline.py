@@ -4,11 +4,13 @@ estimator, one model) and the per-trial prediction record `TrialPrediction`."""
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .config import default_body_markers
 from .errors import MocapFormatError, ModelError
 from .evaluate import stride_displacement_cov, stride_displacements
 from .kinematics import Kinematics, ShapeReducer, body_layout, compute_kinematics
@@ -170,6 +172,18 @@ class MotilityPipeline:
         with the body choice, the up axis and the treadmill belt used."""
         roles = self.roles()
         trial = rename_markers(trial, roles.rename)
+        fitted = getattr(self, "body_choice_", None)
+        if fitted is not None and roles.body_name is not None and roles.body_name not in trial.bodies:
+            # a model fitted with a 6D body, on a file without it (e.g. the 3D export alone): the body's own
+            # markers give the frame by a rigid fit, said in a warning
+            on_body = fitted.get("on_body") or default_body_markers(trial.marker_names)
+            if len(on_body) >= 3 and all(n in trial.marker_names for n in on_body):
+                warnings.warn(
+                    f"{trial.path or 'trial'}: no 6D body {roles.body_name!r}; its markers {list(on_body)} give the "
+                    "body frame (rigid fit)",
+                    stacklevel=2,
+                )
+                roles = replace(roles, body_name=None, body=tuple(on_body))
         try:
             choice = choose_body(trial, roles)
         except MocapFormatError as exc:
@@ -228,6 +242,7 @@ class MotilityPipeline:
             "shape": choice.shape,
             "up": up,
             "reason": choice.reason,
+            "on_body": choice.on_body,
         }
         return self
 
@@ -259,6 +274,7 @@ class MotilityPipeline:
                     "shape": c.shape,
                     "up": kins[0].up or "z",
                     "reason": c.reason,
+                    "on_body": c.on_body,
                 }
         self.fit_frontend(kins)
         feats = [self.features_from(k) for k in kins]

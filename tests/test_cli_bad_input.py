@@ -79,7 +79,9 @@ NAMES = [
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_every_command_on_a_bad_file(name, bad, model, tmp_path, capsys):
+def test_every_command_on_a_bad_file(name, bad, model, tmp_path, capsys, monkeypatch):
+    for var in CONSOLE_ENV:  # pytest-xdist exports COLUMNS=80, which folds long file names in tables
+        monkeypatch.delenv(var, raising=False)
     if name not in bad:
         pytest.skip("../shared/data/real not present")
     path = bad[name]

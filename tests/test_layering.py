@@ -50,6 +50,7 @@ ALLOWED: dict[str, set[str]] = {
     "annotation": BASE | {"batch", "evaluate", "pipeline", "readers", "rrd"},
     "convert": BASE | {"mcap_io", "readers", "batch"},
     "batch": BASE,
+    "selection": BASE | {"evaluate", "experiments", "kinematics", "markers", "pipeline", "references", "se2"},
 }
 #: third-party engines and the only units that may import them
 ENGINES = {

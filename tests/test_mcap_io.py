@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -59,7 +60,9 @@ def test_messages_decode_with_official_protobuf_decoder(tmp_path, tsv_trial):
     for i, (log_time, cloud) in enumerate(clouds):
         assert [f.name for f in cloud.fields] == ["x", "y", "z"] and cloud.point_stride == 24
         ns = cloud.timestamp.seconds * 10**9 + cloud.timestamp.nanos
-        assert ns == log_time == round(tsv_trial.times[i] * 1e9)
+        # the capture's clock: the TSV's TIME_STAMP (start_time) plus the frame time
+        origin = round(Fraction(tsv_trial.start_time) * 10**9) if tsv_trial.start_time is not None else 0
+        assert ns == log_time == origin + round(tsv_trial.times[i] * 1e9)
         pts = np.frombuffer(cloud.data, "<f8").reshape(-1, 3)
         assert np.array_equal(pts, tsv_trial.markers[i], equal_nan=True)
     tfs = [d for _s, c, _m, d in msgs if c.topic == "/mocap/bodies/robot"]

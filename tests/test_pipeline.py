@@ -1,6 +1,7 @@
 """MotilityPipeline on the shipped BigANT-like recordings (ground truth from the .truth.npz files)."""
 
 import json
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -125,7 +126,11 @@ def test_save_load_gives_identical_predictions(fitted, tmp_path):
     with pytest.raises(ModelError, match="MotilityPipeline"):
         load_model(tmp_path / "bare.npz")
     raw = bytearray((tmp_path / "phase.npz").read_bytes())
-    raw[len(raw) // 2] ^= 0xFF
+    # one byte of the model's coefficients (a byte of a zip timestamp would change nothing that is loaded)
+    with zipfile.ZipFile(tmp_path / "phase.npz") as zf:
+        info = max(zf.infolist(), key=lambda i: i.file_size)
+    start = info.header_offset + 30 + len(info.filename.encode()) + len(info.extra)
+    raw[start + info.compress_size // 2] ^= 0xFF
     (tmp_path / "bad.npz").write_bytes(bytes(raw))
     with pytest.raises(ModelError):
         load_model(tmp_path / "bad.npz")

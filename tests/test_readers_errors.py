@@ -237,7 +237,6 @@ def test_cell_polars_cannot_parse_is_reported_at_its_own_line(tmp_path):
         ),
         (b"PathFileType,4,(X/Y/Z)\n", "t.trc", "it looks like an OpenSim TRC file, but not tab-separated"),
         (b'{"frames": []}', "f.json", "it looks like JSON"),
-        (b"\x02\x50" + bytes(510) + b"\x00", "x.c3d", "it looks like a C3D file"),
         (b"hello world\nthis is text\n", "notes.tsv", "unknown format. Formats read:"),
     ],
 )
@@ -338,3 +337,10 @@ def test_absurd_cell_in_a_real_file_names_its_line(tmp_path, name, cell):
     lines[row] = sep.join(cells)
     e = _err(tmp_path, b"\n".join(lines), name=Path(name).name, merge_6d=False, **options)
     assert e.line == row + 1 and ("infinite" in e.problem or "implausible" in e.problem)
+
+
+def test_a_short_c3d_is_said_to_be_truncated(tmp_path):
+    path = tmp_path / "x.c3d"
+    path.write_bytes(b"\x02\x50" + bytes(510) + b"\x00")
+    with pytest.raises(MocapFormatError, match=r"x\.c3d: truncated C3D: 513 bytes"):
+        read_trial(path)

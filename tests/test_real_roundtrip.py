@@ -1,5 +1,6 @@
 """Every real export in ../shared/data reads, converts to MCAP and reads back identically; the converted
 files open in Rerun's own MCAP importer, and the viewer importer takes every format."""
+
 from __future__ import annotations
 
 import subprocess
@@ -8,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from _env import CONSOLE_ENV, child_env
 from _rrd import RERUN_BIN
+
 from agbr_rerun import read_trial
 from agbr_rerun.mcap_io import read_mcap, write_mcap
 
@@ -73,14 +74,22 @@ def test_cli_convert_with_units_and_rerun_reads_the_result(tmp_path):
     assert cm.returncode == 0 and "converted" in cm.stdout
     np.testing.assert_allclose(read_mcap(mcap).markers, read_trial(src, units="mm").markers * 10, equal_nan=True)
     rrd = tmp_path / "out.rrd"
-    conv = subprocess.run([str(RERUN_BIN), "mcap", "convert", str(mcap), "-o", str(rrd)], capture_output=True,
-                          text=True, timeout=300)
+    conv = subprocess.run(
+        [str(RERUN_BIN), "mcap", "convert", str(mcap), "-o", str(rrd)], capture_output=True, text=True, timeout=300
+    )
     assert conv.returncode == 0 and rrd.stat().st_size > 0, conv.stderr
 
 
 @pytest.mark.skipif(not DATA.is_dir(), reason="../shared/data (real exports) not present")
-@pytest.mark.parametrize("name", ["gait/opensim_subject02_running.trc", "real/motive123.csv",
-                                  "real/vicon_markers.csv", "gait/ric_20140515T133244_run.c3d"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "gait/opensim_subject02_running.trc",
+        "real/motive123.csv",
+        "real/vicon_markers.csv",
+        "gait/ric_20140515T133244_run.c3d",
+    ],
+)
 def test_viewer_importer_takes_every_format(name):
     from agbr_rerun.rrd.importer import handles
 

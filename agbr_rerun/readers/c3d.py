@@ -65,11 +65,14 @@ def looks_like_c3d(head: bytes) -> bool:
     """
     if len(head) < 2 or head[1] != C3D_KEY or head[0] < 2 or b"\x00" not in head[:BLOCK]:
         return False
+    if head.startswith(_OTHER_MAGIC):  # byte 2 of a PNG is "P" too
+        return False
     proc = (head[0] - 1) * BLOCK + 3
     return proc >= len(head) or head[proc] in _PROCESSORS
 
 
 sniff = looks_like_c3d  # the name the readers' format table uses
+_OTHER_MAGIC = (b"\x89PNG\r\n\x1a\n",)
 
 
 class _Layout(NamedTuple):
