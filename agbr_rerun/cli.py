@@ -674,6 +674,7 @@ def _add_evaluate(sub) -> None:
         choices=["bigant", "multipod", "speed", "patchant"],
         help="with --replicates: experiments to score (default: all four)",
     )
+    _add_body_options(p)
     p.set_defaults(func=_run_evaluate)
 
 
@@ -697,9 +698,9 @@ def _run_evaluate(args) -> int:
             select=args.select,
         )
         cfg.setdefault("models", list(DEFAULT_MODELS))
-        result = run_experiments(recordings, progress=_log_lines(err), **cfg)
+        result = run_experiments(recordings, progress=_log_lines(err), body=_body_options(args), **cfg)
         save_evaluation(result, args.output, markdown=args.markdown)
-    except AgbrError as exc:
+    except (AgbrError, ValueError) as exc:
         return _fail("evaluate", exc)
     out = _console()
     out.width = max(out.width, 110)

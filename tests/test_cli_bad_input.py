@@ -130,3 +130,24 @@ def test_the_installed_command_prints_one_line(bad, tmp_path):
     assert res.returncode == 2 and "Traceback" not in res.stderr
     lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("agbr fit: error: ") and bad["binary"].name in lines[0], res.stderr
+
+
+def test_evaluate_names_missing_body_markers(tmp_path, capsys):
+    from agbr_rerun.cli import _default_recordings
+
+    code, text = _run(
+        capsys,
+        [
+            "evaluate",
+            "--recordings",
+            _default_recordings(),
+            "--experiments",
+            "bigant",
+            "--quick",
+            "--body-markers",
+            "nope,body_front_left,body_rear_left",
+            "-o",
+            tmp_path / "o.json",
+        ],
+    )
+    assert code == 2 and "['nope'] are not in the file" in text and "Traceback" not in text, text

@@ -221,6 +221,7 @@ def run_experiments(
     select_seeds: int = 3,
     protocol: Protocol | str | Path | None = None,
     examples: Sequence[str] = (),
+    body: Mapping[str, Any] | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> ExperimentResult:
     """Run the paper's experiments on the manifest in `recordings_dir` (see module docstring).
@@ -231,6 +232,8 @@ def run_experiments(
     two variants.
     select=False uses the protocol's choice for the experiment (`CHOSEN`), else each family's first variant.
     select: choose each model's variant on the validation folds of the training trials.
+    body: MotilityPipeline options naming the body and shape (`body`, `body_markers`, `markers`, `treadmill`,
+    `up`); by default the rule of `markers.choose_body`.
     variants: {family: [Variant | (label, pipeline options, params) | data-file object, ...]} replacing
     those families' candidates; they then start from their first variant.
     seeds: refit each model that has a `random_state` (GBR, A-GBR) with random_state r₀ … r₀ + seeds − 1
@@ -254,7 +257,8 @@ def run_experiments(
     _check_models(models, table)
     root = Path(recordings_dir)
     entries = load_manifest(root)
-    frontend = MotilityPipeline("phase")
+    # the body and shape markers (and treadmill) of every trial's kinematics, shared by all models
+    frontend = MotilityPipeline("phase", **dict(body or {}))
     exps = experiments or sorted({e["experiment"] for e in entries})
     summary: dict[str, Any] = {
         "recordings": str(root),
