@@ -3,7 +3,8 @@ bytes and the same recording data as this process writes, a worker SIGKILLed mid
 converted elsewhere, a file that kills its worker every time reported while the rest completes, resume.
 
 .rrd files carry random chunk and blueprint ids, so two writes of one annotation differ in bytes; they are
-compared on the recording data read back with Rerun's RrdReader (tests/_rrd.py) instead."""
+compared on the recording data read back with Rerun's RrdReader (tests/_rrd.py) instead: the temporal rows
+per entity, and the static values per entity and component."""
 from __future__ import annotations
 
 import os
@@ -77,7 +78,13 @@ def test_a_folder_converted_and_annotated_on_dask_equals_the_local_result(tmp_pa
         (temporal, static, _), (temporal_d, static_d, _) = read_rrd(r.output), read_rrd(tmp_path / "rrd_dask" / name)
         assert temporal.keys() == temporal_d.keys() and static.keys() == static_d.keys() and len(temporal) > 10
         assert all(temporal[e].equals(temporal_d[e]) for e in temporal), name
-        assert all(static[e].equals(static_d[e]) for e in static), name
+        assert all(_static_values(static[e]) == _static_values(static_d[e]) for e in static), name
+
+
+def _static_values(table) -> dict[str, list]:
+    """A static entity's logged values per component: Rerun's batcher may put the same static rows in one
+    chunk or several (it flushes on time), so the concatenated table's row order and nulls differ."""
+    return {c: [v for v in table.column(c).to_pylist() if v is not None] for c in sorted(table.column_names)}
 
 
 def _kill_the_writer_of(folder: Path, name: str, killed: list[int], stop: threading.Event) -> None:
