@@ -147,7 +147,11 @@ def test_a_worker_killed_mid_task_its_file_is_converted_elsewhere_and_resume_ski
 
 
 @pytest.mark.slow
-def test_a_file_that_kills_its_worker_every_time_is_reported_and_the_rest_completes(tmp_path, cluster, capsys):
+def test_a_file_that_kills_its_worker_every_time_is_reported_and_the_rest_completes(
+    tmp_path, cluster, capsys, monkeypatch
+):
+    for var in CONSOLE_ENV:  # pytest-xdist exports COLUMNS=80, which folds the table's rows
+        monkeypatch.delenv(var, raising=False)
     src = tmp_path / "trials"
     for i in range(4):
         write_qualisys_3d(make_trial(n_frames=200, seed=i, bodies=False), src / f"t{i}.tsv")
