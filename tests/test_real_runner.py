@@ -5,30 +5,17 @@ The files are read from ../shared/data (never copied); without it these tests ar
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from _env import CONSOLE_ENV, child_env
+from _env import run_agbr
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 GAIT = DATA / "gait"
 needs_gait = pytest.mark.skipif(
     not (GAIT / "fukuchi_RBDS0041_runT35.txt").exists(), reason=f"the public gait data are not at {GAIT}"
 )
-
-
-def _agbr(*args) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "agbr_rerun.cli", *map(str, args)],
-        capture_output=True,
-        text=True,
-        stdin=subprocess.DEVNULL,
-        env=child_env(*CONSOLE_ENV),
-        timeout=300,
-    )
 
 
 @pytest.fixture(scope="module")
@@ -71,12 +58,12 @@ def test_fraction_captured_is_the_stated_ratio(runner):
 def test_fit_and_annotate_real_files(name, tmp_path):
     path = GAIT / name
     model = tmp_path / "m.npz"
-    fit = _agbr("fit", path, "--model", "geometric", "--treadmill", "auto", "-o", model)
+    fit = run_agbr("fit", path, "--model", "geometric", "--treadmill", "auto", "-o", model)
     # both files work (the walk: 8 pelvis/hip markers as the most rigid cluster; the TRC: R.ASIS, L.ASIS,
     # V.Sacral), so both must fit; a file that could not would end with one line and exit status 2
     assert fit.returncode == 0 and "Traceback" not in fit.stderr, fit.stderr
     assert fit.stdout.count("body: ") == 1, fit.stdout
-    ann = _agbr("annotate", path, "--model", model, "-o", tmp_path / "rrd")
+    ann = run_agbr("annotate", path, "--model", model, "-o", tmp_path / "rrd")
     assert ann.returncode == 0 and "Traceback" not in ann.stderr, ann.stderr
     rrds = list((tmp_path / "rrd").glob("*.rrd"))
     assert len(rrds) == 1 and rrds[0].stat().st_size > 10_000

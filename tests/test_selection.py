@@ -2,29 +2,16 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
-from _env import CONSOLE_ENV, child_env
+from _env import run_agbr
 
 from agbr_rerun.experiments.protocol import PROTOCOL
 from agbr_rerun.pipeline import load_model
 from agbr_rerun.readers import write_qualisys_3d
 from agbr_rerun.selection import DEFAULT_EXPERIMENT, candidates, default_variant
 from agbr_rerun.synth.bigant import simulate_bigant
-
-
-def _agbr(*args) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "agbr_rerun.cli", *map(str, args)],
-        capture_output=True,
-        text=True,
-        stdin=subprocess.DEVNULL,
-        env=child_env(*CONSOLE_ENV),
-        timeout=300,
-    )
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +42,7 @@ def test_grid_and_default_come_from_the_protocol():
 
 def test_fit_select_prints_every_candidate_and_saves_the_choice(two_trials, tmp_path):
     out = tmp_path / "geo.npz"
-    res = _agbr("fit", *two_trials, "--model", "geometric", "--select", "-o", out)
+    res = run_agbr("fit", *two_trials, "--model", "geometric", "--select", "-o", out)
     assert res.returncode == 0, res.stderr
     labels = [v.label for v in candidates("geometric")]
     lines = res.stdout.splitlines()
@@ -76,7 +63,7 @@ def test_fit_select_prints_every_candidate_and_saves_the_choice(two_trials, tmp_
 
 def test_fit_without_options_uses_the_validated_configuration(two_trials, tmp_path):
     out = tmp_path / "geo.npz"
-    res = _agbr("fit", two_trials[0], "--model", "geometric", "-o", out)
+    res = run_agbr("fit", two_trials[0], "--model", "geometric", "-o", out)
     assert res.returncode == 0, res.stderr
     assert f"configuration: geometric:d8 (validated on the {DEFAULT_EXPERIMENT} experiment)" in res.stdout
     model = load_model(out)
@@ -85,7 +72,7 @@ def test_fit_without_options_uses_the_validated_configuration(two_trials, tmp_pa
 
 def test_fit_select_with_one_trial_is_a_clear_error(two_trials, tmp_path):
     out = tmp_path / "x.npz"
-    res = _agbr("fit", two_trials[0], "--model", "geometric", "--select", "-o", out)
+    res = run_agbr("fit", two_trials[0], "--model", "geometric", "--select", "-o", out)
     assert res.returncode == 2 and not out.exists()
     assert res.stderr.strip().splitlines() == [
         "agbr fit: error: --select needs at least 2 training trials for leave-one-trial-out validation, got 1"
