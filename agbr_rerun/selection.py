@@ -70,7 +70,7 @@ def candidates(family: str, protocol: Protocol = PROTOCOL) -> list[Variant]:
     then the family's first variant, without repeats."""
     exps = [DEFAULT_EXPERIMENT] + sorted(set(protocol.chosen) - {DEFAULT_EXPERIMENT})
     labels = [protocol.chosen[e][family] for e in exps if family in protocol.chosen.get(e, {})]
-    labels.append(protocol.variants[family][0].label)
+    labels.append(protocol.candidates(family)[0].label)
     return [protocol.variant(family, lb) for lb in dict.fromkeys(labels)]
 
 

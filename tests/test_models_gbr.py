@@ -531,7 +531,7 @@ def test_every_parameter_has_a_constraint():
         (GBR(slope="eiv", scale="none"), "GBR: slope='eiv' needs noise-scaled coordinates"),
         (AGBR(alpha=0), "AGBR: alpha must be a number > 0, got 0"),
         (AGBR(c=2.5), "AGBR: c must be an integer >= 1, got 2.5"),
-        (AGBR(extrapolate="r"), "AGBR: extrapolate must be one of 'paper', 'all', 'linear', got 'r'"),
+        (AGBR(extrapolate="r"), "AGBR: extrapolate must be one of 'paper', 'all', 'linear', 'symmetry', got 'r'"),
         (AGBR(velocity_columns=[1.5]), "AGBR: velocity_columns must be None or an array of column indices into X"),
         (AGBR(slope="ols"), "AGBR: slope must be one of"),
         (PhaseModel(n_harmonics=-1), "PhaseModel: n_harmonics must be an integer >= 0, got -1"),

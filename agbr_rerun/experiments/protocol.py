@@ -8,12 +8,14 @@ the standard library reads and writes it) holds::
      "protocol_seed": int, "replicates": {experiment: {...}},
      "experiments": {experiment: {"chosen": {family: label}}},
      "variants": {family: [{"label": str, "pipeline": {...}, "params": {...},
-                            "recipe": "paper", "note": str}, ...]}}
+                            "recipe": "paper", "candidate": false, "note": str}, ...]}}
 
 `pipeline` (MotilityPipeline keywords), `params` (model parameters), `recipe` and `note` may be left
 out. A `recipe` names a parameter set of `agbr_rerun.config` (`RECIPES`); its parameters come first and
 `params` is applied on top, so the paper variant is `{"recipe": "paper", "params": {"n_components": 60}}`
-and stays the paper's recipe when `config.PAPER_RECIPE` changes. `note` is for readers only.
+and stays the paper's recipe when `config.PAPER_RECIPE` changes. `"candidate": false` makes a variant a
+row of its own (`family:label`, e.g. a method beside the paper's) that selection never picks; variants are
+candidates by default. `note` is for readers only.
 Per-experiment settings live under `experiments`; keys other than `chosen` are kept in
 `Protocol.experiments` untouched, for settings the runner does not read yet.
 """
@@ -35,7 +37,7 @@ PROTOCOL_FORMAT = "agbr-experiments"
 PROTOCOL_VERSION = 1
 #: parameter sets a variant can start from (`"recipe": name`)
 RECIPES: dict[str, Mapping[str, object]] = {"paper": PAPER_RECIPE}
-_VARIANT_KEYS = {"label", "pipeline", "params", "recipe", "note"}
+_VARIANT_KEYS = {"label", "pipeline", "params", "recipe", "candidate", "note"}
 
 
 class Variant(NamedTuple):
@@ -60,6 +62,13 @@ class Protocol:
     protocol_seed: int | None = None
     #: the replicate experiments {experiment: {robot, fit, test_sets, ...}} (`experiments.replicates`)
     replicates: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: {family: labels} of the variants that are rows of their own, never selection candidates
+    fixed: dict[str, frozenset[str]] = field(default_factory=dict)
+
+    def candidates(self, family: str) -> list[Variant]:
+        """The selection grid of `family`: its variants in grid order without the fixed rows."""
+        out = self.fixed.get(family, frozenset())
+        return [v for v in self.variants[family] if v.label not in out]
 
     def variant(self, family: str, label: str) -> Variant:
         """The variant `label` of `family` (KeyError when there is none)."""
@@ -87,6 +96,8 @@ def parse_variant(obj: Any, where: str) -> Variant:
     for name, value in (("pipeline", opts), ("params", params)):
         if not isinstance(value, Mapping) or not all(isinstance(k, str) for k in value):
             raise ValueError(f"{where}: variant {label!r}: {name} must be an object")
+    if not isinstance(obj.get("candidate", True), bool):
+        raise ValueError(f"{where}: variant {label!r}: candidate must be true or false")
     recipe = obj.get("recipe")
     if recipe is not None and recipe not in RECIPES:
         raise ValueError(f"{where}: variant {label!r}: unknown recipe {recipe!r}; known {sorted(RECIPES)}")
@@ -145,9 +156,28 @@ def load_protocol(path: str | Path = PROTOCOL_FILE) -> Protocol:
             isinstance(e, dict) and "robot" in e and "test_sets" in e for e in reps.values()
         ):
             raise ValueError("replicates must be an object {experiment: {robot, fit, test_sets, ...}}")
+        fixed = {
+            family: frozenset(v["label"] for v in items if isinstance(v, dict) and v.get("candidate") is False)
+            for family, items in data["variants"].items()
+        }
+        for family, labels in fixed.items():
+            if labels and len(labels) == len(variants[family]):
+                raise ValueError(f"variants of {family!r}: every variant has candidate false; selection needs one")
+        for exp, ch in chosen.items():
+            for family, label in ch.items():
+                if label in fixed.get(family, ()):
+                    raise ValueError(f"experiments.{exp}.chosen: {family}:{label} is a fixed row (candidate false)")
     except (TypeError, ValueError) as exc:
         raise MocapFormatError(path, str(exc)) from None
-    return Protocol(variants, chosen, {k: dict(v) for k, v in exps.items()}, path, seed, dict(reps))
+    return Protocol(
+        variants,
+        chosen,
+        {k: dict(v) for k, v in exps.items()},
+        path,
+        seed,
+        dict(reps),
+        {f: ls for f, ls in fixed.items() if ls},
+    )
 
 
 #: the shipped protocol, and its two tables as module constants

@@ -43,7 +43,7 @@ DEFAULT_MODELS: tuple[str, ...] = (*MODEL_NAMES, "gbr:paper")
 def model_config(family: str, pipeline: Mapping[str, Any], params: Mapping[str, Any]) -> str:
     """A model's real configuration in one line, from its pipeline options and fitted parameters: for
     GBR / A-GBR the weights (branching or classic GMR), slope, K and scaling; for A-GBR the augmentation
-    (extrapolate mode, β, refit K); the shape dimensions when set."""
+    (extrapolate mode, β or the symmetry mode's β range, refit K); the shape dimensions when set."""
     parts = []
     if family in MIXTURES:
         parts += [
@@ -54,7 +54,12 @@ def model_config(family: str, pipeline: Mapping[str, Any], params: Mapping[str, 
         if params.get("scale") not in (None, "eiv") or pipeline.get("feature_scale"):
             parts.append(f"scale {pipeline.get('feature_scale') or params.get('scale')}")
     if family == "agbr":
-        aug = f"aug {params.get('extrapolate', 'paper')} β={params.get('beta', 1.2)}"
+        mode = params.get("extrapolate", "paper")
+        if mode == "symmetry":
+            lo, hi = params.get("beta_range", ("?", "?"))
+            aug = f"aug symmetry β {lo}–{hi} α={params.get('alpha', 1.0)}"
+        else:
+            aug = f"aug {mode} β={params.get('beta', 1.2)}"
         if params.get("refit_components"):
             aug += f" refit K={params['refit_components']}"
         if params.get("warm_start") is False:
@@ -299,7 +304,8 @@ def run_experiments(
                 exp,
                 model,
                 table,
-                proto.chosen if family not in replaced else {},
+                proto,
+                replaced,
                 select,
                 quick,
                 n_components,
@@ -369,7 +375,8 @@ def _choose(
     exp: str,
     model: str,
     table: Mapping[str, list[Variant]],
-    chosen: Mapping[str, Mapping[str, str]],
+    proto: Protocol,
+    replaced: set[str],
     select: bool,
     quick: bool,
     n_components: int | None,
@@ -380,16 +387,18 @@ def _choose(
 ) -> Variant:
     """The variant `model` runs with: a fixed "family:variant"; else with `select` the candidate with the
     lowest mean validation loss over `folds` and `select_seeds` random_states of the mixtures (scores go
-    to `es["variants"]`); else the protocol's choice
-    for `exp`, or the family's first variant."""
+    to `es["variants"]`; the protocol's fixed rows are never candidates); else the protocol's choice
+    for `exp`, or the family's first variant. Families in `replaced` come from the caller's `variants`:
+    the protocol's choices and fixed rows do not apply to them."""
     family, _, fixed = model.partition(":")
     cands = table[family]
     if fixed:
         return next(v for v in cands if v.label == fixed)
     if not select:
-        label = chosen.get(exp, {}).get(family)
+        label = None if family in replaced else proto.chosen.get(exp, {}).get(family)
         return next((v for v in cands if v.label == label), cands[0])
-    cands = cands[: QUICK["candidates"] if quick else None]
+    fixed_rows = () if family in replaced else proto.fixed.get(family, ())
+    cands = [v for v in cands if v.label not in fixed_rows][: QUICK["candidates"] if quick else None]
     if not folds:
         return cands[0]
     scores = {}

@@ -1,5 +1,6 @@
 """The augmented GBR (A-GBR) of Hu & Revzen (Methods, steps 1–5): fit a GBR, add an augmenting set
-that extrapolates each component, refit."""
+that extrapolates each component, refit; and a symmetry mode whose augmenting set is the scaling symmetry
+of a principally kinematic system."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import numpy as np
 
 from ..config import DEFAULT_COMPONENTS, DEFAULT_MAX_ITER
 from ..errors import ModelError
-from ._common import Boolean, Interval, NumberArray, Options
+from ._common import Boolean, Interval, NumberArray, Options, Rule
 from .gaussian import CHUNK_FLOATS, mahalanobis_logpdf
 from .gbr import GBR
 from .store import register_persistable
@@ -28,14 +29,22 @@ class AGBR(GBR):
                        component, the new points follow A_ṙ but β A_r (and β × the scatter);
                        "all": every coordinate × β (keeps the whole affine relation, widens r too);
                        "linear": ṙ × β, r not, v_b moved along the component's own slope,
-                       v̂ = μ_v + d_v + (β − 1) A_ṙ,k d_ṙ (the relation and the scatter unchanged).
+                       v̂ = μ_v + d_v + (β − 1) A_ṙ,k d_ṙ (the relation and the scatter unchanged);
+                       "symmetry": not the paper's: a principally kinematic system obeys
+                       v_b(r, βṙ) = β v_b(r, ṙ), so ⌈αN⌉ training rows drawn at random are copied
+                       as (βv_b, r, βṙ), each with its own β log-uniform in `beta_range`. The set does not
+                       depend on a first mixture, so the model is fitted once, on the training and
+                       augmenting rows together (`warm_start` does not apply; K is refit_components
+                       or n_components; beta and c are not used).
+    beta_range:        (lo, hi), 0 < lo < hi: the range of β of the "symmetry" mode.
     warm_start:        start the refit from the first mixture (sklearn means/weights/precisions_init;
                        precisions from the Cholesky factors, symmetric positive definite); False
                        refits from scratch as the first fit did (the paper: "recompute the GBR").
     refit_components:  K of the refit (None: n_components, as in the paper); another K refits from
                        scratch. The fitted mixture then has refit_components components.
-    Other parameters as in `GBR`. Learned: `n_augmented_`, `augmented_per_component_` (n_components,:
-    counted on the first mixture, before a refit with refit_components).
+    Other parameters as in `GBR`; `random_state` also draws the augmenting set. Learned: `n_augmented_`,
+    `augmented_per_component_` (n_components,: counted on the first mixture, before a refit with
+    refit_components; not with "symmetry").
     """
 
     def __init__(
@@ -49,6 +58,7 @@ class AGBR(GBR):
         c: int = 5,
         velocity_columns=None,
         extrapolate: str = "paper",
+        beta_range=(0.6, 1.6),
         warm_start: bool = True,
         refit_components: int | None = None,
         tls: str = "rank",
@@ -86,6 +96,7 @@ class AGBR(GBR):
         self.c = c
         self.velocity_columns = velocity_columns
         self.extrapolate = extrapolate
+        self.beta_range = beta_range
         self.warm_start = warm_start
         self.refit_components = refit_components
 
@@ -95,14 +106,22 @@ class AGBR(GBR):
         "beta": Interval(float, 0, None, closed="neither"),
         "c": Interval(int, 1, None),
         "velocity_columns": (None, NumberArray("an array of column indices into X", integer=True)),
-        "extrapolate": Options("paper", "all", "linear"),
+        "extrapolate": Options("paper", "all", "linear", "symmetry"),
+        "beta_range": NumberArray("two numbers 0 < lo < hi"),
         "warm_start": Boolean(),
         "refit_components": (None, Interval(int, 1, None)),
     }
+    _parameter_rules: ClassVar[tuple[Rule, ...]] = (
+        *GBR._parameter_rules,
+        (
+            lambda p: np.shape(p["beta_range"]) == (2,) and 0 < p["beta_range"][0] < p["beta_range"][1],
+            "beta_range must be two numbers 0 < lo < hi",
+        ),
+    )
 
-    def _velocity_columns(self) -> np.ndarray:
-        """Indices into X of the ṙ columns."""
-        d = self.n_features_in_
+    def _velocity_columns(self, d: int | None = None) -> np.ndarray:
+        """Indices into X (d columns; default the fitted input count) of the ṙ columns."""
+        d = self.n_features_in_ if d is None else d
         if self.velocity_columns is None:
             if d % 2:
                 raise ModelError(
@@ -162,8 +181,31 @@ class AGBR(GBR):
             counts[k] = m
         return (np.concatenate(out) if out else np.empty((0, D))), counts
 
+    def symmetry_copies(self, X, y) -> tuple[np.ndarray, np.ndarray]:
+        """The "symmetry" augmenting set: ⌈αN⌉ rows of X (N, n_in), y (N, n_out) drawn with replacement,
+        ṙ columns and y × β, β log-uniform in `beta_range` per row; returns (X', y') in data units."""
+        self._validate_params()
+        X, y = self._check_fit_xy(X, y)
+        vel = self._velocity_columns(X.shape[1])
+        lo, hi = (float(b) for b in self.beta_range)
+        rng = np.random.default_rng(self.random_state)
+        m = math.ceil(self.alpha * len(X))
+        pick = rng.integers(len(X), size=m)
+        beta = np.exp(rng.uniform(np.log(lo), np.log(hi), size=m))
+        Xa, ya = X[pick], y[pick] * beta[:, None]
+        Xa[:, vel] *= beta[:, None]
+        return Xa, ya
+
     def fit(self, X, y, phase=None):
-        """Fit GBR on (y, X), augment (paper steps 1–5) and refit on original + augmenting set."""
+        """Fit GBR on (y, X), augment (paper steps 1–5) and refit on original + augmenting set; with
+        extrapolate="symmetry", one fit on the original and symmetry-copied rows."""
+        if self.extrapolate == "symmetry":
+            Xa, ya = self.symmetry_copies(X, y)
+            X, y = self._check_fit_xy(X, y)
+            Zs = self._prepare(np.vstack([X, Xa]), np.vstack([y, ya]))
+            self.n_augmented_ = len(Xa)
+            self._fit_mixture(Zs, self.refit_components)
+            return self
         Zs = self._prepare(X, y)  # checks the parameters
         K2 = self.n_components if self.refit_components is None else self.refit_components
         self._velocity_columns()
