@@ -105,7 +105,8 @@ def test_protocol_file_is_the_tables_and_is_checked(tmp_path):
         "gbr": "cond-eiv-K10-classic-d12",
         "agbr": "cond-eiv-K10-classic-d12-linear",
     }
-    assert {f: len(v) for f, v in VARIANTS.items()} == {"phase": 1, "geometric": 3, "gbr": 35, "agbr": 51}
+    assert {f: len(v) for f, v in VARIANTS.items()} == {"phase": 1, "geometric": 3, "gbr": 35, "agbr": 52}
+    assert {f: len(proto.candidates(f)) for f in VARIANTS} == {"phase": 1, "geometric": 3, "gbr": 35, "agbr": 51}
     label, opts, params = proto.variant("agbr", "cond-eiv-K10-classic-d8-refitK20")  # still a 3-tuple
     assert opts == {"feature_scale": "eiv", "shape_dims": 8}
     assert params == {"slope": "conditional", "n_components": 10, "branching": False, "refit_components": 20}
