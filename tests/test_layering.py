@@ -110,3 +110,31 @@ def test_the_report_never_imports_the_simulator_or_the_examples():
     for f, parts, u in _units():
         if u == "report":
             assert not {t for t in _imports(f, parts) if t.startswith(("agbr_rerun.synth", "agbr_rerun.examples"))}, f
+
+
+def test_the_package_and_the_cli_start_without_the_heavy_libraries():
+    """`import agbr_rerun` and `agbr --help` load none of Rerun, scikit-learn, SciPy's statistics or
+    matplotlib; the public names are still the modules' own objects."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, agbr_rerun, agbr_rerun.cli\n"
+        "sys.argv = ['agbr', '--help']\n"
+        "try:\n    agbr_rerun.cli.main()\nexcept SystemExit:\n    pass\n"
+        "heavy = ('rerun', 'sklearn', 'scipy.stats', 'matplotlib', 'polars')\n"
+        "print('HEAVY', [m for m in heavy if m in sys.modules])\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT.parent, check=True)
+    assert "HEAVY []" in out.stdout, out.stdout[-500:]
+
+    import agbr_rerun
+    from agbr_rerun import annotation, pipeline, readers
+
+    assert agbr_rerun.annotate is annotation.annotate and agbr_rerun.load_model is pipeline.load_model
+    assert agbr_rerun.read_trial is readers.read_trial
+    eager = {"AgbrError", "MocapFormatError", "ModelError", "__version__"}
+    assert set(agbr_rerun.__all__) == set(agbr_rerun._LAZY) | eager
+    assert set(agbr_rerun.__all__) <= set(dir(agbr_rerun))
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        agbr_rerun.nope  # noqa: B018
