@@ -142,7 +142,8 @@ def run_replicates(
                 p = _make(family, variant, False, None).fit(None, kins=[r.kin for r in train])
                 p.name = model
                 params = {
-                    k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in p.model.get_params(deep=False).items()
+                    k: v.tolist() if isinstance(v, np.ndarray) else list(v) if isinstance(v, tuple) else v
+                    for k, v in p.model.get_params(deep=False).items()
                 }
                 pipes[model] = p
                 chosen[model] = {"variant": variant.label, "config": model_config(family, variant.pipeline, params)}

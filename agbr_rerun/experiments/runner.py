@@ -318,7 +318,8 @@ def run_experiments(
             p = _make(family, variant, quick, n_components).fit(None, kins=[r.kin for r in train])
             p.name = model
             params = {
-                k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in p.model.get_params(deep=False).items()
+                k: v.tolist() if isinstance(v, np.ndarray) else list(v) if isinstance(v, tuple) else v
+                for k, v in p.model.get_params(deep=False).items()
             }
             config = model_config(family, variant.pipeline, params)
             es["chosen"][model] = {
