@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import struct
+from collections.abc import Callable
 from fractions import Fraction
 from functools import cache
 from pathlib import Path
@@ -29,12 +30,12 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory, ti
 from google.protobuf.message import DecodeError
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 from zstandard import ZstdError
 
 from .atomic import atomic_open
 from .errors import MocapFormatError
+from .mcap_chunks import ChunkedWriter, MessageBlock
 from .trial import Analog, Event, Trial
 
 MARKERS_TOPIC = "/mocap/markers"
@@ -61,18 +62,23 @@ _READ_ERRORS = (
     OverflowError,
     MemoryError,
 )
-_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+CHUNK_SIZE = 4 * 1024 * 1024  # bytes of records per MCAP chunk
+
+
+def _varint_lengths(values: np.ndarray) -> np.ndarray:
+    """Bytes of the protobuf varint of each non-negative int (1 for 0)."""
+    v = values.astype(np.uint64)
+    return 1 + sum((v >= np.uint64(1 << (7 * k))).astype(np.int64) for k in range(1, 10))
 
 
 def _varints(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Protobuf varints of non-negative ints → (T, 10) uint8 bytes and (T,) lengths."""
     v = values.astype(np.uint64)
     out = np.zeros((v.size, 10), np.uint8)
-    length = np.ones(v.size, np.int64)
-    for k in range(10):
+    length = _varint_lengths(v)
+    for k in range(int(length.max()) if v.size else 0):
         rest = v >> np.uint64(7)
         out[:, k] = (v & np.uint64(0x7F)).astype(np.uint8) | np.where(rest > 0, 0x80, 0).astype(np.uint8)
-        length += rest > 0
         v = rest
     return out, length
 
@@ -80,6 +86,11 @@ def _varints(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _varint(n: int) -> bytes:
     data, length = _varints(np.array([n]))
     return data[0, : length[0]].tobytes()
+
+
+def _timestamp_lengths(ns: np.ndarray) -> np.ndarray:
+    """Bytes of each frame's `timestamp` field (what `_timestamp_fields` writes)."""
+    return 4 + _varint_lengths(ns // 1_000_000_000) + _varint_lengths(ns % 1_000_000_000)
 
 
 def _timestamp_fields(ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -99,18 +110,15 @@ def _timestamp_fields(ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return buf, 4 + sec_len + nano_len
 
 
-def _assemble(fixed: np.ndarray, ns: np.ndarray) -> list[bytes]:
-    """Messages = each row of `fixed` followed by its timestamp field. Frames are grouped by timestamp
-    length so each group is one NumPy block, sliced into messages without per-byte Python work."""
-    tails, lengths = _timestamp_fields(ns)
-    out: list[bytes] = [b""] * len(ns)
-    for length in np.unique(lengths):
-        idx = np.flatnonzero(lengths == length)
-        block = np.concatenate([fixed[idx], tails[idx, :length]], axis=1)
-        width, data = block.shape[1], block.tobytes()
-        for k, i in enumerate(idx.tolist()):
-            out[i] = data[k * width : (k + 1) * width]
-    return out
+def _stamped(fixed: Callable[[int, int], np.ndarray], width: int, ns: np.ndarray, sequence: np.ndarray) -> MessageBlock:
+    """Messages = the rows of `fixed(a, b)` ((b − a, width) uint8, the same for every message but their
+    data) followed by each message's timestamp field; built chunk by chunk by the writer."""
+
+    def fill(a: int, b: int, out: np.ndarray) -> None:
+        out[:, :width] = fixed(a, b)
+        out[:, width:] = _timestamp_fields(ns[a:b])[0]
+
+    return MessageBlock(ns, sequence, width + _timestamp_lengths(ns), width + 24, fill)
 
 
 def _time_ns(times: np.ndarray) -> np.ndarray:
@@ -176,10 +184,9 @@ def _analog_messages(analog: Analog, ns: np.ndarray) -> list[tuple[int, int, byt
     return out
 
 
-_FRAME_BATCH = 4096  # frames per message-assembly batch (~5 MB for 50 markers)
-
-
-def _pointcloud_messages(markers: np.ndarray, ns: np.ndarray) -> list[bytes]:
+def _pointcloud_block(markers: np.ndarray, ns: np.ndarray) -> MessageBlock:
+    """One `foxglove.PointCloud` per frame: a constant head from the official serializer, the frame's
+    (M, 3) float64 markers as the `data` field, then the timestamp; sequence = frame index."""
     template = PointCloud(
         frame_id=WORLD,
         point_stride=24,
@@ -187,26 +194,23 @@ def _pointcloud_messages(markers: np.ndarray, ns: np.ndarray) -> list[bytes]:
     )
     template.pose.orientation.w = 1.0
     n, m = markers.shape[:2]
-    head = template.SerializeToString() + b"\x32" + _varint(24 * m)  # field 6: data
-    block = np.empty((n, len(head) + 24 * m), np.uint8)
-    block[:, : len(head)] = np.frombuffer(head, np.uint8)
-    block[:, len(head) :] = np.ascontiguousarray(markers, "<f8").reshape(n, 3 * m).view(np.uint8)
-    return _assemble(block, ns)
+    head = np.frombuffer(template.SerializeToString() + b"\x32" + _varint(24 * m), np.uint8)  # field 6: data
+
+    def fixed(a: int, b: int) -> np.ndarray:
+        rows = np.empty((b - a, head.size + 24 * m), np.uint8)
+        rows[:, : head.size] = head
+        if m:
+            rows[:, head.size :] = np.ascontiguousarray(markers[a:b], "<f8").reshape(b - a, 3 * m).view(np.uint8)
+        return rows
+
+    return _stamped(fixed, head.size + 24 * m, ns, np.arange(n))
 
 
-def _transform_messages(name: str, pose: np.ndarray, ns: np.ndarray) -> tuple[np.ndarray, list[bytes]]:
-    ok = np.all(np.isfinite(pose), axis=(1, 2))
-    idx = np.flatnonzero(ok)
+def _transform_block(name: str, pose: np.ndarray, ns: np.ndarray) -> MessageBlock:
+    """One `foxglove.FrameTransform` per tracked frame (all fields written, then the timestamp)."""
+    idx = np.flatnonzero(np.all(np.isfinite(pose), axis=(1, 2)))
     head = FrameTransform(parent_frame_id=WORLD, child_frame_id=name).SerializeToString()
-    rec = np.dtype(
-        [
-            ("h", np.uint8, len(head)),
-            ("tt", np.uint8, 2),
-            ("t", [("k", "u1"), ("v", "<f8")], 3),
-            ("rt", np.uint8, 2),
-            ("r", [("k", "u1"), ("v", "<f8")], 4),
-        ]
-    )
+    rec = _transform_dtype(len(head))
     block = np.zeros(idx.size, rec)
     block["h"] = np.frombuffer(head, np.uint8)
     block["tt"], block["rt"] = (0x22, 27), (0x2A, 36)  # fields 4 (Vector3) and 5 (Quaternion)
@@ -216,7 +220,20 @@ def _transform_messages(name: str, pose: np.ndarray, ns: np.ndarray) -> tuple[np
         from scipy.spatial.transform import Rotation  # lazy: ~0.2 s of every conversion worker's start-up
 
         block["r"]["v"] = Rotation.from_matrix(pose[idx, :3, :3]).as_quat()  # x, y, z, w as Foxglove
-    return idx, _assemble(block.view(np.uint8).reshape(idx.size, rec.itemsize), ns[idx])
+    rows = block.view(np.uint8).reshape(idx.size, rec.itemsize)
+    return _stamped(lambda a, b: rows[a:b], rec.itemsize, ns[idx], idx)
+
+
+def _transform_dtype(head: int) -> np.dtype:
+    return np.dtype(
+        [
+            ("h", np.uint8, head),
+            ("tt", np.uint8, 2),
+            ("t", [("k", "u1"), ("v", "<f8")], 3),
+            ("rt", np.uint8, 2),
+            ("r", [("k", "u1"), ("v", "<f8")], 4),
+        ]
+    )
 
 
 def _jsonable(value: Any) -> str:
@@ -277,27 +294,20 @@ def write_mcap(
         )
     meta |= {str(k): _jsonable(v) for k, v in (extra_metadata or {}).items()}
     with atomic_open(path, "wb") as fh:
-        writer = Writer(fh, compression=_COMPRESSION[compression], chunk_size=4 * 1024 * 1024)
+        writer = ChunkedWriter(fh, compression=compression, chunk_size=CHUNK_SIZE)
         writer.start(profile="", library="agbr-rerun")
         schema = writer.register_schema(
             "foxglove.PointCloud", "protobuf", build_file_descriptor_set(PointCloud).SerializeToString()
         )
         channel = writer.register_channel(MARKERS_TOPIC, "protobuf", schema)
-        for s in range(0, trial.n_frames, _FRAME_BATCH):  # batches: the message bytes never all exist at once
-            part = ns[s : s + _FRAME_BATCH]
-            for i, (t, msg) in enumerate(
-                zip(part.tolist(), _pointcloud_messages(trial.markers[s : s + _FRAME_BATCH], part)), s
-            ):
-                writer.add_message(channel, t, msg, t, i)
+        writer.add_messages(channel, _pointcloud_block(trial.markers, ns))
         if trial.bodies:
             schema = writer.register_schema(
                 "foxglove.FrameTransform", "protobuf", build_file_descriptor_set(FrameTransform).SerializeToString()
             )
             for name, pose in trial.bodies.items():
                 channel = writer.register_channel(BODY_TOPIC + name, "protobuf", schema)
-                idx, msgs = _transform_messages(name, pose, ns)
-                for i, t, msg in zip(idx.tolist(), ns[idx].tolist(), msgs):
-                    writer.add_message(channel, t, msg, t, i)
+                writer.add_messages(channel, _transform_block(name, pose, ns))
         if analog is not None:
             schema = writer.register_schema(
                 ANALOG_SCHEMA, "protobuf", build_file_descriptor_set(analog_block_class()).SerializeToString()

@@ -8,7 +8,7 @@ import pytest
 from scipy.special import logsumexp
 from scipy.stats import chi2
 
-from agbr_rerun import mcap_io
+from agbr_rerun import mcap_chunks, mcap_io
 from agbr_rerun.errors import MocapFormatError
 from agbr_rerun.models import GBR
 from agbr_rerun.readers import _table, read_trial, write_qualisys_3d, write_qualisys_6d
@@ -52,7 +52,8 @@ def test_batched_parse_locates_bad_cell(tmp_path, monkeypatch):
 
 def test_batched_mcap_messages_round_trip(tmp_path, monkeypatch):
     trial = make_trial(n_frames=257, n_markers=4)
-    monkeypatch.setattr(mcap_io, "_FRAME_BATCH", 10)
+    monkeypatch.setattr(mcap_chunks, "_BATCH_BYTES", 1000)  # message rows built ~8 at a time
+    monkeypatch.setattr(mcap_io, "CHUNK_SIZE", 3000)  # and chunks of ~23 messages
     back = mcap_io.read_mcap(mcap_io.write_mcap(trial, tmp_path / "t.mcap"))
     np.testing.assert_array_equal(back.markers, trial.markers)
     np.testing.assert_array_equal(back.times, trial.times)

@@ -173,12 +173,16 @@ def test_timestamps_of_long_recordings_decode_exactly(tmp_path):
     """Seconds and nanoseconds varints of every length land in the right message (grouped assembly)."""
     from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 
-    from agbr_rerun.mcap_io import _pointcloud_messages
+    from agbr_rerun.mcap_io import _pointcloud_block
 
     ns = np.array([0, 7, 999_999_999, 1_000_000_000, 127_000_000_001, 2**40 + 12345, 16_383 * 10**9])
     markers = np.arange(len(ns) * 6, dtype=float).reshape(len(ns), 2, 3)
-    for i, msg in enumerate(_pointcloud_messages(markers, ns)):
-        cloud = PointCloud.FromString(msg)
+    block = _pointcloud_block(markers, ns)
+    rows = np.zeros((len(ns), block.width), np.uint8)
+    block.fill(0, len(ns), rows)
+    assert block.sequence.tolist() == list(range(len(ns))) and block.log_time.tolist() == ns.tolist()
+    for i in range(len(ns)):
+        cloud = PointCloud.FromString(rows[i, : block.lengths[i]].tobytes())
         assert cloud.timestamp.seconds * 10**9 + cloud.timestamp.nanos == ns[i]
         assert np.array_equal(np.frombuffer(cloud.data, "<f8").reshape(2, 3), markers[i])
 

@@ -1,0 +1,562 @@
+"""MCAP records in bulk: a chunked writer that takes blocks of messages as NumPy arrays, and a chunk reader
+that returns the message records of each channel as arrays of offsets into the decompressed chunks.
+
+`ChunkedWriter` writes the same bytes as `mcap.writer.Writer` given the same calls (same chunk boundaries,
+records, message indexes, chunk indexes, statistics, summary and CRCs), but the message records of a block
+are built with NumPy, and chunks are compressed and checksummed on worker threads (lz4, zstandard and
+zlib release the GIL) while the next chunk is built. The small records (header, schema, channel,
+metadata, attachment, indexes, statistics, footer) are the `mcap` package's own record classes.
+
+`read_chunks` reads every chunk listed in the summary (decompressed on threads, CRC-checked) and locates
+every message record by the chunks' message indexes, checking that the indexes account for every message
+record of each chunk; a file without that structure is `NotChunked`, for the caller's general path.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import zlib
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field
+from functools import cache
+from typing import IO
+
+import lz4.frame
+import numpy as np
+import zstandard
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.reader import make_reader
+from mcap.records import (
+    Attachment,
+    AttachmentIndex,
+    Channel,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
+from mcap.writer import MCAP0_MAGIC
+
+RECORD_HEAD = 9  # opcode (u8) + record length (u64)
+MESSAGE_HEAD = RECORD_HEAD + 22  # + channel id (u16), sequence (u32), log time (u64), publish time (u64)
+#: the head of a message record, as it is on disk (packed, little-endian)
+MESSAGE_DTYPE = np.dtype(
+    [
+        ("op", "u1"),
+        ("length", "<u8"),
+        ("channel", "<u2"),
+        ("sequence", "<u4"),
+        ("log_time", "<u8"),
+        ("publish_time", "<u8"),
+    ]
+)
+_INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
+_COMPRESSIONS = {"lz4": "lz4", "zstd": "zstd", "none": ""}
+_BATCH_BYTES = 4 * 1024 * 1024  # message rows built at once (bounds the memory of one block)
+
+
+_THREADS = max(1, min(4, os.cpu_count() or 1))  # chunk compression / decompression threads
+
+
+@cache
+def _pool() -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(max_workers=_THREADS, thread_name_prefix="mcap-chunk")
+
+
+def _compress(data: bytes, compression: str) -> tuple[bytes, int]:
+    """(compressed chunk data, CRC-32 of the uncompressed data), exactly as `mcap.writer.Writer` makes them."""
+    crc = zlib.crc32(data)
+    if compression == "lz4":
+        return lz4.frame.compress(data), crc
+    if compression == "zstd":
+        return zstandard.compress(data), crc
+    return data, crc
+
+
+def compact(rows: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Rows (n, W) uint8 → the concatenation of `rows[i, :lengths[i]]` as one uint8 array.
+
+    One copy per run of equal lengths (a timestamp's varint length changes a few times a second, so runs
+    are long): no per-row Python work."""
+    n, width = rows.shape
+    if n == 0:
+        return np.zeros(0, np.uint8)
+    if np.all(lengths == width):
+        return rows.reshape(-1)
+    ends = np.cumsum(lengths)
+    out = np.empty(int(ends[-1]), np.uint8)
+    cuts = np.flatnonzero(np.diff(lengths)) + 1
+    starts = np.concatenate([[0], cuts]).tolist()
+    stops = np.concatenate([cuts, [n]]).tolist()
+    first = (ends - lengths).tolist()
+    for a, b in zip(starts, stops):
+        w = int(lengths[a])
+        out[first[a] : first[a] + (b - a) * w].reshape(b - a, w)[...] = rows[a:b, :w]
+    return out
+
+
+@dataclass
+class MessageBlock:
+    """Messages of one channel, built on demand.
+
+    log_time, publish_time (n,) ns; sequence (n,); lengths (n,) payload bytes; width ≥ max(lengths);
+    fill(a, b, out) writes the payloads of messages a..b into `out` (b − a, width) uint8 (bytes past a
+    message's length are ignored)."""
+
+    log_time: np.ndarray
+    sequence: np.ndarray
+    lengths: np.ndarray
+    width: int
+    fill: Callable[[int, int, np.ndarray], None]
+    publish_time: np.ndarray | None = None
+
+    @classmethod
+    def single(cls, log_time: int, data: bytes, sequence: int, publish_time: int | None = None) -> MessageBlock:
+        payload = np.frombuffer(data, np.uint8)
+
+        def fill(a: int, b: int, out: np.ndarray) -> None:
+            out[0, : payload.size] = payload
+
+        return cls(
+            np.array([log_time], np.int64),
+            np.array([sequence], np.int64),
+            np.array([len(data)], np.int64),
+            len(data),
+            fill,
+            None if publish_time is None else np.array([publish_time], np.int64),
+        )
+
+
+@dataclass
+class _Chunk:
+    """The chunk being built: its records (bytes-like, in order), size and per-channel message index."""
+
+    pieces: list = field(default_factory=list)
+    count: int = 0
+    n_messages: int = 0
+    start_time: int = 0
+    end_time: int = 0
+    index: dict[int, list[np.ndarray]] = field(default_factory=dict)
+
+
+class ChunkedWriter:
+    """An MCAP writer with the output of `mcap.writer.Writer(stream, chunk_size, compression)` (all indexes,
+    statistics, summary offsets, chunk and summary CRCs, no data-section CRC) whose messages come in blocks.
+
+    compression: "lz4", "zstd" or "none"; chunk_size: a chunk is closed once its records exceed it."""
+
+    def __init__(self, stream: IO[bytes], *, compression: str = "zstd", chunk_size: int = 1024 * 1024):
+        self._stream = stream
+        self._compression = _COMPRESSIONS[compression]
+        self._chunk_size = chunk_size
+        self._chunk = _Chunk()
+        self._pending: list[tuple[Future, tuple[int, int, int, dict[int, list[np.ndarray]]]]] = []
+        self._schemas: list[Schema] = []
+        self._channels: list[Channel] = []
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._attachment_indexes: list[AttachmentIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._counts: dict[int, int] = {}
+        self._n_messages = 0
+        self._start_time = self._end_time = 0
+        self._n_attachments = self._n_metadata = self._n_chunks = 0
+
+    # -- records outside chunks ------------------------------------------------------------------------
+    def _write_record(self, record) -> tuple[int, int]:
+        builder = RecordBuilder()
+        record.write(builder)
+        data = builder.end()
+        offset = self._stream.tell()
+        self._stream.write(data)
+        return offset, len(data)
+
+    def start(self, profile: str = "", library: str = "") -> None:
+        self._stream.write(MCAP0_MAGIC)
+        self._write_record(Header(profile, library))
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        self._drain(0)
+        offset, length = self._write_record(Metadata(name=name, metadata=data))
+        self._n_metadata += 1
+        self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
+
+    def add_attachment(self, create_time: int, log_time: int, name: str, media_type: str, data: bytes) -> None:
+        self._drain(0)
+        record = Attachment(create_time=create_time, log_time=log_time, name=name, media_type=media_type, data=data)
+        offset, length = self._write_record(record)
+        self._n_attachments += 1
+        self._attachment_indexes.append(
+            AttachmentIndex(offset, length, log_time, create_time, len(data), name, media_type)
+        )
+
+    # -- records inside chunks -------------------------------------------------------------------------
+    def _chunk_record(self, record) -> None:
+        builder = RecordBuilder()
+        record.write(builder)
+        data = builder.end()
+        self._chunk.pieces.append(data)
+        self._chunk.count += len(data)
+        if self._chunk.count > self._chunk_size:
+            self._finalize()
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        schema = Schema(id=len(self._schemas) + 1, data=data, encoding=encoding, name=name)
+        self._schemas.append(schema)
+        self._chunk_record(schema)
+        return schema.id
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int, metadata=None) -> int:
+        channel = Channel(
+            id=len(self._channels) + 1,
+            topic=topic,
+            message_encoding=message_encoding,
+            schema_id=schema_id,
+            metadata=dict(metadata or {}),
+        )
+        self._channels.append(channel)
+        self._chunk_record(channel)
+        return channel.id
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
+        self.add_messages(channel_id, MessageBlock.single(log_time, data, sequence, publish_time))
+
+    def add_messages(self, channel_id: int, block: MessageBlock) -> None:
+        """Add the block's messages in order, closing chunks exactly where `Writer.add_message` would."""
+        n = block.log_time.size
+        if n == 0:
+            return
+        log = block.log_time.astype(np.int64)
+        pub = log if block.publish_time is None else block.publish_time.astype(np.int64)
+        if log.min() < 0 or pub.min() < 0:
+            raise ValueError("MCAP log and publish times are unsigned")
+        sizes = MESSAGE_HEAD + block.lengths.astype(np.int64)
+        total = np.cumsum(sizes)
+        if self._n_messages == 0:
+            self._start_time = int(log[0])
+        self._start_time = min(self._start_time, int(log.min()))
+        self._end_time = max(self._end_time, int(log.max()))
+        self._counts[channel_id] = self._counts.get(channel_id, 0) + n
+        self._n_messages += n
+        a = 0
+        while a < n:
+            before = int(total[a - 1]) if a else 0
+            # first message after which the chunk holds more than chunk_size bytes
+            b = int(np.searchsorted(total, self._chunk_size - self._chunk.count + before, side="right")) + 1
+            b = min(max(b, a + 1), n)
+            self._append(channel_id, block, log, pub, sizes, a, b)
+            if self._chunk.count > self._chunk_size:
+                self._finalize()
+            a = b
+
+    def _append(self, channel_id, block, log, pub, sizes, a: int, b: int) -> None:
+        """Messages a..b of `block` into the current chunk (in row batches of ~_BATCH_BYTES)."""
+        chunk = self._chunk
+        width = MESSAGE_HEAD + block.width
+        step = max(1, _BATCH_BYTES // width)
+        if chunk.n_messages == 0:
+            chunk.start_time = int(log[a:b].min())
+        chunk.start_time = min(chunk.start_time, int(log[a:b].min()))
+        chunk.end_time = max(chunk.end_time, int(log[a:b].max()))
+        for s in range(a, b, step):
+            e = min(b, s + step)
+            rows = np.empty(e - s, np.dtype(MESSAGE_DTYPE.descr + [("data", "u1", (block.width,))]))
+            rows["op"] = Opcode.MESSAGE
+            rows["length"] = sizes[s:e] - RECORD_HEAD
+            rows["channel"] = channel_id
+            rows["sequence"] = block.sequence[s:e]
+            rows["log_time"] = log[s:e]
+            rows["publish_time"] = pub[s:e]
+            block.fill(s, e, rows["data"])
+            records = compact(rows.view(np.uint8).reshape(e - s, width), sizes[s:e])
+            offsets = chunk.count + np.concatenate([[0], np.cumsum(sizes[s : e - 1])])
+            entries = np.empty(e - s, _INDEX_ENTRY)
+            entries["log_time"], entries["offset"] = log[s:e], offsets
+            chunk.index.setdefault(channel_id, []).append(entries)
+            chunk.pieces.append(records)
+            chunk.count += records.size
+            chunk.n_messages += e - s
+
+    def _finalize(self) -> None:
+        chunk = self._chunk
+        if chunk.n_messages == 0:
+            return
+        data = b"".join(chunk.pieces)
+        future = _pool().submit(_compress, data, self._compression)
+        self._pending.append((future, (len(data), chunk.start_time, chunk.end_time, chunk.index)))
+        self._chunk = _Chunk()
+        self._n_chunks += 1
+        self._drain(2 * _THREADS)  # bounded: at most a few chunks in memory
+
+    def _drain(self, keep: int) -> None:
+        """Write finished chunks in order until at most `keep` are still pending."""
+        while len(self._pending) > keep:
+            future, (size, start, end, index) = self._pending.pop(0)
+            compressed, crc = future.result()
+            offset = self._stream.tell()
+            name = self._compression.encode()
+            head = struct.pack(
+                f"<BQQQQII{len(name)}sQ",
+                Opcode.CHUNK,
+                8 + 8 + 8 + 4 + 4 + len(name) + 8 + len(compressed),
+                start,
+                end,
+                size,
+                crc,
+                len(name),
+                name,
+                len(compressed),
+            )
+            self._stream.write(head)
+            self._stream.write(compressed)
+            chunk_length = len(head) + len(compressed)
+            offsets, parts, at = {}, [], offset + chunk_length
+            for channel_id, entries in index.items():
+                body = np.concatenate(entries).tobytes()
+                parts.append(struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 6 + len(body), channel_id, len(body)) + body)
+                offsets[channel_id] = at
+                at += len(parts[-1])
+            for part in parts:
+                self._stream.write(part)
+            self._chunk_indexes.append(
+                ChunkIndex(
+                    message_start_time=start,
+                    message_end_time=end,
+                    chunk_start_offset=offset,
+                    chunk_length=chunk_length,
+                    message_index_offsets=offsets,
+                    message_index_length=at - offset - chunk_length,
+                    compression=self._compression,
+                    compressed_size=len(compressed),
+                    uncompressed_size=size,
+                )
+            )
+
+    def finish(self) -> None:
+        """Close the last chunk; write the data end, the summary (schemas, channels, statistics, chunk,
+        attachment and metadata indexes), summary offsets, footer and closing magic."""
+        self._finalize()
+        self._drain(0)
+        self._write_record(DataEnd(0))
+        summary_start = self._stream.tell()
+        builder = RecordBuilder()
+        offsets = []
+        statistics = Statistics(
+            attachment_count=self._n_attachments,
+            channel_count=len(self._channels),
+            channel_message_counts=self._counts,
+            chunk_count=self._n_chunks,
+            message_count=self._n_messages,
+            message_end_time=self._end_time,
+            message_start_time=self._start_time,
+            metadata_count=self._n_metadata,
+            schema_count=len(self._schemas),
+        )
+        for opcode, records in (
+            (Opcode.SCHEMA, self._schemas),
+            (Opcode.CHANNEL, self._channels),
+            (Opcode.STATISTICS, [statistics]),
+            (Opcode.CHUNK_INDEX, self._chunk_indexes),
+            (Opcode.ATTACHMENT_INDEX, self._attachment_indexes),
+            (Opcode.METADATA_INDEX, self._metadata_indexes),
+        ):
+            group_start = builder.count
+            for record in records:
+                record.write(builder)
+            offsets.append(SummaryOffset(opcode, summary_start + group_start, builder.count - group_start))
+        summary_offset_start = summary_start + builder.count
+        for offset in offsets:
+            offset.write(builder)
+        summary = builder.end()
+        crc = zlib.crc32(summary)
+        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start), crc)
+        self._stream.write(summary)
+        self._write_record(
+            Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc)
+        )
+        self._stream.write(MCAP0_MAGIC)
+
+
+# -- reading ---------------------------------------------------------------------------------------------
+
+
+class NotChunked(Exception):
+    """The file has no usable chunk indexes / message indexes: read it with the general reader."""
+
+
+class ChunkError(Exception):
+    """A chunk that cannot be decompressed or fails its CRC (the file is damaged)."""
+
+
+def _decompress(raw: bytes, compression: str, size: int, crc: int) -> np.ndarray:
+    try:
+        if compression == "lz4":
+            data = lz4.frame.decompress(raw)
+        elif compression == "zstd":
+            data = zstandard.ZstdDecompressor().decompress(raw, max_output_size=size)
+        elif compression == "":
+            data = raw
+        else:
+            raise NotChunked(f"chunk compression {compression!r}")
+    except (RuntimeError, zstandard.ZstdError) as exc:
+        raise ChunkError(f"chunk does not decompress ({type(exc).__name__}: {exc})") from exc
+    if len(data) != size:
+        raise ChunkError(f"chunk decompresses to {len(data)} bytes, its record says {size}")
+    if crc and zlib.crc32(data) != crc:
+        raise ChunkError("chunk CRC mismatch")
+    return np.frombuffer(data, np.uint8)
+
+
+@dataclass
+class ChannelMessages:
+    """The message records of one channel: `chunks[k]` is decompressed chunk data (uint8) and
+    `parts[k]` the (offsets (int64), heads (MESSAGE_DTYPE)) of the channel's messages in it, in file order."""
+
+    chunks: list[np.ndarray] = field(default_factory=list)
+    parts: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+
+    @property
+    def heads(self) -> np.ndarray:
+        return np.concatenate([h for _, h in self.parts]) if self.parts else np.zeros(0, MESSAGE_DTYPE)
+
+    def payloads(self, start: int, width: int) -> np.ndarray:
+        """(n, width) uint8: bytes start..start+width of every message's payload (the caller has checked
+        that each payload is at least that long)."""
+        out = []
+        for data, (offsets, _heads) in zip(self.chunks, self.parts):
+            out.append(gather(data, offsets + MESSAGE_HEAD + start, width))
+        return np.concatenate(out) if out else np.zeros((0, width), np.uint8)
+
+    def payload(self, k: int) -> bytes:
+        """The whole payload of the k-th message (file order)."""
+        for data, (offsets, heads) in zip(self.chunks, self.parts):
+            if k < offsets.size:
+                o = int(offsets[k])
+                return data[o + MESSAGE_HEAD : o + RECORD_HEAD + int(heads["length"][k])].tobytes()
+            k -= offsets.size
+        raise IndexError(k)
+
+
+def gather(data: np.ndarray, starts: np.ndarray, width: int) -> np.ndarray:
+    """(n, width) uint8 rows data[starts[i] : starts[i] + width]: a strided view per run of evenly spaced
+    starts (consecutive records of one length), fancy indexing when the starts are irregular."""
+    n = starts.size
+    out = np.empty((n, width), np.uint8)
+    if n == 0:
+        return out
+    step = np.diff(starts)
+    cuts = np.flatnonzero(np.diff(step)) + 1  # runs where the spacing stays the same
+    if cuts.size > n // 16:
+        out[...] = data[starts[:, None] + np.arange(width)]
+        return out
+    bounds = [0, *(cuts + 1).tolist(), n]
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        if b <= a:
+            continue
+        stride = int(step[a]) if b - a > 1 else width
+        if stride <= 0:
+            out[a:b] = data[starts[a:b, None] + np.arange(width)]
+            continue
+        view = np.lib.stride_tricks.as_strided(
+            data[int(starts[a]) :], shape=(b - a, width), strides=(stride, 1), writeable=False
+        )
+        out[a:b] = view
+    return out
+
+
+def _record_heads(data: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    if offsets.size and (offsets.min() < 0 or offsets.max() + MESSAGE_HEAD > data.size):
+        raise NotChunked("message index offset outside its chunk")
+    return gather(data, offsets, MESSAGE_HEAD).view(MESSAGE_DTYPE).reshape(-1)
+
+
+def _check_gaps(data: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> None:
+    """Between the indexed message records only whole non-message records may lie (schemas, channels)."""
+    order = np.argsort(starts, kind="stable")
+    starts, ends = starts[order], ends[order]
+    if np.any(starts[1:] < ends[:-1]) or (ends.size and ends[-1] > data.size):
+        raise NotChunked("overlapping message records")
+    gap_from = np.concatenate([[0], ends])
+    gap_to = np.concatenate([starts, [data.size]])
+    raw = data.data
+    for a, b in zip(gap_from[gap_to > gap_from].tolist(), gap_to[gap_to > gap_from].tolist()):
+        while a < b:
+            if b - a < RECORD_HEAD:
+                raise NotChunked("truncated record in a chunk")
+            opcode, length = struct.unpack_from("<BQ", raw, a)
+            if opcode == Opcode.MESSAGE:
+                raise NotChunked("a message record missing from the message index")
+            a += RECORD_HEAD + length
+        if a != b:
+            raise NotChunked("records do not tile the chunk")
+
+
+def read_chunks(fh: IO[bytes]) -> tuple[dict[int, Channel], dict[int, ChannelMessages]]:
+    """Every chunk's message records, by channel id → (channels of the summary, {channel id: messages}).
+
+    Raises NotChunked for a file without a summary, chunk indexes or complete message indexes, and
+    ChunkError for a chunk that does not decompress or fails its CRC."""
+    reader = make_reader(fh)
+    summary = reader.get_summary()
+    if summary is None or not summary.chunk_indexes:
+        raise NotChunked("no chunk index")
+    indexes = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    raws, index_blobs = [], []
+    for ci in indexes:
+        fh.seek(ci.chunk_start_offset)
+        raw = fh.read(ci.chunk_length + ci.message_index_length)
+        if len(raw) != ci.chunk_length + ci.message_index_length or raw[0] != Opcode.CHUNK:
+            raise NotChunked("chunk index does not point at a chunk")
+        start, end, size, crc, name_len = struct.unpack_from("<QQQII", raw, RECORD_HEAD)
+        at = RECORD_HEAD + 32
+        name = raw[at : at + name_len].decode("utf-8", "replace")
+        (data_len,) = struct.unpack_from("<Q", raw, at + name_len)
+        at += name_len + 8
+        if at + data_len != ci.chunk_length:
+            raise NotChunked("chunk length disagrees with its index")
+        raws.append((memoryview(raw)[at : at + data_len], name, size, crc))
+        index_blobs.append(memoryview(raw)[ci.chunk_length :])
+    futures = [_pool().submit(_decompress, *r) for r in raws]
+    out: dict[int, ChannelMessages] = {}
+    for blob, future in zip(index_blobs, futures):
+        data = future.result()
+        starts, ends = [], []
+        at = 0
+        per_channel = {}
+        while at < len(blob):
+            opcode, length = struct.unpack_from("<BQ", blob, at)
+            if opcode == Opcode.MESSAGE_INDEX:
+                channel_id, n_bytes = struct.unpack_from("<HI", blob, at + RECORD_HEAD)
+                if n_bytes % 16 or 6 + n_bytes != length:
+                    raise NotChunked("bad message index")
+                entries = np.frombuffer(blob, _INDEX_ENTRY, n_bytes // 16, at + RECORD_HEAD + 6)
+                per_channel[channel_id] = entries
+            at += RECORD_HEAD + length
+        for channel_id, entries in per_channel.items():
+            offsets = entries["offset"].astype(np.int64)
+            heads = _record_heads(data, offsets)
+            if (
+                np.any(heads["op"] != Opcode.MESSAGE)
+                or np.any(heads["channel"] != channel_id)
+                or np.any(heads["length"] < 22)
+                or np.any(heads["log_time"] != entries["log_time"])
+            ):
+                raise NotChunked("message index disagrees with the records")
+            starts.append(offsets)
+            ends.append(offsets + RECORD_HEAD + heads["length"].astype(np.int64))
+            got = out.setdefault(channel_id, ChannelMessages())
+            got.chunks.append(data)
+            got.parts.append((offsets, heads))
+        _check_gaps(
+            data,
+            np.concatenate(starts) if starts else np.zeros(0, np.int64),
+            np.concatenate(ends) if ends else np.zeros(0, np.int64),
+        )
+    return dict(summary.channels), out
