@@ -426,13 +426,22 @@ class ChannelMessages:
     def heads(self) -> np.ndarray:
         return np.concatenate([h for _, h in self.parts]) if self.parts else np.zeros(0, MESSAGE_DTYPE)
 
-    def payloads(self, start: int, width: int) -> np.ndarray:
-        """(n, width) uint8: bytes start..start+width of every message's payload (the caller has checked
-        that each payload is at least that long)."""
-        out = []
-        for data, (offsets, _heads) in zip(self.chunks, self.parts):
-            out.append(gather(data, offsets + MESSAGE_HEAD + start, width))
-        return np.concatenate(out) if out else np.zeros((0, width), np.uint8)
+    def payloads(self, start: int, width: int, select: np.ndarray | None = None) -> np.ndarray:
+        """(n, width) uint8: bytes start..start+width of the payload of every message (or of those where
+        `select`, a boolean mask in file order, is true). NotChunked when a record is shorter."""
+        total = sum(offsets.size for offsets, _ in self.parts)
+        select = np.ones(total, bool) if select is None else select
+        out = np.empty((int(np.count_nonzero(select)), width), np.uint8)
+        at = k = 0
+        for data, (offsets, heads) in zip(self.chunks, self.parts):
+            pick = select[k : k + offsets.size]
+            k += offsets.size
+            starts, lengths = offsets[pick], heads["length"][pick].astype(np.int64)
+            if np.any(lengths - 22 < start + width):
+                raise NotChunked("message shorter than its layout")
+            gather(data, starts + MESSAGE_HEAD + start, width, out[at : at + starts.size])
+            at += starts.size
+        return out
 
     def payload(self, k: int) -> bytes:
         """The whole payload of the k-th message (file order)."""
@@ -444,13 +453,15 @@ class ChannelMessages:
         raise IndexError(k)
 
 
-def gather(data: np.ndarray, starts: np.ndarray, width: int) -> np.ndarray:
-    """(n, width) uint8 rows data[starts[i] : starts[i] + width]: a strided view per run of evenly spaced
-    starts (consecutive records of one length), fancy indexing when the starts are irregular."""
+def gather(data: np.ndarray, starts: np.ndarray, width: int, out: np.ndarray | None = None) -> np.ndarray:
+    """(n, width) uint8 rows data[starts[i] : starts[i] + width] (into `out` if given): a strided view per
+    run of evenly spaced starts (consecutive records of one length), fancy indexing when they are irregular."""
     n = starts.size
-    out = np.empty((n, width), np.uint8)
-    if n == 0:
+    out = np.empty((n, width), np.uint8) if out is None else out
+    if n == 0 or width == 0:
         return out
+    if starts.min() < 0 or starts.max() + width > data.size:
+        raise NotChunked("record outside its chunk")
     step = np.diff(starts)
     cuts = np.flatnonzero(np.diff(step)) + 1  # runs where the spacing stays the same
     if cuts.size > n // 16:

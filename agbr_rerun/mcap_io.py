@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import struct
 from collections.abc import Callable
+from dataclasses import dataclass
 from fractions import Fraction
 from functools import cache
 from pathlib import Path
@@ -35,7 +36,7 @@ from zstandard import ZstdError
 
 from .atomic import atomic_open
 from .errors import MocapFormatError
-from .mcap_chunks import ChunkedWriter, MessageBlock
+from .mcap_chunks import ChannelMessages, ChunkedWriter, ChunkError, MessageBlock, NotChunked, read_chunks
 from .trial import Analog, Event, Trial
 
 MARKERS_TOPIC = "/mocap/markers"
@@ -184,17 +185,28 @@ def _analog_messages(analog: Analog, ns: np.ndarray) -> list[tuple[int, int, byt
     return out
 
 
-def _pointcloud_block(markers: np.ndarray, ns: np.ndarray) -> MessageBlock:
-    """One `foxglove.PointCloud` per frame: a constant head from the official serializer, the frame's
-    (M, 3) float64 markers as the `data` field, then the timestamp; sequence = frame index."""
+@cache
+def _pointcloud_head(m: int) -> np.ndarray:
+    """The bytes of every PointCloud message before its `data`: frame `world`, identity pose, stride 24,
+    fields x, y, z FLOAT64 (from the official serializer), then the tag and length of `data` (field 6)."""
     template = PointCloud(
         frame_id=WORLD,
         point_stride=24,
         fields=[PackedElementField(name=a, offset=8 * i, type=PackedElementField.FLOAT64) for i, a in enumerate("xyz")],
     )
     template.pose.orientation.w = 1.0
+    return np.frombuffer(template.SerializeToString() + b"\x32" + _varint(24 * m), np.uint8)
+
+
+def _transform_head(name: str) -> bytes:
+    return FrameTransform(parent_frame_id=WORLD, child_frame_id=name).SerializeToString()
+
+
+def _pointcloud_block(markers: np.ndarray, ns: np.ndarray) -> MessageBlock:
+    """One `foxglove.PointCloud` per frame: the constant head, the frame's (M, 3) float64 markers as the
+    `data` field, then the timestamp; sequence = frame index."""
     n, m = markers.shape[:2]
-    head = np.frombuffer(template.SerializeToString() + b"\x32" + _varint(24 * m), np.uint8)  # field 6: data
+    head = _pointcloud_head(m)
 
     def fixed(a: int, b: int) -> np.ndarray:
         rows = np.empty((b - a, head.size + 24 * m), np.uint8)
@@ -209,7 +221,7 @@ def _pointcloud_block(markers: np.ndarray, ns: np.ndarray) -> MessageBlock:
 def _transform_block(name: str, pose: np.ndarray, ns: np.ndarray) -> MessageBlock:
     """One `foxglove.FrameTransform` per tracked frame (all fields written, then the timestamp)."""
     idx = np.flatnonzero(np.all(np.isfinite(pose), axis=(1, 2)))
-    head = FrameTransform(parent_frame_id=WORLD, child_frame_id=name).SerializeToString()
+    head = _transform_head(name)
     rec = _transform_dtype(len(head))
     block = np.zeros(idx.size, rec)
     block["h"] = np.frombuffer(head, np.uint8)
@@ -424,10 +436,137 @@ def _analog(
     return Analog(spec["rate"], values, spec["names"], spec["units"], _exact(times_blob, (n,), times))
 
 
+@dataclass
+class _Messages:
+    """What the messages of an agbr MCAP hold: markers (T, M, 3), log times (T,) ns, each body's tracked
+    frames and (x, y, z, qx, qy, qz, qw), and the analog blocks by first sample → (timestamp ns, values)."""
+
+    markers: np.ndarray
+    log_ns: np.ndarray
+    tracked: dict[str, tuple[np.ndarray, np.ndarray]]
+    blocks: dict[int, tuple[int, np.ndarray]]
+
+
+def _analog_block(data: bytes, spec: dict[str, Any], i: int, path) -> tuple[int, int, np.ndarray]:
+    """One `/mocap/analog` message → (first sample, timestamp ns, values (n_samples, n_channels))."""
+    block = analog_block_class().FromString(data)
+    n_ch = len(spec["names"])
+    if block.n_channels != n_ch or len(block.values) != block.n_samples * n_ch:
+        raise MocapFormatError(
+            path,
+            f"{ANALOG_TOPIC} message {i}: {len(block.values)} values for "
+            f"{block.n_samples} samples of {block.n_channels} channels, "
+            f"expected {n_ch} channels",
+        )
+    stamp = block.timestamp.seconds * 1_000_000_000 + block.timestamp.nanos
+    return block.first_sample, stamp, np.array(block.values).reshape(block.n_samples, n_ch)
+
+
+def _read_messages(fh, path, names: list[str], n: int, body_names: list[str], analog_spec) -> _Messages:
+    """The general path: every message through the official reader (CRC-checked) and protobuf, by
+    sequence number; reads files of other writers and layouts (e.g. another PointCloud field layout)."""
+    frames: dict[int, bytes] = {}
+    log_ns: dict[int, int] = {}
+    tracked: dict[str, dict[int, tuple[float, ...]]] = {b: {} for b in body_names}
+    blocks: dict[int, tuple[int, np.ndarray]] = {}
+    for _schema, channel, message in make_reader(fh, validate_crcs=True).iter_messages(log_time_order=False):
+        i = message.sequence
+        if channel.topic == MARKERS_TOPIC:
+            frames[i] = _points(PointCloud.FromString(message.data), len(names), path, i)
+            log_ns[i] = message.log_time
+        elif channel.topic.startswith(BODY_TOPIC) and channel.topic[len(BODY_TOPIC) :] in tracked:
+            tf = FrameTransform.FromString(message.data)
+            t, q = tf.translation, tf.rotation
+            tracked[channel.topic[len(BODY_TOPIC) :]][i] = (t.x, t.y, t.z, q.x, q.y, q.z, q.w)
+        elif channel.topic == ANALOG_TOPIC and analog_spec is not None:
+            first, stamp, values = _analog_block(message.data, analog_spec, i, path)
+            blocks[first] = (stamp, values)
+    if sorted(frames) != list(range(n)):
+        missing = sorted(set(range(min(n, len(frames) + 1))) - set(frames))
+        raise MocapFormatError(
+            path, f"{len(frames)} {MARKERS_TOPIC} messages for {n} frames", frame=missing[0] if missing else None
+        )
+    markers = np.frombuffer(b"".join(frames[i] for i in range(n)), "<f8").reshape(n, len(names), 3).copy()
+    return _Messages(
+        markers,
+        np.array([log_ns[i] for i in range(n)], np.int64),
+        {
+            b: (np.array(list(seen), np.int64), np.array(list(seen.values()), float).reshape(-1, 7))
+            for b, seen in tracked.items()
+        },
+        blocks,
+    )
+
+
+def _tails_match(msgs: ChannelMessages, start: int, heads: np.ndarray) -> bool:
+    """Does every message end, from payload byte `start`, with exactly the timestamp field of its log time?"""
+    expected, lengths = _timestamp_fields(heads["log_time"].astype(np.int64))
+    if not np.array_equal(heads["length"].astype(np.int64) - 22, start + lengths):
+        return False
+    for length in np.unique(lengths).tolist():
+        rows = lengths == length
+        if not np.array_equal(msgs.payloads(start, length, rows), expected[rows, :length]):
+            return False
+    return True
+
+
+def _one_channel(by_topic: dict[str, list[int]], messages: dict[int, ChannelMessages], topic: str) -> ChannelMessages:
+    ids = by_topic.get(topic, [])
+    if len(ids) > 1:
+        raise NotChunked(f"{len(ids)} channels on {topic}")
+    return messages.get(ids[0], ChannelMessages()) if ids else ChannelMessages()
+
+
+def _read_chunked(fh, path, names: list[str], n: int, body_names: list[str], analog_spec) -> _Messages:
+    """The bulk path for the layout `write_mcap` writes: chunks decompressed on threads, message records
+    located by the message indexes and decoded as fixed-layout NumPy rows (no per-frame Python). Raises
+    NotChunked for anything else (the caller then takes the general path)."""
+    channels, messages = read_chunks(fh)
+    by_topic: dict[str, list[int]] = {}
+    for channel_id, channel in channels.items():
+        by_topic.setdefault(channel.topic, []).append(channel_id)
+    m = len(names)
+    clouds = _one_channel(by_topic, messages, MARKERS_TOPIC)
+    heads = clouds.heads
+    head = _pointcloud_head(m)
+    if heads.size != n or not np.array_equal(heads["sequence"], np.arange(n)):
+        raise NotChunked("markers are not one message per frame in frame order")
+    if not (np.all(clouds.payloads(0, head.size) == head) and _tails_match(clouds, head.size + 24 * m, heads)):
+        raise NotChunked("not our PointCloud layout")
+    markers = clouds.payloads(head.size, 24 * m).view("<f8").reshape(n, m, 3)
+    tracked = {}
+    for name in body_names:
+        moves = _one_channel(by_topic, messages, BODY_TOPIC + name)
+        heads = moves.heads
+        rec = _transform_dtype(len(_transform_head(name)))
+        rows = moves.payloads(0, rec.itemsize).view(rec).reshape(-1)
+        if not (
+            np.all(rows["h"] == np.frombuffer(_transform_head(name), np.uint8))
+            and np.all(rows["tt"] == (0x22, 27))
+            and np.all(rows["rt"] == (0x2A, 36))
+            and np.all(rows["t"]["k"] == (0x09, 0x11, 0x19))
+            and np.all(rows["r"]["k"] == (0x09, 0x11, 0x19, 0x21))
+            and _tails_match(moves, rec.itemsize, heads)
+        ):
+            raise NotChunked(f"not our FrameTransform layout on {BODY_TOPIC + name}")
+        frames = heads["sequence"].astype(np.int64)
+        if np.unique(frames).size != frames.size:
+            raise NotChunked(f"repeated sequence numbers on {BODY_TOPIC + name}")
+        tracked[name] = (frames, np.concatenate([rows["t"]["v"], rows["r"]["v"]], axis=1))
+    blocks: dict[int, tuple[int, np.ndarray]] = {}
+    if analog_spec is not None:
+        analog = _one_channel(by_topic, messages, ANALOG_TOPIC)
+        for k, seq in enumerate(analog.heads["sequence"].tolist()):
+            first, stamp, values = _analog_block(analog.payload(k), analog_spec, seq, path)
+            blocks[first] = (stamp, values)
+    return _Messages(markers, clouds.heads["log_time"].astype(np.int64), tracked, blocks)
+
+
 def read_mcap(path: str | Path) -> Trial:
     """Read an MCAP written by `write_mcap` → the same `Trial` (bit-exact values, names, rate, conditions,
     start time, events, analog channels). Files written before start time, events and analog were stored
-    read as before (no start time, no events, no analog)."""
+    read as before (no start time, no events, no analog); files of other writers are read message by
+    message (`_read_messages`)."""
     meta = read_mcap_metadata(path)
     try:
         names = json.loads(meta["marker_names"])
@@ -446,34 +585,16 @@ def read_mcap(path: str | Path) -> Trial:
     except (KeyError, ValueError) as exc:
         raise MocapFormatError(path, f"bad {METADATA_NAME} metadata ({type(exc).__name__}: {exc})") from exc
     start_time, events, analog_spec = _trial_fields(meta, path)
-    frames: dict[int, bytes] = {}
-    log_ns: dict[int, int] = {}
-    tracked: dict[str, dict[int, tuple[float, ...]]] = {b: {} for b in body_names}
-    blocks: dict[int, tuple[int, np.ndarray]] = {}
     attachments: dict[str, bytes] = {}
     try:
         with open(path, "rb") as fh:
-            for _schema, channel, message in make_reader(fh).iter_messages(log_time_order=False):
-                i = message.sequence
-                if channel.topic == MARKERS_TOPIC:
-                    frames[i] = _points(PointCloud.FromString(message.data), len(names), path, i)
-                    log_ns[i] = message.log_time
-                elif channel.topic.startswith(BODY_TOPIC) and channel.topic[len(BODY_TOPIC) :] in tracked:
-                    tf = FrameTransform.FromString(message.data)
-                    t, q = tf.translation, tf.rotation
-                    tracked[channel.topic[len(BODY_TOPIC) :]][i] = (t.x, t.y, t.z, q.x, q.y, q.z, q.w)
-                elif channel.topic == ANALOG_TOPIC and analog_spec is not None:
-                    block = analog_block_class().FromString(message.data)
-                    n_ch = len(analog_spec["names"])
-                    if block.n_channels != n_ch or len(block.values) != block.n_samples * n_ch:
-                        raise MocapFormatError(
-                            path,
-                            f"{ANALOG_TOPIC} message {i}: {len(block.values)} values for "
-                            f"{block.n_samples} samples of {block.n_channels} channels, "
-                            f"expected {n_ch} channels",
-                        )
-                    stamp = block.timestamp.seconds * 1_000_000_000 + block.timestamp.nanos
-                    blocks[block.first_sample] = (stamp, np.array(block.values).reshape(block.n_samples, n_ch))
+            try:
+                got = _read_chunked(fh, path, names, n, body_names, analog_spec)
+            except MocapFormatError:
+                raise
+            except (NotChunked, ChunkError, *_READ_ERRORS):  # not our layout, or damaged: the general path
+                fh.seek(0)
+                got = _read_messages(fh, path, names, n, body_names, analog_spec)
             fh.seek(0)
             for att in make_reader(fh).iter_attachments():
                 attachments[att.name] = att.data
@@ -483,37 +604,31 @@ def read_mcap(path: str | Path) -> Trial:
         if isinstance(exc, MocapFormatError):
             raise
         raise MocapFormatError(path, f"corrupt MCAP ({type(exc).__name__}: {exc})") from exc
-    if sorted(frames) != list(range(n)):
-        missing = sorted(set(range(min(n, len(frames) + 1))) - set(frames))
-        raise MocapFormatError(
-            path, f"{len(frames)} {MARKERS_TOPIC} messages for {n} frames", frame=missing[0] if missing else None
-        )
-    markers = np.frombuffer(b"".join(frames[i] for i in range(n)), "<f8").reshape(n, len(names), 3).copy()
-    ns = np.array([log_ns[i] for i in range(n)], np.int64)
+    ns = got.log_ns
     # our files: log time = origin + times; another writer's: times from its first frame
     origin = _origin_ns(start_time) if "layout_version" in meta else (int(ns[0]) if n else 0)
     times = _exact(attachments.get("agbr/times.f64"), (n,), (ns - origin) / 1e9)
     bodies = {}
-    for b, seen in tracked.items():
-        if any(not 0 <= i < n for i in seen):
+    for b, (seen, values) in got.tracked.items():
+        if np.any((seen < 0) | (seen >= n)):
             raise MocapFormatError(path, f"body {b!r} message outside frames 0..{n - 1}")
         bodies[b] = _exact(attachments.get(f"agbr/bodies/{b}.f64"), (n, 4, 4), None)
         if bodies[b] is None:  # no exact copy (another writer): rebuild from the transforms
             bodies[b] = np.full((n, 4, 4), np.nan)
-            if seen:
+            if seen.size:
                 from scipy.spatial.transform import Rotation
 
-                v = np.array(list(seen.values()))
-                pose = np.zeros((len(v), 4, 4))
-                pose[:, :3, :3], pose[:, :3, 3], pose[:, 3, 3] = Rotation.from_quat(v[:, 3:]).as_matrix(), v[:, :3], 1.0
-                bodies[b][list(seen)] = pose
+                pose = np.zeros((len(values), 4, 4))
+                pose[:, :3, :3] = Rotation.from_quat(values[:, 3:]).as_matrix()
+                pose[:, :3, 3], pose[:, 3, 3] = values[:, :3], 1.0
+                bodies[b][seen] = pose
     analog = None
     if analog_spec is not None:
-        analog = _analog(path, analog_spec, blocks, attachments.get("agbr/analog/times.f64"), origin)
+        analog = _analog(path, analog_spec, got.blocks, attachments.get("agbr/analog/times.f64"), origin)
     source = {**source, "mcap": str(path)}
     return Trial(
         times,
-        markers,
+        got.markers,
         names,
         rate,
         bodies=bodies,
