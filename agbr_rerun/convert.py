@@ -12,6 +12,7 @@ import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
+from functools import cache
 from pathlib import Path
 
 from .atomic import remove_leftovers, remove_leftovers_of
@@ -151,6 +152,11 @@ def _up_to_date(source: str | Path, output: str | Path, read_options: dict | Non
         return False
 
 
+@cache
+def _hasher() -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="source-sha256")
+
+
 def convert_task(
     source: str, output: str, source_label: str, compression: str = "lz4", read_options: dict | None = None
 ) -> FileResult:
@@ -167,8 +173,11 @@ def convert_task(
         return FileResult(source_label, output, "failed", reason, time.perf_counter() - t0)
 
     try:
-        fingerprint = source_fingerprint(source) | options_fingerprint(read_options)
-        trial = read_trial(source, **(read_options or {}))
+        hashing = _hasher().submit(source_fingerprint, source)  # hashed while it is parsed (hashlib frees the GIL)
+        try:
+            trial = read_trial(source, **(read_options or {}))
+        finally:  # the fingerprint's error first, as when it ran before the parse
+            fingerprint = hashing.result() | options_fingerprint(read_options)
     except AgbrError as exc:
         return failed(str(exc))
     except OSError as exc:

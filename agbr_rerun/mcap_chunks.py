@@ -60,7 +60,7 @@ MESSAGE_DTYPE = np.dtype(
 )
 _INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
 _COMPRESSIONS = {"lz4": "lz4", "zstd": "zstd", "none": ""}
-_BATCH_BYTES = 4 * 1024 * 1024  # message rows built at once (bounds the memory of one block)
+_BATCH_BYTES = 8 * 1024 * 1024  # message rows built at once (bounds the memory of a block; > a chunk)
 
 
 _THREADS = max(1, min(4, os.cpu_count() or 1))  # chunk compression / decompression threads
@@ -288,9 +288,9 @@ class ChunkedWriter:
         chunk = self._chunk
         if chunk.n_messages == 0:
             return
-        data = b"".join(chunk.pieces)
+        data = chunk.pieces[0] if len(chunk.pieces) == 1 else b"".join(chunk.pieces)
         future = _pool().submit(_compress, data, self._compression)
-        self._pending.append((future, (len(data), chunk.start_time, chunk.end_time, chunk.index)))
+        self._pending.append((future, (chunk.count, chunk.start_time, chunk.end_time, chunk.index)))
         self._chunk = _Chunk()
         self._n_chunks += 1
         self._drain(2 * _THREADS)  # bounded: at most a few chunks in memory

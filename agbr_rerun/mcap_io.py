@@ -66,20 +66,22 @@ _READ_ERRORS = (
 CHUNK_SIZE = 4 * 1024 * 1024  # bytes of records per MCAP chunk
 
 
+_VARINT_LIMITS = np.array([1 << (7 * k) for k in range(1, 10)], np.uint64)
+
+
 def _varint_lengths(values: np.ndarray) -> np.ndarray:
     """Bytes of the protobuf varint of each non-negative int (1 for 0)."""
-    v = values.astype(np.uint64)
-    return 1 + sum((v >= np.uint64(1 << (7 * k))).astype(np.int64) for k in range(1, 10))
+    return np.searchsorted(_VARINT_LIMITS, values.astype(np.uint64), side="right") + 1
 
 
 def _varints(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Protobuf varints of non-negative ints → (T, 10) uint8 bytes and (T,) lengths."""
+    """Protobuf varints of non-negative ints → (T, 10) uint8 bytes (zero past each length) and (T,) lengths."""
     v = values.astype(np.uint64)
     out = np.zeros((v.size, 10), np.uint8)
     length = _varint_lengths(v)
     for k in range(int(length.max()) if v.size else 0):
         rest = v >> np.uint64(7)
-        out[:, k] = (v & np.uint64(0x7F)).astype(np.uint8) | np.where(rest > 0, 0x80, 0).astype(np.uint8)
+        out[:, k] = (v & np.uint64(0x7F)).astype(np.uint8) | ((rest > 0).astype(np.uint8) << 7)
         v = rest
     return out, length
 
@@ -95,28 +97,30 @@ def _timestamp_lengths(ns: np.ndarray) -> np.ndarray:
 
 
 def _timestamp_fields(ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Serialized `timestamp` field (1: google.protobuf.Timestamp) per frame → ((T, 24) bytes, (T,) lengths)."""
+    """Serialized `timestamp` field (1: google.protobuf.Timestamp) per frame → ((T, 24) bytes, (T,) lengths):
+    tag, length, then seconds (tag 1) and nanos (tag 2), both always written."""
     n = ns.size
     sec, sec_len = _varints(ns // 1_000_000_000)
     nano, nano_len = _varints(ns % 1_000_000_000)
     buf = np.zeros((n, 24), np.uint8)
     buf[:, 0], buf[:, 1], buf[:, 2] = 0x0A, 2 + sec_len + nano_len, 0x08  # body < 128 bytes: 1 length byte
-    cols = np.arange(10)[None, :]
-    rows = np.broadcast_to(np.arange(n)[:, None], (n, 10))
-    put = cols < sec_len[:, None]  # seconds varint from byte 3
-    buf[rows[put], np.broadcast_to(3 + cols, (n, 10))[put]] = sec[put]
-    buf[np.arange(n), 3 + sec_len] = 0x10
-    put = cols < nano_len[:, None]  # then tag 2 and the nanos varint
-    buf[rows[put], (4 + sec_len[:, None] + cols)[put]] = nano[put]
+    lo, hi = (int(sec_len.min()), int(sec_len.max())) if n else (1, 0)
+    for length in range(lo, hi + 1):  # the seconds' length changes every 2^(7k) s: one group or two
+        rows = slice(None) if lo == hi else sec_len == length
+        buf[rows, 3 : 3 + length] = sec[rows, :length]
+        buf[rows, 3 + length] = 0x10
+        buf[rows, 4 + length : 14 + length] = nano[rows]  # zero past the nanos' own length
     return buf, 4 + sec_len + nano_len
 
 
-def _stamped(fixed: Callable[[int, int], np.ndarray], width: int, ns: np.ndarray, sequence: np.ndarray) -> MessageBlock:
-    """Messages = the rows of `fixed(a, b)` ((b − a, width) uint8, the same for every message but their
-    data) followed by each message's timestamp field; built chunk by chunk by the writer."""
+def _stamped(
+    fixed: Callable[[int, int, np.ndarray], None], width: int, ns: np.ndarray, sequence: np.ndarray
+) -> MessageBlock:
+    """Messages = `width` bytes written by `fixed(a, b, out)` (the same layout for every message) followed
+    by each message's timestamp field; built chunk by chunk by the writer."""
 
     def fill(a: int, b: int, out: np.ndarray) -> None:
-        out[:, :width] = fixed(a, b)
+        fixed(a, b, out[:, :width])
         out[:, width:] = _timestamp_fields(ns[a:b])[0]
 
     return MessageBlock(ns, sequence, width + _timestamp_lengths(ns), width + 24, fill)
@@ -208,12 +212,10 @@ def _pointcloud_block(markers: np.ndarray, ns: np.ndarray) -> MessageBlock:
     n, m = markers.shape[:2]
     head = _pointcloud_head(m)
 
-    def fixed(a: int, b: int) -> np.ndarray:
-        rows = np.empty((b - a, head.size + 24 * m), np.uint8)
-        rows[:, : head.size] = head
+    def fixed(a: int, b: int, out: np.ndarray) -> None:
+        out[:, : head.size] = head
         if m:
-            rows[:, head.size :] = np.ascontiguousarray(markers[a:b], "<f8").reshape(b - a, 3 * m).view(np.uint8)
-        return rows
+            out[:, head.size :].view("<f8").reshape(b - a, m, 3)[...] = markers[a:b]
 
     return _stamped(fixed, head.size + 24 * m, ns, np.arange(n))
 
@@ -233,7 +235,11 @@ def _transform_block(name: str, pose: np.ndarray, ns: np.ndarray) -> MessageBloc
 
         block["r"]["v"] = Rotation.from_matrix(pose[idx, :3, :3]).as_quat()  # x, y, z, w as Foxglove
     rows = block.view(np.uint8).reshape(idx.size, rec.itemsize)
-    return _stamped(lambda a, b: rows[a:b], rec.itemsize, ns[idx], idx)
+
+    def fixed(a: int, b: int, out: np.ndarray) -> None:
+        out[...] = rows[a:b]
+
+    return _stamped(fixed, rec.itemsize, ns[idx], idx)
 
 
 def _transform_dtype(head: int) -> np.dtype:

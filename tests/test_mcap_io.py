@@ -390,3 +390,225 @@ def test_real_c3d_trials_round_trip_bit_exact(tmp_path, path):
     _assert_same(back, trial)
     trial.start_time = START
     _assert_same(read_mcap(write_mcap(trial, tmp_path / f"{path.stem}.start.mcap")), trial)
+
+
+# ------------------------------------------------------------------ whole chunks: bulk writer and reader
+
+
+def _official_and_bulk(calls, compression: str, chunk_size: int, tmp_path) -> tuple[bytes, bytes]:
+    """The same calls through `mcap.writer.Writer` (message by message) and `ChunkedWriter` (in blocks)."""
+    from mcap.writer import CompressionType
+
+    from agbr_rerun.mcap_chunks import ChunkedWriter, MessageBlock
+
+    kind = {"lz4": CompressionType.LZ4, "zstd": CompressionType.ZSTD, "none": CompressionType.NONE}[compression]
+    out = []
+    for bulk in (False, True):
+        path = tmp_path / f"{bulk}.mcap"
+        with open(path, "wb") as fh:
+            w = ChunkedWriter(fh, compression=compression, chunk_size=chunk_size) if bulk else None
+            w = w or Writer(fh, compression=kind, chunk_size=chunk_size)
+            w.start(profile="", library="test")
+            for name, *args in calls:
+                if name == "block" and bulk:
+                    channel, log, seq, payloads = args
+                    lengths = np.array([len(p) for p in payloads])
+                    rows = np.zeros((len(payloads), max(lengths)), np.uint8)
+                    for i, p in enumerate(payloads):
+                        rows[i, : len(p)] = np.frombuffer(p, np.uint8)
+
+                    def fill(a, b, dest, rows=rows):
+                        dest[...] = rows[a:b]
+
+                    w.add_messages(channel, MessageBlock(np.array(log), np.array(seq), lengths, rows.shape[1], fill))
+                elif name == "block":
+                    channel, log, seq, payloads = args
+                    for t, s, p in zip(log, seq, payloads):
+                        w.add_message(channel, t, p, t, s)
+                else:
+                    getattr(w, name)(*args)
+            w.finish()
+        out.append(path.read_bytes())
+    return out[0], out[1]
+
+
+@pytest.mark.parametrize("compression", ["lz4", "zstd", "none"])
+def test_chunked_writer_writes_the_official_writers_bytes(tmp_path, compression):
+    """Chunk boundaries (also right after schema and channel records), message and chunk indexes, statistics,
+    summary and CRCs: byte for byte what the official writer writes for the same calls."""
+    rng = np.random.default_rng(3)
+
+    def payloads(n):
+        return [rng.bytes(int(k)) for k in rng.integers(1, 400, n)]
+
+    calls = [
+        ("register_schema", "s1", "protobuf", b"schema one"),
+        ("register_channel", "/a", "protobuf", 1),
+        ("block", 1, list(range(0, 3000, 10)), list(range(300)), payloads(300)),
+        ("add_metadata", "m", {"k": "v"}),
+        ("register_schema", "s2", "json", b"{}"),
+        ("register_channel", "/b", "json", 2, {"x": "y"}),
+        ("add_message", 2, 5, b"single", 5, 7),
+        ("block", 1, [4000 + i for i in range(50)], list(range(300, 350)), payloads(50)),
+        ("block", 2, [3999, 2, 10**12], [1, 2, 3], payloads(3)),  # times out of order: statistics min/max
+        ("add_attachment", 0, 0, "att", "application/octet-stream", b"\x00" * 100),
+        ("block", 1, [10**12 + 1], [350], [b"x" * 5000]),  # one message larger than a chunk
+    ]
+    for chunk_size in (200, 3000, 1 << 20):
+        official, bulk = _official_and_bulk(calls, compression, chunk_size, tmp_path)
+        assert bulk == official
+    with open(tmp_path / "True.mcap", "rb") as fh:
+        got = [(c.topic, m.sequence, m.log_time) for _s, c, m in make_reader(fh, validate_crcs=True).iter_messages()]
+    assert (
+        len(got) == 355 and got[:3] == [("/a", 0, 0), ("/b", 2, 2), ("/b", 7, 5)] and got[-1] == ("/a", 350, 10**12 + 1)
+    )
+
+
+def _read_counting(path, monkeypatch) -> tuple[Trial, int]:
+    """read_mcap, and how many times it took the message-by-message path."""
+    from agbr_rerun import mcap_io
+
+    calls = []
+    general = mcap_io._read_messages
+    monkeypatch.setattr(mcap_io, "_read_messages", lambda *a: calls.append(1) or general(*a))
+    return read_mcap(path), len(calls)
+
+
+def _messages_of(trial: Trial):
+    """(topic, log time, sequence, bytes) of every message write_mcap writes for `trial`, in time order."""
+    from agbr_rerun.mcap_io import _pointcloud_block, _time_ns, _transform_block
+
+    ns = _time_ns(trial.times)
+    out = []
+    for topic, block in [("/mocap/markers", _pointcloud_block(trial.markers, ns))] + [
+        (f"/mocap/bodies/{b}", _transform_block(b, pose, ns)) for b, pose in trial.bodies.items()
+    ]:
+        rows = np.zeros((block.log_time.size, block.width), np.uint8)
+        block.fill(0, block.log_time.size, rows)
+        out += [
+            (topic, int(t), int(s), rows[i, :k].tobytes())
+            for i, (t, s, k) in enumerate(zip(block.log_time, block.sequence, block.lengths))
+        ]
+    return sorted(out, key=lambda m: (m[1], m[0] != "/mocap/markers"))
+
+
+def _official_file(path, trial: Trial, **writer_options) -> None:
+    """`trial` as a recorder would write it with the official writer: one message at a time, channels
+    interleaved in time order, metadata only (times from the log times, poses from the transforms)."""
+    from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+    from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+    from mcap_protobuf.schema import build_file_descriptor_set
+
+    with open(path, "wb") as fh:
+        w = Writer(fh, **writer_options)
+        w.start()
+        s1 = w.register_schema(
+            "foxglove.PointCloud", "protobuf", build_file_descriptor_set(PointCloud).SerializeToString()
+        )
+        s2 = w.register_schema(
+            "foxglove.FrameTransform", "protobuf", build_file_descriptor_set(FrameTransform).SerializeToString()
+        )
+        channels = {"/mocap/markers": w.register_channel("/mocap/markers", "protobuf", s1)}
+        for b in trial.bodies:
+            channels[f"/mocap/bodies/{b}"] = w.register_channel(f"/mocap/bodies/{b}", "protobuf", s2)
+        for topic, t, seq, data in _messages_of(trial):
+            w.add_message(channels[topic], t, data, t, seq)
+        w.add_metadata(
+            "agbr.trial",
+            {
+                "marker_names": json.dumps(trial.marker_names),
+                "bodies": json.dumps(list(trial.bodies)),
+                "rate": repr(trial.rate),
+                "n_frames": str(trial.n_frames),
+            },
+        )
+        w.finish()
+
+
+def test_bulk_reader_takes_our_files_and_recorders_files_and_falls_back_for_the_rest(tmp_path, monkeypatch):
+    from mcap.writer import IndexType
+
+    trial = make_trial(n_frames=400, n_markers=5)
+    ours, general = _read_counting(write_mcap(trial, tmp_path / "ours.mcap"), monkeypatch)
+    assert general == 0  # the bulk path
+    assert np.array_equal(ours.markers, trial.markers, equal_nan=True) and np.array_equal(ours.times, trial.times)
+    assert np.array_equal(ours.bodies["robot"], trial.bodies["robot"], equal_nan=True)
+    results = {}
+    for name, options in {
+        "interleaved": {"chunk_size": 5000},  # bodies between the frames, chunks of ~8 messages: bulk
+        "unchunked": {"use_chunking": False},  # no chunk index: message by message
+        "no_message_index": {"index_types": IndexType.ALL & ~IndexType.MESSAGE},  # chunks without message indexes
+    }.items():
+        _official_file(tmp_path / f"{name}.mcap", trial, **options)
+        results[name] = _read_counting(tmp_path / f"{name}.mcap", monkeypatch)
+    assert [general for _, general in results.values()] == [0, 1, 1]
+    for back, _ in results.values():
+        assert np.array_equal(back.markers, trial.markers, equal_nan=True)
+        assert np.max(np.abs(back.times - (trial.times - trial.times[0]))) < 1e-9  # counted from the first frame
+        pose, got = trial.bodies["robot"], back.bodies["robot"]
+        assert np.array_equal(np.isnan(got), np.isnan(pose)) and np.nanmax(np.abs(got - pose)) < 1e-12
+
+
+def test_messages_missing_from_the_index_or_damaged_chunks_are_never_read_wrong(tmp_path, monkeypatch):
+    from agbr_rerun import mcap_chunks
+
+    trial = make_trial(n_frames=300, n_markers=4, bodies=False)
+    path = write_mcap(trial, tmp_path / "t.mcap", compression="none")
+    with open(path, "rb") as fh:
+        channels, messages = mcap_chunks.read_chunks(fh)
+    assert [c.topic for c in channels.values()] == ["/mocap/markers"]
+    assert messages[1].heads["sequence"].tolist() == list(range(300))
+    # a chunk holding a message its index lacks is not read in bulk
+    data, (offsets, heads) = messages[1].chunks[0], messages[1].parts[0]
+    ends = offsets + 9 + heads["length"].astype(np.int64)
+    mcap_chunks._check_gaps(data, offsets, ends)
+    with pytest.raises(mcap_chunks.NotChunked, match="missing from the message index"):
+        mcap_chunks._check_gaps(data, offsets[:-1], ends[:-1])
+    raw = bytearray(path.read_bytes())
+    index = make_reader(open(path, "rb")).get_summary().chunk_indexes[0]
+    # one flipped data byte in an uncompressed chunk: the CRC catches it (the general path checks it too)
+    data_at = index.chunk_start_offset + index.chunk_length // 2
+    raw[data_at] ^= 0x40
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(raw))
+    with pytest.raises(MocapFormatError, match="bad.mcap.*(crc|CRC)"):
+        read_mcap(bad)
+
+
+REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+
+
+@pytest.mark.skipif(not REAL.is_dir(), reason="../shared/data (real exports) not present")
+def test_real_conversion_passes_the_official_readers_crc_checks_and_rerun_converts_it(tmp_path):
+    """A real 3D export with its 6D twin, converted: every chunk CRC checked by the official reader, one
+    PointCloud per frame with sequence = frame index, bodies on their own channels; Rerun converts it."""
+    from agbr_rerun.convert import convert_one
+
+    src = REAL / "stand_3D.tsv"
+    out = tmp_path / "stand.mcap"
+    assert convert_one(src, out).status == "converted"
+    again = tmp_path / "again.mcap"
+    assert convert_one(src, again).status == "converted"
+    meta = read_mcap_metadata(out)
+    assert meta["source_path"] == str(src)
+    assert out.read_bytes() == again.read_bytes()  # deterministic, whatever the threads did
+    trial = read_trial(src)
+    assert trial.bodies
+    with open(out, "rb") as fh:
+        seen = [(c.topic, m.sequence, m.log_time) for _s, c, m in make_reader(fh, validate_crcs=True).iter_messages()]
+    frames = [(seq, t) for topic, seq, t in seen if topic == "/mocap/markers"]
+    assert [seq for seq, _ in frames] == list(range(trial.n_frames))
+    for name, pose in trial.bodies.items():
+        tracked = [seq for topic, seq, _ in seen if topic == f"/mocap/bodies/{name}"]
+        assert tracked == np.flatnonzero(np.isfinite(pose[:, 0, 0])).tolist()
+    back = read_mcap(out)
+    assert np.array_equal(back.markers, trial.markers, equal_nan=True) and np.array_equal(back.times, trial.times)
+    rrd = tmp_path / "stand.rrd"
+    conv = subprocess.run(
+        [str(RERUN), "mcap", "convert", str(out), "-o", str(rrd)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=child_env(),
+    )
+    assert conv.returncode == 0 and rrd.stat().st_size > 0, conv.stderr
