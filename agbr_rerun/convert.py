@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
@@ -155,6 +156,9 @@ def _up_to_date(source: str | Path, output: str | Path, read_options: dict | Non
 @cache
 def _hasher() -> ThreadPoolExecutor:
     return ThreadPoolExecutor(max_workers=1, thread_name_prefix="source-sha256")
+
+
+os.register_at_fork(after_in_child=_hasher.cache_clear)  # a forked child has none of the parent's threads
 
 
 def convert_task(

@@ -71,6 +71,9 @@ def _pool() -> ThreadPoolExecutor:
     return ThreadPoolExecutor(max_workers=_THREADS, thread_name_prefix="mcap-chunk")
 
 
+os.register_at_fork(after_in_child=_pool.cache_clear)  # a forked child has none of the parent's threads
+
+
 def _compress(data: bytes, compression: str) -> tuple[bytes, int]:
     """(compressed chunk data, CRC-32 of the uncompressed data), exactly as `mcap.writer.Writer` makes them."""
     crc = zlib.crc32(data)

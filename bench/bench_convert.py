@@ -1,5 +1,7 @@
 """Conversion speed: a large Qualisys 3D TSV → MCAP, against polars.read_csv of the same file alone
-(the parse floor). Target ≤ 2.0×. Also the TSV reader alone and the MCAP read-back time.
+(the parse floor), target ≤ 2.0×; MCAP → Trial against the write (`write_mcap` of the same trial), target
+≤ 2.0×. Also the TSV reader alone and a single-threaded floor: polars.read_csv, the float64 array, lz4
+of it in 4 MiB chunks and writing the result to a file (what any converter must do, with no MCAP work).
 
 Run: `python bench/bench_convert.py [--quick]` (or `make bench`).
 """
@@ -15,10 +17,10 @@ import polars as pl
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import median_time, side_by_side  # noqa: E402
+from common import side_by_side  # noqa: E402
 
 from agbr_rerun.convert import convert_one  # noqa: E402
-from agbr_rerun.mcap_io import read_mcap  # noqa: E402
+from agbr_rerun.mcap_io import CHUNK_SIZE, read_mcap, write_mcap  # noqa: E402
 from agbr_rerun.readers import read_trial, write_qualisys_3d  # noqa: E402
 from agbr_rerun.trial import Trial  # noqa: E402
 
@@ -79,18 +81,38 @@ def run(quick: bool = False) -> list[dict]:
                 peer_name="polars.read_csv",
             )
         )
-        mcap = Path(tmp) / "large.lz4.mcap"
-        back = median_time(lambda: read_mcap(mcap), repeats)
+
+        def single_threaded_floor():
+            import lz4.frame
+
+            data = np.ascontiguousarray(floor().to_numpy(), "<f8").view(np.uint8).reshape(-1)
+            with open(Path(tmp) / "floor.bin", "wb") as fh:
+                for a in range(0, data.size, CHUNK_SIZE):
+                    fh.write(lz4.frame.compress(data[a : a + CHUNK_SIZE]))
+
         rows.append(
-            {
-                "name": "read MCAP → Trial (lz4)",
-                "ours_s": back,
-                "peer_s": None,
-                "ratio": None,
-                "target": "report",
-                "peer": "",
-                "params": params,
-            }
+            side_by_side(
+                "floor: polars.read_csv + float64 array + lz4 (4 MiB chunks, 1 thread) + file write",
+                single_threaded_floor,
+                floor,
+                target="(diagnostic)",
+                params=params,
+                repeats=repeats,
+                peer_name="polars.read_csv",
+            )
+        )
+        trial = read_trial(tsv)
+        mcap = Path(tmp) / "large.lz4.mcap"
+        rows.append(
+            side_by_side(
+                "read MCAP → Trial (lz4) vs write_mcap of the same Trial",
+                lambda: read_mcap(mcap),
+                lambda: write_mcap(trial, Path(tmp) / "write.mcap"),
+                target="≤ 2.0×",
+                params=params,
+                repeats=repeats,
+                peer_name="write_mcap (lz4)",
+            )
         )
     return rows
 
