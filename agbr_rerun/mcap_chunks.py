@@ -536,8 +536,9 @@ def read_chunks(fh: IO[bytes]) -> tuple[dict[int, Channel], dict[int, ChannelMes
         if at + data_len != ci.chunk_length:
             raise NotChunked("chunk length disagrees with its index")
         raws.append((memoryview(raw)[at : at + data_len], name, size, crc))
-        index_blobs.append(memoryview(raw)[ci.chunk_length :])
+        index_blobs.append(raw[ci.chunk_length :])  # a copy: the compressed chunk is freed once decompressed
     futures = [_pool().submit(_decompress, *r) for r in raws]
+    del raws, raw
     out: dict[int, ChannelMessages] = {}
     for blob, future in zip(index_blobs, futures):
         data = future.result()
