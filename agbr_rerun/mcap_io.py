@@ -8,8 +8,10 @@ them its start time, events and analog channel list (JSON). Attachments carry th
 body poses and analog times, which nanosecond timestamps and quaternions cannot hold bit for bit.
 Log times are the capture's own clock when the trial knows its start: start_time + times, in ns.
 
-Messages are serialised with NumPy in one block (field order is free in protobuf, so a constant prefix
-from the official serializer, then the data, then the timestamp); only `add_message` runs per frame.
+Messages are serialised with NumPy a chunk at a time (field order is free in protobuf, so a constant
+prefix from the official serializer, then the data, then the timestamp) and written as whole chunks by
+`mcap_chunks.ChunkedWriter`; reading decodes the same fixed layout in bulk from the chunks
+(`_read_chunked`) and reads any other file message by message (`_read_messages`). No per-frame Python.
 """
 
 from __future__ import annotations
