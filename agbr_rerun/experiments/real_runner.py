@@ -11,13 +11,25 @@ L = |(x, y)| of the per-stride displacement::
 
 (1: the change is predicted, 0: the training stride is predicted, < 0: the wrong direction).
 
-Models: the four families at the variants the protocol chose for the BigANT experiment (one training
-condition, extrapolation to another gait, like this one), the references (training mean stride,
-`references.StrideRidge`) and a symmetry-augmented GBR (`SymmetryGBR`): a principally kinematic system obeys
-v_b(r, βṙ) = β v_b(r, ṙ), so the training samples (v_b, r, ṙ) are copied as (βv_b, r, βṙ) over a range of
-β before a plain GBR fit. It is a variant of its own, beside the paper's A-GBR recipe.
+Uncertainty. There is one trial per speed, so the resampling unit is the stride: a moving-block bootstrap
+(`BLOCK` consecutive valid strides per block, `N_BOOT` resamples, percentile intervals at `LEVEL`) of each
+row's loss and captured fraction and of the paired differences that carry the claims (`PAIRS`, the same
+resampled strides for both rows). Blocks keep the correlation of neighbouring strides inside a resample
+(the summary's `autocorrelation` gives the lag-1 autocorrelation of the true stride length and of each
+row's stride-length residual). The training mean stride length in `captured` is held fixed (it comes from
+the training trial, not the resampled test strides). The mixture rows are also refitted with each of
+`RANDOM_STATES` (EM start and the symmetry draws; same kinematics): `seeds` has their loss and captured
+fraction per random_state.
 
-Run: ``python -m agbr_rerun.experiments.real_runner ../shared/data/gait -o out/runner.json``.
+Models: the four families at the variants the protocol chose for the BigANT experiment (one training
+condition, extrapolation to another gait, like this one), the references (`train_mean`: the training mean
+stride; `ridge`: `references.StrideRidge`) and a symmetry-augmented GBR (row `SYMMETRY`): a principally
+kinematic system obeys v_b(r, βṙ) = β v_b(r, ṙ), so the training samples (v_b, r, ṙ) are copied as
+(βv_b, r, βṙ) over a range of β before a plain GBR fit. It is a variant of its own, beside the paper's
+A-GBR recipe.
+
+Run: ``python -m agbr_rerun.experiments.real_runner ../shared/data/gait -o out/runner.json``; its figures:
+``agbr report out/runner.json -o out/report/runner``.
 """
 
 from __future__ import annotations
@@ -41,6 +53,7 @@ from ..models.gbr import GBR
 from ..pipeline import MotilityPipeline, TrialPrediction
 from ..references import StrideRidge, stride_features, training_mean
 from .protocol import PROTOCOL, Variant
+from .references import REFERENCE_LABELS
 
 #: the runner's trials: belt speed (m/s, as the data set names it) → file in the gait folder
 TRIALS: dict[str, str] = {
@@ -58,6 +71,25 @@ CHOSEN_FROM = "bigant"
 #: the symmetry variant's range of β (log-uniform) and augmenting-set size (× the training samples)
 SYMMETRY_BETA = (0.6, 1.6)
 SYMMETRY_ALPHA = 1.0
+#: the symmetry variant's row
+SYMMETRY = "agbr:symmetry"
+#: the mixture rows' random_states: the first gives the main table, all of them the `seeds` spread
+RANDOM_STATES: tuple[int, ...] = (0, 1, 2)
+#: bootstrap: resamples, interval level, strides per block, seed of the resampling
+N_BOOT = 2000
+LEVEL = 0.95
+BLOCK = 5
+BOOT_SEED = 0
+#: the paired differences (a − b) that carry the claims
+PAIRS: tuple[tuple[str, str], ...] = (
+    ("agbr", "geometric"),
+    ("agbr", "train_mean"),
+    (SYMMETRY, "agbr"),
+    (SYMMETRY, "geometric"),
+    (SYMMETRY, "train_mean"),
+)
+#: the reference rows (fitted on the training strides only)
+REFERENCE_ROWS: tuple[str, ...] = ("train_mean", "ridge")
 
 
 class SymmetryGBR(GBR):
@@ -150,22 +182,23 @@ def _variant(family: str) -> Variant:
     return next((v for v in cands if v.label == label), cands[0])
 
 
-def _pipelines() -> dict[str, tuple[str, MotilityPipeline]]:
-    """{row: (configuration label, unfitted pipeline)}: the four chosen variants, the paper's A-GBR
-    augmentation at the chosen GBR settings, and the symmetry-augmented GBR at the same settings."""
+def _pipelines(random_state: int = 0) -> dict[str, tuple[str, MotilityPipeline]]:
+    """{row: (configuration label, unfitted pipeline)}: the four chosen variants, and the symmetry-augmented
+    GBR at the chosen GBR settings; the mixtures with `random_state`."""
     out: dict[str, tuple[str, MotilityPipeline]] = {}
     for family in ("phase", "geometric", "gbr", "agbr"):
         v = _variant(family)
         params = dict(v.params)
         if family in MIXTURES:
             params.setdefault("max_iter", DEFAULT_MAX_ITER)
+            params["random_state"] = random_state
         out[family] = (f"{family}:{v.label}", MotilityPipeline(family, model_params=params, name=family, **v.pipeline))
     g = _variant("gbr")
     sym = {k: val for k, val in g.params.items() if k in ("n_components", "slope", "branching")}
-    out["agbr-symmetry"] = (
+    out[SYMMETRY] = (
         f"symmetry GBR on gbr:{g.label}, beta {SYMMETRY_BETA[0]}–{SYMMETRY_BETA[1]} "
         f"log-uniform, alpha {SYMMETRY_ALPHA}",
-        MotilityPipeline(SymmetryGBR(**sym), name="agbr-symmetry", **g.pipeline),
+        MotilityPipeline(SymmetryGBR(**sym, random_state=random_state), name=SYMMETRY, **g.pipeline),
     )
     return out
 
@@ -175,17 +208,21 @@ def stride_length(disp: np.ndarray) -> np.ndarray:
     return np.hypot(disp[:, 0], disp[:, 1])
 
 
+def _captured(pred: np.ndarray, truth: np.ndarray, train_len: float) -> float:
+    lp, lt = float(np.mean(stride_length(pred))), float(np.mean(stride_length(truth)))
+    return (lp - train_len) / (lt - train_len) if lt != train_len else float("nan")
+
+
 def _row(pred: np.ndarray, truth: np.ndarray, train_len: float) -> dict[str, Any]:
     ok = np.isfinite(pred).all(axis=1) & np.isfinite(truth).all(axis=1)
     rms = residual_rms(pred, truth) if ok.any() else np.full(3, np.nan)
-    lp, lt = float(np.mean(stride_length(pred[ok]))), float(np.mean(stride_length(truth[ok])))
     return {
         "loss": stride_loss(pred, truth),
         **{f"rms_{c}": float(r) for c, r in zip(COORDS, rms)},
         "n_strides": int(ok.sum()),
-        "stride_length_pred": lp,
-        "stride_length_true": lt,
-        "captured": (lp - train_len) / (lt - train_len) if lt != train_len else float("nan"),
+        "stride_length_pred": float(np.mean(stride_length(pred[ok]))),
+        "stride_length_true": float(np.mean(stride_length(truth[ok]))),
+        "captured": _captured(pred[ok], truth[ok], train_len),
     }
 
 
@@ -199,12 +236,136 @@ def _phase_quality(pred: TrialPrediction, rate: float) -> dict[str, Any]:
     }
 
 
-def run_real_runner(data_dir: str | Path, rows: Sequence[str] | None = None, progress=None) -> dict[str, Any]:
+# ---- the stride-block bootstrap ------------------------------------------------------------------
+
+
+def block_indices(n: int, block: int, n_boot: int, rng: np.random.Generator) -> np.ndarray:
+    """Moving-block bootstrap resamples (n_boot, n) of the indices 0 … n−1: ⌈n / block⌉ blocks of
+    `block` consecutive indices, each starting uniformly in 0 … n − block, concatenated and cut to n."""
+    if n < 2:
+        raise ModelError(f"block bootstrap: need at least 2 strides, got {n}")
+    b = min(block, n)
+    k = -(-n // b)
+    starts = rng.integers(n - b + 1, size=(n_boot, k))
+    return (starts[:, :, None] + np.arange(b)).reshape(n_boot, k * b)[:, :n]
+
+
+def _boot_loss(pred: np.ndarray, truth: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """`stride_loss` (n_boot,) of every resample idx (n_boot, n) of the strides (n, 3)."""
+    p, t = pred[idx], truth[idx]
+    rms = np.sqrt(np.mean((p - t) ** 2, axis=1))
+    return np.sum(rms / (np.sqrt(2) * t.std(axis=1)), axis=1)
+
+
+def _boot_captured(pred: np.ndarray, truth: np.ndarray, idx: np.ndarray, train_len: float) -> np.ndarray:
+    lp, lt = stride_length(pred)[idx].mean(axis=1), stride_length(truth)[idx].mean(axis=1)
+    return (lp - train_len) / (lt - train_len)
+
+
+def _interval(samples: np.ndarray) -> list[float]:
+    tail = (1.0 - LEVEL) / 2.0
+    return [float(q) for q in np.nanquantile(samples, [tail, 1.0 - tail])]
+
+
+def _lag1(v: np.ndarray) -> float:
+    v = v - v.mean()
+    return float(np.sum(v[1:] * v[:-1]) / np.sum(v * v)) if len(v) > 2 and np.any(v) else float("nan")
+
+
+def bootstrap_speed(
+    preds: dict[str, np.ndarray],
+    truth: np.ndarray,
+    train_len: float,
+    *,
+    n_boot: int = N_BOOT,
+    block: int = BLOCK,
+    seed: int = BOOT_SEED,
+) -> dict[str, Any]:
+    """Stride-block bootstrap at one test speed. preds {row: (S, 3)}, truth (S, 3) on the same strides
+    (time order; rows with any NaN in a prediction or the truth are dropped for every row, so the
+    differences are paired). Returns {"rows": {row: {loss_ci, captured_ci}}, "differences": {"a − b":
+    {loss, loss_ci, captured, captured_ci, p_loss_ge_0}}, "autocorrelation": {...}, "n_strides"}."""
+    ok = np.isfinite(truth).all(axis=1) & np.logical_and.reduce([np.isfinite(p).all(axis=1) for p in preds.values()])
+    T = truth[ok]
+    P = {r: p[ok] for r, p in preds.items()}
+    idx = block_indices(len(T), block, n_boot, np.random.default_rng(seed))
+    loss = {r: _boot_loss(p, T, idx) for r, p in P.items()}
+    cap = {r: _boot_captured(p, T, idx, train_len) for r, p in P.items()}
+    out: dict[str, Any] = {
+        "n_strides": int(ok.sum()),
+        "rows": {r: {"loss_ci": _interval(loss[r]), "captured_ci": _interval(cap[r])} for r in P},
+        "differences": {},
+        "autocorrelation": {
+            "stride_length_true": _lag1(stride_length(T)),
+            **{r: _lag1(stride_length(p) - stride_length(T)) for r, p in P.items()},
+        },
+    }
+    for a, b in PAIRS:
+        if a in P and b in P:
+            dl, dc = loss[a] - loss[b], cap[a] - cap[b]
+            out["differences"][f"{a} − {b}"] = {
+                "a": a,
+                "b": b,
+                "loss": stride_loss(P[a], T) - stride_loss(P[b], T),
+                "loss_ci": _interval(dl),
+                "p_loss_ge_0": float(np.mean(dl >= 0)),
+                "captured": _captured(P[a], T, train_len) - _captured(P[b], T, train_len),
+                "captured_ci": _interval(dc),
+            }
+    return out
+
+
+# ---- the experiment ------------------------------------------------------------------------------
+
+
+def _fit_rows(kins, rows: Sequence[str], tests: Sequence[str], random_state: int, say) -> dict[str, Any]:
+    """Fit `rows` (at `random_state`) on the training trial; per row its configuration, fit time and the
+    per-stride predictions {speed: TrialPrediction} of every trial (the training one included)."""
+    pipes = _pipelines(random_state)
+    out = {}
+    for row in rows:
+        label, p = pipes[row]
+        t1 = time.perf_counter()
+        p.fit(None, kins=[kins[TRAIN_SPEED]])
+        seconds = time.perf_counter() - t1
+        out[row] = {
+            "configuration": label,
+            "seconds": round(seconds, 1),
+            "pipeline": p,
+            "predictions": {s: p.predict_trial(feats=p.features_from(kins[s])) for s in (TRAIN_SPEED, *tests)},
+        }
+        say(f"{row} ({label}, random_state {random_state}) fitted in {seconds:.1f} s")
+    return out
+
+
+def _stride_record(q: TrialPrediction, pred: np.ndarray) -> dict[str, Any]:
+    """The per-stride numbers the runner figures draw: start time (s), true and predicted (x, y, θ)."""
+    ok = np.flatnonzero(np.isfinite(pred).all(axis=1) & np.isfinite(q.disp_true).all(axis=1))
+    return {
+        "stride": ok.tolist(),
+        "t_start": q.times[q.stride_starts[ok]].tolist(),
+        "true": q.disp_true[ok].tolist(),
+        "pred": pred[ok].tolist(),
+    }
+
+
+def run_real_runner(
+    data_dir: str | Path,
+    rows: Sequence[str] | None = None,
+    progress=None,
+    *,
+    random_states: Sequence[int] = RANDOM_STATES,
+    n_boot: int = N_BOOT,
+    block: int = BLOCK,
+) -> dict[str, Any]:
     """Fit every row on the 3.5 m/s trial and predict the 2.5 and 4.5 m/s strides (module docstring).
 
     data_dir: the folder with the `TRIALS` files. rows: a subset of the model rows (default all).
+    random_states: of the mixture rows; the first gives the table, the bootstrap and the figures' strides,
+    all of them `seeds`. n_boot, block: the stride-block bootstrap (0 resamples: none).
     Returns the JSON-able summary: per trial the estimated belt and the phase quality, per model its
-    configuration, and per test speed {row: loss, rms, strides, mean stride lengths, captured}.
+    configuration, per test speed {row: loss (+ CI), rms, strides, mean stride lengths, captured (+ CI)},
+    per test speed the paired `differences`, `seeds`, and `strides` {speed: {row: per-stride numbers}}.
     """
     from ..readers import read_trial
 
@@ -216,11 +377,13 @@ def run_real_runner(data_dir: str | Path, rows: Sequence[str] | None = None, pro
     front.fit_layout([trials[TRAIN_SPEED]])
     kins = {s: front.kinematics(t) for s, t in trials.items()}
     say(f"kinematics of {len(kins)} trials ({time.perf_counter() - t0:.0f} s)")
-    pipes = _pipelines()
-    chosen = list(pipes) if rows is None else list(rows)
-    unknown = sorted(set(chosen) - set(pipes))
+    known = list(_pipelines())
+    chosen = known if rows is None else list(rows)
+    unknown = sorted(set(chosen) - set(known))
     if unknown:
-        raise ModelError(f"unknown runner rows {unknown}; choose from {list(pipes)}")
+        raise ModelError(f"unknown runner rows {unknown}; choose from {known}")
+    if not chosen or not random_states:
+        raise ModelError("the runner needs at least one row and one random_state")
     tests = [s for s in TRIALS if s != TRAIN_SPEED]
     summary: dict[str, Any] = {
         "data": str(root),
@@ -228,70 +391,122 @@ def run_real_runner(data_dir: str | Path, rows: Sequence[str] | None = None, pro
         "tests": tests,
         "body": list(BODY_MARKERS),
         "chosen_from": CHOSEN_FROM,
+        "random_states": list(random_states),
+        "bootstrap": {
+            "method": "moving block of consecutive valid strides, percentile interval",
+            "unit": "stride",
+            "block": block,
+            "n_boot": n_boot,
+            "level": LEVEL,
+            "seed": BOOT_SEED,
+            "train_stride_length": "fixed (from the training trial)",
+        },
         "trials": {},
         "models": {},
         "test_speeds": {s: {} for s in tests},
+        "differences": {s: {} for s in tests},
+        "autocorrelation": {},
+        "seeds": {},
+        "strides": {s: {} for s in TRIALS},
     }
-    first: MotilityPipeline | None = None
-    for row in chosen:
-        label, p = pipes[row]
-        t1 = time.perf_counter()
-        p.fit(None, kins=[kins[TRAIN_SPEED]])
-        train_pred = p.predict_trial(feats=p.features_from(kins[TRAIN_SPEED]))
-        train_len = float(np.nanmean(stride_length(train_pred.disp_true)))
-        summary["models"][row] = {
-            "configuration": label,
-            "seconds": round(time.perf_counter() - t1, 1),
-            "train": _row(train_pred.disp_pred, train_pred.disp_true, train_len),
-        }
-        if first is None:
-            first = p
-            summary["train_stride_length"] = train_len
-        for s in tests:
-            q = p.predict_trial(feats=p.features_from(kins[s]))
-            summary["test_speeds"][s][row] = _row(q.disp_pred, q.disp_true, train_len)
-        say(
-            f"{row} ({label}): "
-            + ", ".join(
-                f"{s} m/s loss {summary['test_speeds'][s][row]['loss']:.2f} captured "
-                f"{summary['test_speeds'][s][row]['captured']:.2f}"
-                for s in tests
-            )
-        )
-    # trial facts and the references, on the first model's strides (the shape basis and phase are shared
-    # by rows of one pipeline configuration; the references use only per-stride features)
-    ref = first
-    tf = ref.features_from(kins[TRAIN_SPEED])
-    tq = ref.predict_trial(feats=tf)
+    fitted = _fit_rows(kins, chosen, tests, random_states[0], say)
+    # the training mean stride, the references and the trial facts on the first row's strides (the phase
+    # estimator and so the strides are shared by every row: `_check_same_strides`)
+    ref = fitted[chosen[0]]
+    tq = ref["predictions"][TRAIN_SPEED]
+    _check_same_strides(fitted)
     ok = tq.stride_valid
+    train_len = float(np.nanmean(stride_length(tq.disp_true)))
+    summary["train_stride_length"] = train_len
+    tf = ref["pipeline"].features_from(kins[TRAIN_SPEED])
     dt = 1.0 / kins[TRAIN_SPEED].rate
     ridge = StrideRidge().fit(stride_features(tf.X, tf.stride_starts, dt)[ok], tq.disp_true[ok])
-    train_len = summary["train_stride_length"]
+    per_speed: dict[str, dict[str, np.ndarray]] = {}
     for s, k in kins.items():
-        f = ref.features_from(k)
-        q = ref.predict_trial(feats=f)
-        belt = k.belt
+        q = ref["predictions"][s]
+        f = ref["pipeline"].features_from(k)
         summary["trials"][s] = {
             "file": TRIALS[s],
             "frames": int(len(k.times)),
             "rate_hz": float(k.rate),
-            "belt": None if belt is None else {"speed": belt.speed, "axis": belt.axis},
+            "belt": None if k.belt is None else {"speed": k.belt.speed, "axis": k.belt.axis},
             **_phase_quality(q, k.rate),
             "stride_length_true": float(np.nanmean(stride_length(q.disp_true))),
         }
-        if s in tests:
-            n = len(q.disp_true)
-            mean_pred = np.where(q.stride_valid[:, None], training_mean(tq.disp_true[ok], n), np.nan)
-            rp = ridge.predict(stride_features(f.X, f.stride_starts, 1.0 / k.rate))
-            rp[~q.stride_valid] = np.nan
-            summary["test_speeds"][s]["training mean"] = _row(mean_pred, q.disp_true, train_len)
-            summary["test_speeds"][s]["stride ridge"] = _row(rp, q.disp_true, train_len)
+        preds = {row: fitted[row]["predictions"][s].disp_pred for row in chosen}
+        preds["train_mean"] = np.where(
+            q.stride_valid[:, None], training_mean(tq.disp_true[ok], len(q.disp_true)), np.nan
+        )
+        rp = ridge.predict(stride_features(f.X, f.stride_starts, 1.0 / k.rate))
+        rp[~q.stride_valid] = np.nan
+        preds["ridge"] = rp
+        per_speed[s] = preds
+        for row, pred in preds.items():
+            summary["strides"][s][row] = _stride_record(q, pred)
+    for row in chosen:
+        summary["models"][row] = {
+            "configuration": fitted[row]["configuration"],
+            "seconds": fitted[row]["seconds"],
+            "train": _row(per_speed[TRAIN_SPEED][row], tq.disp_true, train_len),
+        }
+    for s in tests:
+        truth = ref["predictions"][s].disp_true
+        for row, pred in per_speed[s].items():
+            summary["test_speeds"][s][row] = _row(pred, truth, train_len)
+        if n_boot:
+            boot = bootstrap_speed(per_speed[s], truth, train_len, n_boot=n_boot, block=block)
+            for row, ci in boot["rows"].items():
+                summary["test_speeds"][s][row].update(ci)
+            summary["differences"][s] = boot["differences"]
+            summary["autocorrelation"][s] = boot["autocorrelation"]
+        say(
+            f"{s} m/s: "
+            + ", ".join(
+                f"{row} loss {r['loss']:.2f} captured {r['captured']:.2f}"
+                for row, r in summary["test_speeds"][s].items()
+            )
+        )
+    # the spread over random_states of the rows that have one
+    mix = [row for row in chosen if row in MIXTURES or row == SYMMETRY]
+    seeds = {row: {s: {"loss": [], "captured": []} for s in tests} for row in mix}
+    for i, rs in enumerate(random_states):
+        again = fitted if i == 0 else _fit_rows(kins, mix, tests, rs, say)
+        for row in mix:
+            for s in tests:
+                r = _row(again[row]["predictions"][s].disp_pred, ref["predictions"][s].disp_true, train_len)
+                seeds[row][s]["loss"].append(r["loss"])
+                seeds[row][s]["captured"].append(r["captured"])
+    summary["seeds"] = seeds
     summary["seconds"] = round(time.perf_counter() - t0, 1)
     return summary
 
 
+def _check_same_strides(fitted: dict[str, Any]) -> None:
+    """Every row must have the same strides (one phase estimator): the references and the paired
+    differences rely on it."""
+    first = next(iter(fitted.values()))["predictions"]
+    for row, f in fitted.items():
+        for s, q in f["predictions"].items():
+            a, b = first[s], q
+            if not (
+                np.array_equal(a.stride_starts, b.stride_starts) and np.array_equal(a.stride_valid, b.stride_valid)
+            ):
+                raise ModelError(f"runner row {row} has other strides at {s} m/s than the first row")
+
+
+def _ci(r: dict[str, Any], key: str, fmt: str) -> str:
+    ci = r.get(f"{key}_ci")
+    v = format(r[key], fmt)
+    return v if ci is None else f"{v} [{format(ci[0], fmt)}, {format(ci[1], fmt)}]"
+
+
+def _label(row: str) -> str:
+    return MODEL_LABELS.get(row, REFERENCE_LABELS.get(row, row))
+
+
 def table(summary: dict[str, Any]) -> str:
-    """The results as markdown: trials (belt, phase quality), then one row per test speed and model."""
+    """The results as markdown: trials (belt, phase quality), one row per test speed and model (with the
+    bootstrap intervals), the paired differences, the spread over random_states, the configurations."""
     lines = [
         "| trial | belt (m/s, axis) | strides (valid) | stride duration (s) | duration CV | stride length (m) |",
         "|---|---:|---:|---:|---:|---:|",
@@ -303,9 +518,12 @@ def table(summary: dict[str, Any]) -> str:
             f"({t['valid_strides']}) | {t['stride_duration_s']:.3f} | {t['stride_duration_cv']:.3f} | "
             f"{t['stride_length_true']:.3f} |"
         )
+    b = summary.get("bootstrap", {})
     lines += [
         "",
-        f"training mean stride length {summary['train_stride_length']:.3f} m",
+        f"training mean stride length {summary['train_stride_length']:.3f} m; brackets: "
+        f"{100 * b.get('level', LEVEL):.0f} % stride-block bootstrap intervals (blocks of {b.get('block')} "
+        f"strides, {b.get('n_boot')} resamples)",
         "",
         "| test speed | model | loss | rms x (m) | rms y (m) | rms θ (rad) | strides | L pred (m) | L true (m) "
         "| captured |",
@@ -313,14 +531,34 @@ def table(summary: dict[str, Any]) -> str:
     ]
     for s, rows in summary["test_speeds"].items():
         for name, r in rows.items():
-            shown = MODEL_LABELS.get(name, name)
             lines.append(
-                f"| {s} m/s | {shown} | {r['loss']:.2f} | {r['rms_x']:.3f} | {r['rms_y']:.3f} | "
+                f"| {s} m/s | {_label(name)} | {_ci(r, 'loss', '.2f')} | {r['rms_x']:.3f} | {r['rms_y']:.3f} | "
                 f"{r['rms_theta']:.3f} | {r['n_strides']} | {r['stride_length_pred']:.3f} | "
-                f"{r['stride_length_true']:.3f} | {r['captured']:.2f} |"
+                f"{r['stride_length_true']:.3f} | {_ci(r, 'captured', '.2f')} |"
             )
+    if any(summary.get("differences", {}).values()):
+        lines += ["", "| test speed | difference | loss | P(Δloss ≥ 0) | captured |", "|---|---|---:|---:|---:|"]
+        for s, diffs in summary["differences"].items():
+            for d in diffs.values():
+                lines.append(
+                    f"| {s} m/s | {_label(d['a'])} − {_label(d['b'])} | {_ci(d, 'loss', '.2f')} | "
+                    f"{d['p_loss_ge_0']:.3f} | {_ci(d, 'captured', '.2f')} |"
+                )
+    if summary.get("seeds"):
+        rs = summary["random_states"]
+        lines += [
+            "",
+            f"| model | test speed | loss (random_state {', '.join(map(str, rs))}) | captured |",
+            "|---|---|---|---|",
+        ]
+        for row, per in summary["seeds"].items():
+            for s, v in per.items():
+                lines.append(
+                    f"| {_label(row)} | {s} m/s | {' / '.join(f'{x:.2f}' for x in v['loss'])} | "
+                    f"{' / '.join(f'{100 * x:.0f} %' for x in v['captured'])} |"
+                )
     lines += ["", "| model | configuration |", "|---|---|"]
-    lines += [f"| {MODEL_LABELS.get(m, m)} | {v['configuration']} |" for m, v in summary["models"].items()]
+    lines += [f"| {_label(m)} | {v['configuration']} |" for m, v in summary["models"].items()]
     return "\n".join(lines)
 
 
@@ -329,12 +567,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         prog="python -m agbr_rerun.experiments.real_runner", description=__doc__.split("\n")[0]
     )
     ap.add_argument("data_dir", help="folder with the runner's tables (../shared/data/gait)")
-    ap.add_argument("-o", "--output", help="summary JSON to write")
+    ap.add_argument("-o", "--output", help="summary JSON to write (its figures: agbr report OUTPUT -o DIR)")
     ap.add_argument("--rows", help="comma-separated model rows (default all)")
+    ap.add_argument(
+        "--random-states",
+        default=",".join(map(str, RANDOM_STATES)),
+        help="comma-separated random_states of the mixture rows; the first gives the table (default %(default)s)",
+    )
+    ap.add_argument("--boot", type=int, default=N_BOOT, help="bootstrap resamples (default %(default)s)")
+    ap.add_argument("--block", type=int, default=BLOCK, help="strides per bootstrap block (default %(default)s)")
     args = ap.parse_args(argv)
     try:
+        states = [int(x) for x in args.random_states.split(",")]
+    except ValueError:
+        print(f"real_runner: error: --random-states must be integers, got {args.random_states!r}", file=sys.stderr)
+        return 2
+    try:
         summary = run_real_runner(
-            args.data_dir, args.rows.split(",") if args.rows else None, progress=lambda m: print(m, file=sys.stderr)
+            args.data_dir,
+            args.rows.split(",") if args.rows else None,
+            progress=lambda m: print(m, file=sys.stderr),
+            random_states=states,
+            n_boot=args.boot,
+            block=args.block,
         )
     except AgbrError as exc:
         print(f"real_runner: error: {exc}", file=sys.stderr)
