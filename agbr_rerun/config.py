@@ -14,8 +14,15 @@ MODEL_LABELS: dict[str, str] = {"phase": "Phase", "geometric": "Geometric", "gbr
 
 #: one colour per model in every figure and recording view (matplotlib's tab10: blue, orange, green, red)
 MODEL_COLORS: dict[str, str] = {"phase": "#1f77b4", "geometric": "#ff7f0e", "gbr": "#2ca02c", "agbr": "#d62728"}
-#: colours of what the models are compared with: the measured truth and the reference rows
-REFERENCE_COLORS: dict[str, str] = {"truth": "#000000", "mean": "#737373", "oracle": "#9467bd"}
+#: colours of what the models are compared with: the measured truth and the reference rows (the fair
+#: `train_mean` and `ridge`; `mean`, the test-set mean, and `oracle` use test data)
+REFERENCE_COLORS: dict[str, str] = {
+    "truth": "#000000",
+    "train_mean": "#8c564b",
+    "ridge": "#17becf",
+    "mean": "#737373",
+    "oracle": "#9467bd",
+}
 
 #: mixture components K when nothing else is said
 DEFAULT_COMPONENTS = 60

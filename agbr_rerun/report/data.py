@@ -3,13 +3,13 @@ and the experiment summary. Every figure saves its data beside its PNG (CSV or J
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 from scipy.stats import gaussian_kde
 
-from ..evaluate import COORDS
+from ..evaluate import COORDS, interval_coverage
 from ..pipeline import TrialPrediction
 from ..se2 import compose, integrate_body_velocity, stride_batch
 from .evaluation import EvalSet, experiment_summary
@@ -200,3 +200,54 @@ def motility_data(es: EvalSet) -> dict | None:
             "map_error": float(np.mean(rms / sd)),
         }
     return out
+
+
+# ---- calibration of the per-stride intervals -------------------------------------------------------
+
+#: the nominal central-interval levels of the calibration figure
+LEVELS: tuple[float, ...] = (0.5, 0.9)
+#: where a summary experiment carries held-out coverage of the training condition: `held_out` →
+#: {model: row with `coverage_<level %>_<coord>` keys and `n_strides`}
+HELD_OUT_KEY = "held_out"
+
+
+def _coverage_keys(row: Mapping) -> dict[str, list[float]] | None:
+    got = {f"{int(100 * lv)}": [row.get(f"coverage_{int(100 * lv)}_{c}") for c in COORDS] for lv in LEVELS}
+    return got if all(v is not None for vs in got.values() for v in vs) else None
+
+
+def calibration_data(summary: Mapping, sets: Sequence[EvalSet]) -> dict:
+    """Coverage of the nominal `LEVELS` central intervals pred ± z σ per coordinate (x, y, θ) and model.
+
+    Extrapolation sets: computed here from each test stride's predicted covariance (`disp_cov` of the
+    evaluation file, `evaluate.interval_coverage`). Held-out strides of the training condition: read from
+    the summary (`HELD_OUT_KEY` of each experiment) when the run computed them. Returns {"levels",
+    "coords", "panels": [{"experiment", "set", "kind" ("held-out" | "extrapolation"), "models": {model:
+    {"coverage": {"50": [x, y, θ], "90": [...]}, "n_strides"}}}]}; a model without covariances is left out."""
+    panels = []
+    exps = experiment_summary(summary)["experiments"]
+    for exp, e in exps.items():
+        held = e.get(HELD_OUT_KEY) or {}
+        models = {}
+        for m, row in held.items():
+            cov = _coverage_keys(row)
+            if cov is not None:
+                models[m] = {"coverage": cov, "n_strides": row.get("n_strides")}
+        if models:
+            panels.append({"experiment": exp, "set": "held-out training", "kind": "held-out", "models": models})
+    for es in sets:
+        models = {}
+        for m in es.models:
+            ps = es.predictions[m]
+            if any(p.disp_cov is None for p in ps):
+                continue
+            P, C, T = (np.concatenate([getattr(p, f) for p in ps]) for f in ("disp_pred", "disp_cov", "disp_true"))
+            ok = np.isfinite(P).all(axis=1) & np.isfinite(T).all(axis=1) & np.isfinite(C).all(axis=(1, 2))
+            if not ok.any():
+                continue
+            cov = interval_coverage(P[ok], C[ok], T[ok], LEVELS)
+            levels = {f"{int(100 * lv)}": cov[lv].tolist() for lv in LEVELS}
+            models[m] = {"coverage": levels, "n_strides": int(ok.sum())}
+        if models:
+            panels.append({"experiment": es.experiment, "set": es.test_set, "kind": "extrapolation", "models": models})
+    return {"levels": list(LEVELS), "coords": list(COORDS), "panels": panels}

@@ -30,13 +30,15 @@ if TYPE_CHECKING:
 
 EVALUATION_FILE = "evaluation.npz"
 FORMAT = "agbr-evaluation"
-#: the version `save` writes (3: examples' figure data in the metadata)
-FORMAT_VERSION = 3
-#: versions `load` reads (2 has no examples)
-READABLE_VERSIONS = (2, 3)
+#: the version `save` writes (3: examples' figure data in the metadata; 4: the stride covariances)
+FORMAT_VERSION = 4
+#: versions `load` reads (2 has no examples, 2 and 3 no `disp_cov`)
+READABLE_VERSIONS = (2, 3, 4)
 _FRAME_FIELDS = ("times", "pose", "v_body", "phase", "v_onestep", "v_rollout")
-_STRIDE_FIELDS = ("stride_starts", "disp_true", "disp_pred", "stride_valid")
+_STRIDE_FIELDS = ("stride_starts", "disp_true", "disp_pred", "stride_valid", "disp_cov")
 _FIELDS = _FRAME_FIELDS + _STRIDE_FIELDS + ("guard_fired",)
+#: fields an older file does not have (read as None)
+_NEWER_FIELDS = ("disp_cov",)
 
 
 @dataclass
@@ -149,7 +151,11 @@ def _prediction(z, prefix: str, model: str, absent: Sequence[str]) -> TrialPredi
     """A model's fields of one trial: its own array where it differs from the shared one, else shared."""
     shared = prefix.rsplit("|", 2)[0] + "|@"
     get = {
-        name: None if name in absent else z[prefix + name] if prefix + name in z.files else z[shared + name]
+        name: None
+        if name in absent or (name in _NEWER_FIELDS and shared + name not in z.files)
+        else z[prefix + name]
+        if prefix + name in z.files
+        else z[shared + name]
         for name in _FIELDS
     }
     return TrialPrediction(model_name=model, weights=None, **get)

@@ -11,10 +11,19 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Ellipse
 
-from ..config import MODEL_COLORS, REFERENCE_COLORS
+from ..config import MODEL_COLORS, MODEL_LABELS, REFERENCE_COLORS
 from ..config import MODEL_NAMES as MODEL_ORDER
 from ..evaluate import COORDS
-from .data import chained_paths, distribution_data, loss_rows, motility_data, stride_table, stride_window
+from ..experiments.references import REFERENCE_LABELS
+from .data import (
+    calibration_data,
+    chained_paths,
+    distribution_data,
+    loss_rows,
+    motility_data,
+    stride_table,
+    stride_window,
+)
 from .evaluation import EvalSet
 
 COLORS = {**MODEL_COLORS, **REFERENCE_COLORS}
@@ -47,9 +56,9 @@ def trajectory_figure(es: EvalSet, max_trials: int = 2, n_strides: int = 6) -> t
             if not len(paths) or not np.isfinite(paths).all():
                 continue
             flat = np.concatenate([paths, np.full((len(paths), 1, 3), np.nan)], axis=1).reshape(-1, 3)
-            ax.plot(flat[:, 0], flat[:, 1], color=COLORS.get(m), lw=1.4, label=m)
+            ax.plot(flat[:, 0], flat[:, 1], color=color_of(m), lw=1.4, label=m)
             ends = np.r_[paths[:1, 0], paths[:, -1]]
-            ax.plot(ends[:, 0], ends[:, 1], _MARKERS.get(m, "s"), color=COLORS.get(m), ms=5, mfc="none")
+            ax.plot(ends[:, 0], ends[:, 1], _MARKERS.get(m, "s"), color=color_of(m), ms=5, mfc="none")
         ax.set_aspect("equal", adjustable="datalim")
         span = f"strides {w[0]}–{w[-1]}" if len(w) else "no usable strides"
         name = Path(es.trials[t]).name
@@ -106,16 +115,47 @@ def distribution_figure(es: EvalSet) -> tuple[Figure, dict]:
     return fig, data
 
 
+#: the reference rows, in legend order: key → (line style, legend label); the last two use test data
+REFERENCE_STYLE: dict[str, tuple[str, str]] = {
+    "train_mean": ("-", "training mean stride (fair: training strides only)"),
+    "ridge": ("-.", "per-stride ridge (fair: training strides only)"),
+    "mean": ("--", "test-set mean (uses test data)"),
+    "oracle": (":", "oracle: true v_b (uses test data)"),
+}
+#: fixed colours of the named variant rows: a lighter tint of the family's for the paper's recipes, a
+#: colour of its own for the symmetry variant
+VARIANT_COLORS: dict[str, str] = {
+    "gbr:paper": "#98df8a",
+    "agbr:paper": "#ff9896",
+    "gbr:branching": "#bcbd22",
+    "agbr:symmetry": "#e377c2",
+}
+
+
+def color_of(name: str) -> str | None:
+    """The fixed colour of a model, variant row ("family:label") or reference; None lets matplotlib pick."""
+    return COLORS.get(name) or VARIANT_COLORS.get(name)
+
+
+def label_of(name: str) -> str:
+    """A row's display name: the model label, the variant as "A-GBR (symmetry)", or the reference's."""
+    family, sep, variant = name.partition(":")
+    if sep and family in MODEL_LABELS:
+        return f"{MODEL_LABELS[family]} ({variant})"
+    return MODEL_LABELS.get(name) or REFERENCE_LABELS.get(name, name)
+
+
 def loss_figure(summary: Mapping) -> tuple[Figure, list[dict]]:
-    """Bar chart of the per-stride loss per experiment/test set and model; the `mean` (2.12) and
-    `oracle` reference rows as dashed and dotted lines over each group (log axis when losses spread
-    over more than 20×)."""
+    """Bar chart of the per-stride loss per experiment/test set and model (variant rows included); the
+    reference rows (`REFERENCE_STYLE`) as horizontal lines over each group in their `REFERENCE_COLORS`, the
+    legend saying which use test data (log axis when losses spread over more than 20×)."""
     rows = loss_rows(summary)
     groups = list(dict.fromkeys((r["experiment"], r["test_set"]) for r in rows))
-    models = [m for m in MODEL_ORDER if any(r["model"] == m for r in rows)]
-    models += sorted({r["model"] for r in rows} - set(models) - {"mean", "oracle"})
+    names = {r["model"] for r in rows}
+    models = [m for m in MODEL_ORDER if m in names]
+    models += sorted(names - set(models) - set(REFERENCE_STYLE))
     get = {(r["experiment"], r["test_set"], r["model"]): r["loss"] for r in rows}
-    fig = Figure(figsize=(max(6.0, 1.6 * len(groups) * max(1, len(models)) / 2), 4.2), layout="constrained")
+    fig = Figure(figsize=(max(7.0, 0.45 * len(groups) * max(1, len(models)) + 3.5), 4.6), layout="constrained")
     ax = fig.subplots()
     w = 0.8 / max(1, len(models))
     vals = [v for v in get.values() if v is not None and np.isfinite(v) and v > 0]
@@ -123,24 +163,100 @@ def loss_figure(summary: Mapping) -> tuple[Figure, list[dict]]:
     for j, m in enumerate(models):
         xs = np.arange(len(groups)) - 0.4 + w * (j + 0.5)
         ys = np.array([get.get((g[0], g[1], m), np.nan) for g in groups], float)
-        ax.bar(xs, np.nan_to_num(ys, nan=0.0), w, color=COLORS.get(m), label=m)
+        ax.bar(xs, np.nan_to_num(ys, nan=0.0), w, color=color_of(m), label=label_of(m), edgecolor="white", lw=0.5)
         for x, y in zip(xs, ys):
             if np.isfinite(y):
                 ax.text(x, y, f"{y:.2f}", ha="center", va="bottom", fontsize=6, rotation=90 if len(models) > 4 else 0)
-    for ref, ls in (("mean", "--"), ("oracle", ":")):
+    for ref, (ls, label) in REFERENCE_STYLE.items():
+        drawn = False
         for i, g in enumerate(groups):
             y = get.get((g[0], g[1], ref))
-            if y is not None and np.isfinite(y):
+            if y is not None and np.isfinite(y) and (not log or y > 0):
                 ax.hlines(
-                    y, i - 0.45, i + 0.45, colors=COLORS[ref], linestyles=ls, lw=1.5, label=ref if i == 0 else None
+                    y,
+                    i - 0.47,
+                    i + 0.47,
+                    colors=REFERENCE_COLORS[ref],
+                    linestyles=ls,
+                    lw=3.0 if ls == "-" else 1.8,
+                    label=None if drawn else label,
                 )
+                drawn = True
     if log:
         ax.set_yscale("log")
     ax.set_xticks(np.arange(len(groups)), [f"{e}\n{t}" for e, t in groups])
+    ax.set_xlim(-0.5, len(groups) - 0.5)
     ax.set_ylabel("per-stride loss (0 = perfect)")
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    handles, labels = ax.get_legend_handles_labels()
+    ax.legend(
+        handles,
+        labels,
+        fontsize=7,
+        loc="upper left",
+        bbox_to_anchor=(1.0, 1.0),
+        title="bars: models; lines: references",
+        title_fontsize=7,
+    )
     ax.set_title("Per-stride loss per experiment, test set and model")
     return fig, rows
+
+
+def calibration_figure(summary: Mapping, sets) -> tuple[Figure, dict] | None:
+    """Coverage of the nominal 50 % and 90 % central intervals (rows) per coordinate x, y, θ (groups) and
+    model (bars), one column per held-out or extrapolation set (`data.calibration_data`); the nominal
+    level as a black dashed line, ±5 points of it shaded. None when no model has covariances."""
+    data = calibration_data(summary, sets)
+    panels = data["panels"]
+    if not panels:
+        return None
+    names = list(dict.fromkeys(m for p in panels for m in p["models"]))
+    models = [m for m in MODEL_ORDER if m in names] + [m for m in names if m not in MODEL_ORDER]
+    fig = Figure(figsize=(max(7.0, 2.6 * len(panels) + 1.8), 5.6), layout="constrained")
+    axes = fig.subplots(len(data["levels"]), len(panels), squeeze=False, sharey="row")
+    w = 0.8 / max(1, len(models))
+    for r, level in enumerate(data["levels"]):
+        key, nominal = f"{int(100 * level)}", 100 * level
+        for c, panel in enumerate(panels):
+            ax = axes[r, c]
+            ax.axhspan(nominal - 5, nominal + 5, color="0.9", zorder=0)
+            ax.axhline(nominal, color="black", ls="--", lw=1.0, zorder=1)
+            for j, m in enumerate(models):
+                got = panel["models"].get(m)
+                if got is None:
+                    continue
+                xs = np.arange(3) - 0.4 + w * (j + 0.5)
+                ax.bar(xs, 100 * np.asarray(got["coverage"][key]), w, color=color_of(m), label=label_of(m), zorder=2)
+            ax.set_xticks(np.arange(3), ["x", "y", "θ"])
+            ax.set_ylim(0, 100 if level < 0.75 else 105)
+            ax.tick_params(labelsize=7)
+            n = sorted({v["n_strides"] for v in panel["models"].values() if v.get("n_strides") is not None})
+            if r == 0:
+                kind = "held-out, training condition" if panel["kind"] == "held-out" else "extrapolation"
+                strides = (
+                    f"{n[0]} strides" if len(n) == 1 else "strides " + "–".join(map(str, (n[0], n[-1]))) if n else ""
+                )
+                ax.set_title(f"{panel['experiment']} / {panel['set']}\n({kind}; {strides})", fontsize=8)
+            if c == 0:
+                ax.set_ylabel(f"coverage of the {nominal:.0f} % interval (%)", fontsize=8)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    for ax in axes.flat:  # a model missing from the first panel still gets its legend entry
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    fig.legend(
+        handles,
+        labels,
+        loc="outside right upper",
+        fontsize=7,
+        title="dashed: nominal;\ngrey: ±5 points",
+        title_fontsize=7,
+    )
+    title = "Calibration: share of strides whose truth lies in the predicted interval, per coordinate"
+    if not any(p["kind"] == "held-out" for p in panels):
+        title += "\n(no held-out coverage of the training condition in this evaluation: extrapolation sets only)"
+    fig.suptitle(title)
+    return fig, data
 
 
 def branching_figure(data: Mapping[str, Any]) -> tuple[Figure, Mapping[str, Any]]:
@@ -198,7 +314,7 @@ def motility_figure(es: EvalSet, max_points: int = 3000) -> tuple[Figure, dict] 
         ok = ok[:: max(1, len(ok) // max_points)]
         for k in range(3):
             ax = axes[r, k]
-            ax.plot(tv[ok, k], v1[ok, k], ".", ms=1.5, alpha=0.4, color=COLORS.get(m), rasterized=True)
+            ax.plot(tv[ok, k], v1[ok, k], ".", ms=1.5, alpha=0.4, color=color_of(m), rasterized=True)
             lo, hi = np.percentile(tv[ok, k], [0.5, 99.5]) if len(ok) else (0.0, 1.0)
             ax.plot([lo, hi], [lo, hi], color="black", lw=0.8)
             ax.set_xlim(lo - 0.1 * (hi - lo), hi + 0.1 * (hi - lo))
@@ -208,4 +324,128 @@ def motility_figure(es: EvalSet, max_points: int = 3000) -> tuple[Figure, dict] 
             ax.set_ylabel(f"predicted {labels[k]}", fontsize=8)
             ax.tick_params(labelsize=7)
     fig.suptitle(f"{es.experiment} / {es.test_set}: motility map, predicted vs true v_b on test frames")
+    return fig, data
+
+
+# ---- the real runner (experiments.real_runner's summary) ------------------------------------------------
+
+#: the runner's speeds: colour and marker (the training speed neutral)
+SPEED_STYLE: dict[str, tuple[str, str]] = {"2.5": ("#4575b4", "o"), "3.5": ("#737373", "s"), "4.5": ("#d73027", "^")}
+
+
+def _runner_rows(summary: Mapping) -> list[str]:
+    rows = list(summary["strides"][summary["train"]])
+    return [r for r in rows if r not in REFERENCE_STYLE] + [r for r in rows if r == "ridge"]
+
+
+def _lengths(rec: Mapping) -> tuple[np.ndarray, np.ndarray]:
+    t, p = np.asarray(rec["true"], float).reshape(-1, 3), np.asarray(rec["pred"], float).reshape(-1, 3)
+    return np.hypot(t[:, 0], t[:, 1]), np.hypot(p[:, 0], p[:, 1])
+
+
+def runner_stride_length_figure(summary: Mapping) -> tuple[Figure, dict]:
+    """The real runner: per model (panels), predicted vs true stride length of every stride at each speed
+    (colours; big markers the means), the identity line and the training mean stride length (the
+    `train_mean` reference's prediction). Titles give the fraction of the speed change captured with its
+    bootstrap interval."""
+    rows = _runner_rows(summary)
+    speeds = list(summary["strides"])
+    base = float(summary["train_stride_length"])
+    ncol = min(3, len(rows))
+    nrow = -(-len(rows) // ncol)
+    fig = Figure(figsize=(3.6 * ncol + 0.6, 3.5 * nrow + 0.6), layout="constrained")
+    axes = fig.subplots(nrow, ncol, squeeze=False, sharex=True, sharey=True)
+    data: dict[str, Any] = {"train_stride_length": base, "rows": {}}
+    every = [v for s in speeds for r in rows for v in np.concatenate(_lengths(summary["strides"][s][r]))]
+    lo, hi = (min(every), max(every)) if every else (0.0, 1.0)
+    pad = 0.06 * (hi - lo)
+    lim = (lo - pad, hi + pad)
+    for ax, row in zip(axes.flat, rows):
+        ax.plot(lim, lim, color="black", lw=0.8, label="identity (perfect)")
+        ax.axhline(base, color=REFERENCE_COLORS["train_mean"], lw=1.6, ls="-", label="training mean stride")
+        data["rows"][row] = {}
+        for s in speeds:
+            lt, lp = _lengths(summary["strides"][s][row])
+            col, mk = SPEED_STYLE.get(s, ("0.4", "o"))
+            tag = " (train)" if s == summary["train"] else ""
+            ax.plot(lt, lp, mk, color=col, ms=3.5, alpha=0.55, mfc="none", mew=0.8, label=f"{s} m/s{tag}")
+            if len(lt):
+                ax.plot(lt.mean(), lp.mean(), mk, color=col, ms=10, mec="black", mew=1.0)
+            data["rows"][row][s] = {"true": lt.tolist(), "pred": lp.tolist()}
+        caps = []
+        for s in summary["tests"]:
+            r = summary["test_speeds"][s].get(row, {})
+            if "captured" in r:
+                ci = r.get("captured_ci")
+                caps.append(
+                    f"{s}: {100 * r['captured']:.0f} %" + (f" [{100 * ci[0]:.0f}, {100 * ci[1]:.0f}]" if ci else "")
+                )
+        ax.set_title(f"{label_of(row)}\ncaptured {'; '.join(caps)}", fontsize=8, color=color_of(row) or "black")
+        ax.set_xlim(lim)
+        ax.set_ylim(lim)
+        ax.set_aspect("equal")
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("true stride length (m)", fontsize=8)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("predicted stride length (m)", fontsize=8)
+    for ax in list(axes.flat)[len(rows) :]:
+        ax.set_visible(False)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside right upper", fontsize=7, title="big markers: means", title_fontsize=7)
+    fig.suptitle(
+        f"Real runner, trained at {summary['train']} m/s: predicted vs true stride length of each stride", fontsize=10
+    )
+    return fig, data
+
+
+def runner_residual_figure(summary: Mapping) -> tuple[Figure, dict]:
+    """The real runner's per-stride residuals (prediction − truth) of x, y, θ (rows) at each speed
+    (columns) against the stride's start time, one line per model in its colour, the training mean
+    stride's (the fair reference) dashed."""
+    rows = _runner_rows(summary)
+    rows = [r for r in rows if r != "ridge"] + ["train_mean"]
+    speeds = list(summary["strides"])
+    fig = Figure(figsize=(4.2 * len(speeds) + 1.8, 7.2), layout="constrained")
+    axes = fig.subplots(3, len(speeds), squeeze=False, sharey="row")
+    data: dict[str, Any] = {}
+    for c, s in enumerate(speeds):
+        data[s] = {}
+        for row in rows:
+            rec = summary["strides"][s].get(row)
+            if rec is None:
+                continue
+            t = np.asarray(rec["t_start"], float)
+            res = np.asarray(rec["pred"], float).reshape(-1, 3) - np.asarray(rec["true"], float).reshape(-1, 3)
+            data[s][row] = {"stride": rec["stride"], "t_start": t.tolist(), "residual": res.tolist()}
+            # no line across strides left out (a stride spanning a marker gap): a NaN point breaks it
+            cut = np.flatnonzero(np.diff(np.asarray(rec["stride"], int)) > 1) + 1
+            t, res = np.insert(t, cut, np.nan), np.insert(res, cut, np.nan, axis=0)
+            ref = row in REFERENCE_STYLE
+            for k in range(3):
+                axes[k, c].plot(
+                    t,
+                    res[:, k],
+                    "--" if ref else "-",
+                    marker=None if ref else ".",
+                    ms=3,
+                    lw=1.6 if ref else 1.0,
+                    color=color_of(row),
+                    label=label_of(row),
+                )
+        tag = " (training trial, in-sample)" if s == summary["train"] else " (test)"
+        axes[0, c].set_title(f"{s} m/s{tag}", fontsize=9)
+        axes[-1, c].set_xlabel("stride start (s)", fontsize=8)
+    for k, c in enumerate(COORDS):
+        axes[k, 0].set_ylabel(f"residual {c} ({UNITS[c]})", fontsize=8)
+        for ax in axes[k]:
+            ax.axhline(0, color="black", lw=0.7)
+            ax.tick_params(labelsize=7)
+            ax.grid(alpha=0.3)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside right upper", fontsize=7)
+    fig.suptitle(
+        "Real runner: per-stride residuals, prediction − measured displacement (stride-start frame)", fontsize=10
+    )
     return fig, data
