@@ -72,14 +72,14 @@ def _preds(run, ts, model):
 def test_every_figure_is_a_sensible_png(run):
     names = {f["name"] for f in run["index"]}
     want = {f"{kind}_bigant_{ts}" for kind in ("trajectories", "distributions", "motility") for ts in SETS}
-    assert names == want | {"loss", "branching"}
+    assert names == want | {"loss", "branching", "calibration"}
     for f in run["index"]:
         png = run["out"] / f["png"]
         w, h = _png_size(png)
         assert 500 <= w <= 3000 and 300 <= h <= 3000, (f["png"], w, h)
         assert png.stat().st_size > 20_000  # a drawn figure, not an empty canvas
         assert (run["out"] / f["data"]).stat().st_size > 100
-    assert "wrote 8 figures" in run["res"].stdout
+    assert "wrote 9 figures" in run["res"].stdout
 
 
 def test_the_report_needs_neither_the_simulator_nor_the_examples(run):
@@ -240,6 +240,7 @@ def test_evaluation_file_round_trips(run):
     for (exp, ts, model), preds in run["result"].predictions.items():
         (q,) = ev.sets[(exp, ts)].predictions[model]
         for name in (
+            "disp_cov",
             "times",
             "pose",
             "v_body",
@@ -324,3 +325,77 @@ def test_a_model_without_predictions_leaves_the_others_drawn(run):
     assert len(report.stride_window(es, 0, 6)) == 6
     assert len(fig.axes[0].lines) == 2 + 2 * 3  # measured path + its markers, path + markers per model
     report.distribution_figure(es)
+
+
+def test_calibration_data_is_the_coverage_of_the_stride_covariances(run):
+    from scipy.stats import norm
+
+    d = json.loads((run["out"] / "calibration.json").read_text())
+    assert d["levels"] == [0.5, 0.9] and d["coords"] == ["x", "y", "theta"]
+    panels = {(p["experiment"], p["set"]): p for p in d["panels"]}
+    assert set(panels) == {("bigant", ts) for ts in SETS}  # no held-out rows in this summary
+    for ts in SETS:
+        for model in MODELS:
+            (p,) = _preds(run, ts, model)
+            ok = np.isfinite(p.disp_pred).all(1) & np.isfinite(p.disp_true).all(1)
+            sd = np.sqrt(np.diagonal(p.disp_cov[ok], axis1=1, axis2=2))
+            z = np.abs(p.disp_true[ok] - p.disp_pred[ok]) / sd
+            got = panels[("bigant", ts)]["models"][model]
+            assert got["n_strides"] == ok.sum() > 20
+            for level in (0.5, 0.9):
+                want = (z <= norm.ppf(0.5 + level / 2)).mean(axis=0)
+                np.testing.assert_allclose(got["coverage"][f"{int(100 * level)}"], want, rtol=1e-12)
+
+
+def test_held_out_coverage_from_the_summary_is_a_panel_of_its_own(run):
+    from agbr_rerun.report.data import calibration_data
+
+    ev = report.Evaluation.load(run["ev"] / report.EVALUATION_FILE)
+    summary = json.loads(json.dumps(ev.summary))
+    row = {f"coverage_{lv}_{c}": 0.1 * i for i, (lv, c) in enumerate((a, b) for a in (50, 90) for b in "xy")}
+    row |= {"coverage_50_theta": 0.5, "coverage_90_theta": 0.9, "n_strides": 40}
+    summary["experiments"]["bigant"]["held_out"] = {"gbr": row, "phase": {"n_strides": 3}}  # phase: no coverage
+    d = calibration_data(summary, list(ev.sets.values()))
+    held = d["panels"][0]
+    assert held["kind"] == "held-out" and held["experiment"] == "bigant" and list(held["models"]) == ["gbr"]
+    assert held["models"]["gbr"]["coverage"] == {"50": [0.0, 0.1, 0.5], "90": [0.2, 0.30000000000000004, 0.9]}
+    fig, _ = report.figures.calibration_figure(summary, list(ev.sets.values()))
+    assert len(fig.axes) == 2 * (1 + len(SETS))
+
+
+def test_references_are_lines_not_bars(run):
+    from agbr_rerun.config import REFERENCE_COLORS
+
+    fig, rows = report.loss_figure(run["result"].summary)
+    ax = fig.axes[0]
+    bar_labels = {c.get_label() for c in ax.containers}
+    assert bar_labels == {"Phase", "Geometric", "GBR", "A-GBR"}
+    refs = {r["model"] for r in rows} - set(MODELS)
+    assert refs == {"train_mean", "ridge", "mean", "oracle"}
+    legend = [t.get_text() for t in ax.get_legend().get_texts()]
+    lines = {lc.get_label(): lc for lc in ax.collections}
+    for ref, uses_test in (("train_mean", False), ("ridge", False), ("mean", True), ("oracle", True)):
+        (label,) = [t for t in legend if t == report.figures.REFERENCE_STYLE[ref][1]]
+        assert ("uses test data" in label) is uses_test
+        color = lines[label].get_colors()[0]
+        np.testing.assert_allclose(color[:3], matplotlib_rgb(REFERENCE_COLORS[ref]))
+    assert len(set(REFERENCE_COLORS.values())) == len(REFERENCE_COLORS)
+
+
+def matplotlib_rgb(hex_color):
+    from matplotlib.colors import to_rgb
+
+    return to_rgb(hex_color)
+
+
+def test_an_evaluation_file_of_version_3_reads_without_covariances(run, tmp_path):
+    with np.load(run["ev"] / report.EVALUATION_FILE) as z:
+        arrays = {k: z[k] for k in z.files if not k.endswith("disp_cov")}
+    meta = json.loads(str(arrays["__meta__"]))
+    meta["version"] = 3
+    arrays["__meta__"] = np.array(json.dumps(meta))
+    np.savez(tmp_path / "evaluation.npz", **arrays)
+    ev = report.Evaluation.load(tmp_path / "evaluation.npz")
+    (p,) = ev.sets[("bigant", "lower")].predictions["gbr"]
+    assert p.disp_cov is None and p.disp_pred.shape[1] == 3
+    assert [f.name for f in report.write_report(ev, tmp_path / "out", branching=False) if f.name == "calibration"] == []

@@ -13,7 +13,15 @@ evaluation file.
 
 from __future__ import annotations
 
-from .data import chained_paths, distribution_data, loss_rows, motility_data, stride_table, stride_window
+from .data import (
+    calibration_data,
+    chained_paths,
+    distribution_data,
+    loss_rows,
+    motility_data,
+    stride_table,
+    stride_window,
+)
 from .evaluation import (
     EVALUATION_FILE,
     FORMAT_VERSION,
@@ -24,9 +32,19 @@ from .evaluation import (
     resolve_source,
     save_evaluation,
 )
-from .figures import COLORS, branching_figure, distribution_figure, loss_figure, motility_figure, trajectory_figure
+from .figures import (
+    COLORS,
+    branching_figure,
+    calibration_figure,
+    distribution_figure,
+    loss_figure,
+    motility_figure,
+    runner_residual_figure,
+    runner_stride_length_figure,
+    trajectory_figure,
+)
 from .markdown import ReportFigure, report_markdown
-from .writer import write_report
+from .writer import runner_summary, write_report, write_runner_report
 
 __all__ = [
     "COLORS",
@@ -36,6 +54,8 @@ __all__ = [
     "Evaluation",
     "ReportFigure",
     "branching_figure",
+    "calibration_data",
+    "calibration_figure",
     "chained_paths",
     "distribution_data",
     "distribution_figure",
@@ -47,9 +67,13 @@ __all__ = [
     "motility_figure",
     "report_markdown",
     "resolve_source",
+    "runner_residual_figure",
+    "runner_stride_length_figure",
+    "runner_summary",
     "save_evaluation",
     "stride_table",
     "stride_window",
     "trajectory_figure",
     "write_report",
+    "write_runner_report",
 ]
