@@ -22,8 +22,8 @@ needs_gait = pytest.mark.skipif(
 def runner():
     from agbr_rerun.experiments.real_runner import run_real_runner
 
-    # the fast rows; the mixture rows are the script's (docs/real-data.md has their numbers)
-    return run_real_runner(GAIT, rows=["geometric"])
+    # the fast rows; the mixture rows are the script's and tests/test_results.py's
+    return run_real_runner(GAIT, rows=["phase", "geometric"], random_states=[0], n_boot=400)
 
 
 @needs_gait
@@ -50,7 +50,7 @@ def test_fraction_captured_is_the_stated_ratio(runner):
         for r in runner["test_speeds"][s].values():
             assert np.isclose(r["captured"], (r["stride_length_pred"] - base) / (r["stride_length_true"] - base))
         # the training mean stride predicts the training stride: it captures nothing of the change
-        assert abs(runner["test_speeds"][s]["training mean"]["captured"]) < 0.05
+        assert abs(runner["test_speeds"][s]["train_mean"]["captured"]) < 0.05
 
 
 @needs_gait
@@ -67,3 +67,62 @@ def test_fit_and_annotate_real_files(name, tmp_path):
     assert ann.returncode == 0 and "Traceback" not in ann.stderr, ann.stderr
     rrds = list((tmp_path / "rrd").glob("*.rrd"))
     assert len(rrds) == 1 and rrds[0].stat().st_size > 10_000
+
+
+@needs_gait
+def test_bootstrap_intervals_and_paired_differences(runner):
+    from agbr_rerun.evaluate import stride_loss
+    from agbr_rerun.experiments.real_runner import block_indices, bootstrap_speed
+
+    base = runner["train_stride_length"]
+    for s in runner["tests"]:
+        for name, r in runner["test_speeds"][s].items():
+            lo, hi = r["loss_ci"]
+            assert lo < r["loss"] < hi, (s, name, r)
+            clo, chi = r["captured_ci"]
+            assert clo <= r["captured"] <= chi
+        # the per-stride numbers are the table's: the loss recomputed from them
+        st = runner["strides"][s]
+        T = np.asarray(st["geometric"]["true"])
+        for name in ("phase", "geometric", "train_mean", "ridge"):
+            P = np.asarray(st[name]["pred"])
+            assert np.allclose(np.asarray(st[name]["true"]), T)
+            assert stride_loss(P, T) == pytest.approx(runner["test_speeds"][s][name]["loss"], rel=1e-12)
+        # a difference of a row with itself is exactly 0 in every resample
+        P = {n: np.asarray(st[n]["pred"]) for n in ("geometric", "train_mean")}
+        P["agbr"] = P["geometric"]
+        d = bootstrap_speed(P, T, base, n_boot=200)["differences"]["agbr − geometric"]
+        assert d["loss"] == 0 and d["loss_ci"] == [0.0, 0.0] and d["captured_ci"] == [0.0, 0.0]
+        # Geometric is worse than the training mean stride at both speeds, the interval excludes 0
+        d = bootstrap_speed(P, T, base, n_boot=400)["differences"]["agbr − train_mean"]
+        assert d["loss_ci"][0] > 0
+    idx = block_indices(12, 5, 50, np.random.default_rng(0))
+    assert idx.shape == (50, 12) and idx.min() >= 0 and idx.max() <= 11
+    # blocks of 5 consecutive strides: within a block each index is the previous + 1
+    assert (np.diff(idx[:, :5], axis=1) == 1).all() and (np.diff(idx[:, 5:10], axis=1) == 1).all()
+
+
+@needs_gait
+def test_runner_report_figures(runner, tmp_path):
+    import json
+
+    (tmp_path / "runner.json").write_text(json.dumps(runner))
+    res = run_agbr("report", tmp_path / "runner.json", "-o", tmp_path / "rep")
+    assert res.returncode == 0 and "wrote 2 figures" in res.stdout, res.stderr
+    index = json.loads((tmp_path / "rep" / "report.json").read_text())
+    assert [f["name"] for f in index] == ["runner_stride_length", "runner_residuals"]
+    for f in index:
+        assert (tmp_path / "rep" / f["png"]).stat().st_size > 30_000
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "| 2.5 m/s | Geometric |" in md and "runner_residuals.png" in md
+    lengths = json.loads((tmp_path / "rep" / "runner_stride_length.json").read_text())
+    for s in ("2.5", "3.5", "4.5"):
+        true = np.hypot(*np.asarray(runner["strides"][s]["geometric"]["true"])[:, :2].T)
+        np.testing.assert_allclose(lengths["rows"]["geometric"][s]["true"], true)
+    mean_pred = np.mean(lengths["rows"]["geometric"]["4.5"]["pred"])
+    assert mean_pred == pytest.approx(runner["test_speeds"]["4.5"]["geometric"]["stride_length_pred"], rel=1e-12)
+    # a runner summary without the per-stride numbers is a one-line error, not a traceback
+    bare = {k: v for k, v in runner.items() if k != "strides"}
+    (tmp_path / "bare.json").write_text(json.dumps(bare))
+    res = run_agbr("report", tmp_path / "bare.json", "-o", tmp_path / "rep2")
+    assert res.returncode == 2 and "strides" in res.stderr and "Traceback" not in res.stderr
