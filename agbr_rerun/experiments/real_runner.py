@@ -35,6 +35,7 @@ Run: ``python -m agbr_rerun.experiments.real_runner ../shared/data/gait -o out/r
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -52,6 +53,7 @@ from ..models._common import Interval, NumberArray
 from ..models.gbr import GBR
 from ..pipeline import MotilityPipeline, TrialPrediction
 from ..references import StrideRidge, stride_features, training_mean
+from ..trial import Trial
 from .protocol import PROTOCOL, Variant
 from .references import REFERENCE_LABELS
 
@@ -357,12 +359,14 @@ def run_real_runner(
     random_states: Sequence[int] = RANDOM_STATES,
     n_boot: int = N_BOOT,
     block: int = BLOCK,
+    seconds: float | None = None,
 ) -> dict[str, Any]:
     """Fit every row on the 3.5 m/s trial and predict the 2.5 and 4.5 m/s strides (module docstring).
 
     data_dir: the folder with the `TRIALS` files. rows: a subset of the model rows (default all).
     random_states: of the mixture rows; the first gives the table, the bootstrap and the figures' strides,
-    all of them `seeds`. n_boot, block: the stride-block bootstrap (0 resamples: none).
+    all of them `seeds`. n_boot, block: the stride-block bootstrap (0 resamples: none). seconds: use only
+    the first `seconds` of every trial (None: all 30 s).
     Returns the JSON-able summary: per trial the estimated belt and the phase quality, per model its
     configuration, per test speed {row: loss (+ CI), rms, strides, mean stride lengths, captured (+ CI)},
     per test speed the paired `differences`, `seeds`, and `strides` {speed: {row: per-stride numbers}}.
@@ -372,7 +376,7 @@ def run_real_runner(
     say = progress or (lambda msg: None)
     t0 = time.perf_counter()
     root = Path(data_dir)
-    trials = {s: read_trial(root / f, units=UNITS) for s, f in TRIALS.items()}
+    trials = {s: _first_seconds(read_trial(root / f, units=UNITS), seconds) for s, f in TRIALS.items()}
     front = MotilityPipeline("phase", body_markers=list(BODY_MARKERS), treadmill="auto")
     front.fit_layout([trials[TRAIN_SPEED]])
     kins = {s: front.kinematics(t) for s, t in trials.items()}
@@ -387,6 +391,7 @@ def run_real_runner(
     tests = [s for s in TRIALS if s != TRAIN_SPEED]
     summary: dict[str, Any] = {
         "data": str(root),
+        "seconds_used": seconds,
         "train": TRAIN_SPEED,
         "tests": tests,
         "body": list(BODY_MARKERS),
@@ -479,6 +484,23 @@ def run_real_runner(
     summary["seeds"] = seeds
     summary["seconds"] = round(time.perf_counter() - t0, 1)
     return summary
+
+
+def _first_seconds(trial: Trial, seconds: float | None) -> Trial:
+    """The trial's first `seconds` (all of it for None)."""
+    if seconds is None:
+        return trial
+    if seconds <= 0:
+        raise ModelError(f"the runner's seconds must be positive, got {seconds!r}")
+    n = int(np.searchsorted(trial.times, trial.times[0] + seconds))
+    return dataclasses.replace(
+        trial,
+        times=trial.times[:n],
+        markers=trial.markers[:n],
+        bodies={k: v[:n] for k, v in trial.bodies.items()},
+        events=[e for e in trial.events if e.frame < n],
+        analog=None,
+    )
 
 
 def _check_same_strides(fitted: dict[str, Any]) -> None:
