@@ -56,13 +56,14 @@ def test_summary_json(demo):
     assert len(paths["models"]) == 4 and len(paths["rrd"]) == 2
     assert all(Path(p).is_file() for key in ("models", "rrd", "mcap", "figures") for p in paths[key])
     assert len(paths["mcap"]) >= 3
-    # the report, drawn from the evaluation file: 3 figures per test set, the loss and the branching example
+    # the report, drawn from the evaluation file: 3 figures per test set, the loss, the calibration and the
+    # branching example
     assert Path(paths["report"]) == demo["out"] / "report" / "report.md" and Path(paths["report"]).is_file()
     assert sorted(Path(p).name for p in paths["figures"]) == sorted(
         [f"{kind}_bigant_{ts}.png" for kind in ("trajectories", "distributions", "motility") for ts in sets]
-        + ["loss.png", "branching.png"]
+        + ["loss.png", "calibration.png", "branching.png"]
     )
-    assert f"report: {paths['report']} (8 figures)" in demo["res"].stdout
+    assert f"report: {paths['report']} (9 figures)" in demo["res"].stdout
 
 
 def test_stdout_has_table_and_exact_rerun_command(demo):
