@@ -32,6 +32,20 @@ UNITS = {"x": "m", "y": "m", "theta": "rad"}
 _MARKERS = {"truth": "^", "phase": "o", "geometric": "o", "gbr": "D", "agbr": "D"}
 
 
+def _frame(xy: np.ndarray, margin: float = 0.75) -> tuple[tuple[float, float], tuple[float, float]]:
+    """Square x and y limits around a path (N, 2): centred on its bounding box, side (1 + 2 `margin`) × the
+    box's larger side."""
+    lo, hi = np.nanmin(xy, axis=0), np.nanmax(xy, axis=0)
+    mid, half = (lo + hi) / 2, (0.5 + margin) * max(float(np.max(hi - lo)), 1e-3)
+    return (mid[0] - half, mid[0] + half), (mid[1] - half, mid[1] + half)
+
+
+def _inside(xy: np.ndarray, frame) -> bool:
+    ok = np.isfinite(xy).all(axis=1)
+    (x0, x1), (y0, y1) = frame
+    return bool(np.all((xy[ok, 0] >= x0) & (xy[ok, 0] <= x1) & (xy[ok, 1] >= y0) & (xy[ok, 1] <= y1)))
+
+
 def trajectory_figure(es: EvalSet, max_trials: int = 2, n_strides: int = 6) -> tuple[Figure, list[dict]]:
     """The paper's trajectory plot, one panel per test trial (at most `max_trials`): over `n_strides`
     consecutive strides, the measured body path (thick, triangles at every stride start: the same phase
@@ -45,21 +59,30 @@ def trajectory_figure(es: EvalSet, max_trials: int = 2, n_strides: int = 6) -> t
     for t, ax in enumerate(axes):
         w = windows[t]
         p0 = es.predictions[es.models[0]][t]
+        frame = None
         if len(w):
             starts = np.asarray(p0.stride_starts, int)
             a, b = starts[w[0]], starts[w[-1] + 1]
             marks = np.r_[starts[w], b - 1]
             ax.plot(p0.pose[a:b, 0], p0.pose[a:b, 1], color=COLORS["truth"], lw=3, alpha=0.5, label="measured")
             ax.plot(p0.pose[marks, 0], p0.pose[marks, 1], _MARKERS["truth"], color=COLORS["truth"], ms=6)
+            frame = _frame(p0.pose[a:b, :2])
         for m in es.models:
             paths = chained_paths(es.predictions[m][t], w)
             if not len(paths) or not np.isfinite(paths).all():
                 continue
             flat = np.concatenate([paths, np.full((len(paths), 1, 3), np.nan)], axis=1).reshape(-1, 3)
-            ax.plot(flat[:, 0], flat[:, 1], color=color_of(m), lw=1.4, label=m)
+            out = frame is not None and not _inside(flat[:, :2], frame)
+            label = label_of(m) + (" (leaves the frame)" if out else "")
+            ax.plot(flat[:, 0], flat[:, 1], color=color_of(m), lw=1.4, label=label)
             ends = np.r_[paths[:1, 0], paths[:, -1]]
             ax.plot(ends[:, 0], ends[:, 1], _MARKERS.get(m, "s"), color=color_of(m), ms=5, mfc="none")
-        ax.set_aspect("equal", adjustable="datalim")
+        if frame is not None:  # framed on the measured path, so one diverging model does not hide the rest
+            ax.set_xlim(frame[0])
+            ax.set_ylim(frame[1])
+            ax.set_aspect("equal", adjustable="box")
+        else:
+            ax.set_aspect("equal", adjustable="datalim")
         span = f"strides {w[0]}–{w[-1]}" if len(w) else "no usable strides"
         name = Path(es.trials[t]).name
         ax.set_title(f"{name if len(name) <= 44 else '…' + name[-43:]}: {span}", fontsize=8)
