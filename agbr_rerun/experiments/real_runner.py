@@ -23,10 +23,10 @@ fraction per random_state.
 
 Models: the four families at the variants the protocol chose for the BigANT experiment (one training
 condition, extrapolation to another gait, like this one), the references (`train_mean`: the training mean
-stride; `ridge`: `references.StrideRidge`) and a symmetry-augmented GBR (row `SYMMETRY`): a principally
-kinematic system obeys v_b(r, βṙ) = β v_b(r, ṙ), so the training samples (v_b, r, ṙ) are copied as
-(βv_b, r, βṙ) over a range of β before a plain GBR fit. It is a variant of its own, beside the paper's
-A-GBR recipe.
+stride; `ridge`: `references.StrideRidge`) and the protocol's fixed A-GBR row `agbr:symmetry`
+(`AGBR(extrapolate="symmetry")`): a principally kinematic system obeys v_b(r, βṙ) = β v_b(r, ṙ), so the
+training samples (v_b, r, ṙ) are copied as (βv_b, r, βṙ), β log-uniform in `beta_range`, and one mixture
+is fitted on both. It is a variant of its own, beside the paper's A-GBR recipe.
 
 Run: ``python -m agbr_rerun.experiments.real_runner ../shared/data/gait -o out/runner.json``; its figures:
 ``agbr report out/runner.json -o out/report/runner``.
@@ -41,7 +41,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 
@@ -49,13 +49,12 @@ from ..atomic import atomic_open
 from ..config import DEFAULT_MAX_ITER, MIXTURES, MODEL_LABELS
 from ..errors import AgbrError, ModelError
 from ..evaluate import COORDS, residual_rms, stride_loss
-from ..models._common import Interval, NumberArray
-from ..models.gbr import GBR
 from ..pipeline import MotilityPipeline, TrialPrediction
 from ..references import StrideRidge, stride_features, training_mean
 from ..trial import Trial
 from .protocol import PROTOCOL, Variant
 from .references import REFERENCE_LABELS
+from .runner import model_config
 
 #: the runner's trials: belt speed (m/s, as the data set names it) → file in the gait folder
 TRIALS: dict[str, str] = {
@@ -70,10 +69,7 @@ BODY_MARKERS: tuple[str, ...] = ("R.ASIS", "L.ASIS", "R.PSIS", "L.PSIS")
 UNITS = "mm"
 #: the protocol experiment whose chosen variants the models use
 CHOSEN_FROM = "bigant"
-#: the symmetry variant's range of β (log-uniform) and augmenting-set size (× the training samples)
-SYMMETRY_BETA = (0.6, 1.6)
-SYMMETRY_ALPHA = 1.0
-#: the symmetry variant's row
+#: the symmetry variant: the protocol's fixed A-GBR row (`AGBR(extrapolate="symmetry")`, variants.json)
 SYMMETRY = "agbr:symmetry"
 #: the mixture rows' random_states: the first gives the main table, all of them the `seeds` spread
 RANDOM_STATES: tuple[int, ...] = (0, 1, 2)
@@ -94,90 +90,6 @@ PAIRS: tuple[tuple[str, str], ...] = (
 REFERENCE_ROWS: tuple[str, ...] = ("train_mean", "ridge")
 
 
-class SymmetryGBR(GBR):
-    """A GBR fitted on the training samples plus copies (βv_b, r, βṙ), β log-uniform in `beta_range`:
-    the scaling symmetry v_b(r, βṙ) = β v_b(r, ṙ) of a principally kinematic system, imposed by data.
-
-    alpha: augmenting samples per training sample (⌈α N⌉ copies of randomly drawn rows, each with its own β).
-    velocity_columns: indices into X of the ṙ columns (default: the second half of X = (r, ṙ)).
-    Other parameters as in `GBR`; `random_state` also draws the copies.
-    """
-
-    def __init__(
-        self,
-        n_components: int = 10,
-        slope: str = "conditional",
-        branching: bool = False,
-        *,
-        beta_range: Sequence[float] = SYMMETRY_BETA,
-        alpha: float = SYMMETRY_ALPHA,
-        velocity_columns=None,
-        tls: str = "rank",
-        tls_floor: float = 1e-3,
-        tls_max_gain: float | None = 3.0,
-        scale="noise",
-        gamma: float = 1.0,
-        guard: float | None = 0.999,
-        evidence: str = "current",
-        reg_covar: float = 1e-6,
-        n_init: int = 1,
-        max_iter: int = DEFAULT_MAX_ITER,
-        tol: float = 1e-3,
-        random_state: int | None = 0,
-    ):
-        super().__init__(
-            n_components,
-            slope,
-            branching,
-            tls=tls,
-            tls_floor=tls_floor,
-            tls_max_gain=tls_max_gain,
-            scale=scale,
-            gamma=gamma,
-            guard=guard,
-            evidence=evidence,
-            reg_covar=reg_covar,
-            n_init=n_init,
-            max_iter=max_iter,
-            tol=tol,
-            random_state=random_state,
-        )
-        self.beta_range = beta_range
-        self.alpha = alpha
-        self.velocity_columns = velocity_columns
-
-    _parameter_constraints: ClassVar[dict[str, Any]] = {
-        **GBR._parameter_constraints,
-        "beta_range": NumberArray("two numbers 0 < lo < hi"),
-        "alpha": Interval(float, 0, None, closed="neither"),
-        "velocity_columns": (None, NumberArray("an array of column indices into X", integer=True)),
-    }
-
-    def augment(self, X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The augmenting set (X', y') (M, ·): rows of (X, y) with ṙ and v_b × β."""
-        lo, hi = (float(b) for b in self.beta_range)
-        if not (0 < lo < hi) or self.alpha <= 0:
-            raise ModelError(
-                f"SymmetryGBR: need 0 < beta_range[0] < beta_range[1] and alpha > 0, got "
-                f"{self.beta_range}, {self.alpha}"
-            )
-        X, y = np.asarray(X, float), np.asarray(y, float)
-        d = X.shape[1]
-        vel = np.arange(d // 2, d) if self.velocity_columns is None else np.asarray(self.velocity_columns, int)
-        rng = np.random.default_rng(self.random_state)
-        m = int(np.ceil(self.alpha * len(X)))
-        pick = rng.integers(len(X), size=m)
-        beta = np.exp(rng.uniform(np.log(lo), np.log(hi), size=m))
-        Xa, ya = X[pick].copy(), y[pick] * beta[:, None]
-        Xa[:, vel] *= beta[:, None]
-        return Xa, ya
-
-    def fit(self, X, y, phase=None):
-        Xa, ya = self.augment(X, y)
-        self.n_augmented_ = len(Xa)
-        return super().fit(np.vstack([np.asarray(X, float), Xa]), np.vstack([np.asarray(y, float), ya]))
-
-
 def _variant(family: str) -> Variant:
     label = PROTOCOL.chosen.get(CHOSEN_FROM, {}).get(family)
     cands = PROTOCOL.variants[family]
@@ -185,23 +97,23 @@ def _variant(family: str) -> Variant:
 
 
 def _pipelines(random_state: int = 0) -> dict[str, tuple[str, MotilityPipeline]]:
-    """{row: (configuration label, unfitted pipeline)}: the four chosen variants, and the symmetry-augmented
-    GBR at the chosen GBR settings; the mixtures with `random_state`."""
+    """{row: (configuration label, unfitted pipeline)}: the four chosen variants and the protocol's fixed
+    `SYMMETRY` row; the mixtures with `random_state`."""
     out: dict[str, tuple[str, MotilityPipeline]] = {}
-    for family in ("phase", "geometric", "gbr", "agbr"):
-        v = _variant(family)
+    rows = [(f, _variant(f)) for f in ("phase", "geometric", "gbr", "agbr")]
+    family, label = SYMMETRY.split(":")
+    rows.append((family, PROTOCOL.variant(family, label)))
+    for family, v in rows:
         params = dict(v.params)
         if family in MIXTURES:
             params.setdefault("max_iter", DEFAULT_MAX_ITER)
             params["random_state"] = random_state
-        out[family] = (f"{family}:{v.label}", MotilityPipeline(family, model_params=params, name=family, **v.pipeline))
-    g = _variant("gbr")
-    sym = {k: val for k, val in g.params.items() if k in ("n_components", "slope", "branching")}
-    out[SYMMETRY] = (
-        f"symmetry GBR on gbr:{g.label}, beta {SYMMETRY_BETA[0]}–{SYMMETRY_BETA[1]} "
-        f"log-uniform, alpha {SYMMETRY_ALPHA}",
-        MotilityPipeline(SymmetryGBR(**sym, random_state=random_state), name=SYMMETRY, **g.pipeline),
-    )
+        name = family if v.label == _variant(family).label else f"{family}:{v.label}"
+        config = model_config(family, v.pipeline, params)
+        out[name] = (
+            f"{family}:{v.label} ({config})" if config else f"{family}:{v.label}",
+            MotilityPipeline(family, model_params=params, name=name, **v.pipeline),
+        )
     return out
 
 
@@ -523,6 +435,10 @@ def _ci(r: dict[str, Any], key: str, fmt: str) -> str:
 
 
 def _label(row: str) -> str:
+    """A row's name in tables: "A-GBR", "A-GBR (symmetry)", "training mean stride"."""
+    family, sep, variant = row.partition(":")
+    if sep and family in MODEL_LABELS:
+        return f"{MODEL_LABELS[family]} ({variant})"
     return MODEL_LABELS.get(row, REFERENCE_LABELS.get(row, row))
 
 
