@@ -451,7 +451,7 @@ def runner_residual_figure(summary: Mapping) -> tuple[Figure, dict]:
                     t,
                     res[:, k],
                     "--" if ref else "-",
-                    marker=None if ref else ".",
+                    marker=".",
                     ms=3,
                     lw=1.6 if ref else 1.0,
                     color=color_of(row),
