@@ -207,6 +207,8 @@ def loss_figure(summary: Mapping) -> tuple[Figure, list[dict]]:
                 drawn = True
     if log:
         ax.set_yscale("log")
+    if vals:  # room above the tallest bar for its value label
+        ax.set_ylim(top=max(vals) * (4.0 if log else 1.2))
     ax.set_xticks(np.arange(len(groups)), [f"{e}\n{t}" for e, t in groups])
     ax.set_xlim(-0.5, len(groups) - 0.5)
     ax.set_ylabel("per-stride loss (0 = perfect)")
