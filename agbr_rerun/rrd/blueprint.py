@@ -3,11 +3,13 @@ window and its camera."""
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import rerun.blueprint as rrb
 
+from .statics import archetype_columns, chunks_of
 from .style import model_label
 
 COORDS_V = ("vx", "vy", "omega")
@@ -17,6 +19,8 @@ TIMELINES = ("time", "frame")
 #: the time-series window around the cursor, in strides: this many before it and `WINDOW_AFTER` after
 WINDOW_BEFORE, WINDOW_AFTER = 2.0, 1.0
 DEFAULT_STRIDE_S = 1.0  # when a recording has no strides
+#: a blueprint stream logs its layout at sequence 0 of its `blueprint` timeline (`rerun.blueprint.api`)
+BLUEPRINT_INDEX = ("blueprint", 0)
 
 
 @dataclass(frozen=True)
@@ -101,6 +105,133 @@ def top_down_camera(f: Framing) -> rrb.EyeControls3D | None:
     )
 
 
+@dataclass(frozen=True)
+class _Layout:
+    """The views and tabs of a recording's layout without its trial-dependent properties (time windows and
+    cameras), and the views that take them."""
+
+    bp: rrb.Blueprint
+    windowed: tuple[rrb.View, ...]  # time-series views that follow the cursor with a window of strides
+    body_view: rrb.View | None  # the 3D view in the body frame (orbit camera)
+    top_view: rrb.View | None  # the paths view from above (top-down camera)
+
+
+def _layout(
+    model_names: tuple[str, ...],
+    weight_models: tuple[str, ...],
+    prefix: str,
+    has_body: bool,
+    active_tab: int | str | None,
+) -> _Layout:
+    P = lambda s: prefixed(prefix, s)  # noqa: E731
+    whole = everything()
+    windowed: list[rrb.View] = []
+
+    def series(root: str, sources: Sequence[str], c: str, title: str, ranges):
+        return rrb.TimeSeriesView(
+            origin=P(root),
+            contents=[f"+ $origin/{s}/{c}" for s in sources],
+            name=f"{title} {c} ({UNITS[c]})",
+            time_ranges=ranges,
+            plot_legend=rrb.PlotLegend(corner="RightTop", visible=True),
+        )
+
+    def window(view: rrb.View) -> rrb.View:
+        windowed.append(view)
+        return view
+
+    sources = ["truth", *model_names]
+    plots = [window(series("/velocity", sources, c, "velocity", None)) for c in COORDS_V]
+    strides = [series("/stride", sources, c, "stride", whole) for c in COORDS_D]
+    resid = [series("/residual", model_names, c, "residual", whole) for c in COORDS_D]
+    branch = []
+    for m in weight_models:
+        root, label = P(f"/branch/{m}"), model_label(m)
+        branch.append(
+            rrb.Vertical(
+                window(
+                    rrb.TimeSeriesView(
+                        origin=f"{root}/weights",
+                        name=f"{label} branch weights (current strides)",
+                        axis_y=rrb.ScalarAxis(range=(0.0, 1.0)),
+                        plot_legend=rrb.PlotLegend(corner="RightTop", visible=True),
+                    )
+                ),
+                rrb.TimeSeriesView(
+                    origin=f"{root}/stride_mean",
+                    name=f"{label} mean weight per stride (all strides)",
+                    time_ranges=whole,
+                    axis_y=rrb.ScalarAxis(range=(0.0, 1.0)),
+                    plot_legend=rrb.PlotLegend(visible=False),
+                ),
+                rrb.Horizontal(
+                    window(
+                        rrb.TimeSeriesView(
+                            origin=f"{root}/dominant",
+                            name=f"{label} dominant branch",
+                            plot_legend=rrb.PlotLegend(visible=False),
+                        )
+                    ),
+                    window(
+                        rrb.TimeSeriesView(
+                            origin=f"{root}/entropy",
+                            name=f"{label} weight entropy (nats)",
+                            plot_legend=rrb.PlotLegend(visible=False),
+                        )
+                    ),
+                ),
+                row_shares=[3, 2, 2],
+                name=f"{label} branches",
+            )
+        )
+    # seen from the body frame: the robot stays in the middle of the view while it walks
+    body_view = (
+        rrb.Spatial3DView(origin=P("/world/body"), contents=[P("/world/**")], name="3D (current stride)")
+        if has_body
+        else rrb.Spatial3DView(origin=P("/world"), name="3D (current stride)")
+    )
+    top_view = rrb.Spatial3DView(
+        origin=P("/world"),
+        name="paths (all strides, from above)",
+        contents=["$origin/path/**", "$origin/uncertainty/**", "$origin/stride_start/**", "$origin/body/**"],
+        time_ranges=up_to_cursor(),
+    )
+    spatial = rrb.Vertical(
+        body_view, top_view, rrb.Spatial2DView(origin=P("/legend"), name="legend"), row_shares=[5, 5, 1]
+    )
+    tabs = [
+        rrb.Vertical(*plots, name="velocity"),
+        *([rrb.Vertical(*resid, name="residuals")] if model_names else []),
+        rrb.Vertical(*strides, name="strides"),
+        *branch,
+        rrb.TextDocumentView(origin=P("/summary"), name="summary"),
+    ]
+    right = rrb.Tabs(*tabs, active_tab=active_tab)
+    # the views get the width of the window; the time panel stays, to move the cursor
+    bp = rrb.Blueprint(
+        rrb.Horizontal(spatial, right, column_shares=[1, 1]),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(timeline="time", state="expanded"),
+    )
+    return _Layout(bp, tuple(windowed), body_view if has_body else None, top_view)
+
+
+def framed_properties(layout: _Layout, f: Framing) -> list[tuple[rrb.View, str, object]]:
+    """(view, property name, archetype) of the trial-dependent properties: the cursor window of the
+    windowed time series, the orbit camera of the body view and the top-down camera of the paths view."""
+    from rerun.blueprint.archetypes import VisibleTimeRanges
+
+    win = VisibleTimeRanges(cursor_window(f))
+    out = [(v, "VisibleTimeRanges", win) for v in layout.windowed]
+    if layout.body_view is not None:
+        out.append((layout.body_view, "EyeControls3D", body_camera(f)))
+    top = top_down_camera(f)
+    if top is not None:
+        out.append((layout.top_view, "EyeControls3D", top))
+    return out
+
+
 def blueprint(
     model_names: Sequence[str] = (),
     weight_models: Sequence[str] = (),
@@ -114,92 +245,69 @@ def blueprint(
     velocity (a window of a few strides around the cursor), residuals and strides (all strides), one tab
     per branching model (weights of the current strides, mean weights per stride, dominant branch and
     entropy on their own axes), and the summary. `active_tab` (index or name) opens on that tab."""
-    P = lambda s: prefixed(prefix, s)  # noqa: E731
     f = framing or Framing()
-    window, whole = cursor_window(f), everything()
+    layout = _layout(tuple(model_names), tuple(weight_models), prefix, f.body_start is not None, active_tab)
+    for view, name, arch in framed_properties(layout, f):
+        view.properties[name] = arch
+    return layout.bp
 
-    def series(root: str, sources: Sequence[str], c: str, title: str, ranges):
-        return rrb.TimeSeriesView(
-            origin=P(root),
-            contents=[f"+ $origin/{s}/{c}" for s in sources],
-            name=f"{title} {c} ({UNITS[c]})",
-            time_ranges=ranges,
-            plot_legend=rrb.PlotLegend(corner="RightTop", visible=True),
-        )
 
-    sources = ["truth", *model_names]
-    plots = [series("/velocity", sources, c, "velocity", window) for c in COORDS_V]
-    strides = [series("/stride", sources, c, "stride", whole) for c in COORDS_D]
-    resid = [series("/residual", model_names, c, "residual", whole) for c in COORDS_D]
-    branch = []
-    for m in weight_models:
-        root, label = P(f"/branch/{m}"), model_label(m)
-        branch.append(
-            rrb.Vertical(
-                rrb.TimeSeriesView(
-                    origin=f"{root}/weights",
-                    name=f"{label} branch weights (current strides)",
-                    time_ranges=window,
-                    axis_y=rrb.ScalarAxis(range=(0.0, 1.0)),
-                    plot_legend=rrb.PlotLegend(corner="RightTop", visible=True),
-                ),
-                rrb.TimeSeriesView(
-                    origin=f"{root}/stride_mean",
-                    name=f"{label} mean weight per stride (all strides)",
-                    time_ranges=whole,
-                    axis_y=rrb.ScalarAxis(range=(0.0, 1.0)),
-                    plot_legend=rrb.PlotLegend(visible=False),
-                ),
-                rrb.Horizontal(
-                    rrb.TimeSeriesView(
-                        origin=f"{root}/dominant",
-                        name=f"{label} dominant branch",
-                        time_ranges=window,
-                        plot_legend=rrb.PlotLegend(visible=False),
-                    ),
-                    rrb.TimeSeriesView(
-                        origin=f"{root}/entropy",
-                        name=f"{label} weight entropy (nats)",
-                        time_ranges=window,
-                        plot_legend=rrb.PlotLegend(visible=False),
-                    ),
-                ),
-                row_shares=[3, 2, 2],
-                name=f"{label} branches",
-            )
+class _Capture:
+    """Stands in for a blueprint stream while a layout logs itself (`rrb.Blueprint._log_to_stream`): keeps
+    every component it logs as (entity path, descriptor, Arrow array)."""
+
+    def __init__(self) -> None:
+        self.columns: list = []
+
+    def log(self, path: str, entity, static: bool = False) -> None:
+        if static:  # only a TimePanel's play state is logged static; this layout sets none
+            raise ValueError(f"static blueprint component at {path}: not supported by the cached layout")
+        self.columns += archetype_columns(path, entity)
+
+
+@functools.lru_cache(maxsize=32)
+def _layout_chunks(
+    model_names: tuple[str, ...], weight_models: tuple[str, ...], prefix: str, has_body: bool, active_tab
+) -> tuple[_Layout, tuple]:
+    layout = _layout(model_names, weight_models, prefix, has_body, active_tab)
+    cap = _Capture()
+    layout.bp._log_to_stream(cap)
+    return layout, chunks_of(cap.columns, index=BLUEPRINT_INDEX)
+
+
+class FramedBlueprint:
+    """The layout of `blueprint(...)` in a form that is quick to log (for `rec.save(path,
+    default_blueprint=...)`): the trial-independent part (views, tabs, contents, shares, axes, legends) is
+    built and turned into Rerun chunks once per set of sources, and each recording adds only its time
+    windows and cameras (a few components in one chunk batch). The view ids are therefore the same in
+    every recording written by one process."""
+
+    def __init__(
+        self,
+        model_names: Sequence[str] = (),
+        weight_models: Sequence[str] = (),
+        *,
+        prefix: str = "",
+        framing: Framing | None = None,
+        active_tab: int | str | None = None,
+    ) -> None:
+        f = framing or Framing()
+        self.layout, self._chunks = _layout_chunks(
+            tuple(model_names), tuple(weight_models), prefix, f.body_start is not None, active_tab
         )
-    spatial = rrb.Vertical(
-        # seen from the body frame: the robot stays in the middle of the view while it walks
-        rrb.Spatial3DView(
-            origin=P("/world/body"), contents=[P("/world/**")], name="3D (current stride)", eye_controls=body_camera(f)
-        )
-        if f.body_start is not None
-        else rrb.Spatial3DView(origin=P("/world"), name="3D (current stride)"),
-        rrb.Spatial3DView(
-            origin=P("/world"),
-            name="paths (all strides, from above)",
-            contents=["$origin/path/**", "$origin/uncertainty/**", "$origin/stride_start/**", "$origin/body/**"],
-            time_ranges=up_to_cursor(),
-            eye_controls=top_down_camera(f),
-        ),
-        rrb.Spatial2DView(origin=P("/legend"), name="legend"),
-        row_shares=[5, 5, 1],
-    )
-    tabs = [
-        rrb.Vertical(*plots, name="velocity"),
-        *([rrb.Vertical(*resid, name="residuals")] if model_names else []),
-        rrb.Vertical(*strides, name="strides"),
-        *branch,
-        rrb.TextDocumentView(origin=P("/summary"), name="summary"),
-    ]
-    right = rrb.Tabs(*tabs, active_tab=active_tab)
-    # the views get the width of the window; the time panel stays, to move the cursor
-    return rrb.Blueprint(
-        rrb.Horizontal(spatial, right, column_shares=[1, 1]),
-        rrb.BlueprintPanel(state="collapsed"),
-        rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(timeline="time", state="expanded"),
-    )
+        self.framing = f
+
+    def to_blueprint(self) -> FramedBlueprint:
+        return self
+
+    def _log_to_stream(self, stream) -> None:
+        """What `rrb.Blueprint._log_to_stream` does, as two chunk sends."""
+        cols = [
+            c
+            for view, name, arch in framed_properties(self.layout, self.framing)
+            for c in archetype_columns(f"{view.blueprint_path()}/{name}", arch)
+        ]
+        stream.send_chunks([*self._chunks, *chunks_of(cols, index=BLUEPRINT_INDEX)])
 
 
 def tab_names(model_names: Sequence[str] = (), weight_models: Sequence[str] = ()) -> list[str]:

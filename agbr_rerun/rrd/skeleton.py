@@ -11,15 +11,29 @@ import numpy as np
 from ..config import is_body_marker
 
 
+def _by_marker(markers: np.ndarray) -> np.ndarray:
+    """(3, M, T) contiguous copy of `markers` (T, M, 3): reductions over markers then run along contiguous
+    frames (over the short marker or coordinate axis of (T, M, 3) they are ~100x slower)."""
+    return np.ascontiguousarray(np.asarray(markers, float).transpose(2, 1, 0))
+
+
+def _nanmedian_rows(a: np.ndarray) -> np.ndarray:
+    """Median of each row of `a` (N, F) ignoring NaN (each row has a finite value); `np.median` when there
+    is no NaN at all (the same values; `np.nanmedian` goes row by row in Python on small arrays)."""
+    return np.median(a, axis=1) if np.isfinite(a).all() else np.nanmedian(a, axis=1)
+
+
 def _median_distances(markers: np.ndarray, max_frames: int = 120) -> np.ndarray:
     """(M, M) median over frames of the distance between markers (NaN where never both seen)."""
     T = len(markers)
-    sub = markers[:: max(1, T // max_frames)]
-    d = np.linalg.norm(sub[:, :, None, :] - sub[:, None, :, :], axis=-1)
-    seen = np.isfinite(d).any(axis=0)
-    out = np.full(d.shape[1:], np.nan)
+    sub = _by_marker(markers[:: max(1, T // max_frames)])  # (3, M, F)
+    dx, dy, dz = (c[:, None, :] - c[None, :, :] for c in sub)  # (M, M, F) each
+    d = np.sqrt(dx * dx + dy * dy + dz * dz)
+    M = d.shape[0]
+    out = np.full((M, M), np.nan)
+    seen = np.isfinite(d).any(axis=2)
     if seen.any():
-        out[seen] = np.nanmedian(d[:, seen], axis=0)  # every column has a finite value: no warning
+        out[seen] = _nanmedian_rows(d[seen])  # every row has a finite value: no warning
     return out
 
 
@@ -36,35 +50,46 @@ def skeleton_edges(markers: np.ndarray, names: Sequence[str]) -> np.ndarray:
         return np.zeros((0, 2), np.int64)
     med = _median_distances(markers)
     np.fill_diagonal(med, np.nan)
-    seen = np.isfinite(markers).all(axis=2).any(axis=0)
-    body = [i for i, n in enumerate(names) if is_body_marker(n) and seen[i]]
+    mt = _by_marker(markers)  # (3, M, T)
+    fin = np.isfinite(mt)
+    seen = (fin[0] & fin[1] & fin[2]).any(axis=1)
+    is_body = np.array([is_body_marker(n) for n in names]) & seen
+    body = np.flatnonzero(is_body)
     edges: list[tuple[int, int]] = []
     if len(body) >= 2:
-        xy = np.nanmedian(markers[:, body, :2], axis=0)  # each body marker is seen at least once
+        xy = np.stack(
+            [_nanmedian_rows(mt[0, body]), _nanmedian_rows(mt[1, body])], axis=1
+        )  # (B, 2); each body marker is seen at least once
         order = np.argsort(np.arctan2(*(xy - xy.mean(axis=0)).T[::-1]))
-        ring = [body[i] for i in order]
+        ring = [int(body[i]) for i in order]
         edges += list(zip(ring, ring[1:] + ring[:1])) if len(ring) > 2 else [(ring[0], ring[1])]
     # distance of every marker from the body centre, per frame, then its median
-    centre = np.nanmean(markers[:, body or np.flatnonzero(seen)], axis=1, keepdims=True)
-    ok = np.isfinite(centre).all(axis=2)[:, 0]
-    r = np.linalg.norm(markers[ok] - centre[ok], axis=2)
-    radial = np.array([np.nanmedian(r[:, i]) if seen[i] and np.isfinite(r[:, i]).any() else np.inf for i in range(M)])
-    body_set = set(body)
+    with np.errstate(invalid="ignore"):
+        centre = np.nanmean(mt[:, body if len(body) else np.flatnonzero(seen)], axis=1)  # (3, T)
+    ok = np.isfinite(centre).all(axis=0)
+    dev = mt[:, :, ok] - centre[:, None, ok]
+    r = np.sqrt(dev[0] ** 2 + dev[1] ** 2 + dev[2] ** 2)  # (M, T_ok)
+    has_r = seen & np.isfinite(r).any(axis=1)
+    radial = np.full(M, np.inf)
+    if has_r.any():
+        radial[has_r] = _nanmedian_rows(r[has_r])
+    # parent of marker i: the nearest seen marker j ≠ i that is body or nearer the centre (first on ties)
+    cand = seen[None, :] & (is_body[None, :] | (radial[None, :] < radial[:, None])) & np.isfinite(med)
+    dist = np.where(cand, med, np.inf)
+    parent = dist.argmin(axis=1)
     for i in np.argsort(radial, kind="stable"):
-        if i in body_set or not seen[i]:
-            continue
-        parents = [j for j in range(M) if j != i and seen[j] and (j in body_set or radial[j] < radial[i])]
-        cand = [j for j in parents if np.isfinite(med[i, j])]
-        if cand:
-            edges.append((min(cand, key=lambda j: med[i, j]), int(i)))
+        if not is_body[i] and seen[i] and cand[i].any():
+            edges.append((int(parent[i]), int(i)))
     return np.array(edges, np.int64).reshape(-1, 2)
 
 
 def body_extent(markers: np.ndarray) -> float:
     """Typical size (m) of the marker cloud: the median over frames of its largest horizontal span."""
-    xy = markers[..., :2]
-    ok = np.isfinite(xy).all(axis=2)
-    lo = np.where(ok[..., None], xy, np.inf).min(axis=1)
-    hi = np.where(ok[..., None], xy, -np.inf).max(axis=1)
-    s = (hi - lo).max(axis=1)[ok.sum(axis=1) >= 2]
+    mt = _by_marker(markers[..., :2])  # (2, M, T)
+    ok = np.isfinite(mt[0]) & np.isfinite(mt[1])
+    x, y = np.where(ok, mt[0], np.nan), np.where(ok, mt[1], np.nan)
+    span = np.maximum(
+        np.fmax.reduce(x, axis=0) - np.fmin.reduce(x, axis=0), np.fmax.reduce(y, axis=0) - np.fmin.reduce(y, axis=0)
+    )
+    s = span[np.count_nonzero(ok, axis=0) >= 2]
     return float(np.median(s)) if s.size else 0.1

@@ -9,6 +9,7 @@ missing frame of every gap, which the viewer draws as a break in the line.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import uuid
 from collections.abc import Mapping, Sequence
@@ -26,8 +27,9 @@ from ..config import is_body_marker
 from ..errors import AgbrError
 from ..se2 import compose, integrate_body_velocity, stride_batch
 from ..trial import Trial
-from .blueprint import COORDS_D, COORDS_V, Framing, blueprint, prefixed
+from .blueprint import COORDS_D, COORDS_V, FramedBlueprint, Framing, blueprint, prefixed
 from .skeleton import body_extent, skeleton_edges
+from .statics import StaticBatch
 from .style import Style, component_colors, component_names, rgba, styles, truth_style
 
 if TYPE_CHECKING:
@@ -68,7 +70,14 @@ def new_recording(trial: Trial, *, application_id: str = APP_ID, recording_id: s
     return rec
 
 
-def log_mocap(rec: rr.RecordingStream, trial: Trial, *, prefix: str = "", extent: float | None = None) -> None:
+def log_mocap(
+    rec: rr.RecordingStream,
+    trial: Trial,
+    *,
+    prefix: str = "",
+    extent: float | None = None,
+    statics: StaticBatch | None = None,
+) -> None:
     """Markers (Points3D per frame, class ids = marker index, names and colours (body / shape markers) via
     an AnnotationContext; names show on hover, not as labels), the stick figure (/world/skeleton, one
     LineStrips3D of segments per frame, `skeleton.skeleton_edges`) and every 6D body (Transform3D per
@@ -103,23 +112,28 @@ def log_mocap(rec: rr.RecordingStream, trial: Trial, *, prefix: str = "", extent
         trial.times,
         trial.markers,
         skeleton_edges(trial.markers, trial.marker_names),
+        statics,
     )
     for name, g in trial.bodies.items():
         _log_transforms(rec, prefixed(prefix, f"/world/bodies/{name}"), trial.times, g[:, :3, 3], g[:, :3, :3])
 
 
-def log_skeleton(rec, path: str, times: np.ndarray, markers: np.ndarray, edges: np.ndarray) -> None:
+def log_skeleton(
+    rec, path: str, times: np.ndarray, markers: np.ndarray, edges: np.ndarray, statics: StaticBatch | None = None
+) -> None:
     """Per frame the segments `edges` (E, 2) between markers (T, M, 3) as 2-point line strips; a segment
-    with a missing end is left out of that frame."""
+    with a missing end is left out of that frame. The static style goes to `statics` when given."""
     if not len(edges):
         return
-    rec.log(
-        path, rr.LineStrips3D.from_fields(colors=[rgba(SKELETON_COLOR)], radii=rr.Radius.ui_points([1.5])), static=True
-    )
-    seg = markers[:, edges]  # (T, E, 2, 3)
-    ok = _finite_rows(seg.reshape(len(seg), len(edges), 6))
-    n = int(ok.sum())
-    pts = seg[ok].reshape(2 * n, 3)
+    st = StaticBatch() if statics is None else statics
+    st.strips_style(path, rgba(SKELETON_COLOR), 1.5)
+    if statics is None:
+        st.send(rec)
+    seen = _finite_rows(markers)  # (T, M)
+    ok = seen[:, edges[:, 0]] & seen[:, edges[:, 1]]  # (T, E): both ends seen
+    t, e = np.nonzero(ok)
+    n = len(t)
+    pts = markers[t[:, None], edges[e]].reshape(2 * n, 3)  # (n, 2, 3): the segments frame by frame
     strips = pa.ListArray.from_arrays(
         np.arange(0, 2 * n + 1, 2, dtype=np.int32), Vec3DBatch(pts).as_arrow_array(), type=_STRIP_TYPE
     )
@@ -166,11 +180,36 @@ def _finite_rows(a: np.ndarray) -> np.ndarray:
     return ok
 
 
+#: index columns built while one recording is logged (`_shared_index`), keyed by the frames they index:
+#: the per-frame entities share a handful of row sets, the per-stride entities that of the stride starts
+_INDEX_CACHE: dict[bytes, list[rr.TimeColumn]] | None = None
+
+
 def _index(times: np.ndarray, frames: np.ndarray) -> list[rr.TimeColumn]:
-    """The `frame` and `time` index columns of rows at `frames`."""
+    """The `frame` and `time` index columns of rows at `frames` (built once per distinct `frames` inside
+    `_shared_index`)."""
+    frames = np.asarray(frames, np.int64)
+    key = frames.tobytes() if _INDEX_CACHE is not None else None
+    if key is not None and (hit := _INDEX_CACHE.get(key)) is not None:
+        return hit
     # integer nanoseconds: Rerun's float path is slower and truncates (1/120 s → 8333333 ns, 2/120 → 16666666)
     ns = np.round(times[frames] * 1e9).astype("timedelta64[ns]")
-    return [rr.TimeColumn("frame", sequence=frames), rr.TimeColumn("time", duration=ns)]
+    cols = [rr.TimeColumn("frame", sequence=frames), rr.TimeColumn("time", duration=ns)]
+    if key is not None:
+        _INDEX_CACHE[key] = cols
+    return cols
+
+
+@contextlib.contextmanager
+def _shared_index():
+    """While active, `_index` reuses the columns of frames it has built (one recording: one `times`)."""
+    global _INDEX_CACHE
+    outer = _INDEX_CACHE
+    _INDEX_CACHE = {} if outer is None else outer
+    try:
+        yield
+    finally:
+        _INDEX_CACHE = outer
 
 
 def gap_rows(ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -219,21 +258,22 @@ def log_series_style(
     names: Sequence[str] | None = None,
     colors: np.ndarray | None = None,
     points: bool = False,
+    statics: StaticBatch | None = None,
 ) -> None:
     """Static SeriesLines (or SeriesPoints when `points`) of `style` at `path` (several series: `names`,
-    `colors`)."""
+    `colors`); collected in `statics` when given, else logged now."""
+    st = StaticBatch() if statics is None else statics
     if points:
-        rec.log(path, rr.SeriesPoints(colors=[style.color], names=[style.label], marker_sizes=[2.5]), static=True)
-        return
-    rec.log(
-        path,
-        rr.SeriesLines(
-            colors=[style.color] if colors is None else colors,
-            names=[style.label] if names is None else list(names),
-            widths=[style.width] * (1 if names is None else len(names)),
-        ),
-        static=True,
-    )
+        st.series_points(path, style.color, style.label, 2.5)
+    else:
+        st.series_lines(
+            path,
+            [style.color] if colors is None else colors,
+            [style.label] if names is None else list(names),
+            [style.width] * (1 if names is None else len(names)),
+        )
+    if statics is None:
+        st.send(rec)
 
 
 def log_scalars(
@@ -244,16 +284,18 @@ def log_scalars(
     values: np.ndarray,
     names: Sequence[str],
     style: Style | None = None,
+    statics: StaticBatch | None = None,
 ) -> None:
     """One entity per column: `<path>/<names[j]>` gets values[:, j] at `frames` (N,); rows with NaN are
-    skipped and each gap gets an empty row (a line break); with `style` also the static SeriesLines."""
+    skipped and each gap gets an empty row (a line break); with `style` also the static SeriesLines (into
+    `statics` when given)."""
     values = np.asarray(values, float)
     finite = np.isfinite(values)
     prev, gaps = None, None
     for j, n in enumerate(names):
         ok = finite[:, j]
         if style is not None:
-            log_series_style(rec, f"{path}/{n}", style)
+            log_series_style(rec, f"{path}/{n}", style, statics=statics)
         if ok.any():
             if prev is None or not np.array_equal(ok, prev):
                 # the columns usually share one mask: the rows are then found once
@@ -269,18 +311,26 @@ def log_velocity(
     *,
     prefix: str = "",
     style: Style | None = None,
+    statics: StaticBatch | None = None,
 ) -> None:
     """Per-frame body velocity (T, 3) at /velocity/<source>/{vx,vy,omega} (m/s, m/s, rad/s)."""
-    log_scalars(rec, prefixed(prefix, f"/velocity/{source}"), times, np.arange(len(times)), v, COORDS_V, style)
+    frames = np.arange(len(times))
+    log_scalars(rec, prefixed(prefix, f"/velocity/{source}"), times, frames, v, COORDS_V, style, statics)
 
 
 def log_stride_values(
-    rec, path: str, times: np.ndarray, stride_starts: np.ndarray, values: np.ndarray, style: Style | None = None
+    rec,
+    path: str,
+    times: np.ndarray,
+    stride_starts: np.ndarray,
+    values: np.ndarray,
+    style: Style | None = None,
+    statics: StaticBatch | None = None,
 ) -> None:
     """Per-stride (S, 3) values at `<path>/{x,y,theta}`, stamped at each stride's start frame/time (a stride
     without a value, e.g. across a data gap, breaks the line)."""
     s = np.asarray(stride_starts[:-1], np.int64)
-    log_scalars(rec, path, times, s, values, COORDS_D, style)
+    log_scalars(rec, path, times, s, values, COORDS_D, style, statics)
 
 
 def predicted_paths(pose: np.ndarray, v: np.ndarray, stride_starts: np.ndarray, dt: float) -> list[np.ndarray]:
@@ -325,17 +375,18 @@ def log_paths(
     *,
     height: float = 0.0,
     style: Style | None = None,
+    statics: StaticBatch | None = None,
 ) -> None:
     """One LineStrips3D row per stride (planar paths drawn at z = `height`, stamped at the stride's start
-    frame), non-finite points dropped; with `style` its colour and width as static components."""
+    frame), non-finite points dropped; with `style` its colour and width as static components (into
+    `statics` when given)."""
     if not len(paths):
         return
     if style is not None:
-        rec.log(
-            path,
-            rr.LineStrips3D.from_fields(colors=[style.color], radii=rr.Radius.ui_points([style.width])),
-            static=True,
-        )
+        st = StaticBatch() if statics is None else statics
+        st.strips_style(path, style.color, style.width)
+        if statics is None:
+            st.send(rec)
     strips, _ = _strips(paths, height)
     rec.send_columns(
         path,
@@ -388,6 +439,7 @@ def log_weights(
     weights: np.ndarray,
     stride_starts: np.ndarray | None = None,
     style: Style | None = None,
+    statics: StaticBatch | None = None,
 ) -> None:
     """Branch weights (T, K) at `<path>/weights` (one named, coloured series per component k00…, rows with
     NaN skipped, gaps broken), the dominant component at `<path>/dominant` (points), the weight entropy
@@ -397,12 +449,16 @@ def log_weights(
     names, colors = component_names(K), component_colors(K)
     style = style or Style("model", (200, 200, 200, 255), 1.5)
     ok = _finite_rows(W)
+    st = StaticBatch() if statics is None else statics
     for e in ("weights", "stride_mean"):
-        rec.log(f"{path}/{e}", rr.SeriesLines(names=names, colors=colors, widths=[1.5] * K), static=True)
+        st.series_lines(f"{path}/{e}", colors, names, [1.5] * K)
+    dom = Style(f"{style.label} dominant branch", style.color, style.width)
+    log_series_style(rec, f"{path}/dominant", dom, points=True, statics=st)
     log_series_style(
-        rec, f"{path}/dominant", Style(f"{style.label} dominant branch", style.color, style.width), points=True
+        rec, f"{path}/entropy", Style(f"{style.label} entropy (nats)", style.color, style.width), statics=st
     )
-    log_series_style(rec, f"{path}/entropy", Style(f"{style.label} entropy (nats)", style.color, style.width))
+    if statics is None:
+        st.send(rec)
     if not ok.any():
         return
     frames = np.arange(len(W))
@@ -512,51 +568,58 @@ def log_annotated_trial(
     pose: np.ndarray | None = None,
     v_body: np.ndarray | None = None,
     prefix: str = "",
+    frame: Framing | None = None,
 ) -> None:
     """Log a whole annotated trial: mocap and stick figure, body pose and measured velocity (from the first
     prediction, or the `pose` / `v_body` arrays), stride starts, then per model its rollout velocity,
     per-stride paths (and their 90 % uncertainty ellipses when the prediction has `disp_cov`),
     displacements, residuals and branch weights, the legend and the summary. `predictions` maps model
-    name → TrialPrediction (a sequence uses each `model_name`)."""
+    name → TrialPrediction (a sequence uses each `model_name`). The robot's size and height come from
+    `frame` (`framing`) when given. The static styles of all entities are sent together at the end."""
+    with _shared_index():
+        _log_annotated_trial(rec, trial, predictions, summary, pose, v_body, prefix, frame)
+
+
+def _log_annotated_trial(rec, trial, predictions, summary, pose, v_body, prefix, frame) -> None:
     preds = _as_dict(predictions)
     for name, p in preds.items():
         check_prediction(name, p, trial.n_frames)
     P = lambda path: prefixed(prefix, path)  # noqa: E731
-    extent = body_extent(trial.markers)
-    log_mocap(rec, trial, prefix=prefix, extent=extent)
+    extent = body_extent(trial.markers) if frame is None else frame.extent
+    height = _body_height(trial) if frame is None else frame.height
+    st = StaticBatch()
+    log_mocap(rec, trial, prefix=prefix, extent=extent, statics=st)
     first = next(iter(preds.values()), None)
     if first is not None:
         pose, v_body = first.pose, first.v_body
     times = trial.times
-    height = _body_height(trial)
     sty = styles(list(preds))
     legend = {"truth": sty["truth"]} if pose is not None or v_body is not None else {}
     if pose is not None:
         log_body_pose(rec, times, pose, height=height, prefix=prefix)
     if v_body is not None:
-        log_velocity(rec, "truth", times, v_body, prefix=prefix, style=sty["truth"])
+        log_velocity(rec, "truth", times, v_body, prefix=prefix, style=sty["truth"], statics=st)
     logged_segmentations: list[np.ndarray] = []
     for name, p in preds.items():
         starts = np.asarray(p.stride_starts, np.int64)
-        log_velocity(rec, name, times, p.v_rollout, prefix=prefix, style=sty[name])
+        log_velocity(rec, name, times, p.v_rollout, prefix=prefix, style=sty[name], statics=st)
         if not any(np.array_equal(starts, seen) for seen in logged_segmentations):
             # a segmentation not logged yet (the first model's is plain "truth") gets its own truth entity
             tname = "truth" if not logged_segmentations else f"truth_{name}"
             tstyle = truth_style(tname)
             logged_segmentations.append(starts)
-            log_stride_values(rec, P(f"/stride/{tname}"), times, starts, p.disp_true, tstyle)
-            log_paths(
-                rec, P(f"/world/path/{tname}"), times, starts, true_paths(p.pose, starts), height=height, style=tstyle
-            )
+            log_stride_values(rec, P(f"/stride/{tname}"), times, starts, p.disp_true, tstyle, st)
+            tpaths = true_paths(p.pose, starts)
+            log_paths(rec, P(f"/world/path/{tname}"), times, starts, tpaths, height=height, style=tstyle, statics=st)
             if tname == "truth" and len(starts) > 1:
                 log_stride_starts(
                     rec, P("/world/stride_start"), times, p.pose, starts, height=height, radius=0.04 * extent
                 )
-        log_stride_values(rec, P(f"/stride/{name}"), times, starts, p.disp_pred, sty[name])
+        log_stride_values(rec, P(f"/stride/{name}"), times, starts, p.disp_pred, sty[name], st)
         resid = np.asarray(p.disp_pred) - np.asarray(p.disp_true)
-        log_stride_values(rec, P(f"/residual/{name}"), times, starts, resid, sty[name])
+        log_stride_values(rec, P(f"/residual/{name}"), times, starts, resid, sty[name], st)
         paths = predicted_paths(p.pose, p.v_rollout, starts, 1.0 / trial.rate)
-        log_paths(rec, P(f"/world/path/{name}"), times, starts, paths, height=height, style=sty[name])
+        log_paths(rec, P(f"/world/path/{name}"), times, starts, paths, height=height, style=sty[name], statics=st)
         cov = getattr(p, "disp_cov", None)
         if cov is not None and len(starts) > 1:
             ell = uncertainty_ellipses(p.pose, starts, p.disp_pred, cov)
@@ -568,14 +631,16 @@ def log_annotated_trial(
                 list(ell),
                 height=height,
                 style=Style(sty[name].label, sty[name].color, 1.0),
+                statics=st,
             )
         if p.weights is not None:
-            log_weights(rec, P(f"/branch/{name}"), times, p.weights, starts, style=sty[name])
+            log_weights(rec, P(f"/branch/{name}"), times, p.weights, starts, style=sty[name], statics=st)
         legend[name] = sty[name]
     if legend:
         log_legend(rec, P("/legend"), legend)
     if summary is not None:
         log_summary(rec, summary, prefix=prefix)
+    st.send(rec)
 
 
 def check_prediction(name: str, p: TrialPrediction, n_frames: int) -> None:
@@ -617,13 +682,15 @@ def write_rrd(
     pose: np.ndarray | None = None,
     v_body: np.ndarray | None = None,
 ) -> Path:
-    """Write one trial's annotated recording to `path` (atomically) with the embedded blueprint."""
+    """Write one trial's annotated recording to `path` (atomically) with the embedded blueprint (the layout of
+    `recording_blueprint`, logged from its cached chunks: `blueprint.FramedBlueprint`)."""
     preds = _as_dict(predictions)
-    bp = recording_blueprint(trial, preds, pose=pose)
+    frame = framing(trial, preds, pose)
+    bp = FramedBlueprint(list(preds), [n for n, p in preds.items() if p.weights is not None], framing=frame)
     rec = new_recording(trial)
     with atomic_path(path) as tmp:
         rec.save(str(tmp), default_blueprint=bp)
-        log_annotated_trial(rec, trial, preds, summary=summary, pose=pose, v_body=v_body)
+        log_annotated_trial(rec, trial, preds, summary=summary, pose=pose, v_body=v_body, frame=frame)
         rec.flush()
         rec.disconnect()
     return Path(path)
