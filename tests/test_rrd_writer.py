@@ -435,3 +435,110 @@ def test_skeleton_segments_skip_missing_markers(scene):
     assert len(strips[0]) == len(edges)
     touching = int((edges == 2).any(axis=1).sum())  # marker 2 is missing over frames 100–129
     assert len(strips[110]) == len(edges) - touching
+
+
+def _tables(path, store=None):
+    """{entity: (is_static, {column: values})} of a file's recording (or `store`), RowIds left out."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(path))
+    out = {}
+    for ch in reader.stream(**({"store": store(reader)} if store else {})):
+        batch = ch.to_record_batch()
+        # the row ids, and the wall-clock log_time that a blueprint stream stamps on its rows, differ per run
+        cols = batch.select([c for c in batch.column_names if c not in ("rerun.controls.RowId", "log_time")])
+        cols = cols.to_pydict()
+        out.setdefault(ch.entity_path, []).append((ch.is_static, cols))
+    return out
+
+
+def test_static_batch_reads_back_like_static_logs(tmp_path):
+    import rerun as rr
+
+    from agbr_rerun.rrd.statics import StaticBatch
+
+    c1, c2 = (10, 20, 30, 255), (200, 100, 0, 128)
+    rec = rr.RecordingStream("agbr_test", recording_id="statics", send_properties=False)
+    rec.save(str(tmp_path / "s.rrd"))
+    st = StaticBatch()
+    st.series_lines("/batch/lines", [c1, c2], ["a", "b"], [1.5, 3.0])
+    st.series_points("/batch/points", c1, "dominant", 2.5)
+    st.strips_style("/batch/strips", c2, 1.5)
+    st.points_style("/batch/dots", c1, 0.04)
+    st.series_lines("/batch/twice", [c1], ["first"], [1.0])
+    st.series_lines("/batch/twice", [c2], ["second"], [2.0])  # the last value wins, as with two logs
+    st.send(rec)
+    rec.log("/log/lines", rr.SeriesLines(colors=[c1, c2], names=["a", "b"], widths=[1.5, 3.0]), static=True)
+    rec.log("/log/points", rr.SeriesPoints(colors=[c1], names=["dominant"], marker_sizes=[2.5]), static=True)
+    rec.log("/log/strips", rr.LineStrips3D.from_fields(colors=[c2], radii=rr.Radius.ui_points([1.5])), static=True)
+    rec.log("/log/dots", rr.Points3D.from_fields(colors=[c1], radii=[0.04]), static=True)
+    rec.log("/log/twice", rr.SeriesLines(colors=[c2], names=["second"], widths=[2.0]), static=True)
+    rec.flush()
+    rec.disconnect()
+    got = _tables(tmp_path / "s.rrd")
+    for name in ("lines", "points", "strips", "dots", "twice"):
+        assert got[f"/batch/{name}"] == got[f"/log/{name}"], name
+    assert got["/batch/lines"] == [
+        (
+            True,
+            {
+                "SeriesLines:colors": [[0x0A141EFF, 0xC8640080]],
+                "SeriesLines:names": [["a", "b"]],
+                "SeriesLines:widths": [[1.5, 3.0]],
+            },
+        )
+    ]
+    # the same specs give the same (cached) chunks: nothing is rebuilt for the next recording
+    again = StaticBatch()
+    again.series_points("/batch/points", c1, "dominant", 2.5)
+    one = StaticBatch()
+    one.series_points("/batch/points", c1, "dominant", 2.5)
+    assert again.chunks() is one.chunks()
+
+
+def test_cached_layout_logs_what_the_blueprint_logs(scene, tmp_path, monkeypatch):
+    """`FramedBlueprint` (what write_rrd embeds) gives the layout of `blueprint(...)` component for
+    component (on the `blueprint` timeline; it stamps no wall-clock `log_time`); view ids are made
+    deterministic so both build the same ids."""
+    import importlib
+    import itertools
+    import uuid
+
+    import rerun as rr
+
+    bpm = importlib.import_module("agbr_rerun.rrd.blueprint")  # the module (the package exports a function)
+
+    trial, preds = scene["trial"], {p.model_name: p for p in scene["preds"]}
+    frame = ro.framing(trial, preds)
+    names, weights = list(preds), [n for n, p in preds.items() if p.weights is not None]
+
+    def write(bp, name):
+        counter = itertools.count()
+        monkeypatch.setattr(uuid, "uuid4", lambda: uuid.UUID(int=next(counter)))
+        bpm._layout_chunks.cache_clear()
+        rec = rr.RecordingStream(ro.APP_ID, recording_id="layout", send_properties=False)
+        rec.save(str(tmp_path / name), default_blueprint=bp())
+        rec.flush()
+        rec.disconnect()
+        return _tables(tmp_path / name, store=lambda r: r.blueprints()[0])
+
+    ref = write(lambda: bpm.blueprint(names, weights, framing=frame), "ref.rrd")
+    fast = write(lambda: bpm.FramedBlueprint(names, weights, framing=frame), "fast.rrd")
+    assert len(ref) > 50
+    assert {e: sorted(map(str, v)) for e, v in ref.items()} == {e: sorted(map(str, v)) for e, v in fast.items()}
+    # only the cursor windows (velocity, and weights, dominant, entropy of the one mixture) and the two
+    # cameras depend on the trial
+    props = bpm.framed_properties(bpm.FramedBlueprint(names, weights, framing=frame).layout, frame)
+    assert sorted(n for _, n, _ in props) == ["EyeControls3D"] * 2 + ["VisibleTimeRanges"] * 6
+    bpm._layout_chunks.cache_clear()
+
+
+def test_body_extent_is_the_median_largest_horizontal_span():
+    T = 6
+    markers = np.zeros((T, 3, 3))
+    markers[:, 1, 0] = np.arange(T) + 1.0  # x span 1..6 between markers 0 and 1
+    markers[:, 2, 1] = 2.5  # y span 2.5
+    markers[0, 1] = np.nan  # frame 0: x span 0, y span 2.5
+    markers[1, 1:] = np.nan  # frame 1: one marker only, left out
+    # spans per frame: 2.5, -, 3, 4, 5, 6 → median 4
+    assert ro.body_extent(markers) == 4.0
