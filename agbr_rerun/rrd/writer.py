@@ -234,15 +234,18 @@ def send_series(
     gaps: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> None:
     """Scalars `values` (N,) or (N, K) at `frames` (N,) to `path`: rows with a NaN are skipped and every gap
-    in the data gets one empty row (see `gap_rows`; pass `gaps` when already computed)."""
+    in the data gets one empty row (see `gap_rows`; pass `gaps` of the rows without NaN when already
+    computed)."""
     values = np.asarray(values, float)
-    ok = np.isfinite(values) if values.ndim == 1 else _finite_rows(values)
-    rows, has = gaps if gaps is not None else gap_rows(ok)
+    if gaps is None:
+        gaps = gap_rows(np.isfinite(values) if values.ndim == 1 else _finite_rows(values))
+    rows, has = gaps
     if not has.any():
         return
     K = 1 if values.ndim == 1 else values.shape[1]
-    data = values[ok] if values.ndim == 1 else values[ok].ravel()
-    cols = rr.Scalars.columns(scalars=data)
+    kept = rows[has]
+    data = values if len(kept) == len(values) else values[kept]  # every row holds data: no copy
+    cols = rr.Scalars.columns(scalars=data.ravel())
     rec.send_columns(
         path,
         indexes=_index(times, frames[rows]),
@@ -474,14 +477,15 @@ def log_weights(
     entropy[ok] = -np.einsum("ij,ij->i", Wk, logW)
     send_series(rec, f"{path}/entropy", times, frames, entropy, gaps)
     if stride_starts is not None and len(stride_starts) > 1:
-        mean = stride_mean(W, stride_starts)
+        mean = stride_mean(W, stride_starts, ok)
         send_series(rec, f"{path}/stride_mean", times, np.asarray(stride_starts[:-1], np.int64), mean)
 
 
-def stride_mean(values: np.ndarray, stride_starts: np.ndarray) -> np.ndarray:
-    """(S, K) mean of per-frame rows (T, K) over each stride's frames, ignoring NaN rows."""
+def stride_mean(values: np.ndarray, stride_starts: np.ndarray, ok: np.ndarray | None = None) -> np.ndarray:
+    """(S, K) mean of per-frame rows (T, K) over each stride's frames, ignoring NaN rows (`ok`, (T,), the rows
+    without NaN, when already known)."""
     s = np.asarray(stride_starts, np.int64)
-    ok = _finite_rows(values)
+    ok = _finite_rows(values) if ok is None else ok
     sums = np.add.reduceat(values if ok.all() else np.where(ok[:, None], values, 0.0), s[:-1], axis=0)
     cnt = np.add.reduceat(ok.astype(float), s[:-1])
     sums[np.diff(s) == 0] = 0.0  # reduceat returns the element itself for empty ranges
