@@ -6,10 +6,10 @@ protocol over a pipe, so no port and no websocket library) loads the web viewer;
 blueprint that opens that tab (the recording's own layout, `active_tab`) is sent to the viewer through
 the same server, and the page is captured to `OUT/<recording>_<n>_<tab>.png`.
 
-"Empty" is decided against a blank reference: the same layout whose views match no entity, captured in
-the same session. A view counts as empty when, inside its rectangle, fewer than `--min-changed` of the
-pixels differ from the blank capture. The rectangles follow from the layout's shares, measured inside
-the viewport that the blank capture shows.
+A view counts as empty when, inside its rectangle (from the layout's shares, within the viewport found
+on the capture), less than `--min-ink` of the pixels differ clearly from the rectangle's background
+colour. As a control, the layout pointed at an entity root that does not exist is captured last; all
+of its views must come out empty, otherwise the check itself is broken and fails.
 
 Usage: python tools/viewer_check.py [RRD ...] [--out out/viewer] [--wait 45]
 Without RRD files it annotates one BigANT and one Multipod test recording of `recordings/` with models
@@ -74,7 +74,8 @@ class Browser:
         self.proc = subprocess.Popen(
             args,
             pass_fds=(3, 4),
-            preexec_fn=fds,  # noqa: PLW1509 stdout=subprocess.DEVNULL,
+            preexec_fn=fds,  # noqa: PLW1509
+            stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
             start_new_session=True,
         )
@@ -131,7 +132,7 @@ class Browser:
     def close(self) -> None:
         try:
             self._call(None, "Browser.close")
-        except (RuntimeError, OSError):
+        except (RuntimeError, OSError, ValueError):  # ValueError: a reply cut off as the browser exits
             pass
         try:
             self.proc.wait(timeout=10)
@@ -260,12 +261,14 @@ def prepare(recordings: Path, demo_dir: Path, out: Path, say) -> list[Case]:
 
 def view_boxes(tab: str, weight_models: list[str]) -> dict[str, tuple[float, float, float, float]]:
     """Rectangles (x0, y0, x1, y1, as fractions of the viewport) of every view shown with `tab` open, from
-    the layout's shares (docs/viewer.md): left column 3D 5 : paths 5 : legend 1; right column the tab."""
+    the layout's shares (docs/viewer.md): the left column `blueprint.LEFT_SHARES`, the right column the tab."""
+    from agbr_rerun.rrd.blueprint import LEFT_SHARES
+
     boxes = {}
-    left = [("3D (current stride)", 5), ("paths (all strides, from above)", 5), ("legend", 1)]
+    left = zip(("3D (current stride)", "paths (all strides, from above)", "legend"), LEFT_SHARES)
     y = 0.0
     for name, share in left:
-        h = share / 11
+        h = share / sum(LEFT_SHARES)
         boxes[name] = (0.0, y, 0.5, y + h)
         y += h
     tab_bar = 0.03
@@ -291,27 +294,34 @@ def decode(png: bytes) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)
 
 
-def viewport(blank: np.ndarray) -> tuple[int, int]:
-    """(top, bottom) pixel rows of the viewport: below the top bar and above the time panel, found as the
-    outermost rows of the blank capture that differ from the row just above them (panel borders)."""
-    H = blank.shape[0]
-    edge = np.abs(np.diff(blank, axis=0)).max(axis=2).mean(axis=1) > 20  # a full-width border line
-    rows = np.flatnonzero(edge)
-    top = next((r + 1 for r in rows if r < 0.15 * H), int(0.05 * H))
-    bottom = next((r for r in rows[::-1] if r > 0.8 * H), int(0.92 * H))
+def viewport(img: np.ndarray) -> tuple[int, int]:
+    """(top, bottom) pixel rows of the views: below the top bar and above the time panel, found as the rows
+    where more than 90 % of the columns change by more than 20 levels from the row above (the full-width
+    borders of those panels; the views' own borders span one column only)."""
+    H = img.shape[0]
+    full = (np.abs(np.diff(img, axis=0)).max(axis=2) > 20).mean(axis=1) > 0.9
+    rows = np.flatnonzero(full)
+    upper, lower = rows[rows < 0.15 * H], rows[rows > 0.5 * H]
+    top = int(upper[-1]) + 1 if len(upper) else int(0.05 * H)
+    bottom = int(lower[0]) if len(lower) else int(0.92 * H)
     return top, bottom
 
 
-def changed_fraction(img: np.ndarray, blank: np.ndarray, box, top: int, bottom: int, margin: float = 0.12) -> float:
+def ink_fraction(img: np.ndarray, box, top: int, bottom: int, margin: float = 0.12) -> float:
     """Fraction of the pixels inside `box` (shrunk by `margin` of its size on every side, which leaves out
-    title bars and borders) that differ from the blank capture."""
+    title bars, axis labels and borders) that differ by more than 48 levels from the region's background
+    (its most common colour): lines, points, text. Grid lines (~25 levels from the background) do not count."""
     W = img.shape[1]
     x0, y0, x1, y1 = box
     hh = bottom - top
     X0, X1 = int(W * (x0 + margin * (x1 - x0))), int(W * (x1 - margin * (x1 - x0)))
     Y0, Y1 = int(top + hh * (y0 + margin * (y1 - y0))), int(top + hh * (y1 - margin * (y1 - y0)))
-    a, b = img[Y0:Y1, X0:X1], blank[Y0:Y1, X0:X1]
-    return float((np.abs(a - b).max(axis=2) > 24).mean()) if a.size else 0.0
+    a = img[Y0:Y1, X0:X1].reshape(-1, 3)
+    if not len(a):
+        return 0.0
+    colours, counts = np.unique(a, axis=0, return_counts=True)
+    background = colours[counts.argmax()]
+    return float((np.abs(a - background).max(axis=1) > 48).mean())
 
 
 def recording_drawn(img: np.ndarray) -> bool:
@@ -324,25 +334,33 @@ def recording_drawn(img: np.ndarray) -> bool:
     return bool(((box.max(axis=2) - box.min(axis=2)) > 80).mean() > 0.001)
 
 
-def settle(browser: Browser, timeout: float, *, interval: float = 3.0) -> np.ndarray | None:
-    """Capture until two captures in a row agree (< 0.2 % of the pixels differ); the last capture (None on
-    timeout). Its PNG bytes are left in `settle.png`."""
-    t0, prev = time.monotonic(), None
+def differs(a: np.ndarray, b: np.ndarray, fraction: float = 0.002) -> bool:
+    """More than `fraction` of the pixels changed by more than 24 levels."""
+    return bool((np.abs(a - b).max(axis=2) > 24).mean() > fraction)
+
+
+def settle(browser: Browser, timeout: float, *, after: np.ndarray | None = None, interval: float = 3.0):
+    """Capture until two captures in a row agree; with `after`, only once a capture differs from `after`
+    (the screen before a new layout was sent: until the viewer has switched, the old screen is stable).
+    (image, PNG bytes), or None on timeout."""
+    t0, prev, switched = time.monotonic(), None, after is None
     while time.monotonic() - t0 < timeout:
         time.sleep(interval)
         png = browser.screenshot()
         img = decode(png)
-        if prev is not None and (np.abs(img - prev).max(axis=2) > 24).mean() < 0.002:
-            settle.png = png
-            return img
-        prev = img
+        switched = switched or differs(img, after)
+        if switched and prev is not None and not differs(img, prev):
+            return img, png
+        prev = img if switched else None
     return None
 
 
-def check_case(case: Case, chromium: str, out: Path, *, load_timeout: float, min_changed: float, say) -> list[dict]:
-    """Serve one recording, open it, capture every tab and its blank reference; one row per view. The
-    first tab is captured again (every 20 s) until all its views show something or `load_timeout` ends:
-    that is how long the viewer takes to load the recording."""
+def check_case(case: Case, chromium: str, out: Path, *, load_timeout: float, min_ink: float, say) -> list[dict]:
+    """Serve one recording and open it. The first tab is what the recording's own embedded layout shows once
+    loaded (captured until markers and paths are drawn and two captures agree, up to `load_timeout`); each
+    further tab is the same layout with that tab active, sent through the server. Every view's rectangle
+    must hold ink (`ink_fraction` ≥ `min_ink`). As a control, the same layout pointed at an entity root that
+    does not exist is captured last: the check must find every one of its views empty, or it fails."""
     from agbr_rerun.rrd import writer
     from agbr_rerun.rrd.blueprint import blueprint, tab_names
 
@@ -355,53 +373,54 @@ def check_case(case: Case, chromium: str, out: Path, *, load_timeout: float, min
     user_dir = Path(tempfile.mkdtemp(prefix="viewer_check_"))
     browser = Browser(chromium, user_dir)
 
-    def capture(tab_index: int, prefix: str) -> tuple[np.ndarray, bytes]:
-        bp = blueprint(preds, weights, prefix=prefix, framing=frame, active_tab=tab_index)
-        send_blueprint(server.proxy, writer.APP_ID, rid, bp)
-        img = settle(browser, 300.0)
-        if img is None:
-            raise RuntimeError(f"{case.title}: the viewer never settled on tab {tab_index}")
-        return img, settle.png
-
-    def measure(tab: str, view: np.ndarray, blank: np.ndarray, path: Path) -> list[dict]:
-        top, bottom = viewport(blank)
+    def measure(tab: str, img: np.ndarray, path: Path | None, control: bool = False) -> list[dict]:
+        top, bottom = viewport(img)
         out_rows = []
         for name, box in view_boxes(tab, weights).items():
-            frac = changed_fraction(view, blank, box, top, bottom)
-            out_rows.append(
-                {
-                    "recording": case.title,
-                    "tab": tab,
-                    "view": name,
-                    "changed": round(frac, 4),
-                    "empty": frac < min_changed,
-                    "screenshot": str(path),
-                }
-            )
+            ink = ink_fraction(img, box, top, bottom)
+            row = {"recording": case.title, "tab": tab, "view": name, "ink": round(ink, 4), "empty": ink < min_ink}
+            row.update({"control": True} if control else {"screenshot": str(path)})
+            out_rows.append(row)
         return out_rows
 
     try:
         browser.call("Page.navigate", url=server.page)
         say(f"{case.title}: loading {case.rrd.name} in the web viewer (up to {load_timeout:.0f} s)")
         t0 = time.monotonic()
-        for i, tab in enumerate(tab_names(preds, weights)):
+        shown = None
+        while shown is None or not recording_drawn(shown[0]):
+            if time.monotonic() - t0 > load_timeout:
+                raise RuntimeError(f"{case.title}: the viewer did not show the recording within {load_timeout:.0f} s")
+            if shown is not None:
+                (out / f"{case.title}_loading.png").write_bytes(shown[1])  # what the viewer shows meanwhile
+                say(f"{case.title}: not loaded yet after {time.monotonic() - t0:.0f} s")
+            shown = settle(browser, max(load_timeout - (time.monotonic() - t0), 10.0))
+            if shown is None:
+                raise RuntimeError(f"{case.title}: the viewer did not settle within {load_timeout:.0f} s")
+        say(f"{case.title}: loaded after {time.monotonic() - t0:.0f} s")
+        tabs = tab_names(preds, weights)
+        for i, tab in enumerate(tabs):
+            if i > 0:
+                bp = blueprint(preds, weights, framing=frame, active_tab=i)
+                send_blueprint(server.proxy, writer.APP_ID, rid, bp)
+                shown = settle(browser, 300.0, after=shown[0])
+                if shown is None:
+                    raise RuntimeError(f"{case.title}: the viewer never showed tab {tab!r}")
             slug = "".join(ch if ch.isalnum() else "_" for ch in tab.lower()).strip("_")
             path = out / f"{case.title}_{i}_{slug}.png"
-            view, png = capture(i, "")
-            while i == 0 and not recording_drawn(view):
-                # until markers and paths are drawn, the recording has not arrived
-                if time.monotonic() - t0 > load_timeout:
-                    raise RuntimeError(
-                        f"{case.title}: the viewer did not show the recording within {load_timeout:.0f} s"
-                    )
-                say(f"{case.title}: not loaded yet after {time.monotonic() - t0:.0f} s")
-                time.sleep(20.0)
-                view, png = capture(i, "")
-            blank, _ = capture(i, "/__blank__")
-            tab_rows = measure(tab, view, blank, path)
-            path.write_bytes(png)
+            path.write_bytes(shown[1])
+            tab_rows = measure(tab, shown[0], path)
             rows += tab_rows
-            say(f"{case.title}: {tab}: " + ", ".join(f"{r['view']} {100 * r['changed']:.1f}%" for r in tab_rows))
+            say(f"{case.title}: {tab}: " + ", ".join(f"{r['view']} {100 * r['ink']:.2f}%" for r in tab_rows))
+        # the control: nothing to draw, so every view must count as empty
+        send_blueprint(server.proxy, writer.APP_ID, rid, blueprint(preds, weights, prefix="/__none__", framing=frame))
+        blank = settle(browser, 300.0, after=shown[0])
+        if blank is None:
+            raise RuntimeError(f"{case.title}: the viewer never showed the empty control layout")
+        (out / f"{case.title}_control_empty.png").write_bytes(blank[1])
+        control = measure(tabs[0], blank[0], None, control=True)
+        rows += control
+        say(f"{case.title}: control (no data): " + ", ".join(f"{r['view']} {100 * r['ink']:.2f}%" for r in control))
     finally:
         browser.close()
         server.stop()
@@ -423,10 +442,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "viewer")
     ap.add_argument("--load-timeout", type=float, default=900.0, help="seconds to wait for the viewer to load")
     ap.add_argument(
-        "--min-changed",
+        "--min-ink",
         type=float,
         default=0.003,
-        help="a view is empty when fewer than this fraction of its pixels differ from the blank layout",
+        help="a view is empty when less than this fraction of its pixels differ from its background",
     )
     args = ap.parse_args(argv)
     say = lambda msg: print(f"viewer-check: {msg}", flush=True)  # noqa: E731
@@ -435,16 +454,18 @@ def main(argv: list[str] | None = None) -> int:
     cases = prepare(args.recordings, args.demo_dir, args.out, say)
     rows = []
     for case in cases:
-        rows += check_case(
-            case, chromium, args.out, load_timeout=args.load_timeout, min_changed=args.min_changed, say=say
-        )
+        rows += check_case(case, chromium, args.out, load_timeout=args.load_timeout, min_ink=args.min_ink, say=say)
     (args.out / "report.json").write_text(json.dumps(rows, indent=1) + "\n")
-    empty = [r for r in rows if r["empty"]]
+    views = [r for r in rows if not r.get("control")]
+    empty = [r for r in views if r["empty"]]
+    blind = [r for r in rows if r.get("control") and not r["empty"]]
     for r in empty:
-        say(f"EMPTY: {r['recording']} / {r['tab']} / {r['view']} ({100 * r['changed']:.2f}% of its pixels drawn)")
-    shots = sorted({r["screenshot"] for r in rows})
-    say(f"{len(shots)} screenshots in {args.out}, {len(rows)} views checked, {len(empty)} empty")
-    return 1 if empty else 0
+        say(f"EMPTY: {r['recording']} / {r['tab']} / {r['view']} ({100 * r['ink']:.2f}% of its pixels drawn)")
+    for r in blind:
+        say(f"CHECK BROKEN: {r['recording']} / control / {r['view']} has {100 * r['ink']:.2f}% ink with no data")
+    shots = sorted({r["screenshot"] for r in views})
+    say(f"{len(shots)} screenshots in {args.out}, {len(views)} views checked, {len(empty)} empty")
+    return 1 if empty or blind else 0
 
 
 if __name__ == "__main__":

@@ -21,6 +21,11 @@ WINDOW_BEFORE, WINDOW_AFTER = 2.0, 1.0
 DEFAULT_STRIDE_S = 1.0  # when a recording has no strides
 #: a blueprint stream logs its layout at sequence 0 of its `blueprint` timeline (`rerun.blueprint.api`)
 BLUEPRINT_INDEX = ("blueprint", 0)
+#: heights of the left column's views: 3D (current stride), paths (all strides, from above), legend
+LEFT_SHARES = (5.0, 5.0, 1.5)
+#: the legend (`writer.log_legend`): source i is a line from x = LEGEND_STEP·i to LEGEND_STEP·i + 1 at y = 0,
+#: labelled below it at y = LEGEND_LABEL_Y
+LEGEND_STEP, LEGEND_LABEL_Y = 4.0, 0.3
 
 
 @dataclass(frozen=True)
@@ -61,6 +66,14 @@ def cursor_window(f: Framing) -> list[rrb.VisibleTimeRange]:
     ]
 
 
+def legend_bounds(n_sources: int) -> rrb.VisualBounds2D:
+    """The legend's lines and the labels under them, with a margin (the viewer's automatic bounds cut the
+    labels off)."""
+    return rrb.VisualBounds2D(
+        x_range=(-0.8, LEGEND_STEP * max(n_sources - 1, 0) + 1.8), y_range=(-0.8, LEGEND_LABEL_Y + 1.3)
+    )
+
+
 def everything() -> list[rrb.VisibleTimeRange]:
     """The whole recording, whatever the cursor."""
     return [
@@ -96,10 +109,11 @@ def top_down_camera(f: Framing) -> rrb.EyeControls3D | None:
     (x0, y0), (x1, y1) = f.path_lo, f.path_hi
     size = max(x1 - x0, y1 - y0, f.extent) + 2 * f.extent
     cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
-    # the default vertical field of view is about 55°: a height of ~1 size shows the whole path
+    # the default vertical field of view is about 55°, so a height h shows ~1.04 h from top to bottom; the
+    # view is wider than high, so the height must take in the whole size
     return rrb.EyeControls3D(
         kind=rrb.Eye3DKind.Orbital,
-        position=(cx, cy - 1e-3 * size, f.height + 0.8 * size),
+        position=(cx, cy - 1e-3 * size, f.height + 1.25 * size),
         look_target=(cx, cy, f.height),
         eye_up=(0.0, 1.0, 0.0),
     )
@@ -196,9 +210,8 @@ def _layout(
         contents=["$origin/path/**", "$origin/uncertainty/**", "$origin/stride_start/**", "$origin/body/**"],
         time_ranges=up_to_cursor(),
     )
-    spatial = rrb.Vertical(
-        body_view, top_view, rrb.Spatial2DView(origin=P("/legend"), name="legend"), row_shares=[5, 5, 1]
-    )
+    legend = rrb.Spatial2DView(origin=P("/legend"), name="legend", visual_bounds=legend_bounds(len(sources)))
+    spatial = rrb.Vertical(body_view, top_view, legend, row_shares=list(LEFT_SHARES))
     tabs = [
         rrb.Vertical(*plots, name="velocity"),
         *([rrb.Vertical(*resid, name="residuals")] if model_names else []),

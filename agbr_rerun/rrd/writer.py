@@ -27,7 +27,16 @@ from ..config import is_body_marker
 from ..errors import AgbrError
 from ..se2 import compose, integrate_body_velocity, stride_batch
 from ..trial import Trial
-from .blueprint import COORDS_D, COORDS_V, FramedBlueprint, Framing, blueprint, prefixed
+from .blueprint import (
+    COORDS_D,
+    COORDS_V,
+    LEGEND_LABEL_Y,
+    LEGEND_STEP,
+    FramedBlueprint,
+    Framing,
+    blueprint,
+    prefixed,
+)
 from .skeleton import body_extent, skeleton_edges
 from .statics import StaticBatch
 from .style import Style, component_colors, component_names, rgba, styles, truth_style
@@ -507,7 +516,7 @@ def log_legend(rec, path: str, sources: Mapping[str, Style]) -> None:
     """Static legend for the 3D views: one short line per source in its colour and width, labelled with its
     name, side by side (a 2D view of `path`)."""
     st = list(sources.values())
-    x = 4.0 * np.arange(len(st))
+    x = LEGEND_STEP * np.arange(len(st))
     strips = [np.array([[xi, 0.0], [xi + 1.0, 0.0]]) for xi in x]
     rec.log(
         path,
@@ -517,7 +526,7 @@ def log_legend(rec, path: str, sources: Mapping[str, Style]) -> None:
     rec.log(
         f"{path}/labels",
         rr.Points2D(
-            np.column_stack([x + 0.5, np.full(len(st), 0.3)]),
+            np.column_stack([x + 0.5, np.full(len(st), LEGEND_LABEL_Y)]),
             radii=[0.001],
             labels=[s.label for s in st],
             colors=[s.color for s in st],
