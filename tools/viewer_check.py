@@ -8,11 +8,12 @@ the same server, and the page is captured to `OUT/<recording>_<n>_<tab>.png`.
 
 A view counts as empty when, inside its rectangle (from the layout's shares, within the viewport found
 on the capture), less than `--min-ink` of the pixels differ clearly from the rectangle's background
-colour. As a control, the layout pointed at an entity root that does not exist is captured last; all
-of its views must come out empty, otherwise the check itself is broken and fails.
+colour, or (views other than the summary text) less than `--min-colour` of them are coloured. As a
+control, the layout pointed at an entity root that does not exist is captured last: all of its views
+must come out empty, otherwise the check itself is broken and fails.
 
-Usage: python tools/viewer_check.py [RRD ...] [--out out/viewer] [--wait 45]
-Without RRD files it annotates one BigANT and one Multipod test recording of `recordings/` with models
+Usage: python tools/viewer_check.py [--out out/viewer] [--robots bigant multipod] [--load-timeout 900]
+It annotates one BigANT and one Multipod test recording of `recordings/` with models
 fitted in quick mode (`agbr demo --quick --out out/viewer-demo`, reused when present).
 """
 
@@ -228,7 +229,7 @@ class Case:
     ann: object
 
 
-def prepare(recordings: Path, demo_dir: Path, out: Path, say) -> list[Case]:
+def prepare(recordings: Path, demo_dir: Path, out: Path, say, robots=("bigant", "multipod")) -> list[Case]:
     """One BigANT and one Multipod test recording, annotated with the quick-mode models of
     `agbr demo --quick` (run into `demo_dir` unless its models are there)."""
     import agbr_rerun as ar
@@ -242,7 +243,7 @@ def prepare(recordings: Path, demo_dir: Path, out: Path, say) -> list[Case]:
         say(f"fitting quick models: agbr demo --quick --out {demo_dir}")
         run_demo(recordings, demo_dir, quick=True, convert=False, say=say)
     cases = []
-    for exp in ("bigant", "multipod"):
+    for exp in robots:
         entry = next(e for e in entries if e["experiment"] == exp and e["split"] == "test")
         trial = ar.read_trial(recordings / entry["file"])
         if entry.get("bodies_file"):
@@ -307,10 +308,12 @@ def viewport(img: np.ndarray) -> tuple[int, int]:
     return top, bottom
 
 
-def ink_fraction(img: np.ndarray, box, top: int, bottom: int, margin: float = 0.12) -> float:
-    """Fraction of the pixels inside `box` (shrunk by `margin` of its size on every side, which leaves out
-    title bars, axis labels and borders) that differ by more than 48 levels from the region's background
-    (its most common colour): lines, points, text. Grid lines (~25 levels from the background) do not count."""
+def ink_fraction(img: np.ndarray, box, top: int, bottom: int, margin: float = 0.12) -> tuple[float, float]:
+    """(ink, colour): fractions of the pixels inside `box` (shrunk by `margin` of its size on every side, which
+    leaves out title bars, axis labels and borders) that differ by more than 48 levels from the region's
+    background (its most common colour): lines, points, text; and of those that are also coloured (channels
+    spread by more than 60: the sources' colours, markers, axes; the UI and its messages are grey). Grid
+    lines (~25 levels from the background) count as neither."""
     W = img.shape[1]
     x0, y0, x1, y1 = box
     hh = bottom - top
@@ -318,10 +321,11 @@ def ink_fraction(img: np.ndarray, box, top: int, bottom: int, margin: float = 0.
     Y0, Y1 = int(top + hh * (y0 + margin * (y1 - y0))), int(top + hh * (y1 - margin * (y1 - y0)))
     a = img[Y0:Y1, X0:X1].reshape(-1, 3)
     if not len(a):
-        return 0.0
+        return 0.0, 0.0
     colours, counts = np.unique(a, axis=0, return_counts=True)
-    background = colours[counts.argmax()]
-    return float((np.abs(a - background).max(axis=1) > 48).mean())
+    ink = np.abs(a - colours[counts.argmax()]).max(axis=1) > 48
+    coloured = ink & ((a.max(axis=1) - a.min(axis=1)) > 60)
+    return float(ink.mean()), float(coloured.mean())
 
 
 def recording_drawn(img: np.ndarray) -> bool:
@@ -355,11 +359,14 @@ def settle(browser: Browser, timeout: float, *, after: np.ndarray | None = None,
     return None
 
 
-def check_case(case: Case, chromium: str, out: Path, *, load_timeout: float, min_ink: float, say) -> list[dict]:
+def check_case(
+    case: Case, chromium: str, out: Path, *, load_timeout: float, min_ink: float, min_colour: float, say
+) -> list[dict]:
     """Serve one recording and open it. The first tab is what the recording's own embedded layout shows once
     loaded (captured until markers and paths are drawn and two captures agree, up to `load_timeout`); each
     further tab is the same layout with that tab active, sent through the server. Every view's rectangle
-    must hold ink (`ink_fraction` ≥ `min_ink`). As a control, the same layout pointed at an entity root that
+    must hold ink (`ink_fraction` ≥ `min_ink`) and, except the summary text, coloured ink (≥ `min_colour`). As a
+    control, the same layout pointed at an entity root that
     does not exist is captured last: the check must find every one of its views empty, or it fails."""
     from agbr_rerun.rrd import writer
     from agbr_rerun.rrd.blueprint import blueprint, tab_names
@@ -377,8 +384,11 @@ def check_case(case: Case, chromium: str, out: Path, *, load_timeout: float, min
         top, bottom = viewport(img)
         out_rows = []
         for name, box in view_boxes(tab, weights).items():
-            ink = ink_fraction(img, box, top, bottom)
-            row = {"recording": case.title, "tab": tab, "view": name, "ink": round(ink, 4), "empty": ink < min_ink}
+            ink, colour = ink_fraction(img, box, top, bottom)
+            # the summary is text (grey); every other view draws the sources in their colours
+            empty = ink < min_ink or (name != "summary" and colour < min_colour)
+            row = {"recording": case.title, "tab": tab, "view": name, "ink": round(ink, 4)}
+            row.update({"colour": round(colour, 5), "empty": empty})
             row.update({"control": True} if control else {"screenshot": str(path)})
             out_rows.append(row)
         return out_rows
@@ -411,7 +421,10 @@ def check_case(case: Case, chromium: str, out: Path, *, load_timeout: float, min
             path.write_bytes(shown[1])
             tab_rows = measure(tab, shown[0], path)
             rows += tab_rows
-            say(f"{case.title}: {tab}: " + ", ".join(f"{r['view']} {100 * r['ink']:.2f}%" for r in tab_rows))
+            say(
+                f"{case.title}: {tab}: "
+                + ", ".join(f"{r['view']} {100 * r['ink']:.2f}% ({100 * r['colour']:.2f}%)" for r in tab_rows)
+            )
         # the control: nothing to draw, so every view must count as empty
         send_blueprint(server.proxy, writer.APP_ID, rid, blueprint(preds, weights, prefix="/__none__", framing=frame))
         blank = settle(browser, 300.0, after=shown[0])
@@ -420,7 +433,10 @@ def check_case(case: Case, chromium: str, out: Path, *, load_timeout: float, min
         (out / f"{case.title}_control_empty.png").write_bytes(blank[1])
         control = measure(tabs[0], blank[0], None, control=True)
         rows += control
-        say(f"{case.title}: control (no data): " + ", ".join(f"{r['view']} {100 * r['ink']:.2f}%" for r in control))
+        say(
+            f"{case.title}: control (no data): "
+            + ", ".join(f"{r['view']} {100 * r['ink']:.2f}% ({100 * r['colour']:.2f}%)" for r in control)
+        )
     finally:
         browser.close()
         server.stop()
@@ -440,6 +456,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--recordings", type=Path, default=ROOT / "recordings")
     ap.add_argument("--demo-dir", type=Path, default=ROOT / "out" / "viewer-demo")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "viewer")
+    ap.add_argument("--robots", nargs="+", default=["bigant", "multipod"], help="experiments to check")
     ap.add_argument("--load-timeout", type=float, default=900.0, help="seconds to wait for the viewer to load")
     ap.add_argument(
         "--min-ink",
@@ -447,14 +464,28 @@ def main(argv: list[str] | None = None) -> int:
         default=0.003,
         help="a view is empty when less than this fraction of its pixels differ from its background",
     )
+    ap.add_argument(
+        "--min-colour",
+        type=float,
+        default=0.0005,
+        help="a view other than the summary is empty when less than this fraction of its pixels is coloured ink",
+    )
     args = ap.parse_args(argv)
     say = lambda msg: print(f"viewer-check: {msg}", flush=True)  # noqa: E731
     chromium = find_chromium()
     args.out.mkdir(parents=True, exist_ok=True)
-    cases = prepare(args.recordings, args.demo_dir, args.out, say)
+    cases = prepare(args.recordings, args.demo_dir, args.out, say, args.robots)
     rows = []
     for case in cases:
-        rows += check_case(case, chromium, args.out, load_timeout=args.load_timeout, min_ink=args.min_ink, say=say)
+        rows += check_case(
+            case,
+            chromium,
+            args.out,
+            load_timeout=args.load_timeout,
+            min_ink=args.min_ink,
+            min_colour=args.min_colour,
+            say=say,
+        )
     (args.out / "report.json").write_text(json.dumps(rows, indent=1) + "\n")
     views = [r for r in rows if not r.get("control")]
     empty = [r for r in views if r["empty"]]

@@ -174,8 +174,7 @@ def _layout(
                 rrb.TimeSeriesView(
                     origin=f"{root}/stride_mean",
                     name=f"{label} mean weight per stride (all strides)",
-                    time_ranges=whole,
-                    axis_y=rrb.ScalarAxis(range=(0.0, 1.0)),
+                    time_ranges=whole,  # y autoscaled: a mean over a stride's phases is far below 1
                     plot_legend=rrb.PlotLegend(visible=False),
                 ),
                 rrb.Horizontal(
