@@ -674,19 +674,41 @@ def _add_evaluate(sub) -> None:
         choices=["bigant", "multipod", "speed", "patchant"],
         help="with --replicates: experiments to score (default: all four)",
     )
+    _add_backend_args(p, "fitting (one task per variant × seed × fold, model × seed, or replicate trial)")
     _add_body_options(p)
     p.set_defaults(func=_run_evaluate)
 
 
 def _run_evaluate(args) -> int:
     from .errors import AgbrError
-    from .experiments import DEFAULT_MODELS, rich_table, run_experiments, run_options
-    from .report import save_evaluation
 
     err = _console(stderr=True, log_path=False)
     recordings = args.recordings or _default_recordings()
-    if args.replicates is not None:
-        return _run_replicates(args, recordings, err)
+    try:
+        backend = _evaluate_backend(args)
+    except AgbrError as exc:
+        return _fail("evaluate", exc)
+    try:
+        if args.replicates is not None:
+            return _run_replicates(args, recordings, err, backend)
+        return _run_experiments(args, recordings, err, backend)
+    finally:
+        if backend is not None:
+            backend.close()
+
+
+def _evaluate_backend(args):
+    """The batch backend of `agbr evaluate`'s fits: None (this process) for one worker and no scheduler."""
+    if args.workers == 1 and args.scheduler is None and args.scheduler_file is None:
+        return None
+    return _open_backend(args, "agbr_rerun.experiments.replicates")
+
+
+def _run_experiments(args, recordings, err, backend) -> int:
+    from .errors import AgbrError
+    from .experiments import DEFAULT_MODELS, rich_table, run_experiments, run_options
+    from .report import save_evaluation
+
     try:
         cfg = run_options(
             args.config,
@@ -698,7 +720,7 @@ def _run_evaluate(args) -> int:
             select=args.select,
         )
         cfg.setdefault("models", list(DEFAULT_MODELS))
-        result = run_experiments(recordings, progress=_log_lines(err), body=_body_options(args), **cfg)
+        result = run_experiments(recordings, progress=_log_lines(err), body=_body_options(args), backend=backend, **cfg)
         save_evaluation(result, args.output, markdown=args.markdown)
     except (AgbrError, ValueError) as exc:
         return _fail("evaluate", exc)
@@ -709,8 +731,9 @@ def _run_evaluate(args) -> int:
     return 0
 
 
-def _run_replicates(args, recordings, err) -> int:
+def _run_replicates(args, recordings, err, backend) -> int:
     import json
+    from pathlib import Path
 
     from .atomic import atomic_open
     from .errors import AgbrError
@@ -723,6 +746,8 @@ def _run_replicates(args, recordings, err) -> int:
             experiments=args.replicate_experiments,
             protocol_seed=args.protocol_seed,
             progress=_log_lines(err),
+            backend=backend,
+            workdir=Path(args.output).parent,
         )
         md = replicate_markdown(summary)
         with atomic_open(args.output, "w", encoding="utf-8") as fh:

@@ -145,6 +145,11 @@ def _make(
 
 def _evaluate(p: MotilityPipeline, recs: Sequence[Recording]) -> tuple[dict, list[TrialPrediction]]:
     preds = [p.predict_trial(feats=p.features_from(r.kin)) for r in recs]
+    return _prediction_row(preds, recs), preds
+
+
+def _prediction_row(preds: Sequence[TrialPrediction], recs: Sequence[Recording]) -> dict:
+    """The loss row of one model's predictions of `recs` (loss, residual RMS, strides, map error, guard)."""
     row = _loss_row(np.concatenate([q.disp_pred for q in preds]), np.concatenate([q.disp_true for q in preds]))
     if all(r.truth_v_body is not None for r in recs):
         v1 = np.concatenate([q.v_onestep for q in preds])
@@ -157,7 +162,7 @@ def _evaluate(p: MotilityPipeline, recs: Sequence[Recording]) -> tuple[dict, lis
     inside = [np.isfinite(q.v_rollout).all(axis=1) for q in preds if q.guard_fired is not None]
     if fired:
         row["guard_rate"] = float(np.concatenate(fired)[np.concatenate(inside)].mean())
-    return row, preds
+    return row
 
 
 def _loss_row(pred: np.ndarray, truth: np.ndarray) -> dict:
@@ -180,6 +185,96 @@ def _folds(recs: Sequence[Recording]) -> list[tuple[list[Recording], list[Record
         ([r for r in recs if _condition(r.entry) != c], [r for r in recs if _condition(r.entry) == c])
         for c in (conds[0], conds[-1])
     ]
+
+
+#: this process's recordings of the experiments tasks read last: cache key → {file: Recording}
+_RECORDINGS: dict[tuple, dict[str, Recording]] = {}
+#: experiments kept in `_RECORDINGS` (a selection reads one experiment at a time)
+_RECORDINGS_KEPT = 2
+
+
+def experiment_recordings(
+    recordings_dir: str | Path, experiment: str, body: Mapping[str, Any] | None = None
+) -> dict[str, Recording]:
+    """Every recording of `experiment` in `recordings_dir` {file: Recording} in manifest order, kinematics
+    with one body layout fitted on its training entries (`load_recordings`). Read once per process and
+    kept: the batch tasks of `run_experiments` (one per variant × seed × fold) read their trials from the
+    paths themselves, so a worker reads an experiment once, whatever backend it runs on."""
+    root = Path(recordings_dir)
+    entries = [e for e in load_manifest(root) if e["experiment"] == experiment]
+    if not entries:
+        raise MocapFormatError(root / "manifest.json", f"no entries for experiment {experiment!r}")
+    try:
+        stamp = (root / "manifest.json").stat().st_mtime_ns
+    except OSError:  # load_manifest read it a moment ago
+        stamp = 0
+    key = (str(root.resolve()), stamp, experiment, json.dumps(dict(body or {}), sort_keys=True, default=str))
+    if key not in _RECORDINGS:
+        frontend = MotilityPipeline("phase", **dict(body or {}))
+        recs = load_recordings(root, entries, frontend)
+        while len(_RECORDINGS) >= _RECORDINGS_KEPT:
+            _RECORDINGS.pop(next(iter(_RECORDINGS)))
+        _RECORDINGS[key] = {r.name: r for r in recs}
+    return _RECORDINGS[key]
+
+
+def validation_task(
+    recordings_dir: str,
+    experiment: str,
+    body: Mapping[str, Any] | None,
+    family: str,
+    variant: Variant,
+    quick: bool,
+    n_components: int | None,
+    random_state: int | None,
+    fit_files: Sequence[str],
+    val_files: Sequence[str],
+) -> float:
+    """One selection task: `variant` of `family` with `random_state` fitted on the training trials
+    `fit_files` of `experiment` and its per-stride loss on `val_files` (trials read by this process)."""
+    recs = experiment_recordings(recordings_dir, experiment, body)
+    p = _make(family, variant, quick, n_components, random_state=random_state)
+    p.fit(None, kins=[recs[f].kin for f in fit_files])
+    return float(_evaluate(p, [recs[f] for f in val_files])[0]["loss"])
+
+
+def seed_task(
+    recordings_dir: str,
+    experiment: str,
+    body: Mapping[str, Any] | None,
+    family: str,
+    variant: Variant,
+    quick: bool,
+    n_components: int | None,
+    random_state: int,
+    train_files: Sequence[str],
+    test_files: Mapping[str, Sequence[str]],
+) -> dict[str, float]:
+    """One `seeds` task: `variant` refitted with `random_state` on the training trials, and its loss on
+    each test set {test set: loss}."""
+    recs = experiment_recordings(recordings_dir, experiment, body)
+    p = _make(family, variant, quick, n_components, random_state=random_state)
+    p.fit(None, kins=[recs[f].kin for f in train_files])
+    return {ts: float(_evaluate(p, [recs[f] for f in files])[0]["loss"]) for ts, files in test_files.items()}
+
+
+def run_tasks(
+    backend, fn: Callable, jobs: Sequence[tuple], what: str, done: Callable[[int], None] | None = None
+) -> list[Any]:
+    """fn(*job) for every job, results in job order: in this process without a backend (an error is
+    raised as it is), else on `backend` (`agbr_rerun.batch`; a task that failed there is a ModelError
+    naming it). `done(i)` is called as job i completes."""
+    from ..batch import TaskFailure
+
+    out: list[Any] = [None] * len(jobs)
+    results = ((i, fn(*job)) for i, job in enumerate(jobs)) if backend is None else backend.map_unordered(fn, jobs)
+    for i, result in results:
+        if isinstance(result, TaskFailure):
+            raise ModelError(f"{what} task {i + 1} of {len(jobs)} failed: {result.reason}")
+        out[i] = result
+        if done is not None:
+            done(i)
+    return out
 
 
 def _variant_table(protocol: Protocol, variants: Mapping | None) -> tuple[dict[str, list[Variant]], set[str]]:
@@ -223,6 +318,7 @@ def run_experiments(
     examples: Sequence[str] = (),
     body: Mapping[str, Any] | None = None,
     progress: Callable[[str], None] | None = None,
+    backend=None,
 ) -> ExperimentResult:
     """Run the paper's experiments on the manifest in `recordings_dir` (see module docstring).
 
@@ -243,6 +339,11 @@ def run_experiments(
     r₀ … r₀ + select_seeds − 1 (models without a random_state are scored once).
     protocol: a `Protocol` or the path of an experiments data file (default: the shipped `variants.json`).
     examples: names in `EXAMPLES` whose figure data go to `ExperimentResult.examples`.
+    backend: where the selection fits (one task per variant × random_state × fold, `validation_task`) and
+    the extra seeds (one per model × seed, `seed_task`) run: an `agbr_rerun.batch` backend, or None for
+    this process. Each task reads its trials from the recordings folder itself (`experiment_recordings`,
+    once per worker process), so the folder must be visible to the workers; the results equal this
+    process's. The final fits (r₀) and their test predictions run here.
     """
     for name, value in (("seeds", seeds), ("select_seeds", select_seeds)):
         if not (isinstance(value, int) and value >= 1):
@@ -257,8 +358,7 @@ def run_experiments(
     _check_models(models, table)
     root = Path(recordings_dir)
     entries = load_manifest(root)
-    # the body and shape markers (and treadmill) of every trial's kinematics, shared by all models
-    frontend = MotilityPipeline("phase", **dict(body or {}))
+    where = backend.task_path(root) if backend is not None else str(root)
     exps = experiments or sorted({e["experiment"] for e in entries})
     summary: dict[str, Any] = {
         "recordings": str(root),
@@ -274,7 +374,8 @@ def run_experiments(
         if not mine:
             raise MocapFormatError(root / "manifest.json", f"no entries for experiment {exp!r}")
         say(f"{exp}: reading {len(mine)} recordings")
-        recs = load_recordings(root, mine, frontend)
+        # the body and shape markers (and treadmill) of every trial's kinematics, shared by all models
+        recs = list(experiment_recordings(root, exp, body).values())
         train = [r for r in recs if r.entry["split"] == "train"]
         tests: dict[str, list[Recording]] = {}
         for r in recs:
@@ -293,20 +394,17 @@ def run_experiments(
         for ts, trecs in tests.items():
             result.test_sets[(exp, ts)] = [TrialResult(r.entry, r.truth_v_body) for r in trecs]
         folds = _folds(train)
+        task_args = (where, exp, dict(body) if body else None)
+        scores = (
+            _selection_scores(models, table, quick, n_components, folds, select_seeds, task_args, backend, exp, say)
+            if select
+            else {}
+        )
+        reseed: list[tuple[str, Variant, int]] = []  # (model, variant, random_state) of the extra seeds
         for model in models:
             family = model.partition(":")[0]
             variant = _choose(
-                exp,
-                model,
-                table,
-                proto.chosen if family not in replaced else {},
-                select,
-                quick,
-                n_components,
-                folds,
-                es,
-                say,
-                select_seeds,
+                exp, model, table, proto.chosen if family not in replaced else {}, select, quick, scores, es
             )
             t1 = time.perf_counter()
             p = _make(family, variant, quick, n_components).fit(None, kins=[r.kin for r in train])
@@ -334,22 +432,26 @@ def run_experiments(
                 )
             r0 = params.get("random_state")
             if seeds > 1 and isinstance(r0, int):  # the spread over EM / augmentation seeds, test sets only
-                extra = [
-                    _make(family, variant, quick, n_components, random_state=r0 + k).fit(
-                        None, kins=[r.kin for r in train]
-                    )
-                    for k in range(1, seeds)
-                ]
-                for ts, trecs in tests.items():
+                reseed += [(model, variant, r0 + k) for k in range(1, seeds)]
+            es["chosen"][model]["seconds"] = round(time.perf_counter() - t1, 2)
+        if reseed:
+            test_files = {ts: [r.name for r in trecs] for ts, trecs in tests.items()}
+            jobs = [
+                (*task_args, m.partition(":")[0], v, quick, n_components, rs, [r.name for r in train], test_files)
+                for m, v, rs in reseed
+            ]
+            extra = run_tasks(backend, seed_task, jobs, f"{exp} seeds")
+            for model in dict.fromkeys(m for m, _, _ in reseed):
+                mine_ = [loss for (m, _, _), loss in zip(reseed, extra) if m == model]
+                for ts in tests:
                     row = es["test_sets"][ts][model]
-                    losses = [row["loss"]] + [_evaluate(q, trecs)[0]["loss"] for q in extra]
+                    losses = [row["loss"]] + [e[ts] for e in mine_]
                     row |= {
                         "seed_losses": losses,
                         "loss_mean": float(np.mean(losses)),
                         "loss_se": float(np.std(losses, ddof=1) / np.sqrt(seeds)),
                     }
                     say(f"{exp}/{ts}/{model}: loss over {seeds} seeds {row['loss_mean']:.3f} ± {row['loss_se']:.3f}")
-            es["chosen"][model]["seconds"] = round(time.perf_counter() - t1, 2)
         for ts, trecs in tests.items():
             first = [tr.predictions[models[0]] for tr in result.test_sets[(exp, ts)]]
             truth = np.concatenate([q.disp_true for q in first])
@@ -365,6 +467,51 @@ def run_experiments(
     return result
 
 
+def _candidates(model: str, table: Mapping[str, list[Variant]], quick: bool) -> list[Variant]:
+    """The variants selection scores for `model` (none for a fixed "family:variant" row)."""
+    family, _, fixed = model.partition(":")
+    return [] if fixed else table[family][: QUICK["candidates"] if quick else None]
+
+
+def _selection_scores(
+    models: Sequence[str],
+    table: Mapping[str, list[Variant]],
+    quick: bool,
+    n_components: int | None,
+    folds,
+    select_seeds: int,
+    task_args: tuple,
+    backend,
+    exp: str,
+    say,
+) -> dict[str, dict[str, float]]:
+    """{model: {label: mean validation loss}} of every candidate of every selected model, over `folds`
+    and `select_seeds` random_states r₀ … of the mixtures (one for the others): one batch of
+    `validation_task`s, one per model × variant × random_state × fold."""
+    if not folds:
+        return {}
+    plan: list[tuple[str, str, int]] = []  # (model, label, task index of its first loss)
+    jobs: list[tuple] = []
+    for model in models:
+        family = model.partition(":")[0]
+        for v in _candidates(model, table, quick):  # a single candidate is scored too, for the record
+            r0 = int(v.params.get("random_state", 0) or 0)
+            states = [r0 + k for k in range(select_seeds)] if family in MIXTURES else [None]
+            plan.append((model, v.label, len(jobs)))
+            jobs += [
+                (*task_args, family, v, quick, n_components, rs, [r.name for r in fit], [r.name for r in val])
+                for rs in states
+                for fit, val in folds
+            ]
+    losses = run_tasks(backend, validation_task, jobs, f"{exp} selection")
+    out: dict[str, dict[str, float]] = {}
+    ends = [start for _, _, start in plan[1:]] + [len(jobs)]
+    for (model, label, start), end in zip(plan, ends):
+        out.setdefault(model, {})[label] = float(np.mean(losses[start:end]))
+        say(f"{exp}/{model}/{label}: validation loss {out[model][label]:.3f}")
+    return out
+
+
 def _choose(
     exp: str,
     model: str,
@@ -372,16 +519,12 @@ def _choose(
     chosen: Mapping[str, Mapping[str, str]],
     select: bool,
     quick: bool,
-    n_components: int | None,
-    folds,
+    scores: Mapping[str, Mapping[str, float]],
     es: dict,
-    say,
-    select_seeds: int = 1,
 ) -> Variant:
     """The variant `model` runs with: a fixed "family:variant"; else with `select` the candidate with the
-    lowest mean validation loss over `folds` and `select_seeds` random_states of the mixtures (scores go
-    to `es["variants"]`); else the protocol's choice
-    for `exp`, or the family's first variant."""
+    lowest mean validation loss in `scores` (`_selection_scores`; recorded in `es["variants"]`); else the
+    protocol's choice for `exp`, or the family's first variant."""
     family, _, fixed = model.partition(":")
     cands = table[family]
     if fixed:
@@ -389,25 +532,11 @@ def _choose(
     if not select:
         label = chosen.get(exp, {}).get(family)
         return next((v for v in cands if v.label == label), cands[0])
-    cands = cands[: QUICK["candidates"] if quick else None]
-    if not folds:
+    cands = _candidates(model, table, quick)
+    if model not in scores:  # no validation folds
         return cands[0]
-    scores = {}
-    for v in cands:  # a single candidate is scored too, for the record
-        r0 = int(v.params.get("random_state", 0) or 0)
-        states = [r0 + k for k in range(select_seeds)] if family in MIXTURES else [None]
-        losses = [
-            _evaluate(
-                _make(family, v, quick, n_components, random_state=rs).fit(None, kins=[r.kin for r in fit_recs]),
-                val_recs,
-            )[0]["loss"]
-            for rs in states
-            for fit_recs, val_recs in folds
-        ]
-        scores[v.label] = float(np.mean(losses))
-        say(f"{exp}/{model}/{v.label}: validation loss {scores[v.label]:.3f}")
-    es["variants"][model] = scores
-    finite = {k: s for k, s in scores.items() if np.isfinite(s)}
+    es["variants"][model] = dict(scores[model])
+    finite = {k: s for k, s in scores[model].items() if np.isfinite(s)}
     best = min(finite, key=finite.get) if finite else cands[0].label
     return next(v for v in cands if v.label == best)
 
