@@ -205,3 +205,23 @@ def test_asking_for_dask_without_it_installed_is_a_clear_error(tmp_path):
 def test_bad_scheduler_arguments_are_named(tmp_path, capsys, args, message):
     assert main(["convert", str(tmp_path), "-o", str(tmp_path / "o"), *args]) == 2  # unusable input
     assert message in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_evaluate_selection_seeds_and_replicates_on_dask_equal_the_serial_run(cluster):
+    from test_experiments import _tiny_selection
+    from test_protocol import ROOT as RECORDINGS_ROOT
+    from test_protocol import tiny_replicate_protocol, without_seconds
+
+    from agbr_rerun.batch import DaskBackend
+    from agbr_rerun.experiments.replicates import run_replicates
+
+    proto = tiny_replicate_protocol()
+    serial = (_tiny_selection().summary, run_replicates(2, RECORDINGS_ROOT, protocol=proto, n_boot=50))
+    with DaskBackend(distributed.Client(cluster, set_as_default=False), same_cwd=True) as dask:
+        on_dask = (
+            _tiny_selection(dask).summary,
+            run_replicates(2, RECORDINGS_ROOT, protocol=proto, n_boot=50, backend=dask),
+        )
+    assert without_seconds(on_dask[0]) == without_seconds(serial[0])
+    assert without_seconds(on_dask[1]) == without_seconds(serial[1])

@@ -318,3 +318,34 @@ def test_multipod_extrapolation_over_seeds():
     low = res.summary["experiments"]["multipod"]["test_sets"]["lower"]
     assert low["agbr"]["loss_mean"] < low["geometric"]["loss"] < low["phase"]["loss"], low
     assert "loss, 5 seeds" in markdown_table(res.summary)
+
+
+def _tiny_selection(backend=None):
+    mix = {"slope": "conditional", "branching": False, "max_iter": 15}
+    variants = {"gbr": [("a", {"train_every": 6}, mix), ("b", {"train_every": 6, "shape_dims": 8}, mix)]}
+    return run_experiments(
+        ROOT,
+        ["phase", "gbr"],
+        quick=True,
+        experiments=["bigant"],
+        select=True,
+        select_seeds=2,
+        seeds=2,
+        n_components=3,
+        variants=variants,
+        backend=backend,
+    )
+
+
+@pytest.mark.slow
+def test_selection_and_seeds_on_a_local_pool_of_2_workers_equal_the_serial_run():
+    from test_protocol import without_seconds
+
+    from agbr_rerun.batch import LocalPool
+
+    serial = _tiny_selection()
+    with LocalPool(2) as pool:
+        pooled = _tiny_selection(pool)
+    assert without_seconds(pooled.summary) == without_seconds(serial.summary)
+    e = serial.summary["experiments"]["bigant"]
+    assert set(e["variants"]["gbr"]) == {"a", "b"} and len(e["test_sets"]["lower"]["gbr"]["seed_losses"]) == 2

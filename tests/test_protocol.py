@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from agbr_rerun.errors import MocapFormatError, ModelError
@@ -108,3 +109,44 @@ def test_cli_replicates_bad_n_exits_2_without_a_traceback(tmp_path, capsys):
     assert main(["evaluate", "--recordings", str(ROOT), "--replicates", "1", "-o", str(out)]) == 2
     err = capsys.readouterr().err
     assert "at least 2" in err and "Traceback" not in err and not out.exists()
+
+
+#: a replicate protocol small enough for a test: every replicate row with K = 3 mixtures on every 6th
+#: frame, one 5 s test trial pair of the BigANT-like robot at s = 0.25
+_MIX = {"slope": "conditional", "n_components": 3, "branching": False, "max_iter": 15}
+_PIPE = {"feature_scale": "eiv", "shape_dims": 8, "train_every": 6}
+
+
+def tiny_replicate_protocol():
+    from agbr_rerun.experiments.protocol import Protocol, Variant
+
+    variants = {
+        "phase": [Variant("default", {"train_every": 6}, {"n_harmonics": 3})],
+        "geometric": [Variant("d8", _PIPE, {"n_bins": 10, "n_harmonics": 2})],
+        "gbr": [Variant("tiny", _PIPE, _MIX), Variant("paper", _PIPE, _MIX | {"slope": "tls", "branching": True})],
+        "agbr": [Variant(label, _PIPE, _MIX | {"refit_components": 4}) for label in ("tiny", "symmetry")],
+    }
+    replicates = {
+        "bigant": {"robot": "bigant", "fit": "recordings", "test_sets": {"lower": {"conditions": [0.25], "seconds": 5}}}
+    }
+    return Protocol(variants, {"bigant": {"geometric": "d8", "gbr": "tiny", "agbr": "tiny"}}, {}, None, 777, replicates)
+
+
+def without_seconds(summary):
+    """A summary without its timings (the only fields two runs of the same work may differ in)."""
+    if isinstance(summary, dict):
+        return {k: without_seconds(v) for k, v in summary.items() if k != "seconds"}
+    return summary
+
+
+@pytest.mark.slow
+def test_replicates_on_a_local_pool_of_2_workers_equal_the_serial_run():
+    from agbr_rerun.batch import LocalPool
+
+    proto = tiny_replicate_protocol()
+    serial = run_replicates(2, ROOT, protocol=proto, n_boot=50)
+    with LocalPool(2) as pool:
+        pooled = run_replicates(2, ROOT, protocol=proto, n_boot=50, backend=pool)
+    assert without_seconds(pooled) == without_seconds(serial)
+    rows = serial["experiments"]["bigant"]["test_sets"]["lower"]["rows"]
+    assert set(REPLICATE_MODELS) <= set(rows) and all(np.isfinite(r["loss"]) for r in rows.values())
