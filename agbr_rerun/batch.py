@@ -272,16 +272,29 @@ def _distributed():
     return distributed
 
 
+#: the environment Dask's nannies give the worker processes they start, without Dask's default
+#: MALLOC_TRIM_THRESHOLD_=65536: that fixed threshold turns off glibc's adaptive mmap threshold, so every
+#: array over 64 KiB is a fresh mmap and page-faulted again (measured: +20-30 % CPU time and 3x the page
+#: faults converting the bench's TSV files); the local pool's processes run with glibc's default
+WORKER_ENVIRON = {"OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1}
+
+
 def local_cluster(n_workers: int, *, retries: int = 1):
     """A `distributed.LocalCluster` of `n_workers` worker processes with one thread each, on 127.0.0.1, no
     dashboard. Its scheduler gives each worker one task at a time (`worker-saturation` 1.0: a task queued
     behind one that kills its worker is not blamed for the death) and fails a task after `retries` + 1
-    workers died running it (`allowed-failures`)."""
+    workers died running it (`allowed-failures`). The workers start with `WORKER_ENVIRON` and without
+    Dask's statistical profiler (it samples every running task's stack every 10 ms)."""
     import dask
 
     distributed = _distributed()
     with dask.config.set(
-        {"distributed.scheduler.allowed-failures": retries, "distributed.scheduler.worker-saturation": 1.0}
+        {
+            "distributed.scheduler.allowed-failures": retries,
+            "distributed.scheduler.worker-saturation": 1.0,
+            "distributed.nanny.pre-spawn-environ": dict(WORKER_ENVIRON),
+            "distributed.worker.profile.enabled": False,
+        }
     ):
         # the scheduler's HTTP routes (health, metrics) on a free loopback port, not the shared default 8787
         return distributed.LocalCluster(
