@@ -234,7 +234,7 @@ def run_replicates(
             replicate_fit_task,
             jobs,
             "replicate fit",
-            lambda i: say(f"{rows_of[i][0]}: fitted {rows_of[i][1]}"),
+            lambda i, _: say(f"{rows_of[i][0]}: fitted {rows_of[i][1]}"),
         )
         models: dict[str, dict[str, str]] = {}
         chosen: dict[str, dict[str, dict]] = {}
@@ -277,7 +277,7 @@ def run_replicates(
                         sets_of.append((exp, ts))
         left = {k: sets_of.count(k) for k in dict.fromkeys(sets_of)}
 
-        def trial_done(i: int) -> None:
+        def trial_done(i: int, _) -> None:
             left[sets_of[i]] -= 1
             if not left[sets_of[i]]:
                 say(f"{sets_of[i][0]}/{sets_of[i][1]}: {sets_of.count(sets_of[i])} trials simulated and predicted")

@@ -259,11 +259,11 @@ def seed_task(
 
 
 def run_tasks(
-    backend, fn: Callable, jobs: Sequence[tuple], what: str, done: Callable[[int], None] | None = None
+    backend, fn: Callable, jobs: Sequence[tuple], what: str, done: Callable[[int, Any], None] | None = None
 ) -> list[Any]:
     """fn(*job) for every job, results in job order: in this process without a backend (an error is
     raised as it is), else on `backend` (`agbr_rerun.batch`; a task that failed there is a ModelError
-    naming it). `done(i)` is called as job i completes."""
+    naming it). `done(i, result)` is called as job i completes."""
     from ..batch import TaskFailure
 
     out: list[Any] = [None] * len(jobs)
@@ -273,7 +273,7 @@ def run_tasks(
             raise ModelError(f"{what} task {i + 1} of {len(jobs)} failed: {result.reason}")
         out[i] = result
         if done is not None:
-            done(i)
+            done(i, result)
     return out
 
 
@@ -503,12 +503,23 @@ def _selection_scores(
                 for rs in states
                 for fit, val in folds
             ]
-    losses = run_tasks(backend, validation_task, jobs, f"{exp} selection")
-    out: dict[str, dict[str, float]] = {}
     ends = [start for _, _, start in plan[1:]] + [len(jobs)]
+    owner = [k for k, (start, end) in enumerate(zip((st for _, _, st in plan), ends)) for _ in range(start, end)]
+    left = [end - start for (_, _, start), end in zip(plan, ends)]
+    losses: list[Any] = [None] * len(jobs)
+
+    def done(i: int, loss: float) -> None:  # a candidate's score as soon as its last task is in
+        losses[i] = loss
+        k = owner[i]
+        left[k] -= 1
+        if not left[k]:
+            model, label, start = plan[k]
+            say(f"{exp}/{model}/{label}: validation loss {np.mean(losses[start : ends[k]]):.3f}")
+
+    run_tasks(backend, validation_task, jobs, f"{exp} selection", done)
+    out: dict[str, dict[str, float]] = {}
     for (model, label, start), end in zip(plan, ends):
         out.setdefault(model, {})[label] = float(np.mean(losses[start:end]))
-        say(f"{exp}/{model}/{label}: validation loss {out[model][label]:.3f}")
     return out
 
 
