@@ -50,7 +50,7 @@ CONTRASTS: dict[str, tuple[str, str]] = {
     "branching - classic": ("gbr:branching", "gbr"),
 }
 #: the models every replicate experiment fits, in table order
-REPLICATE_MODELS: tuple[str, ...] = ("phase", "geometric", "gbr", "gbr:branching", "gbr:paper", "agbr")
+REPLICATE_MODELS: tuple[str, ...] = ("phase", "geometric", "gbr", "gbr:branching", "gbr:paper", "agbr", "agbr:symmetry")
 
 
 def _recording(sim: Simulation, frontend: MotilityPipeline, entry: dict[str, Any]) -> Recording:

@@ -43,7 +43,7 @@ DEFAULT_MODELS: tuple[str, ...] = (*MODEL_NAMES, "gbr:paper")
 def model_config(family: str, pipeline: Mapping[str, Any], params: Mapping[str, Any]) -> str:
     """A model's real configuration in one line, from its pipeline options and fitted parameters: for
     GBR / A-GBR the weights (branching or classic GMR), slope, K and scaling; for A-GBR the augmentation
-    (extrapolate mode, β, refit K); the shape dimensions when set."""
+    (extrapolate mode, β or the symmetry mode's β range, refit K); the shape dimensions when set."""
     parts = []
     if family in MIXTURES:
         parts += [
@@ -54,7 +54,12 @@ def model_config(family: str, pipeline: Mapping[str, Any], params: Mapping[str, 
         if params.get("scale") not in (None, "eiv") or pipeline.get("feature_scale"):
             parts.append(f"scale {pipeline.get('feature_scale') or params.get('scale')}")
     if family == "agbr":
-        aug = f"aug {params.get('extrapolate', 'paper')} β={params.get('beta', 1.2)}"
+        mode = params.get("extrapolate", "paper")
+        if mode == "symmetry":
+            lo, hi = params.get("beta_range", ("?", "?"))
+            aug = f"aug symmetry β {lo}–{hi} α={params.get('alpha', 1.0)}"
+        else:
+            aug = f"aug {mode} β={params.get('beta', 1.2)}"
         if params.get("refit_components"):
             aug += f" refit K={params['refit_components']}"
         if params.get("warm_start") is False:
@@ -396,16 +401,16 @@ def run_experiments(
         folds = _folds(train)
         task_args = (where, exp, dict(body) if body else None)
         scores = (
-            _selection_scores(models, table, quick, n_components, folds, select_seeds, task_args, backend, exp, say)
+            _selection_scores(
+                models, table, proto, replaced, quick, n_components, folds, select_seeds, task_args, backend, exp, say
+            )
             if select
             else {}
         )
         reseed: list[tuple[str, Variant, int]] = []  # (model, variant, random_state) of the extra seeds
         for model in models:
             family = model.partition(":")[0]
-            variant = _choose(
-                exp, model, table, proto.chosen if family not in replaced else {}, select, quick, scores, es
-            )
+            variant = _choose(exp, model, table, proto, replaced, select, quick, scores, es)
             t1 = time.perf_counter()
             p = _make(family, variant, quick, n_components).fit(None, kins=[r.kin for r in train])
             p.name = model
@@ -467,15 +472,23 @@ def run_experiments(
     return result
 
 
-def _candidates(model: str, table: Mapping[str, list[Variant]], quick: bool) -> list[Variant]:
-    """The variants selection scores for `model` (none for a fixed "family:variant" row)."""
+def _candidates(
+    model: str, table: Mapping[str, list[Variant]], quick: bool, proto: Protocol, replaced: set[str]
+) -> list[Variant]:
+    """The variants selection scores for `model`: none for a fixed "family:variant" row; the family's
+    variants without the protocol's fixed rows (`candidate: false`) unless the caller replaced the family."""
     family, _, fixed = model.partition(":")
-    return [] if fixed else table[family][: QUICK["candidates"] if quick else None]
+    if fixed:
+        return []
+    fixed_rows = () if family in replaced else proto.fixed.get(family, ())
+    return [v for v in table[family] if v.label not in fixed_rows][: QUICK["candidates"] if quick else None]
 
 
 def _selection_scores(
     models: Sequence[str],
     table: Mapping[str, list[Variant]],
+    proto: Protocol,
+    replaced: set[str],
     quick: bool,
     n_components: int | None,
     folds,
@@ -494,7 +507,7 @@ def _selection_scores(
     jobs: list[tuple] = []
     for model in models:
         family = model.partition(":")[0]
-        for v in _candidates(model, table, quick):  # a single candidate is scored too, for the record
+        for v in _candidates(model, table, quick, proto, replaced):  # a single candidate is scored too, for the record
             r0 = int(v.params.get("random_state", 0) or 0)
             states = [r0 + k for k in range(select_seeds)] if family in MIXTURES else [None]
             plan.append((model, v.label, len(jobs)))
@@ -527,23 +540,26 @@ def _choose(
     exp: str,
     model: str,
     table: Mapping[str, list[Variant]],
-    chosen: Mapping[str, Mapping[str, str]],
+    proto: Protocol,
+    replaced: set[str],
     select: bool,
     quick: bool,
     scores: Mapping[str, Mapping[str, float]],
     es: dict,
 ) -> Variant:
     """The variant `model` runs with: a fixed "family:variant"; else with `select` the candidate with the
-    lowest mean validation loss in `scores` (`_selection_scores`; recorded in `es["variants"]`); else the
-    protocol's choice for `exp`, or the family's first variant."""
+    lowest mean validation loss in `scores` (`_selection_scores`; recorded in `es["variants"]`; the
+    protocol's fixed rows are never candidates); else the protocol's choice for `exp`, or the family's
+    first variant. Families in `replaced` come from the caller's `variants`: the protocol's choices and
+    fixed rows do not apply to them."""
     family, _, fixed = model.partition(":")
     cands = table[family]
     if fixed:
         return next(v for v in cands if v.label == fixed)
     if not select:
-        label = chosen.get(exp, {}).get(family)
+        label = None if family in replaced else proto.chosen.get(exp, {}).get(family)
         return next((v for v in cands if v.label == label), cands[0])
-    cands = _candidates(model, table, quick)
+    cands = _candidates(model, table, quick, proto, replaced)
     if model not in scores:  # no validation folds
         return cands[0]
     es["variants"][model] = dict(scores[model])
