@@ -5,6 +5,11 @@ alternating), on the backends of `agbr_rerun.batch`:
   process): target ≥ 1.7× faster (ratio ≤ 0.59);
 - Dask LocalCluster of 2 worker processes (kept open) vs the local pool of 2 workers: target ratio ≤ 1.15.
 
+Both sides are warmed the same way: the pool's spawned worker and the LocalCluster's workers import
+`agbr_rerun.convert` before the clock starts (start-up rows), and `side_by_side` runs each side once
+before timing. The LocalCluster's workers run without Dask's MALLOC_TRIM_THRESHOLD_ and profiler
+(`batch.local_cluster`), so they allocate as the pool's processes do.
+
 Reported beside them: the same 2-vs-1 ratio when every call makes its own pool (what one `agbr convert
 --workers 2` pays), the start-up of a pool and of a LocalCluster, and the per-task overhead of each
 backend (no-op tasks: `os.getpid`).
@@ -14,6 +19,7 @@ Run: `python bench/bench_batch.py [--quick]` (or `make bench`).
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import statistics
@@ -72,6 +78,7 @@ def run(quick: bool = False) -> list[dict]:
         cluster = local_cluster(2)
         client = distributed.Client(cluster, set_as_default=False)
         client.wait_for_workers(2)
+        client.run(importlib.import_module, "agbr_rerun.convert")  # as the pool's preload: start-ups compare
         dask = DaskBackend(client, cluster=cluster, same_cwd=True)
         cluster_startup = time.perf_counter() - t0
         try:
