@@ -83,9 +83,10 @@ def _add_backend_args(p, what: str) -> None:
     dask.add_argument(
         "--scheduler",
         metavar="local[:N]|tcp://HOST:PORT",
-        help="run the files as Dask tasks: on a LocalCluster of N worker processes (N defaults to "
-        "--workers, or the CPU count), or on a running scheduler; outputs are written by the "
-        "workers, so the output folder must be on a filesystem they share (needs agbr-rerun[dask])",
+        help="run the tasks (one per file; evaluate: one per fit) on Dask: on a LocalCluster of N worker "
+        "processes (N defaults to --workers, or the CPU count), or on a running scheduler; the workers read "
+        "and write the files themselves, so the input and output folders must be on a filesystem they "
+        "share (needs agbr-rerun[dask])",
     )
     dask.add_argument(
         "--scheduler-file",
@@ -96,7 +97,7 @@ def _add_backend_args(p, what: str) -> None:
         "--retries",
         type=int,
         default=1,
-        help="times a file whose worker process died is run again before it is reported (default 1)",
+        help="times a task (a file, or a fit) whose worker process died is run again before it is reported (default 1)",
     )
 
 
