@@ -14,7 +14,7 @@ Reported beside them: the same 2-vs-1 ratio when every call makes its own pool (
 --workers 2` pays), the start-up of a pool and of a LocalCluster, and the per-task overhead of each
 backend (no-op tasks: `os.getpid`).
 
-Run: `python bench/bench_batch.py [--quick]` (or `make bench`).
+Run: `python bench/bench_batch.py [--quick] [pool] [dask] [cold]` (default every row; or `make bench`).
 """
 
 from __future__ import annotations
@@ -36,6 +36,9 @@ from common import side_by_side  # noqa: E402
 from agbr_rerun.batch import DaskBackend, InProcess, LocalPool, local_cluster  # noqa: E402
 from agbr_rerun.convert import convert_files  # noqa: E402
 
+#: the rows: pool 2 vs 1, Dask vs pool, a new pool per call
+ROWS = ("pool", "dask", "cold")
+
 
 def _per_task(backend, n: int, repeats: int = 3) -> float:
     """Median seconds per no-op task over `repeats` batches of `n`."""
@@ -47,7 +50,8 @@ def _per_task(backend, n: int, repeats: int = 3) -> float:
     return statistics.median(times)
 
 
-def run(quick: bool = False) -> list[dict]:
+def run(quick: bool = False, only: tuple[str, ...] = ROWS) -> list[dict]:
+    """The rows named in `only` (of `ROWS`)."""
     import distributed
 
     n_files, seconds, n_markers = (10, 20, 20) if quick else (50, 60, 20)
@@ -81,59 +85,66 @@ def run(quick: bool = False) -> list[dict]:
         client.run(importlib.import_module, "agbr_rerun.convert")  # as the pool's preload: start-ups compare
         dask = DaskBackend(client, cluster=cluster, same_cwd=True)
         cluster_startup = time.perf_counter() - t0
+        rows: list[dict] = []
         try:
-            pool_row = side_by_side(
-                f"batch convert {n_files} TSV → MCAP, local pool --workers 2 vs 1 (pool kept open)",
-                lambda: convert(pool, out="pool2"),
-                lambda: convert(InProcess(), out="serial"),
-                target="ratio ≤ 0.59 (≥ 1.7× faster)",
-                params=dict(params),
-                repeats=repeats,
-                peer_name="convert_files(workers=1)",
-            )
-            dask_row = side_by_side(
-                f"batch convert {n_files} TSV → MCAP, Dask LocalCluster 2 workers vs local pool 2",
-                lambda: convert(dask, out="dask2"),
-                lambda: convert(pool, out="pool2"),
-                target="ratio ≤ 1.15",
-                params=dict(params),
-                repeats=repeats,
-                peer_name="local pool, 2 workers (kept open)",
-            )
-            cold_row = side_by_side(
-                f"batch convert {n_files} TSV → MCAP, --workers 2 vs 1, a new pool per call",
-                lambda: convert(workers=2, out="cold2"),
-                lambda: convert(InProcess(), out="serial"),
-                target="report",
-                params=dict(params),
-                repeats=repeats,
-                peer_name="convert_files(workers=1)",
-            )
-            overhead = {
-                "pool_task_ms": round(_per_task(pool, 200) * 1e3, 3),
-                "dask_task_ms": round(_per_task(dask, 1000 if not quick else 200) * 1e3, 3),
-            }
+            if "pool" in only:
+                row = side_by_side(
+                    f"batch convert {n_files} TSV → MCAP, local pool --workers 2 vs 1 (pool kept open)",
+                    lambda: convert(pool, out="pool2"),
+                    lambda: convert(InProcess(), out="serial"),
+                    target="ratio ≤ 0.59 (≥ 1.7× faster)",
+                    params=dict(params),
+                    repeats=repeats,
+                    peer_name="convert_files(workers=1)",
+                )
+                row["params"].update(
+                    {
+                        "speedup": round(1 / row["ratio"], 2),
+                        "pool_startup_s": round(pool_startup, 3),
+                        "serial_s_per_file": round(row["peer_s"] / n_files, 4),
+                    }
+                )
+                rows.append(row)
+            if "dask" in only:
+                row = side_by_side(
+                    f"batch convert {n_files} TSV → MCAP, Dask LocalCluster 2 workers vs local pool 2",
+                    lambda: convert(dask, out="dask2"),
+                    lambda: convert(pool, out="pool2"),
+                    target="ratio ≤ 1.15",
+                    params=dict(params),
+                    repeats=repeats,
+                    peer_name="local pool, 2 workers (kept open)",
+                )
+                row["params"].update(
+                    {
+                        "cluster_startup_s": round(cluster_startup, 3),
+                        "pool_task_ms": round(_per_task(pool, 200) * 1e3, 3),
+                        "dask_task_ms": round(_per_task(dask, 1000 if not quick else 200) * 1e3, 3),
+                        "extra_ms_per_file": round((row["ours_s"] - row["peer_s"]) / n_files * 1e3, 2),
+                    }
+                )
+                rows.append(row)
+            if "cold" in only:
+                row = side_by_side(
+                    f"batch convert {n_files} TSV → MCAP, --workers 2 vs 1, a new pool per call",
+                    lambda: convert(workers=2, out="cold2"),
+                    lambda: convert(InProcess(), out="serial"),
+                    target="report",
+                    params=dict(params),
+                    repeats=repeats,
+                    peer_name="convert_files(workers=1)",
+                )
+                row["params"].update({"speedup": round(1 / row["ratio"], 2)})
+                rows.append(row)
         finally:
             pool.close()
             dask.close()
-    pool_row["params"].update(
-        {
-            "speedup": round(1 / pool_row["ratio"], 2),
-            "pool_startup_s": round(pool_startup, 3),
-            "serial_s_per_file": round(pool_row["peer_s"] / n_files, 4),
-        }
-    )
-    dask_row["params"].update(
-        {
-            "cluster_startup_s": round(cluster_startup, 3),
-            **overhead,
-            "extra_ms_per_file": round((dask_row["ours_s"] - dask_row["peer_s"]) / n_files * 1e3, 2),
-        }
-    )
-    cold_row["params"].update({"speedup": round(1 / cold_row["ratio"], 2)})
-    return [pool_row, dask_row, cold_row]
+    for row in rows:
+        row["params"]["load_average"] = [round(x, 2) for x in os.getloadavg()]
+    return rows
 
 
 if __name__ == "__main__":
-    for r in run(quick="--quick" in sys.argv):
+    picked = tuple(a for a in sys.argv[1:] if a in ROWS) or ROWS
+    for r in run(quick="--quick" in sys.argv, only=picked):
         print(json.dumps(r))
