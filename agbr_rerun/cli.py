@@ -653,6 +653,12 @@ def _add_evaluate(sub) -> None:
         "the test losses' mean ± standard error (default 1)",
     )
     p.add_argument(
+        "--held-out",
+        action="store_true",
+        help="also predict each training trial from the others: loss and interval coverage on strides of "
+        "the training conditions (the report's calibration figure)",
+    )
+    p.add_argument(
         "-o",
         "--output",
         default="out/evaluate.json",
@@ -719,6 +725,7 @@ def _run_experiments(args, recordings, err, backend) -> int:
             seeds=args.seeds,
             quick=args.quick,
             select=args.select,
+            held_out=args.held_out or None,
         )
         cfg.setdefault("models", list(DEFAULT_MODELS))
         result = run_experiments(recordings, progress=_log_lines(err), body=_body_options(args), backend=backend, **cfg)

@@ -65,6 +65,7 @@ def run_demo(
         mcaps = sorted(r.output for r in conversion.results)
     say("fitting and evaluating the models")
     experiment_options.setdefault("examples", ("branching",))  # the report draws it from the evaluation
+    experiment_options.setdefault("held_out", True)  # the calibration on strides of the training conditions
     result = run_experiments(root, quick=quick, progress=say, **experiment_options)
     evaluation = Evaluation.from_result(result).save(out / EVALUATION_FILE)  # the arrays `agbr report` draws
     models = []

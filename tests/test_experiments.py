@@ -9,6 +9,7 @@ import pytest
 from agbr_rerun.cli import main
 from agbr_rerun.config import DEFAULT_COMPONENTS, PAPER_RECIPE
 from agbr_rerun.errors import MocapFormatError, ModelError
+from agbr_rerun.evaluate import interval_coverage
 from agbr_rerun.experiments import (
     CHOSEN,
     DEFAULT_MODELS,
@@ -20,14 +21,44 @@ from agbr_rerun.experiments import (
     run_experiments,
     run_options,
 )
-from agbr_rerun.experiments.runner import _folds, _make
+from agbr_rerun.experiments.runner import _folds, _make, experiment_recordings
 
 ROOT = Path(__file__).resolve().parents[1] / "recordings"
 
 
 @pytest.fixture(scope="module")
 def quick_bigant():
-    return run_experiments(ROOT, DEFAULT_MODELS, quick=True, experiments=["bigant"])
+    return run_experiments(ROOT, DEFAULT_MODELS, quick=True, experiments=["bigant"], held_out=True)
+
+
+def test_held_out_rows_predict_each_training_trial_from_the_other(quick_bigant):
+    e = quick_bigant.summary["experiments"]["bigant"]
+    recs = experiment_recordings(ROOT, "bigant")
+    a, b = (recs[name] for name in e["train"])
+    for model in ("phase", "gbr"):
+        variant = next(v for v in VARIANTS[model] if v.label == e["chosen"][model]["variant"])
+        preds = []
+        for fit, val in ((b, a), (a, b)):
+            p = _make(model, variant, True, None).fit(None, kins=[fit.kin])
+            preds.append(p.predict_trial(feats=p.features_from(val.kin)))
+        pred, cov, true = (
+            np.concatenate([getattr(q, k) for q in preds]) for k in ("disp_pred", "disp_cov", "disp_true")
+        )
+        row = e["held_out"][model]
+        ok = np.isfinite(pred).all(axis=1) & np.isfinite(true).all(axis=1)
+        assert row["n_strides"] == ok.sum() >= 55
+        cover = interval_coverage(pred, cov, true)
+        for level, key in ((0.5, "50"), (0.9, "90")):
+            np.testing.assert_allclose([row[f"coverage_{key}_{c}"] for c in ("x", "y", "theta")], cover[level])
+    assert set(e["held_out"]) == set(e["chosen"])
+    # the test rows carry the coverage of their own predictions
+    preds = [t.predictions["agbr"] for t in quick_bigant.test_sets[("bigant", "lower")]]
+    cover = interval_coverage(
+        *(np.concatenate([getattr(q, k) for q in preds]) for k in ("disp_pred", "disp_cov", "disp_true"))
+    )
+    np.testing.assert_allclose(
+        [e["test_sets"]["lower"]["agbr"][f"coverage_90_{c}"] for c in ("x", "y", "theta")], cover[0.9]
+    )
 
 
 def test_summary_has_every_model_and_reference_rows(quick_bigant):

@@ -30,7 +30,7 @@ import numpy as np
 
 from ..config import DEFAULT_COMPONENTS, DEFAULT_MAX_ITER, MIXTURES, MODEL_NAMES, QUICK
 from ..errors import MocapFormatError, ModelError
-from ..evaluate import COORDS, residual_rms, stride_loss
+from ..evaluate import COORDS, interval_coverage, residual_rms, stride_loss
 from ..pipeline import MotilityPipeline, TrialPrediction
 from .protocol import PROTOCOL, Protocol, Variant, load_protocol, parse_variants
 from .recordings import Recording, load_manifest, load_recordings
@@ -167,7 +167,20 @@ def _prediction_row(preds: Sequence[TrialPrediction], recs: Sequence[Recording])
     inside = [np.isfinite(q.v_rollout).all(axis=1) for q in preds if q.guard_fired is not None]
     if fired:
         row["guard_rate"] = float(np.concatenate(fired)[np.concatenate(inside)].mean())
+    if all(q.disp_cov is not None for q in preds):
+        row |= coverage_row(*(np.concatenate(a) for a in zip(*((q.disp_pred, q.disp_cov, q.disp_true) for q in preds))))
     return row
+
+
+def coverage_row(pred: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> dict[str, float | None]:
+    """`coverage_<level %>_<coord>`: the fraction of strides whose true displacement lies in the central
+    50 % and 90 % intervals of pred (S, 3) ± σ from cov (S, 3, 3) (`evaluate.interval_coverage`); None
+    when no stride has a finite interval."""
+    return {
+        f"coverage_{round(100 * level)}_{c}": float(v) if np.isfinite(v) else None
+        for level, vals in interval_coverage(pred, cov, truth).items()
+        for c, v in zip(COORDS, vals)
+    }
 
 
 def _loss_row(pred: np.ndarray, truth: np.ndarray) -> dict:
@@ -263,6 +276,30 @@ def seed_task(
     return {ts: float(_evaluate(p, [recs[f] for f in files])[0]["loss"]) for ts, files in test_files.items()}
 
 
+def held_out_task(
+    recordings_dir: str,
+    experiment: str,
+    body: Mapping[str, Any] | None,
+    family: str,
+    variant: Variant,
+    quick: bool,
+    n_components: int | None,
+    fit_files: Sequence[str],
+    val_files: Sequence[str],
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """One held-out fold: `variant` fitted on `fit_files` and its stride displacements on `val_files`,
+    (predicted (S, 3), their covariance (S, 3, 3) or None, true (S, 3))."""
+    recs = experiment_recordings(recordings_dir, experiment, body)
+    p = _make(family, variant, quick, n_components).fit(None, kins=[recs[f].kin for f in fit_files])
+    preds = [p.predict_trial(feats=p.features_from(recs[f].kin)) for f in val_files]
+    covs = [q.disp_cov for q in preds]
+    return (
+        np.concatenate([q.disp_pred for q in preds]),
+        None if any(c is None for c in covs) else np.concatenate(covs),
+        np.concatenate([q.disp_true for q in preds]),
+    )
+
+
 def run_tasks(
     backend, fn: Callable, jobs: Sequence[tuple], what: str, done: Callable[[int, Any], None] | None = None
 ) -> list[Any]:
@@ -324,6 +361,7 @@ def run_experiments(
     body: Mapping[str, Any] | None = None,
     progress: Callable[[str], None] | None = None,
     backend=None,
+    held_out: bool = False,
 ) -> ExperimentResult:
     """Run the paper's experiments on the manifest in `recordings_dir` (see module docstring).
 
@@ -345,10 +383,15 @@ def run_experiments(
     protocol: a `Protocol` or the path of an experiments data file (default: the shipped `variants.json`).
     examples: names in `EXAMPLES` whose figure data go to `ExperimentResult.examples`.
     backend: where the selection fits (one task per variant × random_state × fold, `validation_task`) and
-    the extra seeds (one per model × seed, `seed_task`) run: an `agbr_rerun.batch` backend, or None for
-    this process. Each task reads its trials from the recordings folder itself (`experiment_recordings`,
-    once per worker process), so the folder must be visible to the workers; the results equal this
+    the extra seeds (one per model × seed, `seed_task`) and the held-out fits (`held_out_task`) run: an
+    `agbr_rerun.batch` backend, or None for this process. Each task reads its trials from the recordings
+    folder itself (`experiment_recordings`, once per worker process), so the folder must be visible to
+    the workers; the results equal this
     process's. The final fits (r₀) and their test predictions run here.
+    held_out: also predict every training trial from a fit on the other training trials (the chosen
+    variants, r₀) and put each model's loss and interval coverage on those strides of the training
+    conditions under the experiment's `held_out` {model: row} (the calibration the report draws); test
+    rows carry `coverage_50_x` … `coverage_90_theta` in any case.
     """
     for name, value in (("seeds", seeds), ("select_seeds", select_seeds)):
         if not (isinstance(value, int) and value >= 1):
@@ -408,9 +451,11 @@ def run_experiments(
             else {}
         )
         reseed: list[tuple[str, Variant, int]] = []  # (model, variant, random_state) of the extra seeds
+        used: dict[str, Variant] = {}
         for model in models:
             family = model.partition(":")[0]
             variant = _choose(exp, model, table, proto, replaced, select, quick, scores, es)
+            used[model] = variant
             t1 = time.perf_counter()
             p = _make(family, variant, quick, n_components).fit(None, kins=[r.kin for r in train])
             p.name = model
@@ -458,6 +503,23 @@ def run_experiments(
                         "loss_se": float(np.std(losses, ddof=1) / np.sqrt(seeds)),
                     }
                     say(f"{exp}/{ts}/{model}: loss over {seeds} seeds {row['loss_mean']:.3f} ± {row['loss_se']:.3f}")
+        if held_out and len(train) > 1:
+            names = [r.name for r in train]
+            jobs = [
+                (*task_args, m.partition(":")[0], used[m], quick, n_components, names[:i] + names[i + 1 :], [name])
+                for m in models
+                for i, name in enumerate(names)
+            ]
+            parts = run_tasks(backend, held_out_task, jobs, f"{exp} held-out")
+            es["held_out"] = {}
+            for k, model in enumerate(models):
+                mine_ = parts[k * len(names) : (k + 1) * len(names)]
+                pred, truth = np.concatenate([a[0] for a in mine_]), np.concatenate([a[2] for a in mine_])
+                row = _loss_row(pred, truth) | {"config": es["chosen"][model]["config"]}
+                if all(a[1] is not None for a in mine_):
+                    row |= coverage_row(pred, np.concatenate([a[1] for a in mine_]), truth)
+                es["held_out"][model] = row
+                say(f"{exp}/held-out/{model}: loss {row['loss']:.3f}")
         for ts, trecs in tests.items():
             first = [tr.predictions[models[0]] for tr in result.test_sets[(exp, ts)]]
             truth = np.concatenate([q.disp_true for q in first])
@@ -581,6 +643,7 @@ RUN_OPTIONS = (
     "select_seeds",
     "protocol",
     "examples",
+    "held_out",
 )
 
 
