@@ -190,3 +190,32 @@ def fit_disp_cov_scale(
         raise ModelError(f"fit_disp_cov_scale: need at least 2 strides with finite errors, got {len(a)}")
     logs = [np.log(np.quantile(a, level, axis=0) / norm.ppf(0.5 + 0.5 * level)) for level in levels]
     return np.exp(np.mean(logs, axis=0))
+
+
+def scale_disp_cov(cov: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """cov (S, c, c) with standard deviations × scale (c,): diag(s) cov diag(s)."""
+    s = np.asarray(scale, float)
+    return np.asarray(cov, float) * s[:, None] * s[None, :]
+
+
+def cross_fitted_calibration(
+    folds: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]], levels: Sequence[float] = (0.5, 0.9)
+) -> tuple[dict[float, np.ndarray], dict[float, np.ndarray], np.ndarray]:
+    """Coverage on held-out folds [(pred (S_i, c), cov (S_i, c, c), truth (S_i, c)), ...] (≥ 2 folds):
+    raw {level: (c,)}; calibrated, each fold's intervals scaled by `fit_disp_cov_scale` of the *other*
+    folds (so no stride calibrates its own interval); and the scale (c,) fitted on all folds (what a model
+    fitted on every fold's data would store with `set_disp_cov_scale`)."""
+    if len(folds) < 2:
+        raise ModelError(f"cross_fitted_calibration: need at least 2 held-out folds, got {len(folds)}")
+    P, C, T = (np.concatenate(a) for a in zip(*folds))
+    scaled = []
+    for j, (_, cov, _) in enumerate(folds):
+        others = [f for i, f in enumerate(folds) if i != j]
+        scaled.append(
+            scale_disp_cov(cov, fit_disp_cov_scale(*(np.concatenate(a) for a in zip(*others)), levels=levels))
+        )
+    return (
+        interval_coverage(P, C, T, levels),
+        interval_coverage(P, np.concatenate(scaled), T, levels),
+        fit_disp_cov_scale(P, C, T, levels=levels),
+    )

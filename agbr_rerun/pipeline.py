@@ -12,7 +12,7 @@ import numpy as np
 
 from .config import default_body_markers
 from .errors import MocapFormatError, ModelError
-from .evaluate import stride_displacement_cov, stride_displacements
+from .evaluate import scale_disp_cov, stride_displacement_cov, stride_displacements
 from .kinematics import Kinematics, ShapeReducer, body_layout, compute_kinematics
 from .markers import (
     BodyChoice,
@@ -367,7 +367,7 @@ class MotilityPipeline:
                 disp_cov[good] = stride_displacement_cov(y, cov, batch.inside, dt, correlation)
                 s = getattr(self.model, "disp_cov_scale_", None)
                 if s is not None:
-                    disp_cov[good] *= s[:, None] * s[None, :]
+                    disp_cov[good] = scale_disp_cov(disp_cov[good], s)
         disp_true = stride_displacements(k.v_body, starts, dt)
         disp_pred = stride_displacements(vr, starts, dt)
         disp_true[~valid] = np.nan

@@ -9,7 +9,7 @@ import pytest
 from agbr_rerun.cli import main
 from agbr_rerun.config import DEFAULT_COMPONENTS, PAPER_RECIPE
 from agbr_rerun.errors import MocapFormatError, ModelError
-from agbr_rerun.evaluate import interval_coverage
+from agbr_rerun.evaluate import cross_fitted_calibration, interval_coverage
 from agbr_rerun.experiments import (
     CHOSEN,
     DEFAULT_MODELS,
@@ -37,19 +37,23 @@ def test_held_out_rows_predict_each_training_trial_from_the_other(quick_bigant):
     a, b = (recs[name] for name in e["train"])
     for model in ("phase", "gbr"):
         variant = next(v for v in VARIANTS[model] if v.label == e["chosen"][model]["variant"])
-        preds = []
+        folds = []
         for fit, val in ((b, a), (a, b)):
             p = _make(model, variant, True, None).fit(None, kins=[fit.kin])
-            preds.append(p.predict_trial(feats=p.features_from(val.kin)))
-        pred, cov, true = (
-            np.concatenate([getattr(q, k) for q in preds]) for k in ("disp_pred", "disp_cov", "disp_true")
-        )
+            q = p.predict_trial(feats=p.features_from(val.kin))
+            folds.append((q.disp_pred, q.disp_cov, q.disp_true))
+        pred, true = np.concatenate([f[0] for f in folds]), np.concatenate([f[2] for f in folds])
         row = e["held_out"][model]
         ok = np.isfinite(pred).all(axis=1) & np.isfinite(true).all(axis=1)
         assert row["n_strides"] == ok.sum() >= 55
-        cover = interval_coverage(pred, cov, true)
+        raw, cal, scale = cross_fitted_calibration(folds)
+        np.testing.assert_allclose(raw[0.9], interval_coverage(pred, np.concatenate([f[1] for f in folds]), true)[0.9])
         for level, key in ((0.5, "50"), (0.9, "90")):
-            np.testing.assert_allclose([row[f"coverage_{key}_{c}"] for c in ("x", "y", "theta")], cover[level])
+            np.testing.assert_allclose([row[f"raw_coverage_{key}_{c}"] for c in ("x", "y", "theta")], raw[level])
+            np.testing.assert_allclose([row[f"coverage_{key}_{c}"] for c in ("x", "y", "theta")], cal[level])
+        # the final model's intervals carry the scale fitted on every held-out stride
+        np.testing.assert_allclose(row["disp_cov_scale"], scale)
+        np.testing.assert_allclose(quick_bigant.pipelines[("bigant", model)].model.disp_cov_scale_, scale)
     assert set(e["held_out"]) == set(e["chosen"])
     # the test rows carry the coverage of their own predictions
     preds = [t.predictions["agbr"] for t in quick_bigant.test_sets[("bigant", "lower")]]

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import experiments as ex
-from ..evaluate import fit_disp_cov_scale, interval_coverage
+from ..evaluate import cross_fitted_calibration
 from ..experiments.runner import _make
 from ..pipeline import MotilityPipeline
 
@@ -44,16 +44,9 @@ def held_out(root: Path, exp: str, model: str, quick: bool, correlation: float):
 
 def calibration_rows(folds) -> dict:
     """Raw and cross-fitted coverage {level: (3,)} and the scale fitted on all folds."""
-    P, C, T = (np.concatenate(a) for a in zip(*folds))
-    raw = interval_coverage(P, C, T, LEVELS)
-    scaled = []
-    for j, (_, c, _) in enumerate(folds):
-        others = [f for i, f in enumerate(folds) if i != j]
-        s = fit_disp_cov_scale(*(np.concatenate(a) for a in zip(*others)), levels=LEVELS)
-        scaled.append(c * s[:, None] * s[None, :])
-    cal = interval_coverage(P, np.concatenate(scaled), T, LEVELS)
-    n = int(np.isfinite(P).all(axis=1).sum())
-    return {"n": n, "raw": raw, "calibrated": cal, "scale": fit_disp_cov_scale(P, C, T, levels=LEVELS)}
+    raw, cal, scale = cross_fitted_calibration(folds, LEVELS)
+    n = int(sum(np.isfinite(p).all(axis=1).sum() for p, _, _ in folds))
+    return {"n": n, "raw": raw, "calibrated": cal, "scale": scale}
 
 
 def _pct(v) -> str:

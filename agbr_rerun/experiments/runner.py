@@ -30,7 +30,7 @@ import numpy as np
 
 from ..config import DEFAULT_COMPONENTS, DEFAULT_MAX_ITER, MIXTURES, MODEL_NAMES, QUICK
 from ..errors import MocapFormatError, ModelError
-from ..evaluate import COORDS, interval_coverage, residual_rms, stride_loss
+from ..evaluate import COORDS, cross_fitted_calibration, interval_coverage, residual_rms, stride_loss
 from ..pipeline import MotilityPipeline, TrialPrediction
 from .protocol import PROTOCOL, Protocol, Variant, load_protocol, parse_variants
 from .recordings import Recording, load_manifest, load_recordings
@@ -176,9 +176,13 @@ def coverage_row(pred: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> dict[s
     """`coverage_<level %>_<coord>`: the fraction of strides whose true displacement lies in the central
     50 % and 90 % intervals of pred (S, 3) ± σ from cov (S, 3, 3) (`evaluate.interval_coverage`); None
     when no stride has a finite interval."""
+    return _coverage_keys(interval_coverage(pred, cov, truth), "coverage")
+
+
+def _coverage_keys(coverage: Mapping[float, np.ndarray], prefix: str) -> dict[str, float | None]:
     return {
-        f"coverage_{round(100 * level)}_{c}": float(v) if np.isfinite(v) else None
-        for level, vals in interval_coverage(pred, cov, truth).items()
+        f"{prefix}_{round(100 * level)}_{c}": float(v) if np.isfinite(v) else None
+        for level, vals in coverage.items()
         for c, v in zip(COORDS, vals)
     }
 
@@ -389,9 +393,11 @@ def run_experiments(
     the workers; the results equal this
     process's. The final fits (r₀) and their test predictions run here.
     held_out: also predict every training trial from a fit on the other training trials (the chosen
-    variants, r₀) and put each model's loss and interval coverage on those strides of the training
-    conditions under the experiment's `held_out` {model: row} (the calibration the report draws); test
-    rows carry `coverage_50_x` … `coverage_90_theta` in any case.
+    variants, r₀): each model's loss and interval coverage on those strides of the training conditions,
+    raw and cross-fitted calibrated, go under the experiment's `held_out` {model: row} (the calibration
+    the report draws), and the final model's stride intervals are calibrated with the scale fitted on all
+    held-out strides (`set_disp_cov_scale`; saved with it). Test rows carry `coverage_50_x` …
+    `coverage_90_theta` of their intervals in any case.
     """
     for name, value in (("seeds", seeds), ("select_seeds", select_seeds)):
         if not (isinstance(value, int) and value >= 1):
@@ -451,14 +457,18 @@ def run_experiments(
             else {}
         )
         reseed: list[tuple[str, Variant, int]] = []  # (model, variant, random_state) of the extra seeds
-        used: dict[str, Variant] = {}
+        used = {m: _choose(exp, m, table, proto, replaced, select, quick, scores, es) for m in models}
+        scales: dict[str, np.ndarray] = {}
+        if held_out and len(train) > 1:
+            es["held_out"], scales = _held_out(train, models, used, task_args, quick, n_components, backend, exp, say)
         for model in models:
             family = model.partition(":")[0]
-            variant = _choose(exp, model, table, proto, replaced, select, quick, scores, es)
-            used[model] = variant
+            variant = used[model]
             t1 = time.perf_counter()
             p = _make(family, variant, quick, n_components).fit(None, kins=[r.kin for r in train])
             p.name = model
+            if model in scales:  # intervals calibrated on the held-out strides of the training trials
+                p.model.set_disp_cov_scale(scales[model])
             params = {
                 k: v.tolist() if isinstance(v, np.ndarray) else list(v) if isinstance(v, tuple) else v
                 for k, v in p.model.get_params(deep=False).items()
@@ -503,23 +513,8 @@ def run_experiments(
                         "loss_se": float(np.std(losses, ddof=1) / np.sqrt(seeds)),
                     }
                     say(f"{exp}/{ts}/{model}: loss over {seeds} seeds {row['loss_mean']:.3f} ± {row['loss_se']:.3f}")
-        if held_out and len(train) > 1:
-            names = [r.name for r in train]
-            jobs = [
-                (*task_args, m.partition(":")[0], used[m], quick, n_components, names[:i] + names[i + 1 :], [name])
-                for m in models
-                for i, name in enumerate(names)
-            ]
-            parts = run_tasks(backend, held_out_task, jobs, f"{exp} held-out")
-            es["held_out"] = {}
-            for k, model in enumerate(models):
-                mine_ = parts[k * len(names) : (k + 1) * len(names)]
-                pred, truth = np.concatenate([a[0] for a in mine_]), np.concatenate([a[2] for a in mine_])
-                row = _loss_row(pred, truth) | {"config": es["chosen"][model]["config"]}
-                if all(a[1] is not None for a in mine_):
-                    row |= coverage_row(pred, np.concatenate([a[1] for a in mine_]), truth)
-                es["held_out"][model] = row
-                say(f"{exp}/held-out/{model}: loss {row['loss']:.3f}")
+        for model, row in es.get("held_out", {}).items():
+            row["config"] = es["chosen"][model]["config"]
         for ts, trecs in tests.items():
             first = [tr.predictions[models[0]] for tr in result.test_sets[(exp, ts)]]
             truth = np.concatenate([q.disp_true for q in first])
@@ -533,6 +528,36 @@ def run_experiments(
         result.examples[name] = EXAMPLES[name]()
     summary["seconds"] = round(time.perf_counter() - t0, 2)
     return result
+
+
+def _held_out(train, models, used, task_args, quick, n_components, backend, exp, say):
+    """Each training trial predicted by each model's variant fitted on the other training trials
+    (`held_out_task`): ({model: row with loss, n_strides, `raw_coverage_*` (as propagated), `coverage_*`
+    (cross-fitted: each trial's intervals scaled by the scale fitted on the others) and `disp_cov_scale`},
+    {model: scale (3,) fitted on every held-out stride})."""
+    names = [r.name for r in train]
+    jobs = [
+        (*task_args, m.partition(":")[0], used[m], quick, n_components, names[:i] + names[i + 1 :], [name])
+        for m in models
+        for i, name in enumerate(names)
+    ]
+    parts = run_tasks(backend, held_out_task, jobs, f"{exp} held-out")
+    rows, scales = {}, {}
+    for k, model in enumerate(models):
+        folds = parts[k * len(names) : (k + 1) * len(names)]
+        row = _loss_row(np.concatenate([f[0] for f in folds]), np.concatenate([f[2] for f in folds]))
+        if all(f[1] is not None for f in folds):
+            try:
+                raw, cal, scale = cross_fitted_calibration(folds)
+            except ModelError as exc:  # too few finite strides to calibrate: the raw intervals stand
+                say(f"{exp}/held-out/{model}: not calibrated ({exc})")
+            else:
+                row |= _coverage_keys(raw, "raw_coverage") | _coverage_keys(cal, "coverage")
+                row["disp_cov_scale"] = scale.tolist()
+                scales[model] = scale
+        rows[model] = row
+        say(f"{exp}/held-out/{model}: loss {row['loss']:.3f}")
+    return rows, scales
 
 
 def _candidates(
