@@ -240,6 +240,24 @@ def experiment_recordings(
     return _RECORDINGS[key]
 
 
+def _fit_on(
+    recordings_dir: str,
+    experiment: str,
+    body: Mapping[str, Any] | None,
+    family: str,
+    variant: Variant,
+    quick: bool,
+    n_components: int | None,
+    random_state: int | None,
+    files: Sequence[str],
+) -> tuple[dict[str, Recording], MotilityPipeline]:
+    """The recordings of `experiment` (read once by this process) and `variant` of `family` fitted on the
+    trials `files` (random_state None: the variant's own)."""
+    recs = experiment_recordings(recordings_dir, experiment, body)
+    p = _make(family, variant, quick, n_components, random_state=random_state)
+    return recs, p.fit(None, kins=[recs[f].kin for f in files])
+
+
 def validation_task(
     recordings_dir: str,
     experiment: str,
@@ -254,9 +272,7 @@ def validation_task(
 ) -> float:
     """One selection task: `variant` of `family` with `random_state` fitted on the training trials
     `fit_files` of `experiment` and its per-stride loss on `val_files` (trials read by this process)."""
-    recs = experiment_recordings(recordings_dir, experiment, body)
-    p = _make(family, variant, quick, n_components, random_state=random_state)
-    p.fit(None, kins=[recs[f].kin for f in fit_files])
+    recs, p = _fit_on(recordings_dir, experiment, body, family, variant, quick, n_components, random_state, fit_files)
     return float(_evaluate(p, [recs[f] for f in val_files])[0]["loss"])
 
 
@@ -274,9 +290,7 @@ def seed_task(
 ) -> dict[str, float]:
     """One `seeds` task: `variant` refitted with `random_state` on the training trials, and its loss on
     each test set {test set: loss}."""
-    recs = experiment_recordings(recordings_dir, experiment, body)
-    p = _make(family, variant, quick, n_components, random_state=random_state)
-    p.fit(None, kins=[recs[f].kin for f in train_files])
+    recs, p = _fit_on(recordings_dir, experiment, body, family, variant, quick, n_components, random_state, train_files)
     return {ts: float(_evaluate(p, [recs[f] for f in files])[0]["loss"]) for ts, files in test_files.items()}
 
 
@@ -293,8 +307,7 @@ def held_out_task(
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """One held-out fold: `variant` fitted on `fit_files` and its stride displacements on `val_files`,
     (predicted (S, 3), their covariance (S, 3, 3) or None, true (S, 3))."""
-    recs = experiment_recordings(recordings_dir, experiment, body)
-    p = _make(family, variant, quick, n_components).fit(None, kins=[recs[f].kin for f in fit_files])
+    recs, p = _fit_on(recordings_dir, experiment, body, family, variant, quick, n_components, None, fit_files)
     preds = [p.predict_trial(feats=p.features_from(recs[f].kin)) for f in val_files]
     covs = [q.disp_cov for q in preds]
     return (
