@@ -138,7 +138,7 @@ def test_protocol_file_is_the_tables_and_is_checked(tmp_path):
     assert CHOSEN["multipod"] == {
         "geometric": "d12",
         "gbr": "cond-eiv-K10-classic-d12",
-        "agbr": "cond-eiv-K10-classic-d12-linear",
+        "agbr": "cond-eiv-K10-classic-d12-linear-b1.5",
     }
     assert {f: len(v) for f, v in VARIANTS.items()} == {"phase": 1, "geometric": 3, "gbr": 35, "agbr": 52}
     assert {f: len(proto.candidates(f)) for f in VARIANTS} == {"phase": 1, "geometric": 3, "gbr": 35, "agbr": 51}
