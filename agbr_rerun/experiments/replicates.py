@@ -239,10 +239,7 @@ def run_replicates(
         models: dict[str, dict[str, str]] = {}
         chosen: dict[str, dict[str, dict]] = {}
         for (key, model, family, variant), path in zip(rows_of, paths):
-            params = {
-                k: v.tolist() if isinstance(v, np.ndarray) else list(v) if isinstance(v, tuple) else v
-                for k, v in _model(path).model.get_params(deep=False).items()
-            }
+            params = _model(path).model.json_params()
             models.setdefault(key, {})[model] = path
             chosen.setdefault(key, {})[model] = {
                 "variant": variant.label,

@@ -482,10 +482,7 @@ def run_experiments(
             p.name = model
             if model in scales:  # intervals calibrated on the held-out strides of the training trials
                 p.model.set_disp_cov_scale(scales[model])
-            params = {
-                k: v.tolist() if isinstance(v, np.ndarray) else list(v) if isinstance(v, tuple) else v
-                for k, v in p.model.get_params(deep=False).items()
-            }
+            params = p.model.json_params()
             config = model_config(family, variant.pipeline, params)
             es["chosen"][model] = {
                 "variant": variant.label,
@@ -581,8 +578,8 @@ def _candidates(
     family, _, fixed = model.partition(":")
     if fixed:
         return []
-    fixed_rows = () if family in replaced else proto.fixed.get(family, ())
-    return [v for v in table[family] if v.label not in fixed_rows][: QUICK["candidates"] if quick else None]
+    cands = table[family] if family in replaced else proto.candidates(family)
+    return cands[: QUICK["candidates"] if quick else None]
 
 
 def _selection_scores(

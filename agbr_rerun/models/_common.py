@@ -221,7 +221,9 @@ class ModelBase(BaseEstimator):
         if "disp_cov_scale" in arrays:
             self.disp_cov_scale_ = np.asarray(arrays["disp_cov_scale"])
 
-    def _json_params(self) -> dict[str, Any]:
+    def json_params(self) -> dict[str, Any]:
+        """`get_params()` as JSON holds them (arrays and tuples as lists, NumPy scalars as numbers), as the
+        model file stores them; ModelError for a parameter JSON cannot hold."""
         out = {}
         for k, v in self.get_params(deep=False).items():
             if isinstance(v, np.ndarray):

@@ -119,7 +119,7 @@ class _PhaseBase(ModelBase):
         keys = self._arrays + tuple(k for k in self._optional_arrays if hasattr(self, k))
         arrays = {k.rstrip("_"): getattr(self, k) for k in keys} | self._calibration_arrays()
         return arrays, {
-            "params": self._json_params(),
+            "params": self.json_params(),
             "n_outputs": self.n_outputs_,
             "n_features_in": self.n_features_in_,
         }

@@ -383,7 +383,7 @@ class GBR(ModelBase):
             **self._calibration_arrays(),
         }
         meta = {
-            "params": self._json_params(),
+            "params": self.json_params(),
             "n_outputs": self.n_outputs_,
             "n_features_in": self.n_features_in_,
             "converged": self.converged_,
