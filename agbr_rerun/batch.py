@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from . import threads
 from .errors import AgbrError
 
 #: what `pip install` needs for the Dask backend
@@ -66,6 +67,10 @@ def _call(fn: Callable, job: tuple) -> Any:
         return fn(*job)
     except Exception as exc:  # noqa: BLE001 - every task's unexpected error is reported, not raised
         return _raised(exc)
+
+
+def _init_worker(environ: dict[str, str]) -> None:
+    os.environ.update(environ)
 
 
 def _preload(modules: Sequence[str]) -> None:
@@ -134,7 +139,13 @@ class LocalPool(Backend):
 
     def _new_pool(self) -> ProcessPoolExecutor:
         # spawn, not fork: polars' thread pool does not survive a fork
-        pool = ProcessPoolExecutor(self.workers - 1, mp_context=multiprocessing.get_context("spawn"))
+        # each process gets its share of the cores for its threads (`threads.budget`), before any import
+        pool = ProcessPoolExecutor(
+            self.workers - 1,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_init_worker,
+            initargs=(threads.worker_environ(self.workers),),
+        )
         for _ in range(self.workers - 1):  # one task per process starts them all now
             pool.submit(_preload, self.preload)
         return pool
@@ -173,7 +184,9 @@ class LocalPool(Backend):
                     front += 1
                 if front < back:
                     back -= 1
-                    yield back, _call(fn, jobs[back])
+                    with threads.budget(threads.share(self.workers)):  # this process's share, as a worker's
+                        result = _call(fn, jobs[back])
+                    yield back, result
                 elif inflight:
                     wait(inflight, return_when=FIRST_COMPLETED)
                 done = [f for f in inflight if f.done()]
@@ -292,7 +305,7 @@ def local_cluster(n_workers: int, *, retries: int = 1):
         {
             "distributed.scheduler.allowed-failures": retries,
             "distributed.scheduler.worker-saturation": 1.0,
-            "distributed.nanny.pre-spawn-environ": dict(WORKER_ENVIRON),
+            "distributed.nanny.pre-spawn-environ": WORKER_ENVIRON | threads.worker_environ(n_workers),
             "distributed.worker.profile.enabled": False,
         }
     ):

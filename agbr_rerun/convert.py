@@ -6,10 +6,10 @@ the batch.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import time
+import zlib
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
@@ -24,7 +24,7 @@ from .errors import AgbrError
 # suffixes a folder scan takes (the content, not the suffix, decides the reader); .txt is left out (notes,
 # force tables): name such marker tables on the command line
 MOCAP_SUFFIXES = (".tsv", ".csv", ".csv.gz", ".tsv.gz", ".c3d", ".trc")
-#: threads checking outputs against their sources (reading metadata, hashing sources) before submission
+#: threads checking outputs against their sources (reading metadata, checksumming sources) before submission
 UP_TO_DATE_THREADS = 4
 
 
@@ -92,21 +92,30 @@ def plan(inputs: Iterable[str | Path], out_dir: str | Path) -> list[tuple[Path, 
     return pairs
 
 
-def _sha256(path: Path) -> str:
-    with open(path, "rb") as fh:
-        return hashlib.file_digest(fh, "sha256").hexdigest()
+def _crc32(path: Path) -> str:
+    """CRC-32 of the file's bytes (8 hex digits), streamed through one reused 1 MiB buffer."""
+    crc, buf = 0, bytearray(1 << 20)
+    view = memoryview(buf)
+    with open(path, "rb", buffering=0) as fh:
+        while n := fh.readinto(buf):
+            crc = zlib.crc32(view[:n], crc)
+    return f"{crc:08x}"
 
 
 def source_fingerprint(path: str | Path) -> dict[str, str]:
-    """{"source_size", "source_sha256"} of a file (streamed), plus "sibling_6d_sha256" when a Qualisys
-    `X.tsv` has an `X_6D.tsv` whose bodies the reader attaches."""
+    """{"source_size", "source_crc32"} of a file, plus "sibling_6d_crc32" when a Qualisys `X.tsv` has an
+    `X_6D.tsv` whose bodies the reader attaches.
+
+    A change detector, not a signature: size and CRC-32 together tell an edited or re-exported file from
+    the one converted (a changed file of the same size passes with odds 2^-32). Measured on a 52 MB export:
+    CRC-32 47 ms, SHA-256 351 ms (as long as parsing the file)."""
     path = Path(path)
-    out = {"source_size": str(path.stat().st_size), "source_sha256": _sha256(path)}
+    out = {"source_size": str(path.stat().st_size), "source_crc32": _crc32(path)}
     from .readers.qualisys import twin_6d
 
     sibling = twin_6d(path) if path.suffix == ".tsv" else None
     if sibling is not None:
-        out["sibling_6d_sha256"] = _sha256(sibling)
+        out["sibling_6d_crc32"] = _crc32(sibling)
     return out
 
 
@@ -132,7 +141,7 @@ def is_up_to_date(
         return False
     fingerprint = (fingerprint or source_fingerprint(source)) | options_fingerprint(read_options)
     return all(meta.get(k) == v for k, v in fingerprint.items()) and all(
-        key in fingerprint or key not in meta for key in ("sibling_6d_sha256", "read_options")
+        key in fingerprint or key not in meta for key in ("sibling_6d_crc32", "read_options")
     )
 
 
@@ -155,7 +164,7 @@ def _up_to_date(source: str | Path, output: str | Path, read_options: dict | Non
 
 @cache
 def _hasher() -> ThreadPoolExecutor:
-    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="source-sha256")
+    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="source-crc32")
 
 
 os.register_at_fork(after_in_child=_hasher.cache_clear)  # a forked child has none of the parent's threads
@@ -177,7 +186,7 @@ def convert_task(
         return FileResult(source_label, output, "failed", reason, time.perf_counter() - t0)
 
     try:
-        hashing = _hasher().submit(source_fingerprint, source)  # hashed while it is parsed (hashlib frees the GIL)
+        hashing = _hasher().submit(source_fingerprint, source)  # checksummed while it is parsed (zlib frees the GIL)
         try:
             trial = read_trial(source, **(read_options or {}))
         finally:  # the fingerprint's error first, as when it ran before the parse
@@ -241,7 +250,7 @@ def convert_files(
     todo = jobs
     if not force and jobs:
         todo = []
-        with ThreadPoolExecutor(min(UP_TO_DATE_THREADS, len(jobs))) as threads:  # hashing frees the GIL
+        with ThreadPoolExecutor(min(UP_TO_DATE_THREADS, len(jobs))) as threads:  # checksumming frees the GIL
             for (src, out), (fresh, seconds) in zip(jobs, threads.map(lambda j: _timed_check(*j, read_options), jobs)):
                 if fresh:
                     record(FileResult(str(src), str(out), "skipped", "up to date", seconds))

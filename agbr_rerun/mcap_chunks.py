@@ -18,9 +18,8 @@ import os
 import struct
 import zlib
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass, field
-from functools import cache
 from typing import IO
 
 import lz4.frame
@@ -45,6 +44,8 @@ from mcap.records import (
 )
 from mcap.writer import MCAP0_MAGIC
 
+from . import threads
+
 RECORD_HEAD = 9  # opcode (u8) + record length (u64)
 MESSAGE_HEAD = RECORD_HEAD + 22  # + channel id (u16), sequence (u32), log time (u64), publish time (u64)
 #: the head of a message record, as it is on disk (packed, little-endian)
@@ -61,17 +62,6 @@ MESSAGE_DTYPE = np.dtype(
 _INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
 _COMPRESSIONS = {"lz4": "lz4", "zstd": "zstd", "none": ""}
 _BATCH_BYTES = 8 * 1024 * 1024  # message rows built at once (bounds the memory of a block; > a chunk)
-
-
-_THREADS = max(1, min(4, os.cpu_count() or 1))  # chunk compression / decompression threads
-
-
-@cache
-def _pool() -> ThreadPoolExecutor:
-    return ThreadPoolExecutor(max_workers=_THREADS, thread_name_prefix="mcap-chunk")
-
-
-os.register_at_fork(after_in_child=_pool.cache_clear)  # a forked child has none of the parent's threads
 
 
 def _compress(data: bytes, compression: str) -> tuple[bytes, int]:
@@ -171,6 +161,11 @@ class ChunkedWriter:
         self._n_messages = 0
         self._start_time = self._end_time = 0
         self._n_attachments = self._n_metadata = self._n_chunks = 0
+        self._writeback: Future | None = None
+        try:
+            self._fileno: int | None = stream.fileno()
+        except (AttributeError, OSError):  # an in-memory stream: nothing to write back
+            self._fileno = None
 
     # -- records outside chunks ------------------------------------------------------------------------
     def _write_record(self, record) -> tuple[int, int]:
@@ -292,11 +287,11 @@ class ChunkedWriter:
         if chunk.n_messages == 0:
             return
         data = chunk.pieces[0] if len(chunk.pieces) == 1 else b"".join(chunk.pieces)
-        future = _pool().submit(_compress, data, self._compression)
+        future = threads.submit(_compress, data, self._compression)
         self._pending.append((future, (chunk.count, chunk.start_time, chunk.end_time, chunk.index)))
         self._chunk = _Chunk()
         self._n_chunks += 1
-        self._drain(2 * _THREADS)  # bounded: at most a few chunks in memory
+        self._drain(2 * threads.count())  # bounded: at most a few chunks in memory
 
     def _drain(self, keep: int) -> None:
         """Write finished chunks in order until at most `keep` are still pending."""
@@ -328,6 +323,7 @@ class ChunkedWriter:
                 at += len(parts[-1])
             for part in parts:
                 self._stream.write(part)
+            self._start_writeback()
             self._chunk_indexes.append(
                 ChunkIndex(
                     message_start_time=start,
@@ -342,11 +338,22 @@ class ChunkedWriter:
                 )
             )
 
+    def _start_writeback(self) -> None:
+        """Have the OS write what is written so far to the disk (`fdatasync` on a thread) while the next
+        chunks are built, so that the fsync which ends an atomic write waits for the last chunks only.
+        Only for a file, with threads to spare, and one at a time."""
+        if self._fileno is None or threads.count() < 2 or not (self._writeback is None or self._writeback.done()):
+            return
+        self._stream.flush()
+        self._writeback = threads.submit(getattr(os, "fdatasync", os.fsync), self._fileno)  # macOS has no fdatasync
+
     def finish(self) -> None:
         """Close the last chunk; write the data end, the summary (schemas, channels, statistics, chunk,
         attachment and metadata indexes), summary offsets, footer and closing magic."""
         self._finalize()
         self._drain(0)
+        if self._writeback is not None:
+            self._writeback.result()  # done before the file can be closed under it (its error is the write's)
         self._write_record(DataEnd(0))
         summary_start = self._stream.tell()
         builder = RecordBuilder()
@@ -537,7 +544,7 @@ def read_chunks(fh: IO[bytes]) -> tuple[dict[int, Channel], dict[int, ChannelMes
             raise NotChunked("chunk length disagrees with its index")
         raws.append((memoryview(raw)[at : at + data_len], name, size, crc))
         index_blobs.append(raw[ci.chunk_length :])  # a copy: the compressed chunk is freed once decompressed
-    futures = [_pool().submit(_decompress, *r) for r in raws]
+    futures = [threads.submit(_decompress, *r) for r in raws]
     del raws, raw
     out: dict[int, ChannelMessages] = {}
     for blob, future in zip(index_blobs, futures):

@@ -85,7 +85,9 @@ def run(quick: bool = False) -> list[dict]:
         def single_threaded_floor():
             import lz4.frame
 
-            data = np.ascontiguousarray(floor().to_numpy(), "<f8").view(np.uint8).reshape(-1)
+            # the float columns (not the empty one the trailing tab makes, which would make an object array)
+            data = np.ascontiguousarray(floor().select(pl.col(pl.Float64)).to_numpy(), "<f8").view(np.uint8)
+            data = data.reshape(-1)
             with open(Path(tmp) / "floor.bin", "wb") as fh:
                 for a in range(0, data.size, CHUNK_SIZE):
                     fh.write(lz4.frame.compress(data[a : a + CHUNK_SIZE]))

@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -68,7 +69,8 @@ def test_up_to_date_outputs_are_skipped_until_the_source_changes(tmp_path, lab):
     second = convert_files([lab / "day1"], out)
     assert len(second.skipped) == 2 and not second.converted
     meta = read_mcap_metadata(out / "day1" / "walk.mcap")
-    assert meta["source_size"] == str((lab / "day1" / "walk.tsv").stat().st_size) and len(meta["source_sha256"]) == 64
+    source = (lab / "day1" / "walk.tsv").read_bytes()
+    assert meta["source_size"] == str(len(source)) and meta["source_crc32"] == f"{zlib.crc32(source):08x}"
     t = make_trial()
     t.bodies["robot"][:, 0, 3] += 0.001
     write_qualisys_6d(t, lab / "day1" / "walk_6D.tsv")  # the 3D file is unchanged, its bodies are not

@@ -20,6 +20,7 @@ import numpy as np
 import polars as pl
 from polars.exceptions import PanicException, PolarsError
 
+from .. import threads
 from ..errors import MocapFormatError
 
 GZIP_MAGIC = b"\x1f\x8b"
@@ -28,7 +29,8 @@ UNITS = {"m": 1.0, "cm": 100.0, "mm": 1000.0}
 # Plausibility bound of a position: a coordinate farther than 100 km from the lab origin is not a
 # measurement (it is a corrupt or mis-scaled cell, e.g. `1e300`), so reading it is an error naming the cell.
 MAX_COORDINATE_M = 1e5
-_BATCH_BYTES = 32 << 20  # text parsed per polars call
+_BATCH_BYTES = 32 << 20  # most text parsed per polars call
+_MIN_BATCH_BYTES = 1 << 20  # least text parsed per polars call (smaller files are one batch)
 _UNIT_WORDS = {
     "m": "m",
     "meter": "m",
@@ -172,48 +174,77 @@ def parse_block(
         end -= 1
     if end <= offset:
         return _empty(n_cols)
-    # Fast path: separator and line totals fit "every row n_cols cells" (± one trailing separator each).
-    # That is exact: any row with more cells than the schema makes polars fail, so no short row can hide.
-    # Counted in place and parsed in row batches straight from `raw`, so no second copy of the text and
-    # no file-sized temporaries exist (peak memory of a one-hour recording).
-    n_lines = raw.count(b"\n", offset, end) + 1  # bytes.count: no copy, no temporaries
-    n_sep = raw.count(sep.encode(), offset, end)
-    if n_sep == n_lines * (n_cols - 1):
-        n_schema, data = n_cols, None
-    elif n_sep == n_lines * n_cols:
-        n_schema, data = n_cols + 1, None
-    else:
-        data, n_lines, n_schema = _check_cells(raw[offset:end], first_line, n_cols, path, sep, allow_truncated)
-        if not data:
-            return _empty(n_cols)
+    sep_byte = sep.encode()
+    # Fast path: parse with the schema the first row implies (one trailing separator or none), in line-aligned
+    # batches on the shared threads, each counting its own lines and separators. The totals fitting "every
+    # row that many cells" is exact: a row with more cells than the schema makes polars fail, so no short
+    # row can hide. Batches are bounded, so no file-sized copy of the text exists.
+    first_end = raw.find(b"\n", offset, end)
+    first = raw[offset : end if first_end < 0 else first_end].rstrip(b"\r")
+    n_schema = n_cols + (first.count(sep_byte) == n_cols)
     schema = {f"c{j}": pl.Float64 for j in range(n_schema)}
-
-    def parse(nulls: bool) -> pl.DataFrame:
-        if data is not None:
-            return _read(data, schema, sep, nulls)
-        parts, a = [], offset
-        while a < end:
-            b = raw.find(b"\n", min(a + _BATCH_BYTES, end))
-            b = end if b < 0 or b >= end else b + 1
-            parts.append(_read(raw[a:b], schema, sep, nulls))
-            a = b
-        return pl.concat(parts, rechunk=False)
-
     try:
-        # without null tokens first: matching every cell against them costs ~70 % of the parse, and
-        # only some Qualisys exports write `null` (empty cells are null and NaN is NaN either way)
-        try:
-            df = parse(nulls=False)
-        except (PolarsError, PanicException):
-            df = parse(nulls=True)
+        parts = threads.map_ordered(
+            lambda span: _parse_counted(raw, span, schema, sep), _batch_spans(raw, offset, end, threads.count())
+        )
+    except (PolarsError, PanicException):
+        parts = None
+    if parts is not None:
+        n_lines = sum(p[1] for p in parts) + 1
+        n_sep = sum(p[2] for p in parts)
+        df = pl.concat([p[0] for p in parts], rechunk=False)
+        if (
+            n_sep == n_lines * (n_schema - 1)
+            and df.height == n_lines
+            and (n_schema == n_cols or df[f"c{n_cols}"].null_count() == df.height)
+        ):
+            return df.select(schema_cols(n_cols))
+    # Slow path: count the cells of every line (raises naming the first bad row), then parse the checked text.
+    data, n_lines, n_schema = _check_cells(raw[offset:end], first_line, n_cols, path, sep, allow_truncated)
+    if not data:
+        return _empty(n_cols)
+    schema = {f"c{j}": pl.Float64 for j in range(n_schema)}
+    try:
+        df = _read_nulls_last(data, schema, sep)
     except (PolarsError, PanicException) as exc:
-        data = raw[offset:end] if data is None else data
-        _check_cells(data, first_line, n_cols, path, sep, False)
         raise _locate_bad_cell(data, schema, first_line, path, sep, exc) from exc
     if df.height != n_lines or (n_schema > n_cols and df[f"c{n_cols}"].null_count() != df.height):
-        _check_cells(raw[offset:end] if data is None else data, first_line, n_cols, path, sep, False)
         raise MocapFormatError(path, f"parsed {df.height} rows from {n_lines} lines", line=first_line)
     return df.select(schema_cols(n_cols))
+
+
+def _batch_spans(raw: bytes, offset: int, end: int, n_threads: int) -> list[tuple[int, int]]:
+    """Line-aligned byte ranges covering raw[offset:end]: one per thread (at least _MIN_BATCH_BYTES each, at
+    most _BATCH_BYTES), so every thread parses at once and no batch is a file-sized copy."""
+    size = max(_MIN_BATCH_BYTES, min(_BATCH_BYTES, -(-(end - offset) // n_threads)))
+    spans, a = [], offset
+    while a < end:
+        b = raw.find(b"\n", min(a + size, end), end)
+        b = end if b < 0 else b + 1
+        spans.append((a, b))
+        a = b
+    return spans
+
+
+def _parse_counted(raw: bytes, span: tuple[int, int], schema: dict, sep: str) -> tuple[pl.DataFrame, int, int]:
+    """(the rows of raw[a:b], its line breaks, its separators)."""
+    a, b = span
+    text = np.frombuffer(raw, np.uint8, count=b - a, offset=a)
+    return (
+        _read_nulls_last(raw[a:b], schema, sep),
+        int(np.count_nonzero(text == 10)),
+        int(np.count_nonzero(text == ord(sep))),
+    )
+
+
+def _read_nulls_last(data: bytes, schema: dict, sep: str) -> pl.DataFrame:
+    """`_read` without null tokens first, with them only when that fails: matching every cell against them
+    costs ~70 % of the parse, and only some Qualisys exports write `null` (empty cells are null and NaN is
+    NaN either way)."""
+    try:
+        return _read(data, schema, sep, nulls=False)
+    except (PolarsError, PanicException):
+        return _read(data, schema, sep, nulls=True)
 
 
 def _read(data: bytes, schema: dict, sep: str, nulls: bool = True) -> pl.DataFrame:
