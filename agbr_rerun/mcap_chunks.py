@@ -14,6 +14,7 @@ record of each chunk; a file without that structure is `NotChunked`, for the cal
 
 from __future__ import annotations
 
+import functools
 import os
 import struct
 import zlib
@@ -74,6 +75,26 @@ def _compress(data: bytes, compression: str) -> tuple[bytes, int]:
     return data, crc
 
 
+def _message_records(channel_id: int, block, log, pub, sizes, s: int, e: int) -> np.ndarray:
+    """The message records of messages s..e of `block` (uint8, exactly `sizes[s:e].sum()` bytes)."""
+    width = MESSAGE_HEAD + block.width
+    rows = np.empty(e - s, np.dtype(MESSAGE_DTYPE.descr + [("data", "u1", (block.width,))]))
+    rows["op"] = Opcode.MESSAGE
+    rows["length"] = sizes[s:e] - RECORD_HEAD
+    rows["channel"] = channel_id
+    rows["sequence"] = block.sequence[s:e]
+    rows["log_time"] = log[s:e]
+    rows["publish_time"] = pub[s:e]
+    block.fill(s, e, rows["data"])
+    return compact(rows.view(np.uint8).reshape(e - s, width), sizes[s:e])
+
+
+def _build_chunk(pieces: list, compression: str) -> tuple[bytes, int]:
+    """A chunk's records (bytes, or the callables `_append` left to build them) → `_compress` of them."""
+    parts = [p() if callable(p) else p for p in pieces]
+    return _compress(parts[0] if len(parts) == 1 else b"".join(parts), compression)
+
+
 def compact(rows: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     """Rows (n, W) uint8 → the concatenation of `rows[i, :lengths[i]]` as one uint8 array.
 
@@ -130,7 +151,8 @@ class MessageBlock:
 
 @dataclass
 class _Chunk:
-    """The chunk being built: its records (bytes-like, in order), size and per-channel message index."""
+    """The chunk being built: its records in order (bytes, or callables that build a run of message records),
+    size and per-channel message index."""
 
     pieces: list = field(default_factory=list)
     count: int = 0
@@ -227,7 +249,8 @@ class ChunkedWriter:
         self.add_messages(channel_id, MessageBlock.single(log_time, data, sequence, publish_time))
 
     def add_messages(self, channel_id: int, block: MessageBlock) -> None:
-        """Add the block's messages in order, closing chunks exactly where `Writer.add_message` would."""
+        """Add the block's messages in order, closing chunks exactly where `Writer.add_message` would. Their
+        bytes are built when their chunk is compressed: the block's arrays must not change until `finish`."""
         n = block.log_time.size
         if n == 0:
             return
@@ -255,39 +278,30 @@ class ChunkedWriter:
             a = b
 
     def _append(self, channel_id, block, log, pub, sizes, a: int, b: int) -> None:
-        """Messages a..b of `block` into the current chunk (in row batches of ~_BATCH_BYTES)."""
+        """Messages a..b of `block` into the current chunk (in row batches of ~_BATCH_BYTES). Their index
+        entries and sizes are computed here; their bytes are built with the chunk's compression, on a
+        worker thread (`_finalize`)."""
         chunk = self._chunk
-        width = MESSAGE_HEAD + block.width
-        step = max(1, _BATCH_BYTES // width)
+        step = max(1, _BATCH_BYTES // (MESSAGE_HEAD + block.width))
         if chunk.n_messages == 0:
             chunk.start_time = int(log[a:b].min())
         chunk.start_time = min(chunk.start_time, int(log[a:b].min()))
         chunk.end_time = max(chunk.end_time, int(log[a:b].max()))
         for s in range(a, b, step):
             e = min(b, s + step)
-            rows = np.empty(e - s, np.dtype(MESSAGE_DTYPE.descr + [("data", "u1", (block.width,))]))
-            rows["op"] = Opcode.MESSAGE
-            rows["length"] = sizes[s:e] - RECORD_HEAD
-            rows["channel"] = channel_id
-            rows["sequence"] = block.sequence[s:e]
-            rows["log_time"] = log[s:e]
-            rows["publish_time"] = pub[s:e]
-            block.fill(s, e, rows["data"])
-            records = compact(rows.view(np.uint8).reshape(e - s, width), sizes[s:e])
             offsets = chunk.count + np.concatenate([[0], np.cumsum(sizes[s : e - 1])])
             entries = np.empty(e - s, _INDEX_ENTRY)
             entries["log_time"], entries["offset"] = log[s:e], offsets
             chunk.index.setdefault(channel_id, []).append(entries)
-            chunk.pieces.append(records)
-            chunk.count += records.size
+            chunk.pieces.append(functools.partial(_message_records, channel_id, block, log, pub, sizes, s, e))
+            chunk.count += int(sizes[s:e].sum())
             chunk.n_messages += e - s
 
     def _finalize(self) -> None:
         chunk = self._chunk
         if chunk.n_messages == 0:
             return
-        data = chunk.pieces[0] if len(chunk.pieces) == 1 else b"".join(chunk.pieces)
-        future = threads.submit(_compress, data, self._compression)
+        future = threads.submit(_build_chunk, chunk.pieces, self._compression)
         self._pending.append((future, (chunk.count, chunk.start_time, chunk.end_time, chunk.index)))
         self._chunk = _Chunk()
         self._n_chunks += 1

@@ -8,20 +8,30 @@ import pytest
 from scipy.special import logsumexp
 from scipy.stats import chi2
 
-from agbr_rerun import mcap_chunks, mcap_io
+from agbr_rerun import mcap_chunks, mcap_io, threads
 from agbr_rerun.errors import MocapFormatError
 from agbr_rerun.models import GBR
 from agbr_rerun.readers import _table, read_trial, write_qualisys_3d, write_qualisys_6d
 from tests._mocap_fixtures import make_trial
 
 
+def _small_batches(monkeypatch, size: int) -> None:
+    """Batches of `size` bytes of text (boundaries mid-line) and row spans of 7 rows."""
+    monkeypatch.setattr(_table, "_BATCH_BYTES", size)
+    monkeypatch.setattr(_table, "_MIN_BATCH_BYTES", size)
+    monkeypatch.setattr(_table, "_MIN_THREAD_ROWS", 7)
+
+
+@pytest.mark.parametrize("n_threads", [1, 2])
 @pytest.mark.parametrize("writer", [write_qualisys_3d, write_qualisys_6d])
-def test_batched_parse_equals_single_batch(tmp_path, monkeypatch, writer):
+def test_batched_parse_equals_single_batch(tmp_path, monkeypatch, writer, n_threads):
     trial = make_trial(n_frames=300, n_markers=5)
     path = writer(trial, tmp_path / "t.tsv")
-    whole = read_trial(path)
-    monkeypatch.setattr(_table, "_BATCH_BYTES", 97)  # many batches, boundaries mid-line
-    parts = read_trial(path)
+    with threads.budget(1):
+        whole = read_trial(path)
+    _small_batches(monkeypatch, 97)
+    with threads.budget(n_threads):  # several batches parsed at once on the shared threads
+        parts = read_trial(path)
     assert parts.n_frames == 300
     np.testing.assert_array_equal(parts.times, whole.times)
     np.testing.assert_array_equal(parts.markers, whole.markers)
@@ -36,7 +46,8 @@ def test_batched_parse_equals_single_batch(tmp_path, monkeypatch, writer):
         )
 
 
-def test_batched_parse_locates_bad_cell(tmp_path, monkeypatch):
+@pytest.mark.parametrize("n_threads", [1, 2])
+def test_batched_parse_locates_bad_cell(tmp_path, monkeypatch, n_threads):
     path = write_qualisys_3d(make_trial(n_frames=200, n_markers=4, bodies=False), tmp_path / "t.tsv")
     lines = path.read_bytes().split(b"\n")
     row = next(i for i, ln in enumerate(lines) if ln.startswith(b"Frame\t")) + 150
@@ -44,10 +55,28 @@ def test_batched_parse_locates_bad_cell(tmp_path, monkeypatch):
     cells[4] = b"12.3x"
     lines[row] = b"\t".join(cells)
     path.write_bytes(b"\n".join(lines))
-    monkeypatch.setattr(_table, "_BATCH_BYTES", 64)
-    with pytest.raises(MocapFormatError) as err:
+    _small_batches(monkeypatch, 64)
+    with threads.budget(n_threads), pytest.raises(MocapFormatError) as err:
         read_trial(path)
     assert err.value.line == row + 1 and "12.3x" in str(err.value)
+
+
+@pytest.mark.parametrize("n_threads", [1, 2])
+def test_row_spans_report_the_first_bad_coordinate_in_file_order(tmp_path, monkeypatch, n_threads):
+    """Two implausible cells, one in each half of the rows (checked on separate threads): the error names
+    the earlier one, with its line and value as typed in the file."""
+    path = write_qualisys_3d(make_trial(n_frames=200, n_markers=4, bodies=False), tmp_path / "t.tsv")
+    lines = path.read_bytes().split(b"\n")
+    first = next(i for i, ln in enumerate(lines) if ln.startswith(b"Frame\t")) + 1
+    for row, value in ((first + 170, b"9e12"), (first + 40, b"-7e11")):
+        cells = lines[row].split(b"\t")
+        cells[5] = value
+        lines[row] = b"\t".join(cells)
+    path.write_bytes(b"\n".join(lines))
+    _small_batches(monkeypatch, 1 << 20)
+    with threads.budget(n_threads), pytest.raises(MocapFormatError) as err:
+        read_trial(path)
+    assert err.value.line == first + 41 and "-7e+11 mm" in str(err.value) and "column 6" in str(err.value)
 
 
 def test_batched_mcap_messages_round_trip(tmp_path, monkeypatch):

@@ -31,6 +31,7 @@ UNITS = {"m": 1.0, "cm": 100.0, "mm": 1000.0}
 MAX_COORDINATE_M = 1e5
 _BATCH_BYTES = 32 << 20  # most text parsed per polars call
 _MIN_BATCH_BYTES = 1 << 20  # least text parsed per polars call (smaller files are one batch)
+_MIN_THREAD_ROWS = 10_000  # least rows checked and scaled per thread
 _UNIT_WORDS = {
     "m": "m",
     "meter": "m",
@@ -308,6 +309,31 @@ def triplets(flat: np.ndarray, scale: float, zero_is_gap: bool) -> np.ndarray:
     out = np.divide(flat, scale, out=flat).reshape(shape)
     out[gap] = np.nan
     return out
+
+
+def marker_triplets(path, flat: np.ndarray, first_line: int, label, scale: float, zero_is_gap: bool) -> np.ndarray:
+    """`check_values` of (T, 3M) marker cells as coordinates in file units (`scale` per metre), then
+    `triplets` → (T, M, 3) metres, in place; both over row spans on the shared threads (NumPy frees the
+    GIL), the first bad cell in file order raised."""
+    n = flat.shape[0]
+    k = threads.count() if n >= 2 * _MIN_THREAD_ROWS else 1
+    cuts = [n * i // k for i in range(k + 1)]
+
+    def span(rows: tuple[int, int]) -> None:
+        a, b = rows
+        check_values(
+            path,
+            flat[a:b],
+            first_line + a,
+            label,
+            limit=MAX_COORDINATE_M * scale,
+            what="coordinate",
+            unit=unit_name(scale),
+        )
+        triplets(flat[a:b], scale, zero_is_gap)
+
+    threads.map_ordered(span, list(zip(cuts[:-1], cuts[1:])))
+    return flat.reshape(n, flat.shape[1] // 3, 3)
 
 
 def schema_cols(n: int) -> list[str]:

@@ -31,12 +31,12 @@ from ._table import (
     check_values,
     csv_cells,
     frame_times,
+    marker_triplets,
     parse_block,
     parse_local_time,
     read_bytes,
     stated_units,
     take,
-    triplets,
     unit_name,
 )
 
@@ -221,16 +221,14 @@ def read_motive(
         path, n, rate, line0, time=data[:, 1], frame=data[:, 0], frame_origin=0, time_label="Time (Seconds)"
     )
     flat = data[:, marker_cols]
-    check_values(
+    markers = marker_triplets(
         path,
         flat,
         line0,
         lambda c: f"column {marker_cols[c] + 1} ({marker_names[c // 3]!r} {'XYZ'[c % 3]})",
-        limit=MAX_COORDINATE_M * scale,
-        what="coordinate",
-        unit=unit_name(scale),
+        scale,
+        zero_is_gap=True,
     )
-    markers = triplets(flat, scale, zero_is_gap=True)
     bodies = {name: _pose(data, name, rc, pc, scale, rotation_type, path, line0) for name, rc, pc in bodies_cols}
     start = None
     if "Capture Start Time" in meta:

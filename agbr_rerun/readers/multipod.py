@@ -22,16 +22,13 @@ from ..atomic import atomic_open
 from ..errors import MocapFormatError
 from ..trial import Trial
 from ._table import (
-    MAX_COORDINATE_M,
     check_names,
-    check_values,
     header_lines,
+    marker_triplets,
     parse_block,
     read_bytes,
     strip_trailing_empty,
     take,
-    triplets,
-    unit_name,
     unit_scale,
 )
 
@@ -123,16 +120,9 @@ def read_multipod_csv_gz(path: str | Path, *, allow_truncated: bool = False) -> 
     if n != n_frames and not (allow_truncated and n < n_frames):
         raise MocapFormatError(path, f"n_frames says {n_frames} but the file has {n} data rows", line=4)
     data = take(df, range(3 * n_markers))
-    check_values(
-        path,
-        data,
-        12,
-        lambda c: f"column {c + 1} ({names[c // 3]!r} {'xyz'[c % 3]})",
-        limit=MAX_COORDINATE_M * scale,
-        what="coordinate",
-        unit=unit_name(scale),
+    markers = marker_triplets(
+        path, data, 12, lambda c: f"column {c + 1} ({names[c // 3]!r} {'xyz'[c % 3]})", scale, zero_is_gap=False
     )
-    markers = triplets(data, scale, zero_is_gap=False)
     conditions = {"robot": "multipod", **conditions_from_name(path), **conditions}
     header = {k: ",".join(v) for k, v in meta.items()}
     return Trial(

@@ -28,12 +28,12 @@ from ._table import (
     check_values,
     frame_times,
     header_lines,
+    marker_triplets,
     parse_block,
     parse_local_time,
     read_bytes,
     strip_trailing_empty,
     take,
-    triplets,
 )
 
 _KEY = re.compile(r"[A-Za-z][A-Za-z0-9_]*\Z")
@@ -348,16 +348,8 @@ def read_qualisys(path: str | Path, *, allow_truncated: bool = False, merge_6d: 
     }
     if kind == "3D":
         data = take(df, range(len(lead), n_cols))
-        check_values(
-            path,
-            data,
-            line0,
-            lambda c: f"column {len(lead) + c + 1} ({names[c // 3]!r} {'XYZ'[c % 3]})",
-            limit=MAX_COORDINATE_M * 1000.0,
-            what="coordinate",
-            unit="mm",
-        )
-        markers = triplets(data, 1000.0, zero_is_gap=True)
+        label = lambda c: f"column {len(lead) + c + 1} ({names[c // 3]!r} {'XYZ'[c % 3]})"  # noqa: E731
+        markers = marker_triplets(path, data, line0, label, 1000.0, zero_is_gap=True)
         bodies = {}
         twin = twin_6d(path) if merge_6d else None
         if twin is not None:
