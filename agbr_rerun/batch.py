@@ -21,6 +21,8 @@ import importlib
 import logging
 import multiprocessing
 import os
+import threading
+import time
 import uuid
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -36,6 +38,8 @@ from .errors import AgbrError
 DASK_EXTRA = "agbr-rerun[dask]"
 #: how long connecting to a running scheduler may take
 CONNECT_TIMEOUT = "30s"
+#: how often a spawned pool worker checks that the process which started it still runs, s
+PARENT_POLL_SECONDS = 0.5
 
 
 class SchedulerError(AgbrError):
@@ -69,8 +73,17 @@ def _call(fn: Callable, job: tuple) -> Any:
         return _raised(exc)
 
 
-def _init_worker(environ: dict[str, str]) -> None:
+def _init_worker(environ: dict[str, str], parent: int) -> None:
     os.environ.update(environ)
+    threading.Thread(target=_exit_with_parent, args=(parent,), name="agbr-parent-watch", daemon=True).start()
+
+
+def _exit_with_parent(parent: int) -> None:
+    """End this spawned worker once the process that started it is gone (its parent process id changes):
+    `concurrent.futures` workers otherwise live on as orphans when the CLI is killed (SIGKILL, OOM killer)."""
+    while os.getppid() == parent:
+        time.sleep(PARENT_POLL_SECONDS)
+    os._exit(1)
 
 
 def _preload(modules: Sequence[str]) -> None:
@@ -144,7 +157,7 @@ class LocalPool(Backend):
             self.workers - 1,
             mp_context=multiprocessing.get_context("spawn"),
             initializer=_init_worker,
-            initargs=(threads.worker_environ(self.workers),),
+            initargs=(threads.worker_environ(self.workers), os.getpid()),
         )
         for _ in range(self.workers - 1):  # one task per process starts them all now
             pool.submit(_preload, self.preload)

@@ -102,3 +102,43 @@ def test_a_pool_kept_open_serves_several_batches_with_the_same_workers(tmp_path)
     for i in range(4):
         name = f"trials/t{i}.mcap"
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+
+
+def test_pool_workers_end_with_a_killed_parent(tmp_path):
+    """SIGKILL of the process that owns a pool (the CLI killed by the user or the OOM killer) leaves no
+    worker process behind."""
+    import signal
+    import time
+
+    script = tmp_path / "owner.py"
+    script.write_text(
+        "import os, time\n"
+        "from agbr_rerun.batch import LocalPool\n"
+        "if __name__ == '__main__':\n"
+        "    pool = LocalPool(2)\n"
+        "    pids = {r for _, r in pool.map_unordered(os.getpid, [()] * 4)} - {os.getpid()}\n"
+        "    print(*pids, flush=True)\n"
+        "    time.sleep(120)\n"
+    )
+    owner = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True, env=child_env())
+    try:
+        worker = int(owner.stdout.readline())
+        os.kill(worker, 0)  # it runs
+        owner.send_signal(signal.SIGKILL)
+        owner.wait(timeout=10)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            try:
+                os.kill(worker, 0)
+            except ProcessLookupError:
+                break
+            with open(f"/proc/{worker}/stat", "rb") as fh:  # reaped by init once it exits
+                if fh.read().rsplit(b")", 1)[1].split()[0] == b"Z":
+                    break
+            time.sleep(0.1)
+        else:
+            os.kill(worker, signal.SIGKILL)
+            raise AssertionError(f"pool worker {worker} outlived its parent by 10 s")
+    finally:
+        owner.kill()
+        owner.stdout.close()
