@@ -2,7 +2,8 @@
 alternating), on the backends of `agbr_rerun.batch`:
 
 - local pool, 2 workers (this process + 1 spawned, the pool kept open across calls) vs 1 worker (this
-  process): target ≥ 1.7× faster (ratio ≤ 0.59);
+  process): target ≥ 1.7× faster (ratio ≤ 0.59); beside it (report) the same pool vs 1 worker whose
+  conversions keep to one thread (`threads.budget(1)`), as each of the pool's two processes does;
 - Dask LocalCluster of 2 worker processes (kept open) vs the local pool of 2 workers: target ratio ≤ 1.15.
 
 Both sides are warmed the same way: the pool's spawned worker and the LocalCluster's workers import
@@ -33,6 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_memory import _write_recording  # noqa: E402
 from common import side_by_side  # noqa: E402
 
+from agbr_rerun import threads  # noqa: E402
 from agbr_rerun.batch import DaskBackend, InProcess, LocalPool, local_cluster  # noqa: E402
 from agbr_rerun.convert import convert_files  # noqa: E402
 
@@ -104,6 +106,25 @@ def run(quick: bool = False, only: tuple[str, ...] = ROWS) -> list[dict]:
                         "serial_s_per_file": round(row["peer_s"] / n_files, 4),
                     }
                 )
+                rows.append(row)
+            if "pool" in only:
+                # diagnostic: the same pool against one process whose conversions keep to one thread, as each
+                # of the pool's processes does, which separates the pool's own cost from the second core a
+                # single conversion already uses (its parse batches and chunk compression on threads)
+                def one_thread_serial():
+                    with threads.budget(1):
+                        convert(InProcess(), out="serial1")
+
+                row = side_by_side(
+                    f"batch convert {n_files} TSV → MCAP, local pool --workers 2 vs 1 worker kept to one thread",
+                    lambda: convert(pool, out="pool2"),
+                    one_thread_serial,
+                    target="report",
+                    params=dict(params),
+                    repeats=repeats,
+                    peer_name="convert_files(workers=1) with threads.budget(1)",
+                )
+                row["params"]["speedup"] = round(1 / row["ratio"], 2)
                 rows.append(row)
             if "dask" in only:
                 row = side_by_side(

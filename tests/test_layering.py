@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1] / "agbr_rerun"
-BASE = {"errors", "config", "_version", "trial", "atomic", "npz"}
+BASE = {"errors", "config", "_version", "trial", "atomic", "npz", "threads"}
 
 #: unit (a top-level module or subpackage) → the other units it may import
 ALLOWED: dict[str, set[str]] = {
@@ -18,12 +18,13 @@ ALLOWED: dict[str, set[str]] = {
     "_version": set(),
     "npz": set(),
     "atomic": set(),
+    "threads": set(),
     "trial": {"errors"},
     "se2": {"errors"},
     "phase": {"errors"},
     "references": BASE | {"evaluate", "se2"},
     "markers": BASE,
-    "mcap_chunks": set(),
+    "mcap_chunks": {"threads"},
     "mcap_io": BASE | {"mcap_chunks"},
     "readers": BASE | {"mcap_io"},
     "models": BASE,
