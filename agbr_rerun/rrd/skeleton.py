@@ -18,9 +18,17 @@ def _by_marker(markers: np.ndarray) -> np.ndarray:
 
 
 def _nanmedian_rows(a: np.ndarray) -> np.ndarray:
-    """Median of each row of `a` (N, F) ignoring NaN (each row has a finite value); `np.median` when there
-    is no NaN at all (the same values; `np.nanmedian` goes row by row in Python on small arrays)."""
-    return np.median(a, axis=1) if np.isfinite(a).all() else np.nanmedian(a, axis=1)
+    """Median of each row of `a` (N, F) ignoring NaN (each row has a finite value): the values of
+    `np.nanmedian(a, axis=1)`. `np.median` when there is no NaN at all; otherwise one sort (NaN last) and
+    the middle one or two of each row's n values (`np.nanmedian` goes through masked arrays, ~5x slower)."""
+    nan = np.isnan(a)
+    if not nan.any():
+        return np.median(a, axis=1)
+    s = np.sort(a, axis=1)
+    n = a.shape[1] - np.count_nonzero(nan, axis=1)
+    r = np.arange(len(a))
+    lo, hi = s[r, (n - 1) // 2], s[r, n // 2]
+    return np.where(n % 2 == 1, lo, (lo + hi) / 2)  # the mean of the two middle values, as np.median
 
 
 def _median_distances(markers: np.ndarray, max_frames: int = 120) -> np.ndarray:
@@ -66,9 +74,8 @@ def skeleton_edges(markers: np.ndarray, names: Sequence[str]) -> np.ndarray:
     # distance of every marker from the body centre, per frame, then its median
     with np.errstate(invalid="ignore"):
         centre = np.nanmean(mt[:, body if len(body) else np.flatnonzero(seen)], axis=1)  # (3, T)
-    ok = np.isfinite(centre).all(axis=0)
-    dev = mt[:, :, ok] - centre[:, None, ok]
-    r = np.sqrt(dev[0] ** 2 + dev[1] ** 2 + dev[2] ** 2)  # (M, T_ok)
+    dev = mt - centre[:, None, :]  # NaN where the centre is unknown: left out of the medians
+    r = np.sqrt(dev[0] ** 2 + dev[1] ** 2 + dev[2] ** 2)  # (M, T)
     has_r = seen & np.isfinite(r).any(axis=1)
     radial = np.full(M, np.inf)
     if has_r.any():

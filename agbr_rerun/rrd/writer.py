@@ -157,11 +157,37 @@ def _log_transforms(rec, path: str, times: np.ndarray, t: np.ndarray, R: np.ndar
     ok = np.flatnonzero(_finite_rows(t) & _finite_rows(R.reshape(len(R), 9)))
     rec.log(path, rr.TransformAxes3D(axis_length), static=True)
     if ok.size:
-        # quaternions: Rerun converts mat3x3 row by row in Python (~100x slower); scipy gives x, y, z, w
-        q = Rotation.from_matrix(R[ok]).as_quat()
+        # quaternions: Rerun converts mat3x3 row by row in Python (~100x slower)
+        q = quaternions(R[ok])
         rec.send_columns(
             path, indexes=_index(times, ok), columns=rr.Transform3D.columns(translation=t[ok], quaternion=q)
         )
+
+
+#: rows of a Gram matrix R Rᵀ within this of the identity count as orthonormal (stricter than scipy's test)
+_ORTHO_TOL = 1e-12
+
+
+def quaternions(R: np.ndarray) -> np.ndarray:
+    """(N, 4) unit quaternions (x, y, z, w) of rotation matrices R (N, 3, 3): those of
+    `Rotation.from_matrix(R)`. When every matrix is orthonormal with a positive determinant (mocap bodies
+    are, to rounding), scipy's own conversion runs without its determinant and orthogonality checks
+    (`assume_valid`, ~20x faster, the same values); otherwise scipy checks and orthogonalises them."""
+    R = np.asarray(R, float)
+    if len(R) == 0:
+        return np.zeros((0, 4))
+    c = R.reshape(len(R), 9).T  # (9, N): the entries, row by row, each contiguous over the matrices
+    rows = (c[0:3], c[3:6], c[6:9])
+    orthonormal = True
+    for i in range(3):
+        for j in range(i, 3):
+            g = rows[i][0] * rows[j][0] + rows[i][1] * rows[j][1] + rows[i][2] * rows[j][2]
+            orthonormal &= bool(np.all(np.abs(g - (i == j)) <= _ORTHO_TOL))
+    r0, r1, r2 = rows
+    det = r0[0] * (r1[1] * r2[2] - r1[2] * r2[1]) - r0[1] * (r1[0] * r2[2] - r1[2] * r2[0])
+    det = det + r0[2] * (r1[0] * r2[1] - r1[1] * r2[0])
+    valid = orthonormal and bool(np.all(det > 0))
+    return Rotation.from_matrix(R, assume_valid=valid).as_quat()
 
 
 def log_body_pose(
