@@ -19,7 +19,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pyarrow as pa
 import rerun as rr
-from rerun.encodings import Vec3DBatch
 from scipy.spatial.transform import Rotation
 
 from ..atomic import atomic_path
@@ -111,10 +110,19 @@ def log_mocap(
         static=True,
     )
     rec.log(path, rr.Points3D.from_fields(radii=[0.025 * extent], show_labels=False), static=True)
-    cols = rr.Points3D.columns(
-        positions=trial.markers[ok], class_ids=np.broadcast_to(np.arange(M, dtype=np.uint16), (T, M))[ok]
+    seen = ok.ravel()  # (T·M,) frame by frame
+    offsets = _offsets_of_groups(seen, M)  # the seen markers of frame i are rows offsets[i]:offsets[i + 1]
+    ids = np.tile(np.arange(M, dtype=np.uint16), T)
+    rec.send_columns(
+        path,
+        indexes=_index(trial.times, np.arange(T)),
+        columns=[
+            component_column(
+                rr.Points3D.descriptor_positions(), float_rows(_compress_rows(trial.markers, seen)), offsets
+            ),
+            component_column(rr.Points3D.descriptor_class_ids(), pa.array(ids[seen]), offsets),
+        ],
     )
-    rec.send_columns(path, indexes=_index(trial.times, np.arange(T)), columns=cols.partition(ok.sum(axis=1)))
     log_skeleton(
         rec,
         prefixed(prefix, "/world/skeleton"),
@@ -138,18 +146,19 @@ def log_skeleton(
     st.strips_style(path, rgba(SKELETON_COLOR), 1.5)
     if statics is None:
         st.send(rec)
+    T, M, _ = markers.shape
     seen = _finite_rows(markers)  # (T, M)
     ok = seen[:, edges[:, 0]] & seen[:, edges[:, 1]]  # (T, E): both ends seen
-    t, e = np.nonzero(ok)
-    n = len(t)
-    pts = markers[t[:, None], edges[e]].reshape(2 * n, 3)  # (n, 2, 3): the segments frame by frame
-    strips = pa.ListArray.from_arrays(
-        np.arange(0, 2 * n + 1, 2, dtype=np.int32), Vec3DBatch(pts).as_arrow_array(), type=_STRIP_TYPE
-    )
+    flat = ok.ravel()
+    # the segments frame by frame: rows t·M + edge end of the (T·M, 3) markers
+    ends = (np.arange(T)[:, None, None] * M + edges[None]).reshape(-1, 2)[flat]  # (n, 2)
+    n = len(ends)
+    pts = markers.reshape(T * M, 3).take(ends.ravel(), axis=0)  # (2n, 3)
+    strips = pa.ListArray.from_arrays(np.arange(0, 2 * n + 1, 2, dtype=np.int32), float_rows(pts), type=_STRIP_TYPE)
     rec.send_columns(
         path,
-        indexes=_index(times, np.arange(len(times))),
-        columns=rr.LineStrips3D.columns(strips=strips).partition(ok.sum(axis=1)),
+        indexes=_index(times, np.arange(T)),
+        columns=[component_column(rr.LineStrips3D.descriptor_strips(), strips, _offsets_of_groups(flat, len(edges)))],
     )
 
 
@@ -158,10 +167,16 @@ def _log_transforms(rec, path: str, times: np.ndarray, t: np.ndarray, R: np.ndar
     rec.log(path, rr.TransformAxes3D(axis_length), static=True)
     if ok.size:
         # quaternions: Rerun converts mat3x3 row by row in Python (~100x slower)
-        q = quaternions(R[ok])
-        rec.send_columns(
-            path, indexes=_index(times, ok), columns=rr.Transform3D.columns(translation=t[ok], quaternion=q)
-        )
+        rec.send_columns(path, indexes=_index(times, ok), columns=_transform_columns(t[ok], quaternions(R[ok])))
+
+
+def _transform_columns(translation: np.ndarray, quaternion: np.ndarray) -> list[rr.ComponentColumn]:
+    """`rr.Transform3D.columns(translation=, quaternion=)` of (N, 3) and (N, 4) (x, y, z, w) arrays: one
+    transform per row."""
+    return [
+        component_column(rr.Transform3D.descriptor_translation(), float_rows(translation)),
+        component_column(rr.Transform3D.descriptor_quaternion(), float_rows(quaternion)),
+    ]
 
 
 #: rows of a Gram matrix R Rᵀ within this of the identity count as orthonormal (stricter than scipy's test)
@@ -200,7 +215,7 @@ def log_body_pose(
     if ok.size:
         q = Rotation.from_euler("z", pose[ok, 2:3]).as_quat()
         t = np.column_stack([pose[ok, :2], np.full(ok.size, height)])
-        rec.send_columns(path, indexes=_index(times, ok), columns=rr.Transform3D.columns(translation=t, quaternion=q))
+        rec.send_columns(path, indexes=_index(times, ok), columns=_transform_columns(t, q))
 
 
 def _finite_rows(a: np.ndarray) -> np.ndarray:
@@ -280,12 +295,62 @@ def send_series(
     K = 1 if values.ndim == 1 else values.shape[1]
     kept = rows[has]
     data = values if len(kept) == len(values) else values[kept]  # every row holds data: no copy
-    cols = rr.Scalars.columns(scalars=data.ravel())
-    rec.send_columns(
-        path,
-        indexes=_index(times, frames[rows]),
-        columns=cols if has.all() and K == 1 else cols.partition(np.where(has, K, 0)),
-    )
+    if has.all():
+        offsets = np.arange(0, K * len(rows) + 1, K, dtype=np.int32)
+    else:
+        offsets = np.zeros(len(rows) + 1, np.int32)
+        np.cumsum(has, out=offsets[1:])
+        offsets *= K
+    rec.send_columns(path, indexes=_index(times, frames[rows]), columns=[scalars_column(data.ravel(), offsets)])
+
+
+class _Arrow:
+    """A ready Arrow array as a component batch (`rr.ComponentColumn` takes any object with
+    `as_arrow_array`)."""
+
+    __slots__ = ("array",)
+
+    def __init__(self, array: pa.Array) -> None:
+        self.array = array
+
+    def as_arrow_array(self) -> pa.Array:
+        return self.array
+
+
+_SCALARS = rr.Scalars.descriptor_scalars()
+_F32 = pa.field("item", pa.float32(), nullable=False)
+
+
+def component_column(descriptor, array: pa.Array, offsets: np.ndarray | None = None) -> rr.ComponentColumn:
+    """The column of one component: the values `array` cut into rows at `offsets` (int32 (R + 1,), from 0;
+    default one value per row), for `send_columns` without an archetype's per-call conversions."""
+    return rr.ComponentColumn(descriptor, _Arrow(array), offsets=offsets)
+
+
+def float_rows(a: np.ndarray) -> pa.Array:
+    """(N, k) values as Arrow fixed-size lists of k float32 (the layout of Rerun's Vec3D, quaternions)."""
+    a = np.ascontiguousarray(a, np.float32)
+    return pa.FixedSizeListArray.from_arrays(pa.array(a.ravel()), type=pa.list_(_F32, a.shape[1]))
+
+
+def _compress_rows(a: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """The rows a.reshape(-1, C)[keep] (`np.compress`: a boolean index of a 3D array is ~8x slower)."""
+    return np.compress(keep, a.reshape(-1, a.shape[-1]), axis=0)
+
+
+def _offsets_of_groups(keep: np.ndarray, size: int) -> np.ndarray:
+    """int32 offsets (G + 1,) of the kept items when `keep` (G·size,) lists groups of `size` items in turn:
+    the kept items of group g are offsets[g]:offsets[g + 1] of the kept ones."""
+    c = np.zeros(len(keep) + 1, np.int32)
+    np.cumsum(keep, out=c[1:])
+    return c[::size].copy() if size else np.zeros(1, np.int32)
+
+
+def scalars_column(values: np.ndarray, offsets: np.ndarray) -> rr.ComponentColumn:
+    """The `Scalars:scalars` column of rows `values[offsets[i]:offsets[i + 1]]` (float64 values (N,), int32
+    offsets (R + 1,)): what `rr.Scalars.columns(scalars=values).partition(np.diff(offsets))` builds, without
+    its per-call conversions (~4x faster)."""
+    return rr.ComponentColumn(_SCALARS, _Arrow(pa.array(np.asarray(values, np.float64))), offsets=offsets)
 
 
 def log_series_style(
@@ -398,9 +463,7 @@ def _strips(paths: Sequence[np.ndarray], height: float) -> tuple[pa.Array, np.nd
     lengths = np.bincount(sid[ok], minlength=len(paths))
     pts = np.column_stack([flat[ok, :2], np.full(ok.sum(), height)])
     # one Arrow list array from the flat points and offsets: a list of strips is converted strip by strip
-    strips = pa.ListArray.from_arrays(
-        np.r_[0, np.cumsum(lengths)].astype(np.int32), Vec3DBatch(pts).as_arrow_array(), type=_STRIP_TYPE
-    )
+    strips = pa.ListArray.from_arrays(np.r_[0, np.cumsum(lengths)].astype(np.int32), float_rows(pts), type=_STRIP_TYPE)
     return strips, lengths
 
 
@@ -429,7 +492,7 @@ def log_paths(
     rec.send_columns(
         path,
         indexes=_index(times, np.asarray(stride_starts[:-1], np.int64)),
-        columns=rr.LineStrips3D.columns(strips=strips).partition(np.ones(len(paths), np.int64)),
+        columns=[component_column(rr.LineStrips3D.descriptor_strips(), strips)],
     )
 
 
@@ -467,7 +530,8 @@ def log_stride_starts(
         return
     rec.log(path, rr.Points3D.from_fields(colors=[truth_style("truth").color], radii=[radius]), static=True)
     pts = np.column_stack([pose[s[ok], :2], np.full(ok.sum(), height)])
-    rec.send_columns(path, indexes=_index(times, s[ok]), columns=rr.Points3D.columns(positions=pts))
+    positions = component_column(rr.Points3D.descriptor_positions(), float_rows(pts))
+    rec.send_columns(path, indexes=_index(times, s[ok]), columns=[positions])
 
 
 def log_weights(
