@@ -56,11 +56,12 @@ SKELETON_COLOR = "#a1887f"
 
 
 def recording_id_for(trial: Trial, salt: str = "") -> str:
-    """Stable recording id (UUID string) from the trial's file name, shape and marker values."""
-    h = hashlib.sha256()
+    """Stable recording id (UUID string) from the trial's file name, shape and marker values (BLAKE2b: ~2x
+    the speed of SHA-256 here, which matters on a recording's megabytes of markers)."""
+    h = hashlib.blake2b(digest_size=32)
     h.update(Path(str(trial.path or "")).name.encode())
-    h.update(np.ascontiguousarray(trial.times).tobytes())
-    h.update(np.ascontiguousarray(trial.markers).tobytes())
+    h.update(np.ascontiguousarray(trial.times).data)  # the buffers themselves: no copy
+    h.update(np.ascontiguousarray(trial.markers).data)
     h.update(salt.encode())
     return str(uuid.uuid5(_NS, h.hexdigest()))
 
@@ -292,16 +293,22 @@ def send_series(
     rows, has = gaps
     if not has.any():
         return
-    K = 1 if values.ndim == 1 else values.shape[1]
     kept = rows[has]
-    data = values if len(kept) == len(values) else values[kept]  # every row holds data: no copy
+    data = values if len(kept) == len(values) else np.take(values, kept, axis=0)  # all rows hold data: no copy
+    _send_rows(rec, path, times, frames[rows], has, data)
+
+
+def _send_rows(rec, path: str, times: np.ndarray, frames: np.ndarray, has: np.ndarray, data: np.ndarray) -> None:
+    """Scalars rows at `frames` (R,): row r holds the next row of `data` (N,) or (N, K) where `has[r]`, else
+    nothing (a line break); N = has.sum()."""
+    K = 1 if data.ndim == 1 else data.shape[1]
     if has.all():
-        offsets = np.arange(0, K * len(rows) + 1, K, dtype=np.int32)
+        offsets = np.arange(0, K * len(has) + 1, K, dtype=np.int32)
     else:
-        offsets = np.zeros(len(rows) + 1, np.int32)
+        offsets = np.zeros(len(has) + 1, np.int32)
         np.cumsum(has, out=offsets[1:])
         offsets *= K
-    rec.send_columns(path, indexes=_index(times, frames[rows]), columns=[scalars_column(data.ravel(), offsets)])
+    rec.send_columns(path, indexes=_index(times, frames), columns=[scalars_column(data.ravel(), offsets)])
 
 
 class _Arrow:
@@ -563,18 +570,14 @@ def log_weights(
         st.send(rec)
     if not ok.any():
         return
-    frames = np.arange(len(W))
-    gaps = gap_rows(ok)
-    Wk = W[ok]
-    send_series(rec, f"{path}/weights", times, frames, W, gaps)
-    dominant = np.full(len(W), np.nan)
-    dominant[ok] = Wk.argmax(1)
-    send_series(rec, f"{path}/dominant", times, frames, dominant, gaps)
-    # −Σ w log w with 0 log 0 = 0; one masked log is half the time of scipy.special.entr on (T, K)
-    logW = np.log(Wk, out=np.zeros_like(Wk), where=Wk > 0)
-    entropy = np.full(len(W), np.nan)
-    entropy[ok] = -np.einsum("ij,ij->i", Wk, logW)
-    send_series(rec, f"{path}/entropy", times, frames, entropy, gaps)
+    rows, has = gap_rows(ok)
+    Wk = W if ok.all() else np.compress(ok, W, axis=0)  # the rows with weights, in order
+    # the three series share their rows: data at every frame with weights, a break at each gap
+    _send_rows(rec, f"{path}/weights", times, rows, has, Wk)
+    _send_rows(rec, f"{path}/dominant", times, rows, has, Wk.argmax(1).astype(float))
+    # −Σ w log w with 0 log 0 = 0: log(1) = 0 where w = 0 (a masked `np.log(..., where=)` runs ~8x slower)
+    logW = np.log(np.where(Wk > 0, Wk, 1.0))
+    _send_rows(rec, f"{path}/entropy", times, rows, has, -np.einsum("ij,ij->i", Wk, logW))
     if stride_starts is not None and len(stride_starts) > 1:
         mean = stride_mean(W, stride_starts, ok)
         send_series(rec, f"{path}/stride_mean", times, np.asarray(stride_starts[:-1], np.int64), mean)
@@ -785,14 +788,17 @@ def write_rrd(
     pose: np.ndarray | None = None,
     v_body: np.ndarray | None = None,
 ) -> Path:
-    """Write one trial's annotated recording to `path` (atomically) with the embedded blueprint (the layout of
-    `recording_blueprint`, logged from its cached chunks: `blueprint.FramedBlueprint`)."""
+    """Write one trial's annotated recording to `path` (atomically) with the embedded default blueprint (the
+    layout of `recording_blueprint`, logged from its cached chunks: `blueprint.FramedBlueprint`)."""
     preds = _as_dict(predictions)
     frame = framing(trial, preds, pose)
     bp = FramedBlueprint(list(preds), [n for n, p in preds.items() if p.weights is not None], framing=frame)
     rec = new_recording(trial)
     with atomic_path(path) as tmp:
-        rec.save(str(tmp), default_blueprint=bp)
+        rec.save(str(tmp))
+        # what `save(..., default_blueprint=bp)` writes (the layout, then "make it the default, not active"),
+        # but encoded by the file sink's thread while the data is computed, not inside `save`
+        rec.send_blueprint(bp, make_active=False, make_default=True)
         log_annotated_trial(rec, trial, preds, summary=summary, pose=pose, v_body=v_body, frame=frame)
         rec.flush()
         rec.disconnect()
