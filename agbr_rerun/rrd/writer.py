@@ -14,7 +14,7 @@ import hashlib
 import uuid
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import pyarrow as pa
@@ -443,32 +443,64 @@ def log_stride_values(
     log_scalars(rec, path, times, s, values, COORDS_D, style, statics)
 
 
+class FlatPaths(NamedTuple):
+    """Several paths as one array: path i is points[offsets[i]:offsets[i + 1]] (points (P, C), C ≥ 2 with
+    x, y first; lengths (S,) points per path)."""
+
+    points: np.ndarray
+    lengths: np.ndarray
+
+    def split(self) -> list[np.ndarray]:
+        return np.split(self.points, np.cumsum(self.lengths)[:-1]) if len(self.lengths) else []
+
+
 def predicted_paths(pose: np.ndarray, v: np.ndarray, stride_starts: np.ndarray, dt: float) -> list[np.ndarray]:
     """Per stride the planar path (L_i + 1, 3) obtained by integrating v (T, 3) over the stride from the
     true stride-start pose. Strides are padded to one batch (zero velocity adds nothing), then cut."""
+    return flat_predicted_paths(pose, v, stride_starts, dt).split()
+
+
+def flat_predicted_paths(pose: np.ndarray, v: np.ndarray, stride_starts: np.ndarray, dt: float) -> FlatPaths:
+    """`predicted_paths` as one FlatPaths (no per-stride arrays)."""
     s = np.asarray(stride_starts, np.int64)
     if len(s) < 2:
-        return []
+        return FlatPaths(np.zeros((0, 3)), np.zeros(0, np.int64))
     batch = stride_batch(s)
-    local = integrate_body_velocity(batch.gather(v, fill=0.0), dt)
+    local = integrate_body_velocity(batch.gather(v, fill=0.0), dt)  # (S, L + 1, 3)
     world = compose(pose[s[:-1], None], local)
-    return [world[i, : n + 1] for i, n in enumerate(batch.lengths)]
+    keep = np.arange(world.shape[1])[None, :] <= batch.lengths[:, None]  # the first L_i + 1 poses of stride i
+    return FlatPaths(_compress_rows(world, keep.ravel()), batch.lengths + 1)
 
 
 def true_paths(pose: np.ndarray, stride_starts: np.ndarray) -> list[np.ndarray]:
     """Per stride the measured planar pose over frames [start, next start] (inclusive when present)."""
+    return flat_true_paths(pose, stride_starts).split()
+
+
+def flat_true_paths(pose: np.ndarray, stride_starts: np.ndarray) -> FlatPaths:
+    """`true_paths` as one FlatPaths (the rows of `pose` gathered at once)."""
     s = np.asarray(stride_starts, np.int64)
-    return [pose[a : min(b + 1, len(pose))] for a, b in zip(s[:-1], s[1:])]
+    if len(s) < 2:
+        return FlatPaths(np.zeros((0, pose.shape[1])), np.zeros(0, np.int64))
+    first, end = s[:-1], np.minimum(s[1:] + 1, len(pose))
+    lengths = np.maximum(end - first, 0)
+    # frame of each point: its stride's first frame plus its place in the stride
+    starts_of = np.repeat(first - np.concatenate([[0], np.cumsum(lengths)[:-1]]), lengths)
+    return FlatPaths(pose.take(starts_of + np.arange(int(lengths.sum())), axis=0), lengths)
 
 
-def _strips(paths: Sequence[np.ndarray], height: float) -> tuple[pa.Array, np.ndarray]:
+def _strips(paths: Sequence[np.ndarray] | FlatPaths, height: float) -> tuple[pa.Array, np.ndarray]:
     """One Arrow LineStrip3D array from planar paths (x, y, ...) drawn at z = `height`, non-finite points
     dropped; and the number of points kept per path."""
-    flat = np.concatenate(paths)
-    sid = np.repeat(np.arange(len(paths)), [len(p) for p in paths])
+    if not isinstance(paths, FlatPaths):
+        paths = FlatPaths(np.concatenate(paths), np.array([len(p) for p in paths], np.int64))
+    flat, lengths = paths
     ok = _finite_rows(flat[:, :2])
-    lengths = np.bincount(sid[ok], minlength=len(paths))
-    pts = np.column_stack([flat[ok, :2], np.full(ok.sum(), height)])
+    if not ok.all():
+        sid = np.repeat(np.arange(len(lengths)), lengths)
+        lengths = np.bincount(sid[ok], minlength=len(lengths))
+        flat = np.compress(ok, flat, axis=0)
+    pts = np.column_stack([flat[:, :2], np.full(len(flat), height)])
     # one Arrow list array from the flat points and offsets: a list of strips is converted strip by strip
     strips = pa.ListArray.from_arrays(np.r_[0, np.cumsum(lengths)].astype(np.int32), float_rows(pts), type=_STRIP_TYPE)
     return strips, lengths
@@ -479,16 +511,16 @@ def log_paths(
     path: str,
     times: np.ndarray,
     stride_starts: np.ndarray,
-    paths: Sequence[np.ndarray],
+    paths: Sequence[np.ndarray] | FlatPaths,
     *,
     height: float = 0.0,
     style: Style | None = None,
     statics: StaticBatch | None = None,
 ) -> None:
-    """One LineStrips3D row per stride (planar paths drawn at z = `height`, stamped at the stride's start
-    frame), non-finite points dropped; with `style` its colour and width as static components (into
-    `statics` when given)."""
-    if not len(paths):
+    """One LineStrips3D row per stride (planar paths, a list or a FlatPaths, drawn at z = `height`, stamped at
+    the stride's start frame), non-finite points dropped; with `style` its colour and width as static
+    components (into `statics` when given)."""
+    if not len(paths.lengths if isinstance(paths, FlatPaths) else paths):
         return
     if style is not None:
         st = StaticBatch() if statics is None else statics
@@ -715,7 +747,7 @@ def _log_annotated_trial(rec, trial, predictions, summary, pose, v_body, prefix,
             tstyle = truth_style(tname)
             logged_segmentations.append(starts)
             log_stride_values(rec, P(f"/stride/{tname}"), times, starts, p.disp_true, tstyle, st)
-            tpaths = true_paths(p.pose, starts)
+            tpaths = flat_true_paths(p.pose, starts)
             log_paths(rec, P(f"/world/path/{tname}"), times, starts, tpaths, height=height, style=tstyle, statics=st)
             if tname == "truth" and len(starts) > 1:
                 log_stride_starts(
@@ -724,7 +756,7 @@ def _log_annotated_trial(rec, trial, predictions, summary, pose, v_body, prefix,
         log_stride_values(rec, P(f"/stride/{name}"), times, starts, p.disp_pred, sty[name], st)
         resid = np.asarray(p.disp_pred) - np.asarray(p.disp_true)
         log_stride_values(rec, P(f"/residual/{name}"), times, starts, resid, sty[name], st)
-        paths = predicted_paths(p.pose, p.v_rollout, starts, 1.0 / trial.rate)
+        paths = flat_predicted_paths(p.pose, p.v_rollout, starts, 1.0 / trial.rate)
         log_paths(rec, P(f"/world/path/{name}"), times, starts, paths, height=height, style=sty[name], statics=st)
         cov = getattr(p, "disp_cov", None)
         if cov is not None and len(starts) > 1:
@@ -734,7 +766,7 @@ def _log_annotated_trial(rec, trial, predictions, summary, pose, v_body, prefix,
                 P(f"/world/uncertainty/{name}"),
                 times,
                 starts,
-                list(ell),
+                FlatPaths(ell.reshape(-1, 2), np.full(len(ell), ell.shape[1])),
                 height=height,
                 style=Style(sty[name].label, sty[name].color, 1.0),
                 statics=st,
