@@ -542,3 +542,75 @@ def test_body_extent_is_the_median_largest_horizontal_span():
     markers[1, 1:] = np.nan  # frame 1: one marker only, left out
     # spans per frame: 2.5, -, 3, 4, 5, 6 → median 4
     assert ro.body_extent(markers) == 4.0
+
+
+def test_quaternions_are_scipys():
+    """The fast path (orthonormal matrices) and the checked one (rounded, non-orthonormal matrices) give
+    exactly `Rotation.from_matrix(R).as_quat()`; a reflection is refused as scipy refuses it."""
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.random(500, random_state=3).as_matrix()
+    assert np.array_equal(ro.quaternions(R), Rotation.from_matrix(R).as_quat())
+    rounded = np.round(R, 4)  # a text export's 4 decimals: not orthonormal, scipy orthogonalises
+    assert np.array_equal(ro.quaternions(rounded), Rotation.from_matrix(rounded).as_quat())
+    assert ro.quaternions(np.zeros((0, 3, 3))).shape == (0, 4)
+    with pytest.raises(ValueError, match="determinant"):
+        ro.quaternions(-R[:3])
+
+
+def test_nanmedian_rows_is_numpys():
+    from agbr_rerun.rrd.skeleton import _nanmedian_rows
+
+    rng = np.random.default_rng(5)
+    for F in (1, 2, 7, 120, 121):
+        a = rng.normal(size=(9, F))
+        a[rng.random(a.shape) < 0.3] = np.nan
+        a[:, 0] = rng.normal(size=9)  # every row keeps a value
+        a[1, 1:] = np.nan  # a row with one value
+        assert np.array_equal(_nanmedian_rows(a), np.nanmedian(a, axis=1))
+        full = rng.normal(size=(4, F))
+        assert np.array_equal(_nanmedian_rows(full), np.median(full, axis=1))
+
+
+def test_columns_are_the_archetypes_columns():
+    """The Arrow columns the writer builds equal those of the archetypes' own `columns(...).partition(...)`."""
+    import rerun as rr
+
+    rng = np.random.default_rng(2)
+    v = rng.normal(size=12)
+    lengths = np.array([1, 0, 3, 1, 0, 7])
+    ours = ro.scalars_column(v, np.r_[0, np.cumsum(lengths)].astype(np.int32))
+    theirs = list(rr.Scalars.columns(scalars=v).partition(lengths))[0]
+    assert ours.component_descriptor() == theirs.component_descriptor()
+    assert ours.as_arrow_array().equals(theirs.as_arrow_array())
+    pts, q = rng.normal(size=(5, 3)), rng.normal(size=(5, 4))
+    for mine, ref in zip(ro._transform_columns(pts, q), rr.Transform3D.columns(translation=pts, quaternion=q)):
+        assert mine.component_descriptor() == ref.component_descriptor()
+        assert mine.as_arrow_array().equals(ref.as_arrow_array())
+
+
+def test_flat_paths_are_the_per_stride_paths():
+    """The paths gathered as one flat array are each stride's slice of the pose / of the rollout."""
+    rng = np.random.default_rng(4)
+    T = 300
+    pose, v = rng.normal(size=(T, 3)), rng.normal(size=(T, 3))
+    starts = np.array([0, 40, 41, 170, 300])  # a one-frame stride, the last ends at the last frame
+    true = ro.true_paths(pose, starts)
+    assert [len(q) for q in true] == [41, 2, 130, 130]
+    for q, a, b in zip(true, starts[:-1], starts[1:]):
+        assert np.array_equal(q, pose[a : min(b + 1, T)])
+    pred = ro.predicted_paths(pose, v, starts, 0.01)
+    assert [len(q) for q in pred] == list(np.diff(starts) + 1)
+    for q, a in zip(pred, starts[:-1]):
+        assert np.array_equal(q[0], pose[a])  # each starts at its true start pose
+
+
+def test_recording_id_follows_the_content(scene):
+    trial = scene["trial"]
+    assert ro.recording_id_for(trial) == ro.recording_id_for(trial)
+    moved = trial.markers.copy()
+    moved[10, 0, 0] += 1e-9
+    other = Trial(
+        times=trial.times, markers=moved, marker_names=trial.marker_names, rate=trial.rate, source=trial.source
+    )
+    assert ro.recording_id_for(other) != ro.recording_id_for(trial)

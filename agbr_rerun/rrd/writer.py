@@ -108,9 +108,9 @@ def log_mocap(
                 for i, n in enumerate(trial.marker_names)
             ]
         ),
+        rr.Points3D.from_fields(radii=[0.025 * extent], show_labels=False),  # one static chunk for both
         static=True,
     )
-    rec.log(path, rr.Points3D.from_fields(radii=[0.025 * extent], show_labels=False), static=True)
     seen = ok.ravel()  # (T·M,) frame by frame
     offsets = _offsets_of_groups(seen, M)  # the seen markers of frame i are rows offsets[i]:offsets[i + 1]
     ids = np.tile(np.arange(M, dtype=np.uint16), T)
