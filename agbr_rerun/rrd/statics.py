@@ -27,6 +27,9 @@ Color = tuple[int, int, int, int]
 
 
 def _colors(colors) -> tuple[Color, ...]:
+    if isinstance(colors, (list, tuple)) and all(type(c) is tuple and len(c) == 4 for c in colors):
+        if all(type(v) is int and 0 <= v <= 255 for c in colors for v in c):  # a style's colours as they are
+            return tuple(colors)
     return tuple(tuple(int(v) for v in c) for c in np.asarray(colors, np.uint8).reshape(-1, 4))
 
 
