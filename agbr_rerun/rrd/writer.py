@@ -11,15 +11,16 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import os
+import threading
 import uuid
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import pyarrow as pa
 import rerun as rr
-from rerun.encodings import Vec3DBatch
 from scipy.spatial.transform import Rotation
 
 from ..atomic import atomic_path
@@ -57,11 +58,12 @@ SKELETON_COLOR = "#a1887f"
 
 
 def recording_id_for(trial: Trial, salt: str = "") -> str:
-    """Stable recording id (UUID string) from the trial's file name, shape and marker values."""
-    h = hashlib.sha256()
+    """Stable recording id (UUID string) from the trial's file name, shape and marker values (BLAKE2b: ~2x
+    the speed of SHA-256 here, which matters on a recording's megabytes of markers)."""
+    h = hashlib.blake2b(digest_size=32)
     h.update(Path(str(trial.path or "")).name.encode())
-    h.update(np.ascontiguousarray(trial.times).tobytes())
-    h.update(np.ascontiguousarray(trial.markers).tobytes())
+    h.update(np.ascontiguousarray(trial.times).data)  # the buffers themselves: no copy
+    h.update(np.ascontiguousarray(trial.markers).data)
     h.update(salt.encode())
     return str(uuid.uuid5(_NS, h.hexdigest()))
 
@@ -108,13 +110,22 @@ def log_mocap(
                 for i, n in enumerate(trial.marker_names)
             ]
         ),
+        rr.Points3D.from_fields(radii=[0.025 * extent], show_labels=False),  # one static chunk for both
         static=True,
     )
-    rec.log(path, rr.Points3D.from_fields(radii=[0.025 * extent], show_labels=False), static=True)
-    cols = rr.Points3D.columns(
-        positions=trial.markers[ok], class_ids=np.broadcast_to(np.arange(M, dtype=np.uint16), (T, M))[ok]
+    seen = ok.ravel()  # (T·M,) frame by frame
+    offsets = _offsets_of_groups(seen, M)  # the seen markers of frame i are rows offsets[i]:offsets[i + 1]
+    ids = np.tile(np.arange(M, dtype=np.uint16), T)
+    rec.send_columns(
+        path,
+        indexes=_index(trial.times, np.arange(T)),
+        columns=[
+            component_column(
+                rr.Points3D.descriptor_positions(), float_rows(_compress_rows(trial.markers, seen)), offsets
+            ),
+            component_column(rr.Points3D.descriptor_class_ids(), pa.array(ids[seen]), offsets),
+        ],
     )
-    rec.send_columns(path, indexes=_index(trial.times, np.arange(T)), columns=cols.partition(ok.sum(axis=1)))
     log_skeleton(
         rec,
         prefixed(prefix, "/world/skeleton"),
@@ -138,18 +149,19 @@ def log_skeleton(
     st.strips_style(path, rgba(SKELETON_COLOR), 1.5)
     if statics is None:
         st.send(rec)
+    T, M, _ = markers.shape
     seen = _finite_rows(markers)  # (T, M)
     ok = seen[:, edges[:, 0]] & seen[:, edges[:, 1]]  # (T, E): both ends seen
-    t, e = np.nonzero(ok)
-    n = len(t)
-    pts = markers[t[:, None], edges[e]].reshape(2 * n, 3)  # (n, 2, 3): the segments frame by frame
-    strips = pa.ListArray.from_arrays(
-        np.arange(0, 2 * n + 1, 2, dtype=np.int32), Vec3DBatch(pts).as_arrow_array(), type=_STRIP_TYPE
-    )
+    flat = ok.ravel()
+    # the segments frame by frame: rows t·M + edge end of the (T·M, 3) markers
+    ends = (np.arange(T)[:, None, None] * M + edges[None]).reshape(-1, 2)[flat]  # (n, 2)
+    n = len(ends)
+    pts = markers.reshape(T * M, 3).take(ends.ravel(), axis=0)  # (2n, 3)
+    strips = pa.ListArray.from_arrays(np.arange(0, 2 * n + 1, 2, dtype=np.int32), float_rows(pts), type=_STRIP_TYPE)
     rec.send_columns(
         path,
-        indexes=_index(times, np.arange(len(times))),
-        columns=rr.LineStrips3D.columns(strips=strips).partition(ok.sum(axis=1)),
+        indexes=_index(times, np.arange(T)),
+        columns=[component_column(rr.LineStrips3D.descriptor_strips(), strips, _offsets_of_groups(flat, len(edges)))],
     )
 
 
@@ -157,11 +169,43 @@ def _log_transforms(rec, path: str, times: np.ndarray, t: np.ndarray, R: np.ndar
     ok = np.flatnonzero(_finite_rows(t) & _finite_rows(R.reshape(len(R), 9)))
     rec.log(path, rr.TransformAxes3D(axis_length), static=True)
     if ok.size:
-        # quaternions: Rerun converts mat3x3 row by row in Python (~100x slower); scipy gives x, y, z, w
-        q = Rotation.from_matrix(R[ok]).as_quat()
-        rec.send_columns(
-            path, indexes=_index(times, ok), columns=rr.Transform3D.columns(translation=t[ok], quaternion=q)
-        )
+        # quaternions: Rerun converts mat3x3 row by row in Python (~100x slower)
+        rec.send_columns(path, indexes=_index(times, ok), columns=_transform_columns(t[ok], quaternions(R[ok])))
+
+
+def _transform_columns(translation: np.ndarray, quaternion: np.ndarray) -> list[rr.ComponentColumn]:
+    """`rr.Transform3D.columns(translation=, quaternion=)` of (N, 3) and (N, 4) (x, y, z, w) arrays: one
+    transform per row."""
+    return [
+        component_column(rr.Transform3D.descriptor_translation(), float_rows(translation)),
+        component_column(rr.Transform3D.descriptor_quaternion(), float_rows(quaternion)),
+    ]
+
+
+#: rows of a Gram matrix R Rᵀ within this of the identity count as orthonormal (stricter than scipy's test)
+_ORTHO_TOL = 1e-12
+
+
+def quaternions(R: np.ndarray) -> np.ndarray:
+    """(N, 4) unit quaternions (x, y, z, w) of rotation matrices R (N, 3, 3): those of
+    `Rotation.from_matrix(R)`. When every matrix is orthonormal with a positive determinant (mocap bodies
+    are, to rounding), scipy's own conversion runs without its determinant and orthogonality checks
+    (`assume_valid`, ~20x faster, the same values); otherwise scipy checks and orthogonalises them."""
+    R = np.asarray(R, float)
+    if len(R) == 0:
+        return np.zeros((0, 4))
+    c = R.reshape(len(R), 9).T  # (9, N): the entries, row by row, each contiguous over the matrices
+    rows = (c[0:3], c[3:6], c[6:9])
+    orthonormal = True
+    for i in range(3):
+        for j in range(i, 3):
+            g = rows[i][0] * rows[j][0] + rows[i][1] * rows[j][1] + rows[i][2] * rows[j][2]
+            orthonormal &= bool(np.all(np.abs(g - (i == j)) <= _ORTHO_TOL))
+    r0, r1, r2 = rows
+    det = r0[0] * (r1[1] * r2[2] - r1[2] * r2[1]) - r0[1] * (r1[0] * r2[2] - r1[2] * r2[0])
+    det = det + r0[2] * (r1[0] * r2[1] - r1[1] * r2[0])
+    valid = orthonormal and bool(np.all(det > 0))
+    return Rotation.from_matrix(R, assume_valid=valid).as_quat()
 
 
 def log_body_pose(
@@ -174,7 +218,7 @@ def log_body_pose(
     if ok.size:
         q = Rotation.from_euler("z", pose[ok, 2:3]).as_quat()
         t = np.column_stack([pose[ok, :2], np.full(ok.size, height)])
-        rec.send_columns(path, indexes=_index(times, ok), columns=rr.Transform3D.columns(translation=t, quaternion=q))
+        rec.send_columns(path, indexes=_index(times, ok), columns=_transform_columns(t, q))
 
 
 def _finite_rows(a: np.ndarray) -> np.ndarray:
@@ -251,15 +295,71 @@ def send_series(
     rows, has = gaps
     if not has.any():
         return
-    K = 1 if values.ndim == 1 else values.shape[1]
     kept = rows[has]
-    data = values if len(kept) == len(values) else values[kept]  # every row holds data: no copy
-    cols = rr.Scalars.columns(scalars=data.ravel())
-    rec.send_columns(
-        path,
-        indexes=_index(times, frames[rows]),
-        columns=cols if has.all() and K == 1 else cols.partition(np.where(has, K, 0)),
-    )
+    data = values if len(kept) == len(values) else np.take(values, kept, axis=0)  # all rows hold data: no copy
+    _send_rows(rec, path, times, frames[rows], has, data)
+
+
+def _send_rows(rec, path: str, times: np.ndarray, frames: np.ndarray, has: np.ndarray, data: np.ndarray) -> None:
+    """Scalars rows at `frames` (R,): row r holds the next row of `data` (N,) or (N, K) where `has[r]`, else
+    nothing (a line break); N = has.sum()."""
+    K = 1 if data.ndim == 1 else data.shape[1]
+    if has.all():
+        offsets = np.arange(0, K * len(has) + 1, K, dtype=np.int32)
+    else:
+        offsets = np.zeros(len(has) + 1, np.int32)
+        np.cumsum(has, out=offsets[1:])
+        offsets *= K
+    rec.send_columns(path, indexes=_index(times, frames), columns=[scalars_column(data.ravel(), offsets)])
+
+
+class _Arrow:
+    """A ready Arrow array as a component batch (`rr.ComponentColumn` takes any object with
+    `as_arrow_array`)."""
+
+    __slots__ = ("array",)
+
+    def __init__(self, array: pa.Array) -> None:
+        self.array = array
+
+    def as_arrow_array(self) -> pa.Array:
+        return self.array
+
+
+_SCALARS = rr.Scalars.descriptor_scalars()
+_F32 = pa.field("item", pa.float32(), nullable=False)
+
+
+def component_column(descriptor, array: pa.Array, offsets: np.ndarray | None = None) -> rr.ComponentColumn:
+    """The column of one component: the values `array` cut into rows at `offsets` (int32 (R + 1,), from 0;
+    default one value per row), for `send_columns` without an archetype's per-call conversions."""
+    return rr.ComponentColumn(descriptor, _Arrow(array), offsets=offsets)
+
+
+def float_rows(a: np.ndarray) -> pa.Array:
+    """(N, k) values as Arrow fixed-size lists of k float32 (the layout of Rerun's Vec3D, quaternions)."""
+    a = np.ascontiguousarray(a, np.float32)
+    return pa.FixedSizeListArray.from_arrays(pa.array(a.ravel()), type=pa.list_(_F32, a.shape[1]))
+
+
+def _compress_rows(a: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """The rows a.reshape(-1, C)[keep] (`np.compress`: a boolean index of a 3D array is ~8x slower)."""
+    return np.compress(keep, a.reshape(-1, a.shape[-1]), axis=0)
+
+
+def _offsets_of_groups(keep: np.ndarray, size: int) -> np.ndarray:
+    """int32 offsets (G + 1,) of the kept items when `keep` (G·size,) lists groups of `size` items in turn:
+    the kept items of group g are offsets[g]:offsets[g + 1] of the kept ones."""
+    c = np.zeros(len(keep) + 1, np.int32)
+    np.cumsum(keep, out=c[1:])
+    return c[::size].copy() if size else np.zeros(1, np.int32)
+
+
+def scalars_column(values: np.ndarray, offsets: np.ndarray) -> rr.ComponentColumn:
+    """The `Scalars:scalars` column of rows `values[offsets[i]:offsets[i + 1]]` (float64 values (N,), int32
+    offsets (R + 1,)): what `rr.Scalars.columns(scalars=values).partition(np.diff(offsets))` builds, without
+    its per-call conversions (~4x faster)."""
+    return rr.ComponentColumn(_SCALARS, _Arrow(pa.array(np.asarray(values, np.float64))), offsets=offsets)
 
 
 def log_series_style(
@@ -345,36 +445,66 @@ def log_stride_values(
     log_scalars(rec, path, times, s, values, COORDS_D, style, statics)
 
 
+class FlatPaths(NamedTuple):
+    """Several paths as one array: path i is points[offsets[i]:offsets[i + 1]] (points (P, C), C ≥ 2 with
+    x, y first; lengths (S,) points per path)."""
+
+    points: np.ndarray
+    lengths: np.ndarray
+
+    def split(self) -> list[np.ndarray]:
+        return np.split(self.points, np.cumsum(self.lengths)[:-1]) if len(self.lengths) else []
+
+
 def predicted_paths(pose: np.ndarray, v: np.ndarray, stride_starts: np.ndarray, dt: float) -> list[np.ndarray]:
     """Per stride the planar path (L_i + 1, 3) obtained by integrating v (T, 3) over the stride from the
     true stride-start pose. Strides are padded to one batch (zero velocity adds nothing), then cut."""
+    return flat_predicted_paths(pose, v, stride_starts, dt).split()
+
+
+def flat_predicted_paths(pose: np.ndarray, v: np.ndarray, stride_starts: np.ndarray, dt: float) -> FlatPaths:
+    """`predicted_paths` as one FlatPaths (no per-stride arrays)."""
     s = np.asarray(stride_starts, np.int64)
     if len(s) < 2:
-        return []
+        return FlatPaths(np.zeros((0, 3)), np.zeros(0, np.int64))
     batch = stride_batch(s)
-    local = integrate_body_velocity(batch.gather(v, fill=0.0), dt)
+    local = integrate_body_velocity(batch.gather(v, fill=0.0), dt)  # (S, L + 1, 3)
     world = compose(pose[s[:-1], None], local)
-    return [world[i, : n + 1] for i, n in enumerate(batch.lengths)]
+    keep = np.arange(world.shape[1])[None, :] <= batch.lengths[:, None]  # the first L_i + 1 poses of stride i
+    return FlatPaths(_compress_rows(world, keep.ravel()), batch.lengths + 1)
 
 
 def true_paths(pose: np.ndarray, stride_starts: np.ndarray) -> list[np.ndarray]:
     """Per stride the measured planar pose over frames [start, next start] (inclusive when present)."""
+    return flat_true_paths(pose, stride_starts).split()
+
+
+def flat_true_paths(pose: np.ndarray, stride_starts: np.ndarray) -> FlatPaths:
+    """`true_paths` as one FlatPaths (the rows of `pose` gathered at once)."""
     s = np.asarray(stride_starts, np.int64)
-    return [pose[a : min(b + 1, len(pose))] for a, b in zip(s[:-1], s[1:])]
+    if len(s) < 2:
+        return FlatPaths(np.zeros((0, pose.shape[1])), np.zeros(0, np.int64))
+    first, end = s[:-1], np.minimum(s[1:] + 1, len(pose))
+    lengths = np.maximum(end - first, 0)
+    # frame of each point: its stride's first frame plus its place in the stride
+    starts_of = np.repeat(first - np.concatenate([[0], np.cumsum(lengths)[:-1]]), lengths)
+    return FlatPaths(pose.take(starts_of + np.arange(int(lengths.sum())), axis=0), lengths)
 
 
-def _strips(paths: Sequence[np.ndarray], height: float) -> tuple[pa.Array, np.ndarray]:
+def _strips(paths: Sequence[np.ndarray] | FlatPaths, height: float) -> tuple[pa.Array, np.ndarray]:
     """One Arrow LineStrip3D array from planar paths (x, y, ...) drawn at z = `height`, non-finite points
     dropped; and the number of points kept per path."""
-    flat = np.concatenate(paths)
-    sid = np.repeat(np.arange(len(paths)), [len(p) for p in paths])
+    if not isinstance(paths, FlatPaths):
+        paths = FlatPaths(np.concatenate(paths), np.array([len(p) for p in paths], np.int64))
+    flat, lengths = paths
     ok = _finite_rows(flat[:, :2])
-    lengths = np.bincount(sid[ok], minlength=len(paths))
-    pts = np.column_stack([flat[ok, :2], np.full(ok.sum(), height)])
+    if not ok.all():
+        sid = np.repeat(np.arange(len(lengths)), lengths)
+        lengths = np.bincount(sid[ok], minlength=len(lengths))
+        flat = np.compress(ok, flat, axis=0)
+    pts = np.column_stack([flat[:, :2], np.full(len(flat), height)])
     # one Arrow list array from the flat points and offsets: a list of strips is converted strip by strip
-    strips = pa.ListArray.from_arrays(
-        np.r_[0, np.cumsum(lengths)].astype(np.int32), Vec3DBatch(pts).as_arrow_array(), type=_STRIP_TYPE
-    )
+    strips = pa.ListArray.from_arrays(np.r_[0, np.cumsum(lengths)].astype(np.int32), float_rows(pts), type=_STRIP_TYPE)
     return strips, lengths
 
 
@@ -383,16 +513,16 @@ def log_paths(
     path: str,
     times: np.ndarray,
     stride_starts: np.ndarray,
-    paths: Sequence[np.ndarray],
+    paths: Sequence[np.ndarray] | FlatPaths,
     *,
     height: float = 0.0,
     style: Style | None = None,
     statics: StaticBatch | None = None,
 ) -> None:
-    """One LineStrips3D row per stride (planar paths drawn at z = `height`, stamped at the stride's start
-    frame), non-finite points dropped; with `style` its colour and width as static components (into
-    `statics` when given)."""
-    if not len(paths):
+    """One LineStrips3D row per stride (planar paths, a list or a FlatPaths, drawn at z = `height`, stamped at
+    the stride's start frame), non-finite points dropped; with `style` its colour and width as static
+    components (into `statics` when given)."""
+    if not len(paths.lengths if isinstance(paths, FlatPaths) else paths):
         return
     if style is not None:
         st = StaticBatch() if statics is None else statics
@@ -403,7 +533,7 @@ def log_paths(
     rec.send_columns(
         path,
         indexes=_index(times, np.asarray(stride_starts[:-1], np.int64)),
-        columns=rr.LineStrips3D.columns(strips=strips).partition(np.ones(len(paths), np.int64)),
+        columns=[component_column(rr.LineStrips3D.descriptor_strips(), strips)],
     )
 
 
@@ -441,7 +571,8 @@ def log_stride_starts(
         return
     rec.log(path, rr.Points3D.from_fields(colors=[truth_style("truth").color], radii=[radius]), static=True)
     pts = np.column_stack([pose[s[ok], :2], np.full(ok.sum(), height)])
-    rec.send_columns(path, indexes=_index(times, s[ok]), columns=rr.Points3D.columns(positions=pts))
+    positions = component_column(rr.Points3D.descriptor_positions(), float_rows(pts))
+    rec.send_columns(path, indexes=_index(times, s[ok]), columns=[positions])
 
 
 def log_weights(
@@ -473,18 +604,14 @@ def log_weights(
         st.send(rec)
     if not ok.any():
         return
-    frames = np.arange(len(W))
-    gaps = gap_rows(ok)
-    Wk = W[ok]
-    send_series(rec, f"{path}/weights", times, frames, W, gaps)
-    dominant = np.full(len(W), np.nan)
-    dominant[ok] = Wk.argmax(1)
-    send_series(rec, f"{path}/dominant", times, frames, dominant, gaps)
-    # −Σ w log w with 0 log 0 = 0; one masked log is half the time of scipy.special.entr on (T, K)
-    logW = np.log(Wk, out=np.zeros_like(Wk), where=Wk > 0)
-    entropy = np.full(len(W), np.nan)
-    entropy[ok] = -np.einsum("ij,ij->i", Wk, logW)
-    send_series(rec, f"{path}/entropy", times, frames, entropy, gaps)
+    rows, has = gap_rows(ok)
+    Wk = W if ok.all() else np.compress(ok, W, axis=0)  # the rows with weights, in order
+    # the three series share their rows: data at every frame with weights, a break at each gap
+    _send_rows(rec, f"{path}/weights", times, rows, has, Wk)
+    _send_rows(rec, f"{path}/dominant", times, rows, has, Wk.argmax(1).astype(float))
+    # −Σ w log w with 0 log 0 = 0: log(1) = 0 where w = 0 (a masked `np.log(..., where=)` runs ~8x slower)
+    logW = np.log(np.where(Wk > 0, Wk, 1.0))
+    _send_rows(rec, f"{path}/entropy", times, rows, has, -np.einsum("ij,ij->i", Wk, logW))
     if stride_starts is not None and len(stride_starts) > 1:
         mean = stride_mean(W, stride_starts, ok)
         send_series(rec, f"{path}/stride_mean", times, np.asarray(stride_starts[:-1], np.int64), mean)
@@ -622,7 +749,7 @@ def _log_annotated_trial(rec, trial, predictions, summary, pose, v_body, prefix,
             tstyle = truth_style(tname)
             logged_segmentations.append(starts)
             log_stride_values(rec, P(f"/stride/{tname}"), times, starts, p.disp_true, tstyle, st)
-            tpaths = true_paths(p.pose, starts)
+            tpaths = flat_true_paths(p.pose, starts)
             log_paths(rec, P(f"/world/path/{tname}"), times, starts, tpaths, height=height, style=tstyle, statics=st)
             if tname == "truth" and len(starts) > 1:
                 log_stride_starts(
@@ -631,7 +758,7 @@ def _log_annotated_trial(rec, trial, predictions, summary, pose, v_body, prefix,
         log_stride_values(rec, P(f"/stride/{name}"), times, starts, p.disp_pred, sty[name], st)
         resid = np.asarray(p.disp_pred) - np.asarray(p.disp_true)
         log_stride_values(rec, P(f"/residual/{name}"), times, starts, resid, sty[name], st)
-        paths = predicted_paths(p.pose, p.v_rollout, starts, 1.0 / trial.rate)
+        paths = flat_predicted_paths(p.pose, p.v_rollout, starts, 1.0 / trial.rate)
         log_paths(rec, P(f"/world/path/{name}"), times, starts, paths, height=height, style=sty[name], statics=st)
         cov = getattr(p, "disp_cov", None)
         if cov is not None and len(starts) > 1:
@@ -641,7 +768,7 @@ def _log_annotated_trial(rec, trial, predictions, summary, pose, v_body, prefix,
                 P(f"/world/uncertainty/{name}"),
                 times,
                 starts,
-                list(ell),
+                FlatPaths(ell.reshape(-1, 2), np.full(len(ell), ell.shape[1])),
                 height=height,
                 style=Style(sty[name].label, sty[name].color, 1.0),
                 statics=st,
@@ -695,15 +822,45 @@ def write_rrd(
     pose: np.ndarray | None = None,
     v_body: np.ndarray | None = None,
 ) -> Path:
-    """Write one trial's annotated recording to `path` (atomically) with the embedded blueprint (the layout of
-    `recording_blueprint`, logged from its cached chunks: `blueprint.FramedBlueprint`)."""
+    """Write one trial's annotated recording to `path` (atomically) with the embedded default blueprint (the
+    layout of `recording_blueprint`, logged from its cached chunks: `blueprint.FramedBlueprint`)."""
     preds = _as_dict(predictions)
     frame = framing(trial, preds, pose)
     bp = FramedBlueprint(list(preds), [n for n, p in preds.items() if p.weights is not None], framing=frame)
     rec = new_recording(trial)
     with atomic_path(path) as tmp:
-        rec.save(str(tmp), default_blueprint=bp)
+        rec.save(str(tmp))
+        # what `save(..., default_blueprint=bp)` writes (the layout, then "make it the default, not active"),
+        # but encoded by the file sink's thread while the data is computed, not inside `save`
+        rec.send_blueprint(bp, make_active=False, make_default=True)
         log_annotated_trial(rec, trial, preds, summary=summary, pose=pose, v_body=v_body, frame=frame)
-        rec.flush()
-        rec.disconnect()
+        written = _start_writeback(tmp)
+        try:
+            rec.flush()
+            rec.disconnect()
+        finally:
+            written()
     return Path(path)
+
+
+def _start_writeback(path: Path) -> Callable[[], None]:
+    """Have the OS write what the file sink has written to `path` so far to the disk (`fdatasync` on a
+    thread) while Rerun encodes the rest, so the fsync that ends the atomic write waits for the tail only.
+    Returns the function that waits for it. A failure here is ignored: the closing fsync reports it."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return lambda: None
+
+    def sync() -> None:
+        with contextlib.suppress(OSError):
+            getattr(os, "fdatasync", os.fsync)(fd)  # macOS has no fdatasync
+
+    thread = threading.Thread(target=sync, name="rrd-writeback", daemon=True)
+    thread.start()
+
+    def wait() -> None:
+        thread.join()
+        os.close(fd)
+
+    return wait
