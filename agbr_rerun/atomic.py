@@ -15,6 +15,7 @@ import os
 import re
 import socket
 import tempfile
+import threading
 import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -79,6 +80,53 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "wb", **kwargs) -> Ite
     """Open a temporary file for writing; it replaces `path` only when the block ends without error."""
     with atomic_path(path) as tmp, open(tmp, mode, **kwargs) as fh:
         yield fh
+
+
+class WriteBack:
+    """Has the OS write an open file's data to the disk (`fdatasync`, on a thread) while its writer goes on,
+    so the fsync that ends an atomic write waits only for what was written since. One sync at a time.
+    `wait` joins it and raises its error: an error one fdatasync saw need not be reported to a later fsync."""
+
+    def __init__(self, fd: int) -> None:
+        self._fd = fd
+        self._thread: threading.Thread | None = None
+        self._error: OSError | None = None
+
+    def start(self) -> None:
+        """Start a sync of what is written so far, unless one is still running."""
+        if self._thread is not None and self._thread.is_alive():
+            return
+        self._thread = threading.Thread(target=self._sync, name="agbr-writeback", daemon=True)
+        self._thread.start()
+
+    def _sync(self) -> None:
+        try:
+            getattr(os, "fdatasync", os.fsync)(self._fd)  # macOS has no fdatasync
+        except OSError as exc:
+            self._error = self._error or exc
+
+    def wait(self) -> None:
+        """Wait for the sync running (if any); raise the first error a sync met."""
+        if self._thread is not None:
+            self._thread.join()
+        if self._error is not None:
+            raise self._error
+
+
+@contextlib.contextmanager
+def writing_back(path: str | os.PathLike[str]) -> Iterator[None]:
+    """A `WriteBack` of the file at `path` started on entry and waited for on exit, for a file another
+    writer (a library's file sink) is finishing inside the block."""
+    fd = os.open(path, os.O_RDONLY)
+    back = WriteBack(fd)
+    back.start()
+    try:
+        yield
+    finally:
+        try:
+            back.wait()
+        finally:
+            os.close(fd)  # never under a running sync
 
 
 def _pid_alive(pid: int) -> bool:

@@ -15,7 +15,6 @@ record of each chunk; a file without that structure is `NotChunked`, for the cal
 from __future__ import annotations
 
 import functools
-import os
 import struct
 import zlib
 from collections.abc import Callable
@@ -46,6 +45,7 @@ from mcap.records import (
 from mcap.writer import MCAP0_MAGIC
 
 from . import threads
+from .atomic import WriteBack
 
 RECORD_HEAD = 9  # opcode (u8) + record length (u64)
 MESSAGE_HEAD = RECORD_HEAD + 22  # + channel id (u16), sequence (u32), log time (u64), publish time (u64)
@@ -183,11 +183,10 @@ class ChunkedWriter:
         self._n_messages = 0
         self._start_time = self._end_time = 0
         self._n_attachments = self._n_metadata = self._n_chunks = 0
-        self._writeback: Future | None = None
         try:
-            self._fileno: int | None = stream.fileno()
+            self._writeback: WriteBack | None = WriteBack(stream.fileno())
         except (AttributeError, OSError):  # an in-memory stream: nothing to write back
-            self._fileno = None
+            self._writeback = None
 
     # -- records outside chunks ------------------------------------------------------------------------
     def _write_record(self, record) -> tuple[int, int]:
@@ -353,13 +352,11 @@ class ChunkedWriter:
             )
 
     def _start_writeback(self) -> None:
-        """Have the OS write what is written so far to the disk (`fdatasync` on a thread) while the next
-        chunks are built, so that the fsync which ends an atomic write waits for the last chunks only.
-        Only for a file, with threads to spare, and one at a time."""
-        if self._fileno is None or threads.count() < 2 or not (self._writeback is None or self._writeback.done()):
-            return
-        self._stream.flush()
-        self._writeback = threads.submit(getattr(os, "fdatasync", os.fsync), self._fileno)  # macOS has no fdatasync
+        """Have the OS write the chunks written so far to the disk while the next are built (`WriteBack`),
+        so that the fsync which ends an atomic write waits for the last chunks only."""
+        if self._writeback is not None:
+            self._stream.flush()
+            self._writeback.start()
 
     def finish(self) -> None:
         """Close the last chunk; write the data end, the summary (schemas, channels, statistics, chunk,
@@ -367,7 +364,7 @@ class ChunkedWriter:
         self._finalize()
         self._drain(0)
         if self._writeback is not None:
-            self._writeback.result()  # done before the file can be closed under it (its error is the write's)
+            self._writeback.wait()  # done before the file can be closed under it (its error is the write's)
         self._write_record(DataEnd(0))
         summary_start = self._stream.tell()
         builder = RecordBuilder()

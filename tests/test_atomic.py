@@ -102,3 +102,28 @@ def test_a_temp_file_deleted_under_a_writer_is_named_in_the_error(tmp_path):
         tmp.write_bytes(b"data")
         tmp.unlink()
     assert info.value.filename == str(tmp) and not target.exists()
+
+
+def test_write_back_syncs_and_reports_its_error(tmp_path):
+    from agbr_rerun.atomic import WriteBack, writing_back
+
+    path = tmp_path / "data.bin"
+    with open(path, "wb") as fh:
+        fh.write(b"x" * 100_000)
+        fh.flush()
+        back = WriteBack(fh.fileno())
+        back.start()
+        back.start()  # while one runs, no second one
+        back.wait()
+    with writing_back(path):
+        path.write_bytes(b"y" * 10)
+    assert path.read_bytes() == b"y" * 10
+    read_end, write_end = os.pipe()  # a pipe cannot be synced: the sync's error comes out of wait()
+    try:
+        back = WriteBack(write_end)
+        back.start()
+        with pytest.raises(OSError):
+            back.wait()
+    finally:
+        os.close(read_end)
+        os.close(write_end)

@@ -24,7 +24,7 @@ ALLOWED: dict[str, set[str]] = {
     "phase": {"errors"},
     "references": BASE | {"evaluate", "se2"},
     "markers": BASE,
-    "mcap_chunks": {"threads"},
+    "mcap_chunks": {"threads", "atomic"},
     "mcap_io": BASE | {"mcap_chunks"},
     "readers": BASE | {"mcap_io"},
     "models": BASE,

@@ -11,10 +11,8 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import os
-import threading
 import uuid
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -23,7 +21,7 @@ import pyarrow as pa
 import rerun as rr
 from scipy.spatial.transform import Rotation
 
-from ..atomic import atomic_path
+from ..atomic import atomic_path, writing_back
 from ..config import is_body_marker
 from ..errors import AgbrError
 from ..se2 import compose, integrate_body_velocity, stride_batch
@@ -834,33 +832,9 @@ def write_rrd(
         # but encoded by the file sink's thread while the data is computed, not inside `save`
         rec.send_blueprint(bp, make_active=False, make_default=True)
         log_annotated_trial(rec, trial, preds, summary=summary, pose=pose, v_body=v_body, frame=frame)
-        written = _start_writeback(tmp)
-        try:
+        # the data written so far goes to the disk while Rerun finishes encoding: the atomic write's closing
+        # fsync waits for the tail only
+        with writing_back(tmp):
             rec.flush()
             rec.disconnect()
-        finally:
-            written()
     return Path(path)
-
-
-def _start_writeback(path: Path) -> Callable[[], None]:
-    """Have the OS write what the file sink has written to `path` so far to the disk (`fdatasync` on a
-    thread) while Rerun encodes the rest, so the fsync that ends the atomic write waits for the tail only.
-    Returns the function that waits for it. A failure here is ignored: the closing fsync reports it."""
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return lambda: None
-
-    def sync() -> None:
-        with contextlib.suppress(OSError):
-            getattr(os, "fdatasync", os.fsync)(fd)  # macOS has no fdatasync
-
-    thread = threading.Thread(target=sync, name="rrd-writeback", daemon=True)
-    thread.start()
-
-    def wait() -> None:
-        thread.join()
-        os.close(fd)
-
-    return wait
