@@ -727,6 +727,7 @@ def _log_annotated_trial(rec, trial, predictions, summary, pose, v_body, prefix,
     height = _body_height(trial) if frame is None else frame.height
     st = StaticBatch()
     log_mocap(rec, trial, prefix=prefix, extent=extent, statics=st)
+    st.send(rec)
     first = next(iter(preds.values()), None)
     if first is not None:
         pose, v_body = first.pose, first.v_body
@@ -774,6 +775,7 @@ def _log_annotated_trial(rec, trial, predictions, summary, pose, v_body, prefix,
         if p.weights is not None:
             log_weights(rec, P(f"/branch/{name}"), times, p.weights, starts, style=sty[name], statics=st)
         legend[name] = sty[name]
+        st.send(rec)
     if legend:
         log_legend(rec, P("/legend"), legend)
     if summary is not None:
