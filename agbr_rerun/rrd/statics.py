@@ -10,7 +10,9 @@ The chunks read back exactly like the `rec.log(..., static=True)` ones.
 The styles of a recording depend only on its sources (model names, component counts), not on the trial,
 so the helpers here record hashable specs and the chunks of a given list of specs are built once per
 process (`functools.lru_cache`) and re-sent to every recording with the same sources (a chunk can be sent
-to any number of recordings; each takes the chunk into its own store).
+to any number of recordings; each takes the chunk into its own store). The few static components that
+depend on the trial (marker radius, stride-start radius, the summary text) are kept apart as plain
+columns (`per_recording`): their chunks are built for each send, so they never spoil the cached ones.
 """
 
 from __future__ import annotations
@@ -40,9 +42,10 @@ class StaticBatch:
 
     def __init__(self) -> None:
         self._specs: list[tuple] = []
+        self._columns: list[tuple[str, object, pa.Array]] = []  # trial-dependent: not cached
 
     def __len__(self) -> int:
-        return len(self._specs)
+        return len(self._specs) + len(self._columns)
 
     def series_lines(self, path: str, colors, names: Sequence[str], widths: Sequence[float]) -> None:
         """`rr.SeriesLines(colors=, names=, widths=)` of one or several series (colours RGBA uint8)."""
@@ -57,18 +60,68 @@ class StaticBatch:
         self._specs.append(("strips", path, _colors([color]), (), (float(ui_width),)))
 
     def points_style(self, path: str, color: Color, radius: float) -> None:
-        """`rr.Points3D.from_fields(colors=[color], radii=[radius])` (radius in scene units)."""
-        self._specs.append(("points", path, _colors([color]), (), (float(radius),)))
+        """`rr.Points3D.from_fields(colors=[color], radii=[radius])` (radius in scene units). The radius usually
+        depends on the trial (the robot's size), so it is a per-recording column, not a cached spec."""
+        c = _colors([color])[0]
+        packed = pa.array([(c[0] << 24) | (c[1] << 16) | (c[2] << 8) | c[3]], pa.uint32())
+        self._columns += [
+            (path, rr.Points3D.descriptor_colors(), packed),
+            (path, rr.Points3D.descriptor_radii(), pa.array([radius], pa.float32())),
+        ]
+
+    def axes(self, path: str, axis_length: float) -> None:
+        """`rr.TransformAxes3D(axis_length)`."""
+        self._specs.append(("axes", path, (), (), (float(axis_length),)))
+
+    def legend(self, path: str, colors, labels: Sequence[str], widths: Sequence[float], step: float, label_y: float):
+        """The legend of `writer.log_legend`: at `path` one short line per source (`rr.LineStrips2D` from
+        x = step·i to step·i + 1 at y = 0, coloured, radius 2·width UI points), at `<path>/labels` its label
+        below it (`rr.Points2D` at (step·i + 0.5, label_y), radius 0.001, coloured)."""
+        args = (_colors(colors), tuple(labels), (*(float(w) for w in widths), float(step), float(label_y)))
+        self._specs += [("legend_lines", path, *args), ("legend_labels", f"{path}/labels", *args)]
+
+    def annotated_points(self, path: str, labels: Sequence[str], colors, radius: float) -> None:
+        """`rr.AnnotationContext` of class i = (label i, colour i) and `rr.Points3D.from_fields(radii=[radius],
+        show_labels=False)`, as one static chunk of `path` (the context depends only on the labels and
+        colours: its Arrow array is built once per distinct pair)."""
+        self._columns += [
+            (path, rr.AnnotationContext.descriptor_context(), _annotation_context(tuple(labels), _colors(colors))),
+            (path, rr.Points3D.descriptor_radii(), pa.array([radius], pa.float32())),
+            (path, rr.Points3D.descriptor_show_labels(), pa.array([False], pa.bool_())),
+        ]
+
+    def text(self, path: str, text: str, media_type: str) -> None:
+        """`rr.TextDocument(text, media_type=media_type)` (a per-recording column: the text is the trial's)."""
+        self._columns += [
+            (path, rr.TextDocument.descriptor_text(), pa.array([text], pa.string())),
+            (path, rr.TextDocument.descriptor_media_type(), pa.array([media_type], pa.string())),
+        ]
 
     def chunks(self) -> tuple[Chunk, ...]:
-        """One static chunk per entity path (built once per distinct list of specs)."""
-        return _chunks(tuple(self._specs)) if self._specs else ()
+        """One static chunk per entity path: the specs' built once per distinct list of specs, then those
+        of the per-recording columns (built now)."""
+        cached = _chunks(tuple(self._specs)) if self._specs else ()
+        return cached + chunks_of(self._columns) if self._columns else cached
 
     def send(self, rec: rr.RecordingStream) -> None:
         """Log everything collected to `rec` (one native call) and start over."""
-        if self._specs:
+        if self._specs or self._columns:
             rec.send_chunks(self.chunks())
         self._specs.clear()
+        self._columns.clear()
+
+
+@functools.lru_cache(maxsize=16)
+def _annotation_context(labels: tuple[str, ...], colors: tuple[Color, ...]) -> pa.Array:
+    """The Arrow array of `rr.AnnotationContext` with class i = (id i, labels[i], colors[i])."""
+    ctx = rr.AnnotationContext(
+        [
+            rr.ClassDescription(info=rr.AnnotationInfo(id=i, label=n, color=c))
+            for i, (n, c) in enumerate(zip(labels, colors, strict=True))
+        ]
+    )
+    (batch,) = ctx.as_component_batches()
+    return batch.as_arrow_array()
 
 
 def _components(kind: str, colors, names, values) -> list[tuple[object, pa.Array]]:
@@ -97,6 +150,18 @@ def _components(kind: str, colors, names, values) -> list[tuple[object, pa.Array
         ]
     if kind == "points":
         return [(rr.Points3D.descriptor_colors(), packed), (rr.Points3D.descriptor_radii(), f32)]
+    if kind == "axes":
+        return [(rr.TransformAxes3D.descriptor_axis_length(), f32)]
+    if kind in ("legend_lines", "legend_labels"):  # built once per distinct legend, through the archetypes
+        *widths, step, label_y = values
+        x = step * np.arange(len(names))
+        if kind == "legend_lines":
+            strips = [np.array([[xi, 0.0], [xi + 1.0, 0.0]]) for xi in x]
+            arch = rr.LineStrips2D(strips, colors=list(colors), radii=rr.Radius.ui_points([2 * w for w in widths]))
+        else:
+            xy = np.column_stack([x + 0.5, np.full(len(names), label_y)])
+            arch = rr.Points2D(xy, radii=[0.001], labels=list(names), colors=list(colors))
+        return [(b.component_descriptor(), b.as_arrow_array()) for b in arch.as_component_batches()]
     raise ValueError(f"unknown static spec {kind!r}")
 
 

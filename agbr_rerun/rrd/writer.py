@@ -96,21 +96,10 @@ def log_mocap(
     path = prefixed(prefix, "/world/markers")
     ok = _finite_rows(trial.markers)
     extent = body_extent(trial.markers) if extent is None else extent
-    rec.log(
-        path,
-        rr.AnnotationContext(
-            [
-                rr.ClassDescription(
-                    info=rr.AnnotationInfo(
-                        id=i, label=n, color=rgba(BODY_MARKER_COLOR if is_body_marker(n) else SHAPE_MARKER_COLOR)
-                    )
-                )
-                for i, n in enumerate(trial.marker_names)
-            ]
-        ),
-        rr.Points3D.from_fields(radii=[0.025 * extent], show_labels=False),  # one static chunk for both
-        static=True,
-    )
+    st = StaticBatch() if statics is None else statics
+    body, shape = rgba(BODY_MARKER_COLOR), rgba(SHAPE_MARKER_COLOR)
+    colors = [body if is_body_marker(n) else shape for n in trial.marker_names]
+    st.annotated_points(path, trial.marker_names, colors, 0.025 * extent)  # one static chunk for both
     seen = ok.ravel()  # (T·M,) frame by frame
     offsets = _offsets_of_groups(seen, M)  # the seen markers of frame i are rows offsets[i]:offsets[i + 1]
     ids = np.tile(np.arange(M, dtype=np.uint16), T)
@@ -130,10 +119,12 @@ def log_mocap(
         trial.times,
         trial.markers,
         skeleton_edges(trial.markers, trial.marker_names),
-        statics,
+        st,
     )
     for name, g in trial.bodies.items():
-        _log_transforms(rec, prefixed(prefix, f"/world/bodies/{name}"), trial.times, g[:, :3, 3], g[:, :3, :3])
+        _log_transforms(rec, prefixed(prefix, f"/world/bodies/{name}"), trial.times, g[:, :3, 3], g[:, :3, :3], st)
+    if statics is None:
+        st.send(rec)
 
 
 def log_skeleton(
@@ -163,9 +154,9 @@ def log_skeleton(
     )
 
 
-def _log_transforms(rec, path: str, times: np.ndarray, t: np.ndarray, R: np.ndarray, axis_length: float = 0.1):
+def _log_transforms(rec, path: str, times, t: np.ndarray, R: np.ndarray, statics: StaticBatch, axis_length: float = 0.1):
     ok = np.flatnonzero(_finite_rows(t) & _finite_rows(R.reshape(len(R), 9)))
-    rec.log(path, rr.TransformAxes3D(axis_length), static=True)
+    statics.axes(path, axis_length)
     if ok.size:
         # quaternions: Rerun converts mat3x3 row by row in Python (~100x slower)
         rec.send_columns(path, indexes=_index(times, ok), columns=_transform_columns(t[ok], quaternions(R[ok])))
@@ -207,11 +198,23 @@ def quaternions(R: np.ndarray) -> np.ndarray:
 
 
 def log_body_pose(
-    rec: rr.RecordingStream, times: np.ndarray, pose: np.ndarray, *, height: float = 0.0, prefix: str = ""
+    rec: rr.RecordingStream,
+    times: np.ndarray,
+    pose: np.ndarray,
+    *,
+    height: float = 0.0,
+    prefix: str = "",
+    statics: StaticBatch | None = None,
 ) -> None:
-    """Planar body pose (T, 3) = (x, y, θ) as a Transform3D per frame at /world/body (z = `height` m)."""
+    """Planar body pose (T, 3) = (x, y, θ) as a Transform3D per frame at /world/body (z = `height` m); its
+    static axes go to `statics` when given."""
     path = prefixed(prefix, "/world/body")
-    rec.log(path, rr.TransformAxes3D(0.1), static=True)
+    if statics is None:
+        st = StaticBatch()
+        st.axes(path, 0.1)
+        st.send(rec)
+    else:
+        statics.axes(path, 0.1)
     ok = np.flatnonzero(_finite_rows(pose))
     if ok.size:
         q = Rotation.from_euler("z", pose[ok, 2:3]).as_quat()
@@ -560,14 +563,26 @@ def uncertainty_ellipses(
 
 
 def log_stride_starts(
-    rec, path: str, times: np.ndarray, pose: np.ndarray, stride_starts: np.ndarray, *, height: float, radius: float
+    rec,
+    path: str,
+    times: np.ndarray,
+    pose: np.ndarray,
+    stride_starts: np.ndarray,
+    *,
+    height: float,
+    radius: float,
+    statics: StaticBatch | None = None,
 ) -> None:
-    """One point per stride at its true start pose (stamped at the start frame): the stride starts."""
+    """One point per stride at its true start pose (stamped at the start frame): the stride starts. The
+    static style goes to `statics` when given."""
     s = np.asarray(stride_starts[:-1], np.int64)
     ok = _finite_rows(pose[s, :2])
     if not ok.any():
         return
-    rec.log(path, rr.Points3D.from_fields(colors=[truth_style("truth").color], radii=[radius]), static=True)
+    st = StaticBatch() if statics is None else statics
+    st.points_style(path, truth_style("truth").color, radius)
+    if statics is None:
+        st.send(rec)
     pts = np.column_stack([pose[s[ok], :2], np.full(ok.sum(), height)])
     positions = component_column(rr.Points3D.descriptor_positions(), float_rows(pts))
     rec.send_columns(path, indexes=_index(times, s[ok]), columns=[positions])
@@ -628,36 +643,26 @@ def stride_mean(values: np.ndarray, stride_starts: np.ndarray, ok: np.ndarray | 
         return sums / cnt[:, None]
 
 
-def log_summary(rec, markdown: str, *, prefix: str = "") -> None:
-    """Static markdown TextDocument at /summary."""
-    rec.log(prefixed(prefix, "/summary"), rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN), static=True)
+def log_summary(rec, markdown: str, *, prefix: str = "", statics: StaticBatch | None = None) -> None:
+    """Static markdown TextDocument at /summary (into `statics` when given)."""
+    st = StaticBatch() if statics is None else statics
+    st.text(prefixed(prefix, "/summary"), markdown, str(rr.MediaType.MARKDOWN))
+    if statics is None:
+        st.send(rec)
 
 
 def _as_dict(predictions) -> dict[str, TrialPrediction]:
     return dict(predictions) if isinstance(predictions, Mapping) else {p.model_name: p for p in predictions}
 
 
-def log_legend(rec, path: str, sources: Mapping[str, Style]) -> None:
+def log_legend(rec, path: str, sources: Mapping[str, Style], statics: StaticBatch | None = None) -> None:
     """Static legend for the 3D views: one short line per source in its colour and width, labelled with its
-    name, side by side (a 2D view of `path`)."""
-    st = list(sources.values())
-    x = LEGEND_STEP * np.arange(len(st))
-    strips = [np.array([[xi, 0.0], [xi + 1.0, 0.0]]) for xi in x]
-    rec.log(
-        path,
-        rr.LineStrips2D(strips, colors=[s.color for s in st], radii=rr.Radius.ui_points([2 * s.width for s in st])),
-        static=True,
-    )
-    rec.log(
-        f"{path}/labels",
-        rr.Points2D(
-            np.column_stack([x + 0.5, np.full(len(st), LEGEND_LABEL_Y)]),
-            radii=[0.001],
-            labels=[s.label for s in st],
-            colors=[s.color for s in st],
-        ),
-        static=True,
-    )
+    name, side by side (a 2D view of `path`; into `statics` when given)."""
+    st = StaticBatch() if statics is None else statics
+    sty = list(sources.values())
+    st.legend(path, [s.color for s in sty], [s.label for s in sty], [s.width for s in sty], LEGEND_STEP, LEGEND_LABEL_Y)
+    if statics is None:
+        st.send(rec)
 
 
 def framing(trial: Trial, predictions: Mapping[str, TrialPrediction], pose: np.ndarray | None = None) -> Framing:
@@ -735,7 +740,7 @@ def _log_annotated_trial(rec, trial, predictions, summary, pose, v_body, prefix,
     sty = styles(list(preds))
     legend = {"truth": sty["truth"]} if pose is not None or v_body is not None else {}
     if pose is not None:
-        log_body_pose(rec, times, pose, height=height, prefix=prefix)
+        log_body_pose(rec, times, pose, height=height, prefix=prefix, statics=st)
     if v_body is not None:
         log_velocity(rec, "truth", times, v_body, prefix=prefix, style=sty["truth"], statics=st)
     logged_segmentations: list[np.ndarray] = []
@@ -752,7 +757,14 @@ def _log_annotated_trial(rec, trial, predictions, summary, pose, v_body, prefix,
             log_paths(rec, P(f"/world/path/{tname}"), times, starts, tpaths, height=height, style=tstyle, statics=st)
             if tname == "truth" and len(starts) > 1:
                 log_stride_starts(
-                    rec, P("/world/stride_start"), times, p.pose, starts, height=height, radius=0.04 * extent
+                    rec,
+                    P("/world/stride_start"),
+                    times,
+                    p.pose,
+                    starts,
+                    height=height,
+                    radius=0.04 * extent,
+                    statics=st,
                 )
         log_stride_values(rec, P(f"/stride/{name}"), times, starts, p.disp_pred, sty[name], st)
         resid = np.asarray(p.disp_pred) - np.asarray(p.disp_true)
@@ -777,9 +789,9 @@ def _log_annotated_trial(rec, trial, predictions, summary, pose, v_body, prefix,
         legend[name] = sty[name]
         st.send(rec)
     if legend:
-        log_legend(rec, P("/legend"), legend)
+        log_legend(rec, P("/legend"), legend, st)
     if summary is not None:
-        log_summary(rec, summary, prefix=prefix)
+        log_summary(rec, summary, prefix=prefix, statics=st)
     st.send(rec)
 
 
