@@ -154,7 +154,7 @@ def log_skeleton(
     )
 
 
-def _log_transforms(rec, path: str, times, t: np.ndarray, R: np.ndarray, statics: StaticBatch, axis_length: float = 0.1):
+def _log_transforms(rec, path: str, times, t: np.ndarray, R: np.ndarray, statics: StaticBatch, axis_length=0.1):
     ok = np.flatnonzero(_finite_rows(t) & _finite_rows(R.reshape(len(R), 9)))
     statics.axes(path, axis_length)
     if ok.size:
