@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import threading
 import uuid
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -64,6 +65,29 @@ def recording_id_for(trial: Trial, salt: str = "") -> str:
     h.update(np.ascontiguousarray(trial.markers).data)
     h.update(salt.encode())
     return str(uuid.uuid5(_NS, h.hexdigest()))
+
+
+class Background:
+    """`fn(*args)` run on a thread from now on; `result()` waits for it and returns its value or raises its
+    error."""
+
+    def __init__(self, fn, *args) -> None:
+        self._value = None
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, args=(fn, args), name="agbr-background", daemon=True)
+        self._thread.start()
+
+    def _run(self, fn, args) -> None:
+        try:
+            self._value = fn(*args)
+        except BaseException as exc:  # handed to the caller of result()
+            self._error = exc
+
+    def result(self):
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._value
 
 
 def new_recording(trial: Trial, *, application_id: str = APP_ID, recording_id: str | None = None) -> rr.RecordingStream:
@@ -142,8 +166,11 @@ def log_skeleton(
     seen = _finite_rows(markers)  # (T, M)
     ok = seen[:, edges[:, 0]] & seen[:, edges[:, 1]]  # (T, E): both ends seen
     flat = ok.ravel()
-    # the segments frame by frame: rows t·M + edge end of the (T·M, 3) markers
-    ends = (np.arange(T)[:, None, None] * M + edges[None]).reshape(-1, 2)[flat]  # (n, 2)
+    # the segments frame by frame: rows t·M + edge end of the (T·M, 3) markers (from the kept (frame, edge)
+    # pairs: a boolean index of the full (T·E, 2) array of ends is ~7x slower)
+    kept = np.flatnonzero(flat)
+    E = len(edges)
+    ends = (kept // E)[:, None] * M + edges[kept % E]  # (n, 2)
     n = len(ends)
     pts = markers.reshape(T * M, 3).take(ends.ravel(), axis=0)  # (2n, 3)
     strips = pa.ListArray.from_arrays(np.arange(0, 2 * n + 1, 2, dtype=np.int32), float_rows(pts), type=_STRIP_TYPE)
@@ -822,7 +849,10 @@ def _body_height(trial: Trial) -> float:
     """Median height (m) of the body markers (or of all markers), where the planar body frame is drawn."""
     idx = [i for i, n in enumerate(trial.marker_names) if is_body_marker(n)] or slice(None)
     z = trial.markers[:, idx, 2]
-    return float(np.nanmedian(z)) if np.isfinite(z).any() else 0.0
+    if not np.isfinite(z).any():
+        return 0.0
+    z = z[~np.isnan(z)]  # what np.nanmedian takes the median of (its masked path is ~5x slower)
+    return float(np.median(z))
 
 
 def write_rrd(
@@ -837,9 +867,11 @@ def write_rrd(
     """Write one trial's annotated recording to `path` (atomically) with the embedded default blueprint (the
     layout of `recording_blueprint`, logged from its cached chunks: `blueprint.FramedBlueprint`)."""
     preds = _as_dict(predictions)
+    # the id's hash runs without the GIL (hashlib on large buffers) while the layout is framed
+    rid = Background(recording_id_for, trial)
     frame = framing(trial, preds, pose)
     bp = FramedBlueprint(list(preds), [n for n, p in preds.items() if p.weights is not None], framing=frame)
-    rec = new_recording(trial)
+    rec = new_recording(trial, recording_id=rid.result())
     with atomic_path(path) as tmp:
         rec.save(str(tmp))
         # what `save(..., default_blueprint=bp)` writes (the layout, then "make it the default, not active"),
