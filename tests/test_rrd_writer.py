@@ -435,6 +435,34 @@ def test_skeleton_segments_skip_missing_markers(scene):
     assert len(strips[0]) == len(edges)
     touching = int((edges == 2).any(axis=1).sum())  # marker 2 is missing over frames 100–129
     assert len(strips[110]) == len(edges) - touching
+    # each segment joins its two markers of that frame, in edge order (float32 positions)
+    for t in (0, 110, 599):
+        kept = [e for e in edges if np.isfinite(trial.markers[t, e]).all()]
+        want = [trial.markers[t, e].astype(np.float32).tolist() for e in kept]
+        assert np.array(strips[t], np.float32).tolist() == want, t
+
+
+def test_body_height_is_the_nan_median_of_the_body_markers():
+    rng = np.random.default_rng(4)
+    markers = rng.normal(0.1, 0.02, (40, 4, 3))
+    markers[3:9, 1] = np.nan
+    markers[:, 3, 2] = 5.0  # not a body marker: left out
+    trial = Trial(
+        times=np.arange(40) / 100, markers=markers, marker_names=["body a", "body b", "body c", "leg"], rate=100.0
+    )
+    assert ro._body_height(trial) == float(np.nanmedian(markers[:, :3, 2]))
+    markers[:, :3] = np.nan
+    assert ro._body_height(trial) == 0.0
+
+
+def test_background_returns_the_value_or_raises_the_error():
+    assert ro.Background(lambda a, b: a + b, 2, 3).result() == 5
+
+    def fail():
+        raise ValueError("no")
+
+    with pytest.raises(ValueError, match="no"):
+        ro.Background(fail).result()
 
 
 def _tables(path, store=None):
@@ -467,17 +495,47 @@ def test_static_batch_reads_back_like_static_logs(tmp_path):
     st.points_style("/batch/dots", c1, 0.04)
     st.series_lines("/batch/twice", [c1], ["first"], [1.0])
     st.series_lines("/batch/twice", [c2], ["second"], [2.0])  # the last value wins, as with two logs
+    st.axes("/batch/axes", 0.1)
+    st.legend("/batch/legend", [c1, c2], ["truth", "A-GBR"], [3.0, 1.5], 4.0, 0.3)
+    st.annotated_points("/batch/markers", ["body a", "leg 1"], [c1, c2], 0.125)
+    st.text("/batch/summary", "# Summary\n| a |", "text/markdown")
     st.send(rec)
+    assert len(st) == 0  # sent and cleared
     rec.log("/log/lines", rr.SeriesLines(colors=[c1, c2], names=["a", "b"], widths=[1.5, 3.0]), static=True)
     rec.log("/log/points", rr.SeriesPoints(colors=[c1], names=["dominant"], marker_sizes=[2.5]), static=True)
     rec.log("/log/strips", rr.LineStrips3D.from_fields(colors=[c2], radii=rr.Radius.ui_points([1.5])), static=True)
     rec.log("/log/dots", rr.Points3D.from_fields(colors=[c1], radii=[0.04]), static=True)
     rec.log("/log/twice", rr.SeriesLines(colors=[c2], names=["second"], widths=[2.0]), static=True)
+    rec.log("/log/axes", rr.TransformAxes3D(0.1), static=True)
+    rec.log(
+        "/log/legend",
+        rr.LineStrips2D([[[0, 0], [1, 0]], [[4, 0], [5, 0]]], colors=[c1, c2], radii=rr.Radius.ui_points([6.0, 3.0])),
+        static=True,
+    )
+    rec.log(
+        "/log/legend/labels",
+        rr.Points2D([[0.5, 0.3], [4.5, 0.3]], radii=[0.001], labels=["truth", "A-GBR"], colors=[c1, c2]),
+        static=True,
+    )
+    ctx = [
+        rr.ClassDescription(info=rr.AnnotationInfo(id=i, label=n, color=c))
+        for i, (n, c) in enumerate([("body a", c1), ("leg 1", c2)])
+    ]
+    rec.log(
+        "/log/markers",
+        rr.AnnotationContext(ctx),
+        rr.Points3D.from_fields(radii=[0.125], show_labels=False),
+        static=True,
+    )
+    rec.log("/log/summary", rr.TextDocument("# Summary\n| a |", media_type=rr.MediaType.MARKDOWN), static=True)
     rec.flush()
     rec.disconnect()
     got = _tables(tmp_path / "s.rrd")
-    for name in ("lines", "points", "strips", "dots", "twice"):
+    names = ("lines", "points", "strips", "dots", "twice", "axes", "legend", "legend/labels", "markers", "summary")
+    for name in names:
         assert got[f"/batch/{name}"] == got[f"/log/{name}"], name
+    assert got["/batch/markers"][0][1]["Points3D:radii"] == [[0.125]]
+    assert got["/batch/summary"][0][1]["TextDocument:text"] == [["# Summary\n| a |"]]
     assert got["/batch/lines"] == [
         (
             True,
