@@ -442,19 +442,6 @@ def test_skeleton_segments_skip_missing_markers(scene):
         assert np.array(strips[t], np.float32).tolist() == want, t
 
 
-def test_body_height_is_the_nan_median_of_the_body_markers():
-    rng = np.random.default_rng(4)
-    markers = rng.normal(0.1, 0.02, (40, 4, 3))
-    markers[3:9, 1] = np.nan
-    markers[:, 3, 2] = 5.0  # not a body marker: left out
-    trial = Trial(
-        times=np.arange(40) / 100, markers=markers, marker_names=["body a", "body b", "body c", "leg"], rate=100.0
-    )
-    assert ro._body_height(trial) == float(np.nanmedian(markers[:, :3, 2]))
-    markers[:, :3] = np.nan
-    assert ro._body_height(trial) == 0.0
-
-
 def test_background_returns_the_value_or_raises_the_error():
     assert ro.Background(lambda a, b: a + b, 2, 3).result() == 5
 

@@ -849,10 +849,7 @@ def _body_height(trial: Trial) -> float:
     """Median height (m) of the body markers (or of all markers), where the planar body frame is drawn."""
     idx = [i for i, n in enumerate(trial.marker_names) if is_body_marker(n)] or slice(None)
     z = trial.markers[:, idx, 2]
-    if not np.isfinite(z).any():
-        return 0.0
-    z = z[~np.isnan(z)]  # what np.nanmedian takes the median of (its masked path is ~5x slower)
-    return float(np.median(z))
+    return float(np.nanmedian(z)) if np.isfinite(z).any() else 0.0
 
 
 def write_rrd(
