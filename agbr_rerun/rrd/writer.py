@@ -166,11 +166,9 @@ def log_skeleton(
     seen = _finite_rows(markers)  # (T, M)
     ok = seen[:, edges[:, 0]] & seen[:, edges[:, 1]]  # (T, E): both ends seen
     flat = ok.ravel()
-    # the segments frame by frame: rows t·M + edge end of the (T·M, 3) markers (from the kept (frame, edge)
-    # pairs: a boolean index of the full (T·E, 2) array of ends is ~7x slower)
-    kept = np.flatnonzero(flat)
-    E = len(edges)
-    ends = (kept // E)[:, None] * M + edges[kept % E]  # (n, 2)
+    # the segments frame by frame: rows t·M + edge end of the (T·M, 3) markers (np.compress: a boolean index
+    # of the (T·E, 2) ends is ~3x slower)
+    ends = _compress_rows((np.arange(T)[:, None, None] * M + edges[None]), flat)  # (n, 2)
     n = len(ends)
     pts = markers.reshape(T * M, 3).take(ends.ravel(), axis=0)  # (2n, 3)
     strips = pa.ListArray.from_arrays(np.arange(0, 2 * n + 1, 2, dtype=np.int32), float_rows(pts), type=_STRIP_TYPE)
