@@ -5,6 +5,9 @@ under the final name that looks whole. The temporary name carries its writer (ho
 so a later writer deletes only the leftovers of writers that are gone (`remove_leftovers`), never the
 file another process is still writing: any number of processes may write the same output at once, and the
 last rename wins with a complete file.
+
+A large file that a write replaces is freed after the rename, on a thread: the rename only drops one of
+its two names, and the blocks are freed by unlinking the other (`FREE_LATER_BYTES`).
 """
 
 from __future__ import annotations
@@ -13,16 +16,25 @@ import contextlib
 import errno
 import os
 import re
+import secrets
 import socket
+import stat
 import tempfile
 import threading
 import time
 from collections.abc import Iterable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from functools import cache
 from pathlib import Path
 
 #: a temporary file whose writer runs on another host (so cannot be asked whether it is alive) counts as
 #: abandoned once it has not been modified for this long, s
 STALE_SECONDS = 3600.0
+
+#: a file at least this large that a write replaces is freed on a thread after the rename: where the
+#: filesystem discards freed blocks at once (ext4 mounted with `discard`, as many cloud disks are), freeing
+#: takes ~0.8 ms per MB (45 ms for 56 MB here, 4 ms of it CPU), which the write need not wait for
+FREE_LATER_BYTES = 1 << 20
 
 _TMP_SUFFIX = ".tmp"
 #: a temporary name: `.<name>.`, mkstemp's random part ([a-z0-9_]), then the writer's tag (absent in names
@@ -57,11 +69,14 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     try:
         os.chmod(tmp, 0o666 & ~umask)
         yield tmp
+        aside = None
         try:
             with open(tmp, "rb+") as fh:
                 os.fsync(fh.fileno())
+            aside = _set_aside(final)
             os.replace(tmp, final)
         except FileNotFoundError as exc:
+            _unlink_quietly(aside)
             if tmp.exists() or not final.parent.is_dir():
                 raise
             raise TempFileLostError(
@@ -70,9 +85,48 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
                 "process before this write could be renamed into place",
                 str(tmp),
             ) from exc
+        except BaseException:
+            _unlink_quietly(aside)
+            raise
+        if aside is not None:
+            _freer().submit(_unlink_quietly, aside)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def _set_aside(final: Path) -> Path | None:
+    """A second name (a hard link, named as this writer's temporary file) for the regular file `final` names
+    now when it is at least `FREE_LATER_BYTES`, so that replacing `final` frees nothing; None otherwise (no
+    file, a small one, or a filesystem without hard links)."""
+    try:
+        st = os.lstat(final)
+        if not stat.S_ISREG(st.st_mode) or st.st_size < FREE_LATER_BYTES:
+            return None
+        aside = final.with_name(f".{final.name}.replaced_{secrets.token_hex(4)}{_writer_tag()}{_TMP_SUFFIX}")
+        os.link(final, aside, follow_symlinks=False)
+    except OSError:
+        return None
+    return aside
+
+
+def _unlink_quietly(path: Path | None) -> None:
+    """Remove a set-aside name; one that cannot be removed now is a leftover of this writer, which
+    `remove_leftovers` deletes once this process has ended."""
+    if path is not None:
+        try:
+            path.unlink(missing_ok=True)
+        except OSError:
+            pass
+
+
+@cache
+def _freer() -> ThreadPoolExecutor:
+    """The thread that frees replaced files (joined when the interpreter exits, so none is left behind)."""
+    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="agbr-free")
+
+
+os.register_at_fork(after_in_child=_freer.cache_clear)  # a forked child has none of the parent's threads
 
 
 @contextlib.contextmanager

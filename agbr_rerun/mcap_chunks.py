@@ -1,10 +1,11 @@
 """MCAP records in bulk: a chunked writer that takes blocks of messages as NumPy arrays, and a chunk reader
 that returns the message records of each channel as arrays of offsets into the decompressed chunks.
 
-`ChunkedWriter` writes the same bytes as `mcap.writer.Writer` given the same calls (same chunk boundaries,
-records, message indexes, chunk indexes, statistics, summary and CRCs), but the message records of a block
-are built with NumPy, and chunks are compressed and checksummed on worker threads (lz4, zstandard and
-zlib release the GIL) while the next chunk is built. The small records (header, schema, channel,
+`ChunkedWriter` writes the records `mcap.writer.Writer` writes given the same calls (same chunk boundaries,
+records, message indexes, chunk indexes, statistics, summary and CRCs; the same bytes for zstd and
+uncompressed chunks, lz4 chunks framed with faster settings: `LZ4_FRAME`), but the message records of a
+block are built with NumPy, and chunks are compressed and checksummed on worker threads (lz4, zstandard
+and zlib release the GIL) while the next chunk is built. The small records (header, schema, channel,
 metadata, attachment, indexes, statistics, footer) are the `mcap` package's own record classes.
 
 `read_chunks` reads every chunk listed in the summary (decompressed on threads, CRC-checked) and locates
@@ -63,20 +64,27 @@ MESSAGE_DTYPE = np.dtype(
 _INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
 _COMPRESSIONS = {"lz4": "lz4", "zstd": "zstd", "none": ""}
 _BATCH_BYTES = 8 * 1024 * 1024  # message rows built at once (bounds the memory of a block; > a chunk)
+#: how lz4 chunks are framed: lz4's fast acceleration 2 (`compression_level=-1`) in independent 256 KiB
+#: blocks, where the official writer uses `lz4.frame.compress` defaults (acceleration 1, linked 64 KiB
+#: blocks). Any LZ4 frame decoder reads both. Measured on a 4 MiB chunk of 20-marker frames (float64
+#: coordinates, which lz4 barely compresses): 8.3 ms instead of 18.9, 0.7 % more bytes.
+LZ4_FRAME = {"compression_level": -1, "block_size": lz4.frame.BLOCKSIZE_MAX256KB, "block_linked": False}
 
 
 def _compress(data: bytes, compression: str) -> tuple[bytes, int]:
-    """(compressed chunk data, CRC-32 of the uncompressed data), exactly as `mcap.writer.Writer` makes them."""
+    """(compressed chunk data, CRC-32 of the uncompressed data), as `mcap.writer.Writer` makes them (lz4 with
+    `LZ4_FRAME`)."""
     crc = zlib.crc32(data)
     if compression == "lz4":
-        return lz4.frame.compress(data), crc
+        return lz4.frame.compress(data, **LZ4_FRAME), crc
     if compression == "zstd":
         return zstandard.compress(data), crc
     return data, crc
 
 
-def _message_records(channel_id: int, block, log, pub, sizes, s: int, e: int) -> np.ndarray:
-    """The message records of messages s..e of `block` (uint8, exactly `sizes[s:e].sum()` bytes)."""
+def _message_records(channel_id: int, block, log, pub, sizes, s: int, e: int, out: np.ndarray) -> int:
+    """Write the message records of messages s..e of `block` at the start of `out` (uint8) → their bytes
+    (`sizes[s:e].sum()`)."""
     width = MESSAGE_HEAD + block.width
     rows = np.empty(e - s, np.dtype(MESSAGE_DTYPE.descr + [("data", "u1", (block.width,))]))
     rows["op"] = Opcode.MESSAGE
@@ -86,27 +94,40 @@ def _message_records(channel_id: int, block, log, pub, sizes, s: int, e: int) ->
     rows["log_time"] = log[s:e]
     rows["publish_time"] = pub[s:e]
     block.fill(s, e, rows["data"])
-    return compact(rows.view(np.uint8).reshape(e - s, width), sizes[s:e])
+    return compact(rows.view(np.uint8).reshape(e - s, width), sizes[s:e], out).size
 
 
-def _build_chunk(pieces: list, compression: str) -> tuple[bytes, int]:
-    """A chunk's records (bytes, or the callables `_append` left to build them) → `_compress` of them."""
-    parts = [p() if callable(p) else p for p in pieces]
-    return _compress(parts[0] if len(parts) == 1 else b"".join(parts), compression)
+def _build_chunk(pieces: list, size: int, compression: str) -> tuple[bytes, int]:
+    """A chunk's records (bytes, or the callables `_append` left to write them into a slice) → `_compress`
+    of the `size` bytes they make, assembled in one buffer."""
+    if len(pieces) == 1 and not callable(pieces[0]):
+        return _compress(pieces[0], compression)
+    buf = np.empty(size, np.uint8)
+    at = 0
+    for piece in pieces:
+        if callable(piece):
+            at += piece(buf[at:])
+        else:
+            buf[at : at + len(piece)] = np.frombuffer(piece, np.uint8)
+            at += len(piece)
+    return _compress(buf.data, compression)
 
 
-def compact(rows: np.ndarray, lengths: np.ndarray) -> np.ndarray:
-    """Rows (n, W) uint8 → the concatenation of `rows[i, :lengths[i]]` as one uint8 array.
+def compact(rows: np.ndarray, lengths: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Rows (n, W) uint8 → the concatenation of `rows[i, :lengths[i]]` as one uint8 array (written at the
+    start of `out` when given, which may be longer).
 
     One copy per run of equal lengths (a timestamp's varint length changes a few times a second, so runs
     are long): no per-row Python work."""
     n, width = rows.shape
-    if n == 0:
-        return np.zeros(0, np.uint8)
-    if np.all(lengths == width):
-        return rows.reshape(-1)
     ends = np.cumsum(lengths)
-    out = np.empty(int(ends[-1]), np.uint8)
+    total = int(ends[-1]) if n else 0
+    out = np.empty(total, np.uint8) if out is None else out[:total]
+    if n == 0:
+        return out
+    if np.all(lengths == width):
+        out[...] = rows.reshape(-1)
+        return out
     cuts = np.flatnonzero(np.diff(lengths)) + 1
     starts = np.concatenate([[0], cuts]).tolist()
     stops = np.concatenate([cuts, [n]]).tolist()
@@ -164,7 +185,8 @@ class _Chunk:
 
 class ChunkedWriter:
     """An MCAP writer with the output of `mcap.writer.Writer(stream, chunk_size, compression)` (all indexes,
-    statistics, summary offsets, chunk and summary CRCs, no data-section CRC) whose messages come in blocks.
+    statistics, summary offsets, chunk and summary CRCs, no data-section CRC; lz4 chunks framed with
+    `LZ4_FRAME`) whose messages come in blocks.
 
     compression: "lz4", "zstd" or "none"; chunk_size: a chunk is closed once its records exceed it."""
 
@@ -300,7 +322,7 @@ class ChunkedWriter:
         chunk = self._chunk
         if chunk.n_messages == 0:
             return
-        future = threads.submit(_build_chunk, chunk.pieces, self._compression)
+        future = threads.submit(_build_chunk, chunk.pieces, chunk.count, self._compression)
         self._pending.append((future, (chunk.count, chunk.start_time, chunk.end_time, chunk.index)))
         self._chunk = _Chunk()
         self._n_chunks += 1

@@ -3,12 +3,15 @@ import socket
 import stat
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
 
 from agbr_rerun.atomic import (
+    FREE_LATER_BYTES,
     TempFileLostError,
+    _freer,
     atomic_open,
     atomic_path,
     remove_leftovers,
@@ -127,3 +130,27 @@ def test_write_back_syncs_and_reports_its_error(tmp_path):
     finally:
         os.close(read_end)
         os.close(write_end)
+
+
+@pytest.mark.parametrize("size", [FREE_LATER_BYTES, FREE_LATER_BYTES - 1])
+def test_a_large_replaced_file_is_freed_after_the_rename(tmp_path, size):
+    """Replacing a large file renames over a second name of it, which the freeing thread then unlinks; a small
+    one is replaced (and freed) by the rename itself. Either way only the new file is left."""
+    target = tmp_path / "big.bin"
+    target.write_bytes(b"o" * size)
+    hold = threading.Event()
+    _freer().submit(hold.wait)  # the frees queue behind this until it is set
+    try:
+        with atomic_open(target) as fh:
+            fh.write(b"new")
+        assert target.read_bytes() == b"new"
+        aside = temp_files(target)
+        if size >= FREE_LATER_BYTES:
+            assert len(aside) == 1 and aside[0].name.startswith(".big.bin.replaced_")
+            assert aside[0].read_bytes() == b"o" * size and not writer_gone(aside[0])
+        else:
+            assert aside == []
+    finally:
+        hold.set()
+    _freer().submit(int).result()  # one thread: every free queued before this one is done
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["big.bin"]

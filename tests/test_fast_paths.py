@@ -124,3 +124,26 @@ def test_conditional_branch_evidence_equals_joint_density():
     w = model.responsibilities(Z[:, n:], y_prev)
     assert 0 < fired_ref.sum() < len(fired_ref)  # the guard matters on this data, both ways
     np.testing.assert_allclose(w, w_ref, atol=1e-9)
+
+
+@pytest.mark.parametrize("block", [1, 5, 64, 1 << 18])
+def test_byte_counts_by_blocks_equal_whole_counts(block):
+    text = np.frombuffer(np.random.default_rng(2).choice(np.frombuffer(b"\t\n0.5-", np.uint8), 1001), np.uint8)
+    got = _table._count_bytes(text, (10, 9, 48), block=block)
+    assert got == [int(np.count_nonzero(text == v)) for v in (10, 9, 48)] and got[0] > 100
+    assert _table._count_bytes(text[:0], (10,), block=block) == [0]
+
+
+def test_triplets_into_c_order_from_a_fortran_block():
+    """Column-major cells (as polars gives them) → C-ordered metres; NaN and all-zero triplets are gaps."""
+    cells = np.asfortranarray(np.arange(1.0, 25.0).reshape(4, 6) * 10)
+    cells[1, 0], cells[2, 3:6] = np.nan, 0.0
+    cells[3, 4] = 0.0  # one zero coordinate alone is a value
+    out = _table.triplets(cells, 1000.0, zero_is_gap=True)
+    assert out.shape == (4, 2, 3) and out.flags.c_contiguous
+    want = (np.arange(1.0, 25.0).reshape(4, 2, 3) * 10) / 1000.0
+    want[3, 1, 1] = 0.0
+    want[1, 0], want[2, 1] = np.nan, np.nan
+    np.testing.assert_array_equal(out, want)
+    kept = _table.triplets(cells, 1000.0, zero_is_gap=False)
+    assert np.isnan(kept[1, 0]).all() and np.array_equal(kept[2, 1], [0.0, 0.0, 0.0])

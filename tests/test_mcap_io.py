@@ -456,12 +456,46 @@ def test_chunked_writer_writes_the_official_writers_bytes(tmp_path, compression)
     ]
     for chunk_size in (200, 3000, 1 << 20):
         official, bulk = _official_and_bulk(calls, compression, chunk_size, tmp_path)
-        assert bulk == official
+        if compression == "lz4":  # our lz4 frames are faster ones: the same records once decompressed
+            assert bulk != official and _decompressed_records(bulk) == _decompressed_records(official)
+            frames = [r for r in _decompressed_records(bulk, frame_info=True) if r[0] == "frame"]
+            assert frames and not any(linked for _f, linked, size_id in frames)  # independent blocks
+            assert chunk_size < 1 << 18 or any(size_id == 5 for _f, _linked, size_id in frames)  # of 256 KiB
+        else:
+            assert bulk == official
     with open(tmp_path / "True.mcap", "rb") as fh:
         got = [(c.topic, m.sequence, m.log_time) for _s, c, m in make_reader(fh, validate_crcs=True).iter_messages()]
     assert (
         len(got) == 355 and got[:3] == [("/a", 0, 0), ("/b", 2, 2), ("/b", 7, 5)] and got[-1] == ("/a", 350, 10**12 + 1)
     )
+
+
+#: the fields that locate records in the file, which differ where compressed chunks have other sizes
+_PLACEMENT = {"chunk_start_offset", "chunk_length", "message_index_offsets", "compressed_size", "offset"}
+_PLACEMENT |= {"summary_start", "summary_offset_start", "summary_crc", "group_start", "length"}
+
+
+def _decompressed_records(data: bytes, frame_info: bool = False) -> list[tuple]:
+    """Every record of an MCAP file in order, as (type, fields) with chunk data decompressed and the fields
+    that only place records in the file left out; with `frame_info`, also ("frame", linked, size id) per
+    lz4 chunk."""
+    import dataclasses
+    import io
+
+    import lz4.frame
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    out = []
+    for record in StreamReader(io.BytesIO(data), emit_chunks=True, validate_crcs=True).records:
+        fields = {k: v for k, v in dataclasses.asdict(record).items() if k not in _PLACEMENT}
+        if isinstance(record, Chunk) and record.compression == "lz4":
+            fields["data"] = lz4.frame.decompress(record.data)
+            if frame_info:
+                info = lz4.frame.get_frame_info(record.data)
+                out.append(("frame", info["block_linked"], info["block_size_id"]))
+        out.append((type(record).__name__, sorted(fields.items())))
+    return out
 
 
 def _read_counting(path, monkeypatch) -> tuple[Trial, int]:

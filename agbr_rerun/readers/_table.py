@@ -231,11 +231,18 @@ def _parse_counted(raw: bytes, span: tuple[int, int], schema: dict, sep: str) ->
     """(the rows of raw[a:b], its line breaks, its separators)."""
     a, b = span
     text = np.frombuffer(raw, np.uint8, count=b - a, offset=a)
-    return (
-        _read_nulls_last(raw[a:b], schema, sep),
-        int(np.count_nonzero(text == 10)),
-        int(np.count_nonzero(text == ord(sep))),
-    )
+    return _read_nulls_last(raw[a:b], schema, sep), *_count_bytes(text, (10, ord(sep)))
+
+
+def _count_bytes(text: np.ndarray, values: tuple[int, ...], block: int = 1 << 18) -> list[int]:
+    """How many bytes of `text` (uint8) equal each of `values`, compared a cache-sized block at a time."""
+    counts = [0] * len(values)
+    hits = np.empty(min(block, text.size), bool)
+    for s in range(0, text.size, block):
+        part = text[s : s + block]
+        for i, v in enumerate(values):
+            counts[i] += int(np.count_nonzero(np.equal(part, v, out=hits[: part.size])))
+    return counts
 
 
 def _read_nulls_last(data: bytes, schema: dict, sep: str) -> pl.DataFrame:
@@ -297,27 +304,28 @@ def _check_cells(data: bytes, first_line: int, n_cols: int, path, sep: str, allo
     return data, cells.size, n_cols + int(trailing.any())
 
 
-def triplets(flat: np.ndarray, scale: float, zero_is_gap: bool) -> np.ndarray:
-    """(T, 3M) x,y,z cells → (T, M, 3) divided by `scale`, in place; a triplet with any NaN (or, with
-    `zero_is_gap`, all three exactly zero) → NaN."""
-    shape = (flat.shape[0], flat.shape[1] // 3, 3)
-    nan = np.isnan(flat).reshape(shape)
-    gap = nan[..., 0] | nan[..., 1] | nan[..., 2]
+def triplets(flat: np.ndarray, scale: float, zero_is_gap: bool, out: np.ndarray | None = None) -> np.ndarray:
+    """(T, 3M) x,y,z cells (any memory order) → (T, M, 3) C-ordered, divided by `scale` (into `out` when
+    given); a triplet with any NaN (or, with `zero_is_gap`, all three exactly zero) → NaN."""
+    nan = np.isnan(flat)  # (in the input's own order: column slices of polars' column-major cells are cheap)
+    gap = nan[:, 0::3] | nan[:, 1::3] | nan[:, 2::3]
     if zero_is_gap:
-        zero = (flat == 0.0).reshape(shape)
-        gap |= zero[..., 0] & zero[..., 1] & zero[..., 2]
-    out = np.divide(flat, scale, out=flat).reshape(shape)
+        zero = flat == 0.0
+        gap |= zero[:, 0::3] & zero[:, 1::3] & zero[:, 2::3]
+    out = np.empty((flat.shape[0], flat.shape[1] // 3, 3)) if out is None else out
+    np.divide(flat, scale, out=out.reshape(flat.shape))  # the one copy, in C order
     out[gap] = np.nan
     return out
 
 
 def marker_triplets(path, flat: np.ndarray, first_line: int, label, scale: float, zero_is_gap: bool) -> np.ndarray:
     """`check_values` of (T, 3M) marker cells as coordinates in file units (`scale` per metre), then
-    `triplets` → (T, M, 3) metres, in place; both over row spans on the shared threads (NumPy frees the
-    GIL), the first bad cell in file order raised."""
+    `triplets` → a new (T, M, 3) array in metres; both over row spans on the shared threads (NumPy frees
+    the GIL), the first bad cell in file order raised."""
     n = flat.shape[0]
     k = threads.count() if n >= 2 * _MIN_THREAD_ROWS else 1
     cuts = [n * i // k for i in range(k + 1)]
+    out = np.empty((n, flat.shape[1] // 3, 3))
 
     def span(rows: tuple[int, int]) -> None:
         a, b = rows
@@ -330,10 +338,10 @@ def marker_triplets(path, flat: np.ndarray, first_line: int, label, scale: float
             what="coordinate",
             unit=unit_name(scale),
         )
-        triplets(flat[a:b], scale, zero_is_gap)
+        triplets(flat[a:b], scale, zero_is_gap, out=out[a:b])
 
     threads.map_ordered(span, list(zip(cuts[:-1], cuts[1:])))
-    return flat.reshape(n, flat.shape[1] // 3, 3)
+    return out
 
 
 def schema_cols(n: int) -> list[str]:
