@@ -9,12 +9,13 @@ from __future__ import annotations
 import json
 import os
 import time
-import zlib
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from functools import cache
 from pathlib import Path
+
+from isal.isal_zlib import crc32  # zlib's CRC-32, several times faster (ISA-L)
 
 from .atomic import remove_leftovers, remove_leftovers_of
 from .batch import Backend, TaskFailure, open_backend
@@ -98,7 +99,7 @@ def _crc32(path: Path) -> str:
     view = memoryview(buf)
     with open(path, "rb", buffering=0) as fh:
         while n := fh.readinto(buf):
-            crc = zlib.crc32(view[:n], crc)
+            crc = crc32(view[:n], crc)
     return f"{crc:08x}"
 
 
@@ -108,7 +109,7 @@ def source_fingerprint(path: str | Path) -> dict[str, str]:
 
     A change detector, not a signature: size and CRC-32 together tell an edited or re-exported file from
     the one converted (a changed file of the same size passes with odds 2^-32). Measured on a 52 MB export:
-    CRC-32 47 ms, SHA-256 351 ms (as long as parsing the file)."""
+    CRC-32 15 ms (ISA-L; zlib's 47 ms), SHA-256 351 ms (as long as parsing the file)."""
     path = Path(path)
     out = {"source_size": str(path.stat().st_size), "source_crc32": _crc32(path)}
     from .readers.qualisys import twin_6d

@@ -5,7 +5,7 @@ that returns the message records of each channel as arrays of offsets into the d
 records, message indexes, chunk indexes, statistics, summary and CRCs; the same bytes for zstd and
 uncompressed chunks, lz4 chunks framed with faster settings: `LZ4_FRAME`), but the message records of a
 block are built with NumPy, and chunks are compressed and checksummed on worker threads (lz4, zstandard
-and zlib release the GIL) while the next chunk is built. The small records (header, schema, channel,
+and ISA-L's CRC-32 release the GIL) while the next chunk is built. The small records (header, schema, channel,
 metadata, attachment, indexes, statistics, footer) are the `mcap` package's own record classes.
 
 `read_chunks` reads every chunk listed in the summary (decompressed on threads, CRC-checked) and locates
@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import functools
 import struct
-import zlib
 from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
@@ -26,6 +25,7 @@ from typing import IO
 import lz4.frame
 import numpy as np
 import zstandard
+from isal.isal_zlib import crc32  # zlib's CRC-32, 4x faster (ISA-L's SIMD code); frees the GIL
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
@@ -64,17 +64,18 @@ MESSAGE_DTYPE = np.dtype(
 _INDEX_ENTRY = np.dtype([("log_time", "<u8"), ("offset", "<u8")])
 _COMPRESSIONS = {"lz4": "lz4", "zstd": "zstd", "none": ""}
 _BATCH_BYTES = 8 * 1024 * 1024  # message rows built at once (bounds the memory of a block; > a chunk)
-#: how lz4 chunks are framed: lz4's fast acceleration 2 (`compression_level=-1`) in independent 256 KiB
+#: how lz4 chunks are framed: lz4's fast acceleration 5 (`compression_level=-4`) in independent 256 KiB
 #: blocks, where the official writer uses `lz4.frame.compress` defaults (acceleration 1, linked 64 KiB
 #: blocks). Any LZ4 frame decoder reads both. Measured on a 4 MiB chunk of 20-marker frames (float64
-#: coordinates, which lz4 barely compresses): 8.3 ms instead of 18.9, 0.7 % more bytes.
-LZ4_FRAME = {"compression_level": -1, "block_size": lz4.frame.BLOCKSIZE_MAX256KB, "block_linked": False}
+#: coordinates, which lz4 barely compresses: 85 % of their size at best): 6.4 ms instead of 17.3, 2.0 % more
+#: bytes (acceleration 2: 8.7 ms, +0.7 %; 9: 6.2 ms, +3.1 %).
+LZ4_FRAME = {"compression_level": -4, "block_size": lz4.frame.BLOCKSIZE_MAX256KB, "block_linked": False}
 
 
 def _compress(data: bytes, compression: str) -> tuple[bytes, int]:
     """(compressed chunk data, CRC-32 of the uncompressed data), as `mcap.writer.Writer` makes them (lz4 with
     `LZ4_FRAME`)."""
-    crc = zlib.crc32(data)
+    crc = crc32(data)
     if compression == "lz4":
         return lz4.frame.compress(data, **LZ4_FRAME), crc
     if compression == "zstd":
@@ -418,8 +419,8 @@ class ChunkedWriter:
         for offset in offsets:
             offset.write(builder)
         summary = builder.end()
-        crc = zlib.crc32(summary)
-        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start), crc)
+        crc = crc32(summary)
+        crc = crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start), crc)
         self._stream.write(summary)
         self._write_record(
             Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=crc)
@@ -452,7 +453,7 @@ def _decompress(raw: bytes, compression: str, size: int, crc: int) -> np.ndarray
         raise ChunkError(f"chunk does not decompress ({type(exc).__name__}: {exc})") from exc
     if len(data) != size:
         raise ChunkError(f"chunk decompresses to {len(data)} bytes, its record says {size}")
-    if crc and zlib.crc32(data) != crc:
+    if crc and crc32(data) != crc:
         raise ChunkError("chunk CRC mismatch")
     return np.frombuffer(data, np.uint8)
 

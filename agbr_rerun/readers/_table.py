@@ -314,7 +314,7 @@ def triplets(flat: np.ndarray, scale: float, zero_is_gap: bool, out: np.ndarray 
         gap |= zero[:, 0::3] & zero[:, 1::3] & zero[:, 2::3]
     out = np.empty((flat.shape[0], flat.shape[1] // 3, 3)) if out is None else out
     np.divide(flat, scale, out=out.reshape(flat.shape))  # the one copy, in C order
-    out[gap] = np.nan
+    out.reshape(-1, 3)[np.flatnonzero(gap)] = np.nan  # (indices: ~2x faster than a boolean mask here)
     return out
 
 
