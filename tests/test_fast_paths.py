@@ -134,16 +134,22 @@ def test_byte_counts_by_blocks_equal_whole_counts(block):
     assert _table._count_bytes(text[:0], (10,), block=block) == [0]
 
 
-def test_triplets_into_c_order_from_a_fortran_block():
-    """Column-major cells (as polars gives them) → C-ordered metres; NaN and all-zero triplets are gaps."""
-    cells = np.asfortranarray(np.arange(1.0, 25.0).reshape(4, 6) * 10)
+@pytest.mark.parametrize("order", ["C", "F"])
+def test_triplets_in_place_as_a_view_of_the_cells(order):
+    """C-ordered or column-major cells (as polars gives them) → metres in the same memory, seen as (T, M, 3);
+    NaN and all-zero triplets are gaps."""
+    cells = np.array(np.arange(1.0, 25.0).reshape(4, 6) * 10, order=order)
     cells[1, 0], cells[2, 3:6] = np.nan, 0.0
     cells[3, 4] = 0.0  # one zero coordinate alone is a value
     out = _table.triplets(cells, 1000.0, zero_is_gap=True)
-    assert out.shape == (4, 2, 3) and out.flags.c_contiguous
+    assert out.shape == (4, 2, 3) and np.shares_memory(out, cells)
     want = (np.arange(1.0, 25.0).reshape(4, 2, 3) * 10) / 1000.0
     want[3, 1, 1] = 0.0
     want[1, 0], want[2, 1] = np.nan, np.nan
     np.testing.assert_array_equal(out, want)
-    kept = _table.triplets(cells, 1000.0, zero_is_gap=False)
-    assert np.isnan(kept[1, 0]).all() and np.array_equal(kept[2, 1], [0.0, 0.0, 0.0])
+    cells = np.array(np.arange(1.0, 25.0).reshape(4, 6), order=order)
+    cells[2, 3:6] = 0.0
+    kept = _table.triplets(cells, 1.0, zero_is_gap=False)
+    assert np.array_equal(kept[2, 1], [0.0, 0.0, 0.0])
+    strided = np.arange(1.0, 49.0).reshape(4, 12)[:, ::2]  # neither order: copied once
+    np.testing.assert_array_equal(_table.marker_view(strided), strided.reshape(4, 2, 3))

@@ -304,28 +304,44 @@ def _check_cells(data: bytes, first_line: int, n_cols: int, path, sep: str, allo
     return data, cells.size, n_cols + int(trailing.any())
 
 
-def triplets(flat: np.ndarray, scale: float, zero_is_gap: bool, out: np.ndarray | None = None) -> np.ndarray:
-    """(T, 3M) x,y,z cells (any memory order) → (T, M, 3) C-ordered, divided by `scale` (into `out` when
-    given); a triplet with any NaN (or, with `zero_is_gap`, all three exactly zero) → NaN."""
-    nan = np.isnan(flat)  # (in the input's own order: column slices of polars' column-major cells are cheap)
+def marker_view(flat: np.ndarray) -> np.ndarray:
+    """(T, 3M) cells → the (T, M, 3) view of the same memory: a reshape of C-ordered cells, a strided view
+    of column-major ones (polars' `to_numpy` gives those; no transposing copy), a copy otherwise."""
+    n, width = flat.shape
+    if flat.flags.c_contiguous:
+        return flat.reshape(n, width // 3, 3)
+    if not flat.flags.f_contiguous:
+        flat = np.asfortranarray(flat)
+    return flat.T.reshape(width // 3, 3, n).transpose(2, 0, 1)
+
+
+def triplets(flat: np.ndarray, scale: float, zero_is_gap: bool) -> np.ndarray:
+    """(T, 3M) x,y,z cells → divided by `scale` in place, a triplet with any NaN (or, with `zero_is_gap`,
+    all three exactly zero) set to NaN; returned as the (T, M, 3) `marker_view` of them."""
+    _scale_triplets(flat, scale, zero_is_gap)
+    return marker_view(flat)
+
+
+def _scale_triplets(flat: np.ndarray, scale: float, zero_is_gap: bool) -> None:
+    nan = np.isnan(flat)  # column slices of polars' column-major cells are contiguous: cheap passes
     gap = nan[:, 0::3] | nan[:, 1::3] | nan[:, 2::3]
     if zero_is_gap:
         zero = flat == 0.0
         gap |= zero[:, 0::3] & zero[:, 1::3] & zero[:, 2::3]
-    out = np.empty((flat.shape[0], flat.shape[1] // 3, 3)) if out is None else out
-    np.divide(flat, scale, out=out.reshape(flat.shape))  # the one copy, in C order
-    out.reshape(-1, 3)[np.flatnonzero(gap)] = np.nan  # (indices: ~2x faster than a boolean mask here)
-    return out
+    np.divide(flat, scale, out=flat)
+    rows, markers = np.nonzero(gap)
+    flat[rows[:, None], 3 * markers[:, None] + np.arange(3)] = np.nan
 
 
 def marker_triplets(path, flat: np.ndarray, first_line: int, label, scale: float, zero_is_gap: bool) -> np.ndarray:
     """`check_values` of (T, 3M) marker cells as coordinates in file units (`scale` per metre), then
-    `triplets` → a new (T, M, 3) array in metres; both over row spans on the shared threads (NumPy frees
-    the GIL), the first bad cell in file order raised."""
+    `triplets` → (T, M, 3) metres, in place; both over row spans on the shared threads (NumPy frees the
+    GIL), the first bad cell in file order raised."""
     n = flat.shape[0]
+    if not (flat.flags.c_contiguous or flat.flags.f_contiguous):
+        flat = np.asfortranarray(flat)
     k = threads.count() if n >= 2 * _MIN_THREAD_ROWS else 1
     cuts = [n * i // k for i in range(k + 1)]
-    out = np.empty((n, flat.shape[1] // 3, 3))
 
     def span(rows: tuple[int, int]) -> None:
         a, b = rows
@@ -338,10 +354,10 @@ def marker_triplets(path, flat: np.ndarray, first_line: int, label, scale: float
             what="coordinate",
             unit=unit_name(scale),
         )
-        triplets(flat[a:b], scale, zero_is_gap, out=out[a:b])
+        _scale_triplets(flat[a:b], scale, zero_is_gap)
 
     threads.map_ordered(span, list(zip(cuts[:-1], cuts[1:])))
-    return out
+    return marker_view(flat)
 
 
 def schema_cols(n: int) -> list[str]:
