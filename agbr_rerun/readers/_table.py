@@ -231,11 +231,18 @@ def _parse_counted(raw: bytes, span: tuple[int, int], schema: dict, sep: str) ->
     """(the rows of raw[a:b], its line breaks, its separators)."""
     a, b = span
     text = np.frombuffer(raw, np.uint8, count=b - a, offset=a)
-    return (
-        _read_nulls_last(raw[a:b], schema, sep),
-        int(np.count_nonzero(text == 10)),
-        int(np.count_nonzero(text == ord(sep))),
-    )
+    return _read_nulls_last(raw[a:b], schema, sep), *_count_bytes(text, (10, ord(sep)))
+
+
+def _count_bytes(text: np.ndarray, values: tuple[int, ...], block: int = 1 << 18) -> list[int]:
+    """How many bytes of `text` (uint8) equal each of `values`, compared a cache-sized block at a time."""
+    counts = [0] * len(values)
+    hits = np.empty(min(block, text.size), bool)
+    for s in range(0, text.size, block):
+        part = text[s : s + block]
+        for i, v in enumerate(values):
+            counts[i] += int(np.count_nonzero(np.equal(part, v, out=hits[: part.size])))
+    return counts
 
 
 def _read_nulls_last(data: bytes, schema: dict, sep: str) -> pl.DataFrame:
@@ -297,18 +304,33 @@ def _check_cells(data: bytes, first_line: int, n_cols: int, path, sep: str, allo
     return data, cells.size, n_cols + int(trailing.any())
 
 
+def marker_view(flat: np.ndarray) -> np.ndarray:
+    """(T, 3M) cells → the (T, M, 3) view of the same memory: a reshape of C-ordered cells, a strided view
+    of column-major ones (polars' `to_numpy` gives those; no transposing copy), a copy otherwise."""
+    n, width = flat.shape
+    if flat.flags.c_contiguous:
+        return flat.reshape(n, width // 3, 3)
+    if not flat.flags.f_contiguous:
+        flat = np.asfortranarray(flat)
+    return flat.T.reshape(width // 3, 3, n).transpose(2, 0, 1)
+
+
 def triplets(flat: np.ndarray, scale: float, zero_is_gap: bool) -> np.ndarray:
-    """(T, 3M) x,y,z cells → (T, M, 3) divided by `scale`, in place; a triplet with any NaN (or, with
-    `zero_is_gap`, all three exactly zero) → NaN."""
-    shape = (flat.shape[0], flat.shape[1] // 3, 3)
-    nan = np.isnan(flat).reshape(shape)
-    gap = nan[..., 0] | nan[..., 1] | nan[..., 2]
+    """(T, 3M) x,y,z cells → divided by `scale` in place, a triplet with any NaN (or, with `zero_is_gap`,
+    all three exactly zero) set to NaN; returned as the (T, M, 3) `marker_view` of them."""
+    _scale_triplets(flat, scale, zero_is_gap)
+    return marker_view(flat)
+
+
+def _scale_triplets(flat: np.ndarray, scale: float, zero_is_gap: bool) -> None:
+    nan = np.isnan(flat)  # column slices of polars' column-major cells are contiguous: cheap passes
+    gap = nan[:, 0::3] | nan[:, 1::3] | nan[:, 2::3]
     if zero_is_gap:
-        zero = (flat == 0.0).reshape(shape)
-        gap |= zero[..., 0] & zero[..., 1] & zero[..., 2]
-    out = np.divide(flat, scale, out=flat).reshape(shape)
-    out[gap] = np.nan
-    return out
+        zero = flat == 0.0
+        gap |= zero[:, 0::3] & zero[:, 1::3] & zero[:, 2::3]
+    np.divide(flat, scale, out=flat)
+    rows, markers = np.nonzero(gap)
+    flat[rows[:, None], 3 * markers[:, None] + np.arange(3)] = np.nan
 
 
 def marker_triplets(path, flat: np.ndarray, first_line: int, label, scale: float, zero_is_gap: bool) -> np.ndarray:
@@ -316,6 +338,8 @@ def marker_triplets(path, flat: np.ndarray, first_line: int, label, scale: float
     `triplets` → (T, M, 3) metres, in place; both over row spans on the shared threads (NumPy frees the
     GIL), the first bad cell in file order raised."""
     n = flat.shape[0]
+    if not (flat.flags.c_contiguous or flat.flags.f_contiguous):
+        flat = np.asfortranarray(flat)
     k = threads.count() if n >= 2 * _MIN_THREAD_ROWS else 1
     cuts = [n * i // k for i in range(k + 1)]
 
@@ -330,10 +354,10 @@ def marker_triplets(path, flat: np.ndarray, first_line: int, label, scale: float
             what="coordinate",
             unit=unit_name(scale),
         )
-        triplets(flat[a:b], scale, zero_is_gap)
+        _scale_triplets(flat[a:b], scale, zero_is_gap)
 
     threads.map_ordered(span, list(zip(cuts[:-1], cuts[1:])))
-    return flat.reshape(n, flat.shape[1] // 3, 3)
+    return marker_view(flat)
 
 
 def schema_cols(n: int) -> list[str]:
