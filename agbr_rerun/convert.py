@@ -7,16 +7,15 @@ the batch.
 from __future__ import annotations
 
 import json
-import os
 import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
-from functools import cache
 from pathlib import Path
 
 from isal.isal_zlib import crc32  # zlib's CRC-32, several times faster (ISA-L)
 
+from . import threads
 from .atomic import remove_leftovers, remove_leftovers_of
 from .batch import Backend, TaskFailure, open_backend
 from .errors import AgbrError
@@ -163,14 +162,6 @@ def _up_to_date(source: str | Path, output: str | Path, read_options: dict | Non
         return False
 
 
-@cache
-def _hasher() -> ThreadPoolExecutor:
-    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="source-crc32")
-
-
-os.register_at_fork(after_in_child=_hasher.cache_clear)  # a forked child has none of the parent's threads
-
-
 def convert_task(
     source: str, output: str, source_label: str, compression: str = "lz4", read_options: dict | None = None
 ) -> FileResult:
@@ -187,7 +178,7 @@ def convert_task(
         return FileResult(source_label, output, "failed", reason, time.perf_counter() - t0)
 
     try:
-        hashing = _hasher().submit(source_fingerprint, source)  # checksummed while it is parsed (zlib frees the GIL)
+        hashing = threads.background(source_fingerprint, source)  # while it is parsed (ISA-L frees the GIL)
         try:
             trial = read_trial(source, **(read_options or {}))
         finally:  # the fingerprint's error first, as when it ran before the parse
@@ -251,8 +242,8 @@ def convert_files(
     todo = jobs
     if not force and jobs:
         todo = []
-        with ThreadPoolExecutor(min(UP_TO_DATE_THREADS, len(jobs))) as threads:  # checksumming frees the GIL
-            for (src, out), (fresh, seconds) in zip(jobs, threads.map(lambda j: _timed_check(*j, read_options), jobs)):
+        with ThreadPoolExecutor(min(UP_TO_DATE_THREADS, len(jobs))) as checkers:  # checksumming frees the GIL
+            for (src, out), (fresh, seconds) in zip(jobs, checkers.map(lambda j: _timed_check(*j, read_options), jobs)):
                 if fresh:
                     record(FileResult(str(src), str(out), "skipped", "up to date", seconds))
                 else:

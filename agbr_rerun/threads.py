@@ -5,6 +5,7 @@ busy at once.
 The budget is the cores this process may run on (at most `MAX_THREADS`), or `$AGBR_THREADS` when set.
 A batch backend that runs several tasks on the same cores gives each task its share (`budget`), so the
 tasks do not compete for cores with each other's threads. With a budget of 1 the work runs inline.
+`background` runs one piece of work beside the calling thread, budget or not.
 """
 
 from __future__ import annotations
@@ -69,6 +70,20 @@ def _pool() -> ThreadPoolExecutor:
 
 
 os.register_at_fork(after_in_child=_pool.cache_clear)  # a forked child has none of the parent's threads
+
+
+@cache
+def _background() -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(max_workers=2, thread_name_prefix="agbr-background")
+
+
+os.register_at_fork(after_in_child=_background.cache_clear)
+
+
+def background(fn: Callable[..., _T], *args: Any) -> Future:
+    """`fn(*args)` on a thread of its own whatever the budget: for one piece of work that overlaps what
+    this thread does meanwhile (a source's checksum while it is parsed), not work split across cores."""
+    return _background().submit(fn, *args)
 
 
 def submit(fn: Callable[..., _T], *args: Any) -> Future:

@@ -442,16 +442,6 @@ def test_skeleton_segments_skip_missing_markers(scene):
         assert np.array(strips[t], np.float32).tolist() == want, t
 
 
-def test_background_returns_the_value_or_raises_the_error():
-    assert ro.Background(lambda a, b: a + b, 2, 3).result() == 5
-
-    def fail():
-        raise ValueError("no")
-
-    with pytest.raises(ValueError, match="no"):
-        ro.Background(fail).result()
-
-
 def _tables(path, store=None):
     """{entity: (is_static, {column: values})} of a file's recording (or `store`), RowIds left out."""
     from rerun.chunk import RrdReader

@@ -62,3 +62,25 @@ def test_local_pool_gives_every_process_its_share(monkeypatch):
         counts = [r for _, r in pool.map_unordered(threads.count, [()] * 6)]
     assert counts == [threads.share(2)] * 6
     assert threads.count() == max(1, min(threads.MAX_THREADS, threads.cores()))  # restored after the batch
+
+
+def test_background_runs_beside_the_caller_whatever_the_budget():
+    """Even at budget 1 (where `submit` runs inline) the work runs on another thread; its value or error
+    comes back through the Future."""
+    started, release = threading.Event(), threading.Event()
+
+    def wait_for_caller():
+        started.set()
+        return release.wait(10)
+
+    with threads.budget(1):
+        fut = threads.background(wait_for_caller)
+        assert started.wait(10) and not fut.done()  # the caller goes on while it runs
+        release.set()
+        assert fut.result(10) is True
+
+        def fail():
+            raise ValueError("no")
+
+        with pytest.raises(ValueError, match="no"):
+            threads.background(fail).result(10)

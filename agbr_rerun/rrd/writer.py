@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-import threading
 import uuid
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -22,6 +21,7 @@ import pyarrow as pa
 import rerun as rr
 from scipy.spatial.transform import Rotation
 
+from .. import threads
 from ..atomic import atomic_path, writing_back
 from ..config import is_body_marker
 from ..errors import AgbrError
@@ -65,29 +65,6 @@ def recording_id_for(trial: Trial, salt: str = "") -> str:
     h.update(np.ascontiguousarray(trial.markers).data)
     h.update(salt.encode())
     return str(uuid.uuid5(_NS, h.hexdigest()))
-
-
-class Background:
-    """`fn(*args)` run on a thread from now on; `result()` waits for it and returns its value or raises its
-    error."""
-
-    def __init__(self, fn, *args) -> None:
-        self._value = None
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, args=(fn, args), name="agbr-background", daemon=True)
-        self._thread.start()
-
-    def _run(self, fn, args) -> None:
-        try:
-            self._value = fn(*args)
-        except BaseException as exc:  # handed to the caller of result()
-            self._error = exc
-
-    def result(self):
-        self._thread.join()
-        if self._error is not None:
-            raise self._error
-        return self._value
 
 
 def new_recording(trial: Trial, *, application_id: str = APP_ID, recording_id: str | None = None) -> rr.RecordingStream:
@@ -863,7 +840,7 @@ def write_rrd(
     layout of `recording_blueprint`, logged from its cached chunks: `blueprint.FramedBlueprint`)."""
     preds = _as_dict(predictions)
     # the id's hash runs without the GIL (hashlib on large buffers) while the layout is framed
-    rid = Background(recording_id_for, trial)
+    rid = threads.background(recording_id_for, trial)
     frame = framing(trial, preds, pose)
     bp = FramedBlueprint(list(preds), [n for n, p in preds.items() if p.weights is not None], framing=frame)
     rec = new_recording(trial, recording_id=rid.result())
