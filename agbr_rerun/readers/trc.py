@@ -17,18 +17,15 @@ import numpy as np
 from ..errors import MocapFormatError
 from ..trial import Trial
 from ._table import (
-    MAX_COORDINATE_M,
     check_unique,
-    check_values,
     frame_times,
     header_lines,
+    marker_triplets,
     parse_block,
     read_bytes,
     stated_units,
     strip_trailing_empty,
     take,
-    triplets,
-    unit_name,
 )
 
 _AXIS = re.compile(r"([XYZ])(\d*)\Z")
@@ -117,14 +114,6 @@ def read_trc(path: str | Path, *, units: str | None = None, allow_truncated: boo
         )
     times, _k0 = frame_times(path, n, rate, line0, time=take(df, [1])[:, 0], frame=take(df, [0])[:, 0])
     flat = take(df, range(2, n_cols))
-    check_values(
-        path,
-        flat,
-        line0,
-        lambda c: f"column {c + 3} ({names[c // 3]!r} {'XYZ'[c % 3]})",
-        limit=MAX_COORDINATE_M * scale,
-        what="coordinate",
-        unit=unit_name(scale),
-    )
-    markers = triplets(flat, scale, zero_is_gap=True)
+    label = lambda c: f"column {c + 3} ({names[c // 3]!r} {'XYZ'[c % 3]})"  # noqa: E731
+    markers = marker_triplets(path, flat, line0, label, scale, zero_is_gap=True)
     return Trial(times, markers, names, rate, source={"path": str(path), "format": "trc", "header": meta})

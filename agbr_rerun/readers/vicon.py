@@ -19,17 +19,15 @@ import numpy as np
 from ..errors import MocapFormatError
 from ..trial import Trial
 from ._table import (
-    MAX_COORDINATE_M,
     check_unique,
-    check_values,
     csv_cells,
     frame_times,
     line_at,
+    marker_triplets,
     parse_block,
     read_bytes,
     stated_units,
     take,
-    triplets,
     unit_scale,
 )
 
@@ -140,16 +138,8 @@ def read_vicon(path: str | Path, *, units: str | None = None, allow_truncated: b
         )
     times, _k0 = frame_times(path, n, rate, data_line, frame=take(df, [0])[:, 0], frame_origin=1)
     metres = take(df, range(2, n_cols)) / np.repeat(scales, 3)
-    check_values(
-        path,
-        metres,
-        data_line,
-        lambda c: f"column {c + 3} ({names[c // 3]!r} {'XYZ'[c % 3]})",
-        limit=MAX_COORDINATE_M,
-        what="coordinate",
-        unit="m",
-    )
-    markers = triplets(metres, 1.0, zero_is_gap=True)
+    label = lambda c: f"column {c + 3} ({names[c // 3]!r} {'XYZ'[c % 3]})"  # noqa: E731
+    markers = marker_triplets(path, metres, data_line, label, 1.0, zero_is_gap=True)
     if skipped:
         warnings.warn(f"{path}: Vicon blocks {', '.join(skipped)} skipped (only Trajectories are read)", stacklevel=2)
     header = {
