@@ -105,9 +105,9 @@ def _arrays(ann) -> list[tuple]:
             k = np.isfinite(vals[:, j])
             out.append((f"{e}/{c}", s[k], None, rr.Scalars, dict(scalars=vals[k, j]), None))
     paths = {
-        "truth": ro.true_paths(first.pose, first.stride_starts),
+        "truth": ro.true_paths(first.pose, first.stride_starts).split(),
         **{
-            n: ro.predicted_paths(p.pose, p.v_rollout, p.stride_starts, 1 / trial.rate)
+            n: ro.predicted_paths(p.pose, p.v_rollout, p.stride_starts, 1 / trial.rate).split()
             for n, p in ann.predictions.items()
         },
     }

@@ -630,11 +630,11 @@ def test_flat_paths_are_the_per_stride_paths():
     T = 300
     pose, v = rng.normal(size=(T, 3)), rng.normal(size=(T, 3))
     starts = np.array([0, 40, 41, 170, 300])  # a one-frame stride, the last ends at the last frame
-    true = ro.true_paths(pose, starts)
+    true = ro.true_paths(pose, starts).split()
     assert [len(q) for q in true] == [41, 2, 130, 130]
     for q, a, b in zip(true, starts[:-1], starts[1:]):
         assert np.array_equal(q, pose[a : min(b + 1, T)])
-    pred = ro.predicted_paths(pose, v, starts, 0.01)
+    pred = ro.predicted_paths(pose, v, starts, 0.01).split()
     assert [len(q) for q in pred] == list(np.diff(starts) + 1)
     for q, a in zip(pred, starts[:-1]):
         assert np.array_equal(q[0], pose[a])  # each starts at its true start pose

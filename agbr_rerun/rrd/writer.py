@@ -211,12 +211,10 @@ def log_body_pose(
     """Planar body pose (T, 3) = (x, y, θ) as a Transform3D per frame at /world/body (z = `height` m); its
     static axes go to `statics` when given."""
     path = prefixed(prefix, "/world/body")
+    st = StaticBatch() if statics is None else statics
+    st.axes(path, 0.1)
     if statics is None:
-        st = StaticBatch()
-        st.axes(path, 0.1)
         st.send(rec)
-    else:
-        statics.axes(path, 0.1)
     ok = np.flatnonzero(_finite_rows(pose))
     if ok.size:
         q = Rotation.from_euler("z", pose[ok, 2:3]).as_quat()
@@ -459,14 +457,9 @@ class FlatPaths(NamedTuple):
         return np.split(self.points, np.cumsum(self.lengths)[:-1]) if len(self.lengths) else []
 
 
-def predicted_paths(pose: np.ndarray, v: np.ndarray, stride_starts: np.ndarray, dt: float) -> list[np.ndarray]:
+def predicted_paths(pose: np.ndarray, v: np.ndarray, stride_starts: np.ndarray, dt: float) -> FlatPaths:
     """Per stride the planar path (L_i + 1, 3) obtained by integrating v (T, 3) over the stride from the
     true stride-start pose. Strides are padded to one batch (zero velocity adds nothing), then cut."""
-    return flat_predicted_paths(pose, v, stride_starts, dt).split()
-
-
-def flat_predicted_paths(pose: np.ndarray, v: np.ndarray, stride_starts: np.ndarray, dt: float) -> FlatPaths:
-    """`predicted_paths` as one FlatPaths (no per-stride arrays)."""
     s = np.asarray(stride_starts, np.int64)
     if len(s) < 2:
         return FlatPaths(np.zeros((0, 3)), np.zeros(0, np.int64))
@@ -477,13 +470,9 @@ def flat_predicted_paths(pose: np.ndarray, v: np.ndarray, stride_starts: np.ndar
     return FlatPaths(_compress_rows(world, keep.ravel()), batch.lengths + 1)
 
 
-def true_paths(pose: np.ndarray, stride_starts: np.ndarray) -> list[np.ndarray]:
-    """Per stride the measured planar pose over frames [start, next start] (inclusive when present)."""
-    return flat_true_paths(pose, stride_starts).split()
-
-
-def flat_true_paths(pose: np.ndarray, stride_starts: np.ndarray) -> FlatPaths:
-    """`true_paths` as one FlatPaths (the rows of `pose` gathered at once)."""
+def true_paths(pose: np.ndarray, stride_starts: np.ndarray) -> FlatPaths:
+    """Per stride the measured planar pose over frames [start, next start] (inclusive when present), the
+    rows of `pose` gathered at once."""
     s = np.asarray(stride_starts, np.int64)
     if len(s) < 2:
         return FlatPaths(np.zeros((0, pose.shape[1])), np.zeros(0, np.int64))
@@ -494,11 +483,9 @@ def flat_true_paths(pose: np.ndarray, stride_starts: np.ndarray) -> FlatPaths:
     return FlatPaths(pose.take(starts_of + np.arange(int(lengths.sum())), axis=0), lengths)
 
 
-def _strips(paths: Sequence[np.ndarray] | FlatPaths, height: float) -> tuple[pa.Array, np.ndarray]:
+def _strips(paths: FlatPaths, height: float) -> pa.Array:
     """One Arrow LineStrip3D array from planar paths (x, y, ...) drawn at z = `height`, non-finite points
-    dropped; and the number of points kept per path."""
-    if not isinstance(paths, FlatPaths):
-        paths = FlatPaths(np.concatenate(paths), np.array([len(p) for p in paths], np.int64))
+    dropped."""
     flat, lengths = paths
     ok = _finite_rows(flat[:, :2])
     if not ok.all():
@@ -507,8 +494,7 @@ def _strips(paths: Sequence[np.ndarray] | FlatPaths, height: float) -> tuple[pa.
         flat = np.compress(ok, flat, axis=0)
     pts = np.column_stack([flat[:, :2], np.full(len(flat), height)])
     # one Arrow list array from the flat points and offsets: a list of strips is converted strip by strip
-    strips = pa.ListArray.from_arrays(np.r_[0, np.cumsum(lengths)].astype(np.int32), float_rows(pts), type=_STRIP_TYPE)
-    return strips, lengths
+    return pa.ListArray.from_arrays(np.r_[0, np.cumsum(lengths)].astype(np.int32), float_rows(pts), type=_STRIP_TYPE)
 
 
 def log_paths(
@@ -516,23 +502,23 @@ def log_paths(
     path: str,
     times: np.ndarray,
     stride_starts: np.ndarray,
-    paths: Sequence[np.ndarray] | FlatPaths,
+    paths: FlatPaths,
     *,
     height: float = 0.0,
     style: Style | None = None,
     statics: StaticBatch | None = None,
 ) -> None:
-    """One LineStrips3D row per stride (planar paths, a list or a FlatPaths, drawn at z = `height`, stamped at
-    the stride's start frame), non-finite points dropped; with `style` its colour and width as static
-    components (into `statics` when given)."""
-    if not len(paths.lengths if isinstance(paths, FlatPaths) else paths):
+    """One LineStrips3D row per stride (planar paths drawn at z = `height`, stamped at the stride's start
+    frame), non-finite points dropped; with `style` its colour and width as static components (into
+    `statics` when given)."""
+    if not len(paths.lengths):
         return
     if style is not None:
         st = StaticBatch() if statics is None else statics
         st.strips_style(path, style.color, style.width)
         if statics is None:
             st.send(rec)
-    strips, _ = _strips(paths, height)
+    strips = _strips(paths, height)
     rec.send_columns(
         path,
         indexes=_index(times, np.asarray(stride_starts[:-1], np.int64)),
@@ -755,7 +741,7 @@ def _log_annotated_trial(rec, trial, predictions, summary, pose, v_body, prefix,
             tstyle = truth_style(tname)
             logged_segmentations.append(starts)
             log_stride_values(rec, P(f"/stride/{tname}"), times, starts, p.disp_true, tstyle, st)
-            tpaths = flat_true_paths(p.pose, starts)
+            tpaths = true_paths(p.pose, starts)
             log_paths(rec, P(f"/world/path/{tname}"), times, starts, tpaths, height=height, style=tstyle, statics=st)
             if tname == "truth" and len(starts) > 1:
                 log_stride_starts(
@@ -771,7 +757,7 @@ def _log_annotated_trial(rec, trial, predictions, summary, pose, v_body, prefix,
         log_stride_values(rec, P(f"/stride/{name}"), times, starts, p.disp_pred, sty[name], st)
         resid = np.asarray(p.disp_pred) - np.asarray(p.disp_true)
         log_stride_values(rec, P(f"/residual/{name}"), times, starts, resid, sty[name], st)
-        paths = flat_predicted_paths(p.pose, p.v_rollout, starts, 1.0 / trial.rate)
+        paths = predicted_paths(p.pose, p.v_rollout, starts, 1.0 / trial.rate)
         log_paths(rec, P(f"/world/path/{name}"), times, starts, paths, height=height, style=sty[name], statics=st)
         cov = getattr(p, "disp_cov", None)
         if cov is not None and len(starts) > 1:
