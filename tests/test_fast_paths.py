@@ -3,6 +3,11 @@ parsing, batched MCAP message assembly, GBR branch evidence from the conditional
 
 from __future__ import annotations
 
+import gzip
+import mmap
+import os
+import threading
+
 import numpy as np
 import pytest
 from scipy.special import logsumexp
@@ -153,3 +158,25 @@ def test_triplets_in_place_as_a_view_of_the_cells(order):
     assert np.array_equal(kept[2, 1], [0.0, 0.0, 0.0])
     strided = np.arange(1.0, 49.0).reshape(4, 12)[:, ::2]  # neither order: copied once
     np.testing.assert_array_equal(_table.marker_view(strided), strided.reshape(4, 2, 3))
+
+
+def test_text_is_mapped_unless_it_must_be_decoded(tmp_path):
+    """A plain file is read as a memory map of it (no copy); gzip, a byte-order mark and a file that is not
+    regular give bytes; either way the text is the file's, and line numbers count its line breaks."""
+    text = b"a\tb\n1\t2\r\n3\t4\n"
+    plain = tmp_path / "t.tsv"
+    plain.write_bytes(text)
+    mapped = _table.read_bytes(plain)
+    assert isinstance(mapped, mmap.mmap) and mapped[:] == text
+    assert [_table.line_at(mapped, k) for k in (0, 3, 4, len(text))] == [1, 1, 2, 4]
+    (tmp_path / "t.tsv.gz").write_bytes(gzip.compress(text))
+    (tmp_path / "bom.tsv").write_bytes(_table.BOM + text)
+    for name in ("t.tsv.gz", "bom.tsv"):
+        got = _table.read_bytes(tmp_path / name)
+        assert type(got) is bytes and got == text, name
+    os.mkfifo(tmp_path / "fifo")
+    writer = threading.Thread(target=(tmp_path / "fifo").write_bytes, args=(text,))
+    writer.start()
+    got = _table.read_bytes(tmp_path / "fifo")  # its size says 0: it is read to its end, not refused
+    writer.join()
+    assert type(got) is bytes and got == text

@@ -54,6 +54,7 @@ def test_empty_file(tmp_path):
     e = _err(tmp_path, b"")
     assert e.line == 1 and "empty" in e.problem
     assert "empty" in _err(tmp_path, b"\r\n\r\n  ").problem
+    assert "empty" in _err(tmp_path, b" \n" * 5000).problem  # past the first look at the start
 
 
 def test_binary_garbage(tmp_path):

@@ -12,6 +12,9 @@ import csv as _csv
 import datetime as _dt
 import gzip
 import io
+import mmap
+import os
+import stat
 import zlib
 from collections.abc import Sequence
 from pathlib import Path
@@ -24,6 +27,9 @@ from .. import threads
 from ..errors import MocapFormatError
 
 GZIP_MAGIC = b"\x1f\x8b"
+BOM = b"\xef\xbb\xbf"  # UTF-8 byte-order mark (Excel-saved CSV, Motive)
+#: a file's text as the readers get it: a read-only memory map of the file, or bytes (gzip, a BOM, no file)
+Text = bytes | mmap.mmap
 NULL_VALUES = ("null", "NULL", "NaN", "nan", "")
 UNITS = {"m": 1.0, "cm": 100.0, "mm": 1000.0}
 # Plausibility bound of a position: a coordinate farther than 100 km from the lab origin is not a
@@ -49,10 +55,21 @@ _UNIT_WORDS = {
 }
 
 
-def read_bytes(path: str | Path) -> bytes:
-    """The file's bytes, gunzipped when it is gzip; OS and gzip failures become `MocapFormatError`."""
+def read_bytes(path: str | Path) -> Text:
+    """The file's text: a read-only memory map of a plain regular file (the parse reads the page cache, as
+    polars does with the files it opens, instead of a copy), bytes when it is gzip (gunzipped), starts with
+    a byte-order mark (dropped) or is not a regular file. OS and gzip failures become `MocapFormatError`.
+
+    A mapped file that another program truncates while it is being read ends the reading process (SIGBUS),
+    as with any memory-mapped reader (polars reading a path included): the local pool and Dask run such a
+    task again, a single-process run stops."""
     try:
-        raw = Path(path).read_bytes()
+        with open(path, "rb") as fh:
+            info = os.fstat(fh.fileno())
+            if stat.S_ISREG(info.st_mode) and info.st_size > 0:
+                raw: Text = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+            else:
+                raw = fh.read()
     except OSError as exc:
         raise MocapFormatError(path, f"cannot read file: {exc.strerror or exc}") from exc
     if raw[:2] == GZIP_MAGIC:
@@ -60,17 +77,22 @@ def read_bytes(path: str | Path) -> bytes:
             raw = gzip.decompress(raw)
         except (EOFError, OSError, zlib.error) as exc:
             raise MocapFormatError(path, f"gzip stream cut short or corrupt ({exc})") from exc
-    if raw.startswith(b"\xef\xbb\xbf"):  # UTF-8 byte-order mark (Excel-saved CSV, Motive)
-        raw = raw[3:]
-    if not raw or raw.isspace():
+    if raw[: len(BOM)] == BOM:
+        raw = raw[len(BOM) :]
+    if not raw or _blank(raw):
         raise MocapFormatError(path, "empty file", line=1)
     if b"\x00" in raw[:65536]:
         raise MocapFormatError(path, "binary content (NUL bytes), not a text mocap file", line=1)
     return raw
 
 
+def _blank(raw: Text) -> bool:
+    """Whether `raw` is only whitespace (a look at its start decides for any real file)."""
+    return raw[:4096].isspace() and (len(raw) <= 4096 or bytes(raw).isspace())
+
+
 def header_lines(
-    raw: bytes, path, is_header, *, sep: str = "\t", max_lines: int = 100_000, start: int = 0, first_line: int = 1
+    raw: Text, path, is_header, *, sep: str = "\t", max_lines: int = 100_000, start: int = 0, first_line: int = 1
 ) -> tuple[list[list[str]], int]:
     """Split lines from byte `start` while `is_header(cells, text)` holds: ([cells per line], byte offset
     after them). `first_line` is the line number of the line at `start` (for errors)."""
@@ -99,9 +121,9 @@ def csv_cells(text: str, path, line: int) -> list[str]:
         raise MocapFormatError(path, f"not a CSV line ({exc})", line=line) from None
 
 
-def line_at(raw: bytes, offset: int) -> int:
+def line_at(raw: Text, offset: int) -> int:
     """1-based line number of byte `offset` of `raw`."""
-    return raw.count(b"\n", 0, offset) + 1
+    return int(np.count_nonzero(np.frombuffer(raw, np.uint8, count=offset) == 10)) + 1
 
 
 def check_names(names: list[str], forbidden: str, path, what: str = "marker") -> None:
@@ -154,7 +176,7 @@ def stated_units(in_file: str | None, given: str | None, path, line=None) -> flo
 
 
 def parse_block(
-    raw: bytes,
+    raw: Text,
     offset: int,
     first_line: int,
     n_cols: int,
@@ -214,7 +236,7 @@ def parse_block(
     return df.select(schema_cols(n_cols))
 
 
-def _batch_spans(raw: bytes, offset: int, end: int, n_threads: int) -> list[tuple[int, int]]:
+def _batch_spans(raw: Text, offset: int, end: int, n_threads: int) -> list[tuple[int, int]]:
     """Line-aligned byte ranges covering raw[offset:end]: one per thread (at least _MIN_BATCH_BYTES each, at
     most _BATCH_BYTES), so every thread parses at once and no batch is a file-sized copy."""
     size = max(_MIN_BATCH_BYTES, min(_BATCH_BYTES, -(-(end - offset) // n_threads)))
@@ -227,7 +249,7 @@ def _batch_spans(raw: bytes, offset: int, end: int, n_threads: int) -> list[tupl
     return spans
 
 
-def _parse_counted(raw: bytes, span: tuple[int, int], schema: dict, sep: str) -> tuple[pl.DataFrame, int, int]:
+def _parse_counted(raw: Text, span: tuple[int, int], schema: dict, sep: str) -> tuple[pl.DataFrame, int, int]:
     """(the rows of raw[a:b], its line breaks, its separators)."""
     a, b = span
     text = np.frombuffer(raw, np.uint8, count=b - a, offset=a)

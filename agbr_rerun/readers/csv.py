@@ -214,7 +214,8 @@ def read_csv(
     else:
         rate, times = given, np.arange(n) / given
     if zero_is_gap is None:
-        zero_is_gap = not raw.startswith(WRITER_TAG.encode())
+        tag = WRITER_TAG.encode()
+        zero_is_gap = raw[: len(tag)] != tag
     markers = triplets(flat, scale, zero_is_gap=zero_is_gap)
     try:
         conditions = json.loads(meta["conditions"]) if "conditions" in meta else {}
