@@ -2,8 +2,10 @@
 alternating), on the backends of `agbr_rerun.batch`:
 
 - local pool, 2 workers (this process + 1 spawned, the pool kept open across calls) vs 1 worker (this
-  process): target ≥ 1.7× faster (ratio ≤ 0.59); beside it (report) the same pool vs 1 worker whose
-  conversions keep to one thread (`threads.budget(1)`), as each of the pool's two processes does;
+  process): target ≥ 1.7× faster (ratio ≤ 0.59); beside it (report) the same pool vs 1 worker kept to
+  one thread as each of the pool's processes is (a spawned process started with the environment a pool
+  worker gets, `AGBR_THREADS=1` and `POLARS_MAX_THREADS=1`, running the whole batch): how the pool itself
+  scales, apart from the second core one worker already uses (polars' own threads, our parse batches);
 - Dask LocalCluster of 2 worker processes (kept open) vs the local pool of 2 workers: target ratio ≤ 1.15.
 
 Both sides are warmed the same way: the pool's spawned worker and the LocalCluster's workers import
@@ -22,11 +24,13 @@ from __future__ import annotations
 
 import importlib
 import json
+import multiprocessing
 import os
 import statistics
 import sys
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -35,7 +39,7 @@ from bench_memory import _write_recording  # noqa: E402
 from common import side_by_side  # noqa: E402
 
 from agbr_rerun import threads  # noqa: E402
-from agbr_rerun.batch import DaskBackend, InProcess, LocalPool, local_cluster  # noqa: E402
+from agbr_rerun.batch import DaskBackend, InProcess, LocalPool, _init_worker, local_cluster  # noqa: E402
 from agbr_rerun.convert import convert_files  # noqa: E402
 
 #: the rows: pool 2 vs 1, Dask vs pool, a new pool per call
@@ -50,6 +54,12 @@ def _per_task(backend, n: int, repeats: int = 3) -> float:
         assert sum(1 for _ in backend.map_unordered(os.getpid, [()] * n)) == n
         times.append((time.perf_counter() - t0) / n)
     return statistics.median(times)
+
+
+def _serial_convert(src: str, out: str) -> int:
+    """`convert_files` of a folder in this process, one file after another → how many were converted."""
+    report = convert_files([Path(src)], Path(out), workers=1, force=True, backend=InProcess())
+    return sum(r.status == "converted" for r in report.results)
 
 
 def run(quick: bool = False, only: tuple[str, ...] = ROWS) -> list[dict]:
@@ -108,22 +118,28 @@ def run(quick: bool = False, only: tuple[str, ...] = ROWS) -> list[dict]:
                 )
                 rows.append(row)
             if "pool" in only:
-                # diagnostic: the same pool against one process whose conversions keep to one thread, as each
-                # of the pool's processes does, which separates the pool's own cost from the second core a
-                # single conversion already uses (its parse batches and chunk compression on threads)
-                def one_thread_serial():
-                    with threads.budget(1):
-                        convert(InProcess(), out="serial1")
+                # diagnostic: the same pool against one worker kept to one thread as each of the pool's
+                # processes is, which separates the pool's own scaling from the second core a single
+                # conversion already uses; `threads.budget(1)` alone would leave polars' own pool two threads
+                with ProcessPoolExecutor(
+                    1,
+                    mp_context=multiprocessing.get_context("spawn"),
+                    initializer=_init_worker,  # as the pool starts its workers
+                    initargs=(threads.worker_environ(2), os.getpid()),
+                ) as solo:
 
-                row = side_by_side(
-                    f"batch convert {n_files} TSV → MCAP, local pool --workers 2 vs 1 worker kept to one thread",
-                    lambda: convert(pool, out="pool2"),
-                    one_thread_serial,
-                    target="report",
-                    params=dict(params),
-                    repeats=repeats,
-                    peer_name="convert_files(workers=1) with threads.budget(1)",
-                )
+                    def one_thread_serial():
+                        assert solo.submit(_serial_convert, str(src), str(Path(tmp) / "serial1")).result() == n_files
+
+                    row = side_by_side(
+                        f"batch convert {n_files} TSV → MCAP, local pool --workers 2 vs 1 worker kept to one thread",
+                        lambda: convert(pool, out="pool2"),
+                        one_thread_serial,
+                        target="report",
+                        params=dict(params),
+                        repeats=repeats,
+                        peer_name="convert_files(workers=1) in a process with AGBR_THREADS=1, POLARS_MAX_THREADS=1",
+                    )
                 row["params"]["speedup"] = round(1 / row["ratio"], 2)
                 rows.append(row)
             if "dask" in only:
