@@ -42,7 +42,7 @@ def _recording(n_frames: int, n_markers: int, seed: int = 0) -> Trial:
 
 def run(quick: bool = False) -> list[dict]:
     n_frames, n_markers = (10_000, 20) if quick else (100_000, 20)
-    repeats = 3
+    repeats = 3 if quick else 7  # the host steals CPU in bursts: a median of 7 alternating calls a side
     with tempfile.TemporaryDirectory() as tmp:
         tsv = write_qualisys_3d(_recording(n_frames, n_markers), Path(tmp) / "large.tsv")
         skip = next(i for i, ln in enumerate(tsv.read_bytes()[:65536].split(b"\n")) if ln.startswith(b"Frame\t"))
