@@ -27,6 +27,7 @@ from agbr_rerun.atomic import atomic_open  # noqa: E402
 def _load(path: Path):
     spec = importlib.util.spec_from_file_location(path.stem, path)
     module = importlib.util.module_from_spec(spec)
+    sys.modules[path.stem] = module  # importable by name, so its functions pickle for spawned processes
     spec.loader.exec_module(module)
     return module
 

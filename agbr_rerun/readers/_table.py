@@ -61,8 +61,8 @@ def read_bytes(path: str | Path) -> Text:
     a byte-order mark (dropped) or is not a regular file. OS and gzip failures become `MocapFormatError`.
 
     A mapped file that another program truncates while it is being read ends the reading process (SIGBUS),
-    as with any memory-mapped reader (polars reading a path included): the local pool and Dask run such a
-    task again, a single-process run stops."""
+    as with any memory-mapped reader (polars reading a path included); docs/formats.md says what a batch
+    does then."""
     try:
         with open(path, "rb") as fh:
             info = os.fstat(fh.fileno())
