@@ -24,6 +24,7 @@ import os
 import threading
 import time
 import uuid
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -32,7 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from . import threads
-from .errors import AgbrError
+from .errors import AgbrError, warning_line
 
 #: what `pip install` needs for the Dask backend
 DASK_EXTRA = "agbr-rerun[dask]"
@@ -75,6 +76,7 @@ def _call(fn: Callable, job: tuple) -> Any:
 
 def _init_worker(environ: dict[str, str], parent: int) -> None:
     os.environ.update(environ)
+    warnings.formatwarning = warning_line  # its tasks' warnings reach the same stderr as the caller's
     threading.Thread(target=_exit_with_parent, args=(parent,), name="agbr-parent-watch", daemon=True).start()
 
 

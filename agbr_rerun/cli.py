@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from collections.abc import Callable, Sequence
 
 from .config import DEFAULT_COMPONENTS, MODEL_NAMES
+from .errors import warning_line
 
 # Each entry adds one subcommand: it receives the object `ArgumentParser.add_subparsers()` returns (its
 # `add_parser` makes the subcommand's parser) and must set `func=` via `parser.set_defaults(func=...)`;
@@ -27,7 +29,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     for add in _COMMANDS:
         add(sub)
     args = parser.parse_args(argv)
-    return int(args.func(args) or 0)
+    before, warnings.formatwarning = warnings.formatwarning, warning_line
+    try:
+        return int(args.func(args) or 0)
+    finally:
+        warnings.formatwarning = before
 
 
 #: line width off a terminal (CI logs, pipes), where rich would fold every line at 80 columns and break

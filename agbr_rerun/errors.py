@@ -45,3 +45,9 @@ def _rebuild_format_error(path, problem, line, frame) -> MocapFormatError:
 
 class ModelError(AgbrError, ValueError):
     """Bad input to a model (wrong feature count, NaN, too few samples) or a bad model file."""
+
+
+def warning_line(message, category, filename, lineno, line=None) -> str:
+    """A warning as the command line and the local pool's worker processes print it (`warnings.formatwarning`):
+    one line with its message, which names the file, and no source line of ours."""
+    return f"warning: {message}\n"

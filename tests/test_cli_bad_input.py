@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from _env import CONSOLE_ENV, child_env
+from _env import CONSOLE_ENV, child_env, run_agbr
 from _mocap_fixtures import make_trial
 
 from agbr_rerun.cli import main
@@ -151,3 +151,20 @@ def test_evaluate_names_missing_body_markers(tmp_path, capsys):
         ],
     )
     assert code == 2 and "['nope'] are not in the file" in text and "Traceback" not in text, text
+
+
+@pytest.mark.skipif(not (REAL.parent / "gait" / "ric_20140515T133244_run.c3d").is_file(), reason="needs ../shared/data")
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_a_warning_prints_as_one_line_naming_the_file(tmp_path, workers):
+    """A reader's warning (this C3D's empty POINT:UNITS) reaches the user as one line, from this process or
+    a pool worker alike: no warning class, no source line of ours."""
+    src = tmp_path / "in"
+    src.mkdir()
+    for name in ("ric_20140515T133244_run.c3d", "fukuchi2018_WBDS01_walkT01.c3d"):
+        (src / name).symlink_to(REAL.parent / "gait" / name)
+    res = run_agbr("convert", src, "-o", tmp_path / "out", "--workers", workers)
+    assert res.returncode == 0, res.stderr
+    warned = [ln for ln in res.stderr.splitlines() if "POINT:UNITS" in ln]
+    ric = src / "ric_20140515T133244_run.c3d"
+    assert warned == [f"warning: {ric}: POINT:UNITS is empty; reading the positions as mm"], res.stderr
+    assert "UserWarning" not in res.stderr and "return reader(" not in res.stderr, res.stderr
