@@ -3,6 +3,7 @@ parsing, batched MCAP message assembly, GBR branch evidence from the conditional
 
 from __future__ import annotations
 
+import errno
 import gzip
 import mmap
 import os
@@ -180,3 +181,14 @@ def test_text_is_mapped_unless_it_must_be_decoded(tmp_path):
     got = _table.read_bytes(tmp_path / "fifo")  # its size says 0: it is read to its end, not refused
     writer.join()
     assert type(got) is bytes and got == text
+
+
+def test_text_is_read_where_the_filesystem_cannot_map_it(tmp_path, monkeypatch):
+    def refuse(*args, **kwargs):
+        raise OSError(errno.ENODEV, "No such device")
+
+    plain = tmp_path / "t.tsv"
+    plain.write_bytes(b"a\tb\n1\t2\n")
+    monkeypatch.setattr(mmap, "mmap", refuse)
+    got = _table.read_bytes(plain)
+    assert type(got) is bytes and got == plain.read_bytes()

@@ -65,11 +65,7 @@ def read_bytes(path: str | Path) -> Text:
     does then."""
     try:
         with open(path, "rb") as fh:
-            info = os.fstat(fh.fileno())
-            if stat.S_ISREG(info.st_mode) and info.st_size > 0:
-                raw: Text = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
-            else:
-                raw = fh.read()
+            raw = _mapped(fh) or fh.read()
     except OSError as exc:
         raise MocapFormatError(path, f"cannot read file: {exc.strerror or exc}") from exc
     if raw[:2] == GZIP_MAGIC:
@@ -84,6 +80,18 @@ def read_bytes(path: str | Path) -> Text:
     if b"\x00" in raw[:65536]:
         raise MocapFormatError(path, "binary content (NUL bytes), not a text mocap file", line=1)
     return raw
+
+
+def _mapped(fh) -> mmap.mmap | None:
+    """A read-only map of the open file, or None when it is not a non-empty regular file or its filesystem
+    cannot map it (some FUSE and network filesystems: then it is read)."""
+    info = os.fstat(fh.fileno())
+    if not (stat.S_ISREG(info.st_mode) and info.st_size > 0):
+        return None
+    try:
+        return mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+    except (OSError, ValueError):
+        return None
 
 
 def _blank(raw: Text) -> bool:
