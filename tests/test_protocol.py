@@ -11,8 +11,9 @@ import pytest
 
 from agbr_rerun.errors import MocapFormatError, ModelError
 from agbr_rerun.experiments import PROTOCOL, PROTOCOL_FILE, load_manifest, load_protocol
-from agbr_rerun.experiments.replicates import CONTRASTS, REPLICATE_MODELS, _variant, run_replicates
+from agbr_rerun.experiments.replicates import CONTRASTS, REPLICATE_MODELS, _variant, replicate_markdown, run_replicates
 from agbr_rerun.experiments.runner import model_config
+from agbr_rerun.synth.recordings import conditions_label
 from agbr_rerun.synth.replicates import replicate_seeds, reserved_seeds
 
 ROOT = Path(__file__).resolve().parents[1] / "recordings"
@@ -150,3 +151,24 @@ def test_replicates_on_a_local_pool_of_2_workers_equal_the_serial_run():
     assert without_seconds(pooled) == without_seconds(serial)
     rows = serial["experiments"]["bigant"]["test_sets"]["lower"]["rows"]
     assert set(REPLICATE_MODELS) <= set(rows) and all(np.isfinite(r["loss"]) for r in rows.values())
+
+
+def test_replicate_tables_name_the_training_conditions_as_the_plan_does():
+    """A Multipod's phase offsets (rad in a trial's conditions) in multiples of π, a steer as it is."""
+    assert conditions_label("multipod", [1.05 * np.pi, 1.1 * np.pi, 1.15 * np.pi]) == "Δφ = 1.05, 1.1, 1.15π"
+    assert conditions_label("bigant", [0.5]) == "0.5"
+    row = {"loss": 1.0, "map_error": 0.5, "config": "c"}
+    contrast = {"diff": 0.1, "lo": 0.0, "hi": 0.2, "rel": 0.05}
+    summary = {
+        "protocol_seed": 1,
+        "n": 2,
+        "n_boot": 10,
+        "experiments": {
+            "multipod": {
+                "robot": "multipod",
+                "train_conditions": [1.1 * np.pi],
+                "test_sets": {"lower": {"n_trials": 2, "rows": {"agbr": row}, "contrasts": {"a − b": contrast}}},
+            }
+        },
+    }
+    assert "### multipod (trained on Δφ = 1.1π; lower: 2 trials)" in replicate_markdown(summary).splitlines()

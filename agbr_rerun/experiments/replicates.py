@@ -34,7 +34,7 @@ from ..evaluate import stride_loss
 from ..pipeline import MotilityPipeline, TrialPrediction, load_model
 from ..references import paired_bootstrap
 from ..se2 import reexpress
-from ..synth.recordings import DEFAULT_SECONDS, simulate_entry
+from ..synth.recordings import DEFAULT_SECONDS, conditions_label, simulate_entry
 from ..synth.replicates import NOMINAL_STRIDE_FREQ, replicate_seeds, reserved_seeds, simulate_replicates
 from ..synth.truth import Simulation
 from .protocol import PROTOCOL, Protocol, Variant
@@ -361,7 +361,7 @@ def replicate_markdown(summary: Mapping[str, Any]) -> str:
     for exp, es in summary["experiments"].items():
         sets = list(es["test_sets"])
         counts = ", ".join(f"{ts}: {es['test_sets'][ts]['n_trials']} trials" for ts in sets)
-        trained = ", ".join(map(str, es["train_conditions"]))
+        trained = conditions_label(es["robot"], es["train_conditions"])
         lines += [
             "",
             f"### {exp} (trained on {trained}; {counts})",

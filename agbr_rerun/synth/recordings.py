@@ -122,6 +122,14 @@ def recording_plan() -> list[dict[str, Any]]:
     return plan
 
 
+def conditions_label(robot: str, values) -> str:
+    """A trial's `conditions` values (a steer; a Multipod's `phase_offset` in rad) named as a plan names them:
+    "0.5"; "Δφ = 1.05, 1.1, 1.15π"."""
+    if robot == "multipod":
+        return "Δφ = " + ", ".join(f"{v / math.pi:.3g}" for v in values) + "π"
+    return ", ".join(f"{v:g}" for v in values)
+
+
 def simulate_entry(
     robot: str, condition: float, seed: int, seconds: float, stride_freq: float = 1.0, **params: Any
 ) -> Simulation:
