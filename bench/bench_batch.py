@@ -56,10 +56,12 @@ def _per_task(backend, n: int, repeats: int = 3) -> float:
     return statistics.median(times)
 
 
-def _serial_convert(src: str, out: str) -> int:
-    """`convert_files` of a folder in this process, one file after another → how many were converted."""
-    report = convert_files([Path(src)], Path(out), workers=1, force=True, backend=InProcess())
-    return sum(r.status == "converted" for r in report.results)
+def _convert_all(src: str | Path, out: str | Path, n_files: int, backend=None, workers: int = 1) -> None:
+    """`convert_files(force=True)` of the folder `src` into `out`; every one of its `n_files` converted
+    (module level: a spawned process runs it for the one-thread row)."""
+    report = convert_files([Path(src)], Path(out), workers=workers, force=True, backend=backend)
+    bad = [r for r in report.results if r.status != "converted"]
+    assert not bad and len(report.results) == n_files, bad[:1]
 
 
 def run(quick: bool = False, only: tuple[str, ...] = ROWS) -> list[dict]:
@@ -82,9 +84,7 @@ def run(quick: bool = False, only: tuple[str, ...] = ROWS) -> list[dict]:
         }
 
         def convert(backend=None, workers: int = 1, out: str = "out"):
-            report = convert_files([src], Path(tmp) / out, workers=workers, force=True, backend=backend)
-            bad = [r for r in report.results if r.status != "converted"]
-            assert not bad and len(report.results) == n_files, bad[:1]
+            _convert_all(src, Path(tmp) / out, n_files, backend, workers)
 
         t0 = time.perf_counter()
         pool = LocalPool(2, preload=["agbr_rerun.convert"])
@@ -129,7 +129,7 @@ def run(quick: bool = False, only: tuple[str, ...] = ROWS) -> list[dict]:
                 ) as solo:
 
                     def one_thread_serial():
-                        assert solo.submit(_serial_convert, str(src), str(Path(tmp) / "serial1")).result() == n_files
+                        solo.submit(_convert_all, src, Path(tmp) / "serial1", n_files, InProcess()).result()
 
                     row = side_by_side(
                         f"batch convert {n_files} TSV → MCAP, local pool --workers 2 vs 1 worker kept to one thread",
