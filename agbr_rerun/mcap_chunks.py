@@ -327,7 +327,7 @@ class ChunkedWriter:
         self._pending.append((future, (chunk.count, chunk.start_time, chunk.end_time, chunk.index)))
         self._chunk = _Chunk()
         self._n_chunks += 1
-        self._drain(threads.count())  # one chunk per thread in flight, + the newest: bounded memory, no thrash
+        self._drain(threads.count())  # at most one chunk per thread in flight (more thrash the caches)
 
     def _drain(self, keep: int) -> None:
         """Write finished chunks in order until at most `keep` are still pending."""

@@ -358,7 +358,8 @@ def _scale_triplets(flat: np.ndarray, scale: float, zero_is_gap: bool) -> None:
     if zero_is_gap:
         zero = flat == 0.0
         gap |= zero[:, 0::3] & zero[:, 1::3] & zero[:, 2::3]
-    np.divide(flat, scale, out=flat)
+    if scale != 1.0:  # cells already in metres (Vicon after its per-marker units) need no pass
+        np.divide(flat, scale, out=flat)
     rows, markers = np.nonzero(gap)
     flat[rows[:, None], 3 * markers[:, None] + np.arange(3)] = np.nan
 
