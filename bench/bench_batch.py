@@ -13,6 +13,10 @@ Both sides are warmed the same way: the pool's spawned worker and the LocalClust
 before timing. The LocalCluster's workers run without Dask's MALLOC_TRIM_THRESHOLD_ and profiler
 (`batch.local_cluster`), so they allocate as the pool's processes do.
 
+Beside the pool row (report), the machine's ceiling for it: the peer's own work, `polars.read_csv` of
+the same 50 files, run through the same pool (2 workers) against this process alone (polars' threads):
+how far two processes scale on these cores for parsing alone, in the same run.
+
 Reported beside them: the same 2-vs-1 ratio when every call makes its own pool (what one `agbr convert
 --workers 2` pays), the start-up of a pool and of a LocalCluster, and the per-task overhead of each
 backend (no-op tasks: `os.getpid`).
@@ -62,6 +66,21 @@ def _convert_all(src: str | Path, out: str | Path, n_files: int, backend=None, w
     report = convert_files([Path(src)], Path(out), workers=workers, force=True, backend=backend)
     bad = [r for r in report.results if r.status != "converted"]
     assert not bad and len(report.results) == n_files, bad[:1]
+
+
+def _parse(path: str) -> int:
+    """The peer's work on one file: `polars.read_csv` of its marker table → its rows (module level: the
+    pool's spawned worker runs it)."""
+    import polars as pl
+
+    text = Path(path).read_bytes()[:65536].split(b"\n")
+    skip = next(i for i, line in enumerate(text) if line.startswith(b"Frame\t"))
+    return pl.read_csv(path, separator="\t", skip_rows=skip, has_header=True, truncate_ragged_lines=True).height
+
+
+def _parse_all(backend, files: list[Path], n_rows: int) -> None:
+    rows = [r for _, r in backend.map_unordered(_parse, [(str(f),) for f in files])]
+    assert rows == [n_rows] * len(files), rows[:3]
 
 
 def run(quick: bool = False, only: tuple[str, ...] = ROWS) -> list[dict]:
@@ -140,6 +159,19 @@ def run(quick: bool = False, only: tuple[str, ...] = ROWS) -> list[dict]:
                         repeats=repeats,
                         peer_name="convert_files(workers=1) in a process with AGBR_THREADS=1, POLARS_MAX_THREADS=1",
                     )
+                row["params"]["speedup"] = round(1 / row["ratio"], 2)
+                rows.append(row)
+                # the ceiling: the peer's parse alone through the same pool, against this process alone
+                frames = params["frames_per_file"]
+                row = side_by_side(
+                    f"polars.read_csv of the same {n_files} files, local pool 2 workers vs this process alone",
+                    lambda: _parse_all(pool, files, frames),
+                    lambda: _parse_all(InProcess(), files, frames),
+                    target="report (the ceiling of the pool row on this machine)",
+                    params=dict(params),
+                    repeats=repeats,
+                    peer_name="polars.read_csv, one file after another in this process (polars' own threads)",
+                )
                 row["params"]["speedup"] = round(1 / row["ratio"], 2)
                 rows.append(row)
             if "dask" in only:
