@@ -13,14 +13,19 @@ A task function must be importable by name (module level) and return a small pic
 backends only move it, its arguments and its result between processes. A task whose worker process dies
 (SIGKILL, the out-of-memory killer, a crash in native code) is run again; one that kills its worker every
 time, or raises, comes back as a `TaskFailure` in place of its result, and the other tasks complete.
+The warnings a task raises in another process come back with its result and are raised again in this one
+(`warnings.warn_explicit`, at the task's own source line), so the caller's filters and format apply to
+them whichever backend ran the task.
 """
 
 from __future__ import annotations
 
+import functools
 import importlib
 import logging
 import multiprocessing
 import os
+import pickle
 import threading
 import time
 import uuid
@@ -33,7 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from . import threads
-from .errors import AgbrError, warning_line
+from .errors import AgbrError
 
 #: what `pip install` needs for the Dask backend
 DASK_EXTRA = "agbr-rerun[dask]"
@@ -74,9 +79,49 @@ def _call(fn: Callable, job: tuple) -> Any:
         return _raised(exc)
 
 
+@dataclass(frozen=True)
+class _Warned:
+    """A task's result, with the warnings it raised: (message, category, file, line) each."""
+
+    result: Any
+    warnings: tuple[tuple[str, type[Warning], str, int], ...]
+
+
+def _recording_warnings(fn: Callable, *args: Any) -> _Warned:
+    """fn(*args) in a worker process, its warnings recorded (every one: the filters of the process that
+    runs the batch decide which are shown) instead of printed to the worker's own stderr."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = fn(*args)
+    return _Warned(result, tuple((str(w.message), _portable(w.category), w.filename, w.lineno) for w in caught))
+
+
+def _portable(category: type[Warning]) -> type[Warning]:
+    """The category itself when it pickles (builtin or importable), else UserWarning: a warning must never
+    make its task's result fail to reach the caller."""
+    try:
+        pickle.dumps(category)
+    except (pickle.PicklingError, AttributeError, TypeError):
+        return UserWarning
+    return category
+
+
+#: which re-raised warnings this process has shown, as a module's `__warningregistry__` records its own: under
+#: the default filters the same warning from the same line is shown once, as if every task had run here
+_REGISTRY: dict = {}
+
+
+def _reraised(value: Any) -> Any:
+    """A worker's result in this process: its recorded warnings raised here, at their own source lines."""
+    if not isinstance(value, _Warned):
+        return value
+    for message, category, filename, lineno in value.warnings:
+        warnings.warn_explicit(message, category, filename, lineno, registry=_REGISTRY)
+    return value.result
+
+
 def _init_worker(environ: dict[str, str], parent: int) -> None:
     os.environ.update(environ)
-    warnings.formatwarning = warning_line  # its tasks' warnings reach the same stderr as the caller's
     threading.Thread(target=_exit_with_parent, args=(parent,), name="agbr-parent-watch", daemon=True).start()
 
 
@@ -185,7 +230,7 @@ class LocalPool(Backend):
         def submit(i: int) -> bool:
             nonlocal broken
             try:
-                inflight[self._pool.submit(fn, *jobs[i])] = i
+                inflight[self._pool.submit(_recording_warnings, fn, *jobs[i])] = i
             except BrokenProcessPool:  # broke since we last looked
                 broken = True
             return not broken
@@ -214,7 +259,7 @@ class LocalPool(Backend):
                     i = inflight.pop(fut)
                     exc = fut.exception()
                     if not isinstance(exc, BrokenProcessPool):
-                        yield i, fut.result() if exc is None else _raised(exc)
+                        yield i, _reraised(fut.result()) if exc is None else _raised(exc)
                     elif i == solo:
                         deaths[i] = deaths.get(i, 0) + 1
                         if deaths[i] >= self.retries:
@@ -265,17 +310,18 @@ class DaskBackend(Backend):
         name = fn.__name__.strip("_").replace("_", "-")
         keys = [f"agbr-{name}-{batch}-{i}" for i in range(len(jobs))]
         columns = [list(col) for col in zip(*jobs)]
+        task = functools.partial(_recording_warnings, fn)
         if columns:
-            futures = self.client.map(fn, *columns, key=keys, pure=False, retries=self.retries)
+            futures = self.client.map(task, *columns, key=keys, pure=False, retries=self.retries)
         else:  # tasks without arguments
-            futures = [self.client.submit(fn, key=k, pure=False, retries=self.retries) for k in keys]
+            futures = [self.client.submit(task, key=k, pure=False, retries=self.retries) for k in keys]
         index = {f.key: i for i, f in enumerate(futures)}
         try:
             # with_results: the results come with the futures, gathered on the client's event loop (one
             # result() call per future would cost a round trip to that loop each)
             for fut, value in as_completed(futures, loop=self.client.loop, with_results=True, raise_errors=False):
                 if fut.status == "finished":
-                    result = value
+                    result = _reraised(value)
                 elif fut.status == "error":
                     exc = value[1]
                     result = _died(exc.allowed_failures + 1) if isinstance(exc, KilledWorker) else _raised(exc)

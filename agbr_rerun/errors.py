@@ -48,6 +48,7 @@ class ModelError(AgbrError, ValueError):
 
 
 def warning_line(message, category, filename, lineno, line=None) -> str:
-    """A warning as the command line and the local pool's worker processes print it (`warnings.formatwarning`):
-    one line with its message, which names the file, and no source line of ours."""
+    """A warning as the command line prints it (`warnings.formatwarning`), its batch tasks' included (their
+    workers send their warnings back with their results): one line with its message, which names the
+    file, and no source line of ours."""
     return f"warning: {message}\n"

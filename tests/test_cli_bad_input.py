@@ -154,15 +154,17 @@ def test_evaluate_names_missing_body_markers(tmp_path, capsys):
 
 
 @pytest.mark.skipif(not (REAL.parent / "gait" / "ric_20140515T133244_run.c3d").is_file(), reason="needs ../shared/data")
-@pytest.mark.parametrize("workers", ["1", "2"])
-def test_a_warning_prints_as_one_line_naming_the_file(tmp_path, workers):
-    """A reader's warning (this C3D's empty POINT:UNITS) reaches the user as one line, from this process or
-    a pool worker alike: no warning class, no source line of ours."""
+@pytest.mark.parametrize("backend", [["--workers", "1"], ["--workers", "2"], ["--scheduler", "local:2"]])
+def test_a_warning_prints_as_one_line_naming_the_file(tmp_path, backend):
+    """A reader's warning (this C3D's empty POINT:UNITS) reaches the user as one line, from this process, a
+    pool worker or a Dask worker alike: no warning class, no source line of ours."""
+    if backend[0] == "--scheduler":
+        pytest.importorskip("distributed")
     src = tmp_path / "in"
     src.mkdir()
     for name in ("ric_20140515T133244_run.c3d", "fukuchi2018_WBDS01_walkT01.c3d"):
         (src / name).symlink_to(REAL.parent / "gait" / name)
-    res = run_agbr("convert", src, "-o", tmp_path / "out", "--workers", workers)
+    res = run_agbr("convert", src, "-o", tmp_path / "out", *backend)
     assert res.returncode == 0, res.stderr
     warned = [ln for ln in res.stderr.splitlines() if "POINT:UNITS" in ln]
     ric = src / "ric_20140515T133244_run.c3d"

@@ -7,13 +7,15 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
+import pytest
 from _env import CONSOLE_ENV, child_env
 from _mocap_fixtures import make_trial
 from _worker_kill import worker_kill_path
 
-from agbr_rerun.batch import LocalPool
+from agbr_rerun.batch import LocalPool, _portable
 from agbr_rerun.convert import convert_files
 from agbr_rerun.readers import write_qualisys_3d
 
@@ -142,3 +144,28 @@ def test_pool_workers_end_with_a_killed_parent(tmp_path):
     finally:
         owner.kill()
         owner.stdout.close()
+
+
+def _warn_and_tell_pid(text: str) -> int:
+    """A task that warns (module level: the pool's spawned worker imports it by name)."""
+    warnings.warn(text, RuntimeWarning, stacklevel=1)
+    return os.getpid()
+
+
+WARN_LINE = _warn_and_tell_pid.__code__.co_firstlineno + 2
+
+
+def test_a_workers_warnings_are_raised_again_in_the_caller_at_their_own_line():
+    with LocalPool(2) as pool, pytest.warns(RuntimeWarning) as caught:
+        pids = [pid for _, pid in pool.map_unordered(_warn_and_tell_pid, [(f"task {i}",) for i in range(8)])]
+    assert os.getpid() in pids and len(set(pids)) == 2  # this process and the spawned worker both ran tasks
+    ours = sorted((str(w.message), w.category, Path(w.filename).name, w.lineno) for w in caught)
+    assert ours == sorted((f"task {i}", RuntimeWarning, Path(__file__).name, WARN_LINE) for i in range(8))
+
+
+def test_a_warning_category_that_cannot_travel_becomes_a_user_warning():
+    class Local(UserWarning):  # defined in a function: pickle cannot find it by name
+        pass
+
+    assert _portable(Local) is UserWarning and _portable(RuntimeWarning) is RuntimeWarning
+    assert _portable(pytest.PytestWarning) is pytest.PytestWarning

@@ -225,3 +225,26 @@ def test_evaluate_selection_seeds_and_replicates_on_dask_equal_the_serial_run(cl
         )
     assert without_seconds(on_dask[0]) == without_seconds(serial[0])
     assert without_seconds(on_dask[1]) == without_seconds(serial[1])
+
+
+REAL_C3D = Path(__file__).resolve().parents[2] / "shared" / "data" / "gait" / "ric_20140515T133244_run.c3d"
+
+
+@pytest.mark.skipif(not REAL_C3D.is_file(), reason="needs ../shared/data")
+def test_a_dask_workers_warning_is_raised_again_in_the_caller(tmp_path, cluster):
+    """The worker sends the reader's warning (this real C3D's empty POINT:UNITS) back with the file's
+    result; it is raised here, as from the reader's own line, instead of printed in the worker's log."""
+    from agbr_rerun.batch import DaskBackend
+
+    src = tmp_path / "in"
+    src.mkdir()
+    (src / REAL_C3D.name).symlink_to(REAL_C3D)
+    with (
+        DaskBackend(distributed.Client(cluster.scheduler_address, set_as_default=False)) as backend,
+        pytest.warns(UserWarning, match="POINT:UNITS is empty") as caught,
+    ):
+        report = convert_files([src], tmp_path / "out", backend=backend)
+    assert len(report.converted) == 1
+    [warned] = [w for w in caught if "POINT:UNITS" in str(w.message)]
+    assert str(warned.message) == f"{src / REAL_C3D.name}: POINT:UNITS is empty; reading the positions as mm"
+    assert Path(warned.filename).parts[-2:] == ("readers", "__init__.py")
