@@ -22,7 +22,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -240,74 +240,53 @@ def experiment_recordings(
     return _RECORDINGS[key]
 
 
-def _fit_on(
-    recordings_dir: str,
-    experiment: str,
-    body: Mapping[str, Any] | None,
-    family: str,
-    variant: Variant,
-    quick: bool,
-    n_components: int | None,
-    random_state: int | None,
-    files: Sequence[str],
-) -> tuple[dict[str, Recording], MotilityPipeline]:
-    """The recordings of `experiment` (read once by this process) and `variant` of `family` fitted on the
-    trials `files` (random_state None: the variant's own)."""
-    recs = experiment_recordings(recordings_dir, experiment, body)
-    p = _make(family, variant, quick, n_components, random_state=random_state)
-    return recs, p.fit(None, kins=[recs[f].kin for f in files])
+@dataclass(frozen=True)
+class Fit:
+    """What one batch task fits: `variant` of `family` (`random_state` None: the variant's own) on trials
+    of `experiment`, which the task reads from `recordings_dir` itself (`body`: a real experiment's marker
+    rules), with the run's `quick` and `n_components`. The run makes one with the family unset and each
+    task's from it (`of`)."""
+
+    recordings_dir: str
+    experiment: str
+    body: Mapping[str, Any] | None
+    quick: bool
+    n_components: int | None
+    family: str = ""
+    variant: Variant | None = None
+    random_state: int | None = None
+
+    def of(self, family: str, variant: Variant, random_state: int | None = None) -> Fit:
+        return replace(self, family=family, variant=variant, random_state=random_state)
+
+    def on(self, files: Sequence[str]) -> tuple[dict[str, Recording], MotilityPipeline]:
+        """The recordings of the experiment (read once by this process) and the pipeline fitted on the
+        trials `files`."""
+        recs = experiment_recordings(self.recordings_dir, self.experiment, self.body)
+        p = _make(self.family, self.variant, self.quick, self.n_components, random_state=self.random_state)
+        return recs, p.fit(None, kins=[recs[f].kin for f in files])
 
 
-def validation_task(
-    recordings_dir: str,
-    experiment: str,
-    body: Mapping[str, Any] | None,
-    family: str,
-    variant: Variant,
-    quick: bool,
-    n_components: int | None,
-    random_state: int | None,
-    fit_files: Sequence[str],
-    val_files: Sequence[str],
-) -> float:
-    """One selection task: `variant` of `family` with `random_state` fitted on the training trials
-    `fit_files` of `experiment` and its per-stride loss on `val_files` (trials read by this process)."""
-    recs, p = _fit_on(recordings_dir, experiment, body, family, variant, quick, n_components, random_state, fit_files)
+def validation_task(fit: Fit, fit_files: Sequence[str], val_files: Sequence[str]) -> float:
+    """One selection task: `fit` on the training trials `fit_files` and its per-stride loss on
+    `val_files`."""
+    recs, p = fit.on(fit_files)
     return float(_evaluate(p, [recs[f] for f in val_files])[0]["loss"])
 
 
-def seed_task(
-    recordings_dir: str,
-    experiment: str,
-    body: Mapping[str, Any] | None,
-    family: str,
-    variant: Variant,
-    quick: bool,
-    n_components: int | None,
-    random_state: int,
-    train_files: Sequence[str],
-    test_files: Mapping[str, Sequence[str]],
-) -> dict[str, float]:
-    """One `seeds` task: `variant` refitted with `random_state` on the training trials, and its loss on
-    each test set {test set: loss}."""
-    recs, p = _fit_on(recordings_dir, experiment, body, family, variant, quick, n_components, random_state, train_files)
+def seed_task(fit: Fit, train_files: Sequence[str], test_files: Mapping[str, Sequence[str]]) -> dict[str, float]:
+    """One `seeds` task: `fit` (the chosen variant with another random_state) on the training trials, and
+    its loss on each test set {test set: loss}."""
+    recs, p = fit.on(train_files)
     return {ts: float(_evaluate(p, [recs[f] for f in files])[0]["loss"]) for ts, files in test_files.items()}
 
 
 def held_out_task(
-    recordings_dir: str,
-    experiment: str,
-    body: Mapping[str, Any] | None,
-    family: str,
-    variant: Variant,
-    quick: bool,
-    n_components: int | None,
-    fit_files: Sequence[str],
-    val_files: Sequence[str],
+    fit: Fit, fit_files: Sequence[str], val_files: Sequence[str]
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
-    """One held-out fold: `variant` fitted on `fit_files` and its stride displacements on `val_files`,
-    (predicted (S, 3), their covariance (S, 3, 3) or None, true (S, 3))."""
-    recs, p = _fit_on(recordings_dir, experiment, body, family, variant, quick, n_components, None, fit_files)
+    """One held-out fold: `fit` on `fit_files` and its stride displacements on `val_files`, (predicted
+    (S, 3), their covariance (S, 3, 3) or None, true (S, 3))."""
+    recs, p = fit.on(fit_files)
     preds = [p.predict_trial(feats=p.features_from(recs[f].kin)) for f in val_files]
     covs = [q.disp_cov for q in preds]
     return (
@@ -461,11 +440,9 @@ def run_experiments(
         for ts, trecs in tests.items():
             result.test_sets[(exp, ts)] = [TrialResult(r.entry, r.truth_v_body) for r in trecs]
         folds = _folds(train)
-        task_args = (where, exp, dict(body) if body else None)
+        run = Fit(where, exp, dict(body) if body else None, quick, n_components)
         scores = (
-            _selection_scores(
-                models, table, proto, replaced, quick, n_components, folds, select_seeds, task_args, backend, exp, say
-            )
+            _selection_scores(models, table, proto, replaced, folds, select_seeds, run, backend, exp, say)
             if select
             else {}
         )
@@ -473,7 +450,7 @@ def run_experiments(
         used = {m: _choose(exp, m, table, proto, replaced, select, quick, scores, es) for m in models}
         scales: dict[str, np.ndarray] = {}
         if held_out and len(train) > 1:
-            es["held_out"], scales = _held_out(train, models, used, task_args, quick, n_components, backend, exp, say)
+            es["held_out"], scales = _held_out(train, models, used, run, backend, exp, say)
         for model in models:
             family = model.partition(":")[0]
             variant = used[model]
@@ -507,10 +484,7 @@ def run_experiments(
             es["chosen"][model]["seconds"] = round(time.perf_counter() - t1, 2)
         if reseed:
             test_files = {ts: [r.name for r in trecs] for ts, trecs in tests.items()}
-            jobs = [
-                (*task_args, m.partition(":")[0], v, quick, n_components, rs, [r.name for r in train], test_files)
-                for m, v, rs in reseed
-            ]
+            jobs = [(run.of(m.partition(":")[0], v, rs), [r.name for r in train], test_files) for m, v, rs in reseed]
             extra = run_tasks(backend, seed_task, jobs, f"{exp} seeds")
             for model in dict.fromkeys(m for m, _, _ in reseed):
                 mine_ = [loss for (m, _, _), loss in zip(reseed, extra) if m == model]
@@ -540,14 +514,14 @@ def run_experiments(
     return result
 
 
-def _held_out(train, models, used, task_args, quick, n_components, backend, exp, say):
+def _held_out(train, models, used, run: Fit, backend, exp, say):
     """Each training trial predicted by each model's variant fitted on the other training trials
     (`held_out_task`): ({model: row with loss, n_strides, `raw_coverage_*` (as propagated), `coverage_*`
     (cross-fitted: each trial's intervals scaled by the scale fitted on the others) and `disp_cov_scale`},
     {model: scale (3,) fitted on every held-out stride})."""
     names = [r.name for r in train]
     jobs = [
-        (*task_args, m.partition(":")[0], used[m], quick, n_components, names[:i] + names[i + 1 :], [name])
+        (run.of(m.partition(":")[0], used[m]), names[:i] + names[i + 1 :], [name])
         for m in models
         for i, name in enumerate(names)
     ]
@@ -587,11 +561,9 @@ def _selection_scores(
     table: Mapping[str, list[Variant]],
     proto: Protocol,
     replaced: set[str],
-    quick: bool,
-    n_components: int | None,
     folds,
     select_seeds: int,
-    task_args: tuple,
+    run: Fit,
     backend,
     exp: str,
     say,
@@ -605,12 +577,13 @@ def _selection_scores(
     jobs: list[tuple] = []
     for model in models:
         family = model.partition(":")[0]
-        for v in _candidates(model, table, quick, proto, replaced):  # a single candidate is scored too, for the record
+        # a single candidate is scored too, for the record
+        for v in _candidates(model, table, run.quick, proto, replaced):
             r0 = int(v.params.get("random_state", 0) or 0)
             states = [r0 + k for k in range(select_seeds)] if family in MIXTURES else [None]
             plan.append((model, v.label, len(jobs)))
             jobs += [
-                (*task_args, family, v, quick, n_components, rs, [r.name for r in fit], [r.name for r in val])
+                (run.of(family, v, rs), [r.name for r in fit], [r.name for r in val])
                 for rs in states
                 for fit, val in folds
             ]
