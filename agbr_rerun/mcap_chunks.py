@@ -130,12 +130,12 @@ def compact(rows: np.ndarray, lengths: np.ndarray, out: np.ndarray | None = None
         out[...] = rows.reshape(-1)
         return out
     cuts = np.flatnonzero(np.diff(lengths)) + 1
-    starts = np.concatenate([[0], cuts]).tolist()
-    stops = np.concatenate([cuts, [n]]).tolist()
-    first = (ends - lengths).tolist()
-    for a, b in zip(starts, stops):
-        w = int(lengths[a])
-        out[first[a] : first[a] + (b - a) * w].reshape(b - a, w)[...] = rows[a:b, :w]
+    starts = np.concatenate([[0], cuts])
+    # Python ints for the loop (no NumPy scalar per run: this loop holds the GIL)
+    firsts, widths = (ends - lengths)[starts].tolist(), lengths[starts].tolist()
+    starts, stops = starts.tolist(), [*cuts.tolist(), n]
+    for a, b, first, w in zip(starts, stops, firsts, widths):
+        out[first : first + (b - a) * w].reshape(b - a, w)[...] = rows[a:b, :w]
     return out
 
 

@@ -76,42 +76,57 @@ def _varint_lengths(values: np.ndarray) -> np.ndarray:
     return np.searchsorted(_VARINT_LIMITS, values.astype(np.uint64), side="right") + 1
 
 
-def _varints(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Protobuf varints of non-negative ints → (T, 10) uint8 bytes (zero past each length) and (T,) lengths."""
+def _varint_bytes(values: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+    """Protobuf varints of non-negative ints by byte position → ([byte j of every value, (T,) uint8, for j
+    up to the longest], (T,) lengths); a value's bytes past its length are 0."""
     v = values.astype(np.uint64)
-    out = np.zeros((v.size, 10), np.uint8)
-    length = _varint_lengths(v)
-    for k in range(int(length.max()) if v.size else 0):
+    length = np.ones(v.size, np.int64)
+    columns = []
+    while True:
         rest = v >> np.uint64(7)
-        out[:, k] = (v & np.uint64(0x7F)).astype(np.uint8) | ((rest > 0).astype(np.uint8) << 7)
+        more = rest > 0
+        columns.append((v & np.uint64(0x7F)).astype(np.uint8) | (more.astype(np.uint8) << 7))
+        if not more.any():
+            return columns, length
+        length += more
         v = rest
-    return out, length
 
 
 def _varint(n: int) -> bytes:
-    data, length = _varints(np.array([n]))
-    return data[0, : length[0]].tobytes()
+    return bytes(int(column[0]) for column in _varint_bytes(np.array([n]))[0])
+
+
+def _seconds_nanos(ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(seconds, nanoseconds) of int64 ns; the nanoseconds by subtraction (int64 `%` is several times slower)."""
+    sec = ns // 1_000_000_000
+    return sec, ns - sec * 1_000_000_000
 
 
 def _timestamp_lengths(ns: np.ndarray) -> np.ndarray:
     """Bytes of each frame's `timestamp` field (what `_timestamp_fields` writes)."""
-    return 4 + _varint_lengths(ns // 1_000_000_000) + _varint_lengths(ns % 1_000_000_000)
+    sec, nano = _seconds_nanos(ns)
+    return 4 + _varint_lengths(sec) + _varint_lengths(nano)
 
 
-def _timestamp_fields(ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _timestamp_fields(ns: np.ndarray, out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Serialized `timestamp` field (1: google.protobuf.Timestamp) per frame → ((T, 24) bytes, (T,) lengths):
-    tag, length, then seconds (tag 1) and nanos (tag 2), both always written."""
+    tag, length, then seconds (tag 1) and nanos (tag 2), both always written. Written into `out` when given
+    ((T, 24) uint8, e.g. the tail of message rows; its bytes past each field are left as they are), else
+    into zeros. Column by column: every store is one pass over the frames."""
     n = ns.size
-    sec, sec_len = _varints(ns // 1_000_000_000)
-    nano, nano_len = _varints(ns % 1_000_000_000)
-    buf = np.zeros((n, 24), np.uint8)
+    sec, nano = _seconds_nanos(ns)
+    sec_bytes, sec_len = _varint_bytes(sec)
+    nano_bytes, nano_len = _varint_bytes(nano)
+    buf = np.zeros((n, 24), np.uint8) if out is None else out
     buf[:, 0], buf[:, 1], buf[:, 2] = 0x0A, 2 + sec_len + nano_len, 0x08  # body < 128 bytes: 1 length byte
     lo, hi = (int(sec_len.min()), int(sec_len.max())) if n else (1, 0)
     for length in range(lo, hi + 1):  # the seconds' length changes every 2^(7k) s: one group or two
-        rows = slice(None) if lo == hi else sec_len == length
-        buf[rows, 3 : 3 + length] = sec[rows, :length]
+        rows = slice(None) if lo == hi else np.flatnonzero(sec_len == length)
+        for j in range(length):
+            buf[rows, 3 + j] = sec_bytes[j][rows]
         buf[rows, 3 + length] = 0x10
-        buf[rows, 4 + length : 14 + length] = nano[rows]  # zero past the nanos' own length
+        for j, column in enumerate(nano_bytes):
+            buf[rows, 4 + length + j] = column[rows]
     return buf, 4 + sec_len + nano_len
 
 
@@ -123,7 +138,7 @@ def _stamped(
 
     def fill(a: int, b: int, out: np.ndarray) -> None:
         fixed(a, b, out[:, :width])
-        out[:, width:] = _timestamp_fields(ns[a:b])[0]
+        _timestamp_fields(ns[a:b], out=out[:, width:])
 
     return MessageBlock(ns, sequence, width + _timestamp_lengths(ns), width + 24, fill)
 
