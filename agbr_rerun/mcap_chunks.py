@@ -18,7 +18,7 @@ from __future__ import annotations
 import functools
 import struct
 from collections.abc import Callable
-from concurrent.futures import Future
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import IO
 
@@ -98,11 +98,11 @@ def _message_records(channel_id: int, block, log, pub, sizes, s: int, e: int, ou
     return compact(rows.view(np.uint8).reshape(e - s, width), sizes[s:e], out).size
 
 
-def _build_chunk(pieces: list, size: int, compression: str) -> tuple[bytes, int]:
-    """A chunk's records (bytes, or the callables `_append` left to write them into a slice) → `_compress`
-    of the `size` bytes they make, assembled in one buffer."""
+def _assemble(pieces: list, size: int) -> bytes | memoryview:
+    """A chunk's records (bytes, or the callables `_append` left to write them into a slice) → the `size`
+    bytes they make, in one buffer."""
     if len(pieces) == 1 and not callable(pieces[0]):
-        return _compress(pieces[0], compression)
+        return pieces[0]
     buf = np.empty(size, np.uint8)
     at = 0
     for piece in pieces:
@@ -111,7 +111,7 @@ def _build_chunk(pieces: list, size: int, compression: str) -> tuple[bytes, int]
         else:
             buf[at : at + len(piece)] = np.frombuffer(piece, np.uint8)
             at += len(piece)
-    return _compress(buf.data, compression)
+    return buf.data
 
 
 def compact(rows: np.ndarray, lengths: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
@@ -196,7 +196,8 @@ class ChunkedWriter:
         self._compression = _COMPRESSIONS[compression]
         self._chunk_size = chunk_size
         self._chunk = _Chunk()
-        self._pending: list[tuple[Future, tuple[int, int, int, dict[int, list[np.ndarray]]]]] = []
+        self._pending: list[Future] = []  # chunks being compressed and written, in order
+        self._writer: ThreadPoolExecutor | None = None  # the thread writing chunks, with a budget over 1
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
         self._chunk_indexes: list[ChunkIndex] = []
@@ -323,56 +324,83 @@ class ChunkedWriter:
         chunk = self._chunk
         if chunk.n_messages == 0:
             return
-        future = threads.submit(_build_chunk, chunk.pieces, chunk.count, self._compression)
-        self._pending.append((future, (chunk.count, chunk.start_time, chunk.end_time, chunk.index)))
+        # The records are built here, compressed on the shared threads and written on a thread of their own,
+        # in order. Building is many short NumPy calls: two threads doing it at once hand the GIL back and
+        # forth and are slower than one. Writing copies the chunk into the page cache (~5 ms per 4 MiB).
+        compressed = threads.submit(_compress, _assemble(chunk.pieces, chunk.count), self._compression)
+        meta = (chunk.count, chunk.start_time, chunk.end_time, chunk.index)
+        if threads.count() > 1 and self._writer is None:
+            self._writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="agbr-mcap-write")
+        if self._writer is None:
+            self._pending.append(threads.submit(self._write_chunk, compressed, meta))
+        else:
+            self._pending.append(self._writer.submit(self._write_chunk, compressed, meta))
         self._chunk = _Chunk()
         self._n_chunks += 1
         self._drain(threads.count())  # at most one chunk per thread in flight (more thrash the caches)
 
     def _drain(self, keep: int) -> None:
-        """Write finished chunks in order until at most `keep` are still pending."""
-        while len(self._pending) > keep:
-            future, (size, start, end, index) = self._pending.pop(0)
-            compressed, crc = future.result()
-            offset = self._stream.tell()
-            name = self._compression.encode()
-            head = struct.pack(
-                f"<BQQQQII{len(name)}sQ",
-                Opcode.CHUNK,
-                8 + 8 + 8 + 4 + 4 + len(name) + 8 + len(compressed),
-                start,
-                end,
-                size,
-                crc,
-                len(name),
-                name,
-                len(compressed),
+        """Wait until at most `keep` chunks are not yet written; with none left, stop the writing thread
+        (the stream is this thread's again). A compression's or a write's error stops it too, then is
+        raised."""
+        try:
+            while len(self._pending) > keep:
+                self._pending.pop(0).result()
+        except BaseException:
+            self._pending.clear()
+            self._stop_writing()
+            raise
+        if not self._pending:
+            self._stop_writing()
+
+    def _stop_writing(self) -> None:
+        if self._writer is not None:
+            self._writer.shutdown(wait=True, cancel_futures=True)
+            self._writer = None
+
+    def _write_chunk(self, compressed: Future, meta: tuple[int, int, int, dict[int, list[np.ndarray]]]) -> None:
+        """The chunk record of one compressed chunk and its message indexes, written at the stream's end."""
+        size, start, end, index = meta
+        data, crc = compressed.result()
+        offset = self._stream.tell()
+        name = self._compression.encode()
+        head = struct.pack(
+            f"<BQQQQII{len(name)}sQ",
+            Opcode.CHUNK,
+            8 + 8 + 8 + 4 + 4 + len(name) + 8 + len(data),
+            start,
+            end,
+            size,
+            crc,
+            len(name),
+            name,
+            len(data),
+        )
+        self._stream.write(head)
+        self._stream.write(data)
+        chunk_length = len(head) + len(data)
+        offsets, parts, at = {}, [], offset + chunk_length
+        for channel_id, entries in index.items():
+            body = np.concatenate(entries).tobytes()
+            parts.append(struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 6 + len(body), channel_id, len(body)) + body)
+            offsets[channel_id] = at
+            at += len(parts[-1])
+        for part in parts:
+            self._stream.write(part)
+        self._start_writeback()
+        self._chunk_indexes.append(
+            ChunkIndex(
+                message_start_time=start,
+                message_end_time=end,
+                chunk_start_offset=offset,
+                chunk_length=chunk_length,
+                message_index_offsets=offsets,
+                message_index_length=at - offset - chunk_length,
+                compression=self._compression,
+                compressed_size=len(data),
+                uncompressed_size=size,
             )
-            self._stream.write(head)
-            self._stream.write(compressed)
-            chunk_length = len(head) + len(compressed)
-            offsets, parts, at = {}, [], offset + chunk_length
-            for channel_id, entries in index.items():
-                body = np.concatenate(entries).tobytes()
-                parts.append(struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 6 + len(body), channel_id, len(body)) + body)
-                offsets[channel_id] = at
-                at += len(parts[-1])
-            for part in parts:
-                self._stream.write(part)
-            self._start_writeback()
-            self._chunk_indexes.append(
-                ChunkIndex(
-                    message_start_time=start,
-                    message_end_time=end,
-                    chunk_start_offset=offset,
-                    chunk_length=chunk_length,
-                    message_index_offsets=offsets,
-                    message_index_length=at - offset - chunk_length,
-                    compression=self._compression,
-                    compressed_size=len(compressed),
-                    uncompressed_size=size,
-                )
-            )
+        )
 
     def _start_writeback(self) -> None:
         """Have the OS write the chunks written so far to the disk while the next are built (`WriteBack`),

@@ -646,3 +646,35 @@ def test_real_conversion_passes_the_official_readers_crc_checks_and_rerun_conver
         env=child_env(),
     )
     assert conv.returncode == 0 and rrd.stat().st_size > 0, conv.stderr
+
+
+@pytest.mark.parametrize("budget", [1, 2])
+def test_a_chunk_write_that_fails_raises_in_the_writer_and_leaves_no_thread(budget):
+    """Chunks are written on a thread of their own (with a budget over 1): a write's error (a full disk)
+    reaches the caller, and the thread is gone once the caller has seen it."""
+    import io
+    import threading
+
+    from agbr_rerun import threads
+    from agbr_rerun.mcap_chunks import ChunkedWriter, MessageBlock
+
+    class FullDisk(io.BytesIO):
+        def write(self, data):
+            if self.tell() + len(data) > 20_000:
+                raise OSError(28, "No space left on device")
+            return super().write(data)
+
+    n = 2000
+    rows = np.full((n, 100), 7, np.uint8)
+
+    def fill(a, b, dest):
+        dest[...] = rows[a:b]
+
+    with threads.budget(budget):
+        w = ChunkedWriter(FullDisk(), compression="none", chunk_size=4096)
+        w.start()
+        channel = w.register_channel("/a", "protobuf", 0)
+        with pytest.raises(OSError, match="No space left"):
+            w.add_messages(channel, MessageBlock(np.arange(n), np.arange(n), np.full(n, 100), 100, fill))
+            w.finish()
+    assert not [t for t in threading.enumerate() if t.name.startswith("agbr-mcap-write")]
