@@ -547,10 +547,9 @@ def gather(data: np.ndarray, starts: np.ndarray, width: int, out: np.ndarray | N
         if stride <= 0:
             out[a:b] = data[starts[a:b, None] + np.arange(width)]
             continue
-        view = np.lib.stride_tricks.as_strided(
-            data[int(starts[a]) :], shape=(b - a, width), strides=(stride, 1), writeable=False
-        )
-        out[a:b] = view
+        # the rows as a strided view of `data` (in bounds: checked above); the constructor directly, as
+        # `as_strided` costs ~10 µs a call and a read makes thousands
+        out[a:b] = np.ndarray((b - a, width), np.uint8, data, int(starts[a]), (stride, 1))
     return out
 
 
