@@ -26,6 +26,7 @@ import logging
 import multiprocessing
 import os
 import pickle
+import sys
 import threading
 import time
 import uuid
@@ -38,7 +39,7 @@ from pathlib import Path
 from typing import Any
 
 from . import threads
-from .errors import AgbrError
+from .errors import AgbrError, warning_line
 
 #: what `pip install` needs for the Dask backend
 DASK_EXTRA = "agbr-rerun[dask]"
@@ -81,19 +82,42 @@ def _call(fn: Callable, job: tuple) -> Any:
 
 @dataclass(frozen=True)
 class _Warned:
-    """A task's result, with the warnings it raised: (message, category, file, line) each."""
+    """A task's result, with the warnings it raised: (message, category, file, line, module) each."""
 
     result: Any
-    warnings: tuple[tuple[str, type[Warning], str, int], ...]
+    warnings: tuple[tuple[str, type[Warning], str, int, str | None], ...]
 
 
-def _recording_warnings(fn: Callable, *args: Any) -> _Warned:
-    """fn(*args) in a worker process, its warnings recorded (every one: the filters of the process that
-    runs the batch decide which are shown) instead of printed to the worker's own stderr."""
+def _recording_warnings(fn: Callable, *args: Any, raising: bool = False) -> _Warned:
+    """fn(*args) in a worker process, the warnings its filters let through (the command line's -W options,
+    which spawned workers inherit; an "error" filter fails the task there, as in this process) recorded
+    instead of printed to the worker's own stderr. An exception fn raises comes back as a TaskFailure with
+    the warnings before it, unless `raising` (Dask, which re-runs a task that raised)."""
     with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        result = fn(*args)
-    return _Warned(result, tuple((str(w.message), _portable(w.category), w.filename, w.lineno) for w in caught))
+        try:
+            result = fn(*args)
+        except Exception as exc:  # noqa: BLE001 - as `_call`: the batch reports it, with its warnings
+            if raising:
+                raise
+            result = _raised(exc)
+    return _Warned(result, tuple(_recorded(w) for w in caught))
+
+
+def _recorded(w: warnings.WarningMessage) -> tuple[str, type[Warning], str, int, str | None]:
+    """(message, category, file, line, module): the module found by its file, so that the caller's module
+    filters apply to the warning as they would to one raised in the caller."""
+    return str(w.message), _portable(w.category), w.filename, w.lineno, _module_named_by(w.filename)
+
+
+def _module_named_by(filename: str) -> str | None:
+    """The name of the imported module whose source is `filename`, None if none is."""
+    for name, module in list(sys.modules.items()):
+        try:
+            if getattr(module, "__file__", None) == filename:
+                return name
+        except Exception:  # noqa: BLE001, S112 - a lazy module's __getattr__ may raise anything: not this one
+            continue
+    return None
 
 
 def _portable(category: type[Warning]) -> type[Warning]:
@@ -106,22 +130,31 @@ def _portable(category: type[Warning]) -> type[Warning]:
     return category
 
 
-#: which re-raised warnings this process has shown, as a module's `__warningregistry__` records its own: under
-#: the default filters the same warning from the same line is shown once, as if every task had run here
-_REGISTRY: dict = {}
+#: which re-raised warnings this process has shown, per source file, as each module's `__warningregistry__`
+#: records its own: under the default filters the same warning from the same line is shown once, as if every
+#: task had run here
+_REGISTRIES: dict[str, dict] = {}
 
 
 def _reraised(value: Any) -> Any:
-    """A worker's result in this process: its recorded warnings raised here, at their own source lines."""
+    """A worker's result in this process: its recorded warnings raised here, at their own source lines. A
+    warning this process's filters turn into an error fails the task (its result a TaskFailure), not the
+    batch."""
     if not isinstance(value, _Warned):
         return value
-    for message, category, filename, lineno in value.warnings:
-        warnings.warn_explicit(message, category, filename, lineno, registry=_REGISTRY)
+    for message, category, filename, lineno, module in value.warnings:
+        try:
+            warnings.warn_explicit(
+                message, category, filename, lineno, module=module, registry=_REGISTRIES.setdefault(filename, {})
+            )
+        except Warning as exc:
+            return _raised(exc)
     return value.result
 
 
 def _init_worker(environ: dict[str, str], parent: int) -> None:
     os.environ.update(environ)
+    warnings.formatwarning = warning_line  # a warning outside a task (an import) as the caller prints one
     threading.Thread(target=_exit_with_parent, args=(parent,), name="agbr-parent-watch", daemon=True).start()
 
 
@@ -310,7 +343,7 @@ class DaskBackend(Backend):
         name = fn.__name__.strip("_").replace("_", "-")
         keys = [f"agbr-{name}-{batch}-{i}" for i in range(len(jobs))]
         columns = [list(col) for col in zip(*jobs)]
-        task = functools.partial(_recording_warnings, fn)
+        task = functools.partial(_recording_warnings, fn, raising=True)
         if columns:
             futures = self.client.map(task, *columns, key=keys, pure=False, retries=self.retries)
         else:  # tasks without arguments

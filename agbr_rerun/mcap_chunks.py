@@ -189,7 +189,9 @@ class ChunkedWriter:
     statistics, summary offsets, chunk and summary CRCs, no data-section CRC; lz4 chunks framed with
     `LZ4_FRAME`) whose messages come in blocks.
 
-    compression: "lz4", "zstd" or "none"; chunk_size: a chunk is closed once its records exceed it."""
+    compression: "lz4", "zstd" or "none"; chunk_size: a chunk is closed once its records exceed it.
+    A context manager: leaving it with an error stops the thread writing chunks before the stream is closed
+    (`abort`)."""
 
     def __init__(self, stream: IO[bytes], *, compression: str = "zstd", chunk_size: int = 1024 * 1024):
         self._stream = stream
@@ -198,6 +200,7 @@ class ChunkedWriter:
         self._chunk = _Chunk()
         self._pending: list[Future] = []  # chunks being compressed and written, in order
         self._writer: ThreadPoolExecutor | None = None  # the thread writing chunks, with a budget over 1
+        self._write_failed = False  # a chunk failed to compress or write: no later chunk is written
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
         self._chunk_indexes: list[ChunkIndex] = []
@@ -211,6 +214,21 @@ class ChunkedWriter:
             self._writeback: WriteBack | None = WriteBack(stream.fileno())
         except (AttributeError, OSError):  # an in-memory stream: nothing to write back
             self._writeback = None
+
+    def __enter__(self) -> ChunkedWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:
+            self.abort()
+
+    def abort(self) -> None:
+        """Drop the chunks not yet written and stop the writing thread (after the write it is in, if any):
+        nothing touches the stream afterwards."""
+        for future in self._pending:
+            future.cancel()
+        self._pending.clear()
+        self._stop_writing()
 
     # -- records outside chunks ------------------------------------------------------------------------
     def _write_record(self, record) -> tuple[int, int]:
@@ -302,8 +320,7 @@ class ChunkedWriter:
 
     def _append(self, channel_id, block, log, pub, sizes, a: int, b: int) -> None:
         """Messages a..b of `block` into the current chunk (in row batches of ~_BATCH_BYTES). Their index
-        entries and sizes are computed here; their bytes are built with the chunk's compression, on a
-        worker thread (`_finalize`)."""
+        entries and sizes are computed here; their bytes are built when the chunk is closed (`_finalize`)."""
         chunk = self._chunk
         step = max(1, _BATCH_BYTES // (MESSAGE_HEAD + block.width))
         if chunk.n_messages == 0:
@@ -359,9 +376,19 @@ class ChunkedWriter:
             self._writer = None
 
     def _write_chunk(self, compressed: Future, meta: tuple[int, int, int, dict[int, list[np.ndarray]]]) -> None:
-        """The chunk record of one compressed chunk and its message indexes, written at the stream's end."""
+        """The chunk record of one compressed chunk and its message indexes, written at the stream's end;
+        nothing once an earlier chunk failed (its error is the one the writer raises)."""
+        if self._write_failed:
+            return
+        try:
+            self._write_chunk_record(compressed.result(), meta)
+        except BaseException:
+            self._write_failed = True
+            raise
+
+    def _write_chunk_record(self, compressed: tuple[bytes, int], meta) -> None:
         size, start, end, index = meta
-        data, crc = compressed.result()
+        data, crc = compressed
         offset = self._stream.tell()
         name = self._compression.encode()
         head = struct.pack(

@@ -328,8 +328,7 @@ def write_mcap(
             }
         )
     meta |= {str(k): _jsonable(v) for k, v in (extra_metadata or {}).items()}
-    with atomic_open(path, "wb") as fh:
-        writer = ChunkedWriter(fh, compression=compression, chunk_size=CHUNK_SIZE)
+    with atomic_open(path, "wb") as fh, ChunkedWriter(fh, compression=compression, chunk_size=CHUNK_SIZE) as writer:
         writer.start(profile="", library="agbr-rerun")
         schema = writer.register_schema(
             "foxglove.PointCloud", "protobuf", build_file_descriptor_set(PointCloud).SerializeToString()

@@ -15,7 +15,7 @@ from _env import CONSOLE_ENV, child_env
 from _mocap_fixtures import make_trial
 from _worker_kill import worker_kill_path
 
-from agbr_rerun.batch import LocalPool, _portable
+from agbr_rerun.batch import LocalPool, TaskFailure, _portable
 from agbr_rerun.convert import convert_files
 from agbr_rerun.readers import write_qualisys_3d
 
@@ -169,3 +169,33 @@ def test_a_warning_category_that_cannot_travel_becomes_a_user_warning():
 
     assert _portable(Local) is UserWarning and _portable(RuntimeWarning) is RuntimeWarning
     assert _portable(pytest.PytestWarning) is pytest.PytestWarning
+
+
+def _warn_then_fail(text: str) -> None:
+    warnings.warn(text, RuntimeWarning, stacklevel=1)
+    raise ValueError(f"failed after {text}")
+
+
+def test_a_task_that_warns_then_raises_fails_alone_and_its_warning_still_arrives():
+    with LocalPool(2) as pool, pytest.warns(RuntimeWarning) as caught:
+        results = [r for _, r in pool.map_unordered(_warn_then_fail, [(f"task {i}",) for i in range(6)])]
+    assert all(isinstance(r, TaskFailure) and r.reason.startswith("ValueError: failed after task") for r in results)
+    assert sorted(str(w.message) for w in caught) == [f"task {i}" for i in range(6)]
+
+
+def test_warnings_the_caller_makes_errors_fail_their_tasks_not_the_batch():
+    with LocalPool(2) as pool, warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        results = [r for _, r in pool.map_unordered(_warn_and_tell_pid, [(f"task {i}",) for i in range(8)])]
+    assert len(results) == 8  # every task reported: none lost with the rest of the batch
+    assert sorted(r.reason for r in results if isinstance(r, TaskFailure)) == sorted(
+        f"RuntimeWarning: task {i}" for i in range(8)
+    )
+
+
+def test_the_callers_module_filters_apply_to_a_workers_warnings():
+    with LocalPool(2) as pool, warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        warnings.filterwarnings("ignore", module=__name__)
+        pids = [pid for _, pid in pool.map_unordered(_warn_and_tell_pid, [(f"task {i}",) for i in range(8)])]
+    assert len(set(pids)) == 2 and not [w for w in caught if str(w.message).startswith("task ")]

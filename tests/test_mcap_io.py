@@ -678,3 +678,68 @@ def test_a_chunk_write_that_fails_raises_in_the_writer_and_leaves_no_thread(budg
             w.add_messages(channel, MessageBlock(np.arange(n), np.arange(n), np.full(n, 100), 100, fill))
             w.finish()
     assert not [t for t in threading.enumerate() if t.name.startswith("agbr-mcap-write")]
+
+
+def _chunk_records(data: bytes) -> int:
+    """How many chunk records an MCAP byte string holds, walking its records from the header."""
+    from mcap.opcode import Opcode
+
+    at, chunks = 8, 0
+    while at + 9 <= len(data):
+        opcode, length = data[at], int.from_bytes(data[at + 1 : at + 9], "little")
+        chunks += opcode == Opcode.CHUNK
+        at += 9 + length
+    return chunks
+
+
+@pytest.mark.parametrize("budget", [1, 2])
+def test_no_chunk_is_written_after_one_that_failed_to_compress(budget, monkeypatch):
+    import io
+
+    from agbr_rerun import mcap_chunks, threads
+    from agbr_rerun.mcap_chunks import ChunkedWriter, MessageBlock
+
+    calls = []
+    real = mcap_chunks._compress
+
+    def second_fails(data, compression):
+        calls.append(len(calls))
+        if len(calls) == 2:
+            raise MemoryError("compressing chunk 2")
+        return real(data, compression)
+
+    monkeypatch.setattr(mcap_chunks, "_compress", second_fails)
+    n = 2000
+    stream = io.BytesIO()
+    with (
+        threads.budget(budget),
+        pytest.raises(MemoryError, match="chunk 2"),
+        ChunkedWriter(stream, compression="none", chunk_size=4096) as w,
+    ):
+        w.start()
+        channel = w.register_channel("/a", "protobuf", 0)
+        w.add_messages(channel, MessageBlock(np.arange(n), np.arange(n), np.full(n, 100), 100, lambda a, b, d: None))
+        w.finish()
+    assert len(calls) >= 3 and _chunk_records(stream.getvalue()) == 1  # chunk 1 only: none after the failure
+
+
+def test_leaving_the_writer_with_an_error_stops_its_writing_before_the_stream_closes():
+    import io
+    import threading
+
+    from agbr_rerun import threads
+    from agbr_rerun.mcap_chunks import ChunkedWriter, MessageBlock
+
+    n = 20_000
+    stream = io.BytesIO()
+    with threads.budget(2), pytest.raises(RuntimeError, match="the caller's own error"):
+        with ChunkedWriter(stream, compression="lz4", chunk_size=4096) as w:
+            w.start()
+            channel = w.register_channel("/a", "protobuf", 0)
+            block = MessageBlock(np.arange(n), np.arange(n), np.full(n, 100), 100, lambda a, b, d: None)
+            w.add_messages(channel, block)
+            raise RuntimeError("the caller's own error")
+    size = len(stream.getvalue())
+    assert not [t for t in threading.enumerate() if t.name.startswith("agbr-mcap-write")]
+    stream.close()  # as atomic_open does next: no write may follow
+    assert size > 0
