@@ -88,25 +88,42 @@ class _Warned:
     warnings: tuple[tuple[str, type[Warning], str, int, str | None], ...]
 
 
+#: the warnings of the task running on this thread of a worker (a list), while one is being recorded
+_task_warnings = threading.local()
+_show_lock = threading.Lock()
+_shown_before: Callable | None = None  # `warnings.showwarning` as it was before `_record_or_show`
+
+
+def _record_or_show(message, category, filename, lineno, file=None, line=None) -> None:
+    """`warnings.showwarning` in a worker process: a warning raised on a thread running a task goes to that
+    task's record (tasks on other threads of the worker keep theirs), any other is shown as before."""
+    records = getattr(_task_warnings, "records", None)
+    if records is None:
+        _shown_before(message, category, filename, lineno, file, line)
+    else:
+        records.append((str(message), _portable(category), filename, lineno, _module_named_by(filename)))
+
+
 def _recording_warnings(fn: Callable, *args: Any, raising: bool = False) -> _Warned:
     """fn(*args) in a worker process, the warnings its filters let through (the command line's -W options,
     which spawned workers inherit; an "error" filter fails the task there, as in this process) recorded
-    instead of printed to the worker's own stderr. An exception fn raises comes back as a TaskFailure with
-    the warnings before it, unless `raising` (Dask, which re-runs a task that raised)."""
-    with warnings.catch_warnings(record=True) as caught:
-        try:
-            result = fn(*args)
-        except Exception as exc:  # noqa: BLE001 - as `_call`: the batch reports it, with its warnings
-            if raising:
-                raise
-            result = _raised(exc)
-    return _Warned(result, tuple(_recorded(w) for w in caught))
-
-
-def _recorded(w: warnings.WarningMessage) -> tuple[str, type[Warning], str, int, str | None]:
-    """(message, category, file, line, module): the module found by its file, so that the caller's module
-    filters apply to the warning as they would to one raised in the caller."""
-    return str(w.message), _portable(w.category), w.filename, w.lineno, _module_named_by(w.filename)
+    instead of printed to the worker's own stderr: those raised on the thread running it, not on threads it
+    starts. An exception fn raises comes back as a TaskFailure with the warnings before it, unless
+    `raising` (Dask, which re-runs a task that raised)."""
+    global _shown_before
+    with _show_lock:  # once per process (again if someone put theirs in its place); never around itself
+        if warnings.showwarning is not _record_or_show:
+            _shown_before, warnings.showwarning = warnings.showwarning, _record_or_show
+    _task_warnings.records = records = []
+    try:
+        result = fn(*args)
+    except Exception as exc:  # noqa: BLE001 - as `_call`: the batch reports it, with its warnings
+        if raising:
+            raise
+        result = _raised(exc)
+    finally:
+        _task_warnings.records = None
+    return _Warned(result, tuple(records))
 
 
 def _module_named_by(filename: str) -> str | None:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 import warnings
 from pathlib import Path
 
@@ -199,3 +200,29 @@ def test_the_callers_module_filters_apply_to_a_workers_warnings():
         warnings.filterwarnings("ignore", module=__name__)
         pids = [pid for _, pid in pool.map_unordered(_warn_and_tell_pid, [(f"task {i}",) for i in range(8)])]
     assert len(set(pids)) == 2 and not [w for w in caught if str(w.message).startswith("task ")]
+
+
+def _warn_often(name: str, together) -> str:
+    together.wait()  # every task is running before any warns
+    for k in range(200):
+        warnings.warn(f"{name} {k}", UserWarning, stacklevel=1)
+        time.sleep(0)  # let the other tasks' threads in between
+    return name
+
+
+def test_tasks_on_threads_of_one_worker_each_keep_their_own_warnings():
+    """A Dask worker may run several tasks at once on its threads: each task's record holds its warnings
+    and no other's."""
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    from agbr_rerun.batch import _recording_warnings
+
+    together = threading.Barrier(4)
+    with warnings.catch_warnings():  # puts back this process's warning display afterwards
+        warnings.simplefilter("always")
+        with ThreadPoolExecutor(4) as pool:
+            done = list(pool.map(lambda name: _recording_warnings(_warn_often, name, together), "abcd"))
+    for record, name in zip(done, "abcd"):
+        assert record.result == name
+        assert [w[0] for w in record.warnings] == [f"{name} {k}" for k in range(200)]
