@@ -25,7 +25,6 @@ import importlib
 import logging
 import multiprocessing
 import os
-import pickle
 import sys
 import threading
 import time
@@ -116,11 +115,7 @@ def _recording_warnings(fn: Callable, *args: Any, raising: bool = False) -> _War
             _shown_before, warnings.showwarning = warnings.showwarning, _record_or_show
     _task_warnings.records = records = []
     try:
-        result = fn(*args)
-    except Exception as exc:  # noqa: BLE001 - as `_call`: the batch reports it, with its warnings
-        if raising:
-            raise
-        result = _raised(exc)
+        result = fn(*args) if raising else _call(fn, args)
     finally:
         _task_warnings.records = None
     return _Warned(result, tuple(records))
@@ -138,13 +133,13 @@ def _module_named_by(filename: str) -> str | None:
 
 
 def _portable(category: type[Warning]) -> type[Warning]:
-    """The category itself when it pickles (builtin or importable), else UserWarning: a warning must never
-    make its task's result fail to reach the caller."""
-    try:
-        pickle.dumps(category)
-    except (pickle.PicklingError, AttributeError, TypeError):
-        return UserWarning
-    return category
+    """The category itself when the caller can find it by its module and name (as pickle sends a class:
+    builtin or importable), else UserWarning: a warning must never make its task's result fail to reach
+    the caller."""
+    found = sys.modules.get(category.__module__)
+    for part in category.__qualname__.split("."):
+        found = getattr(found, part, None)
+    return category if found is category else UserWarning
 
 
 #: which re-raised warnings this process has shown, per source file, as each module's `__warningregistry__`
