@@ -348,10 +348,8 @@ class ChunkedWriter:
         meta = (chunk.count, chunk.start_time, chunk.end_time, chunk.index)
         if threads.count() > 1 and self._writer is None:
             self._writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="agbr-mcap-write")
-        if self._writer is None:
-            self._pending.append(threads.submit(self._write_chunk, compressed, meta))
-        else:
-            self._pending.append(self._writer.submit(self._write_chunk, compressed, meta))
+        submit = threads.submit if self._writer is None else self._writer.submit  # a budget of 1: here, now
+        self._pending.append(submit(self._write_chunk, compressed, meta))
         self._chunk = _Chunk()
         self._n_chunks += 1
         self._drain(threads.count())  # at most one chunk per thread in flight (more thrash the caches)
@@ -364,8 +362,7 @@ class ChunkedWriter:
             while len(self._pending) > keep:
                 self._pending.pop(0).result()
         except BaseException:
-            self._pending.clear()
-            self._stop_writing()
+            self.abort()
             raise
         if not self._pending:
             self._stop_writing()
