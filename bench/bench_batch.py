@@ -40,7 +40,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_memory import _write_recording  # noqa: E402
-from common import side_by_side  # noqa: E402
+from common import header_rows, side_by_side  # noqa: E402
 
 from agbr_rerun import threads  # noqa: E402
 from agbr_rerun.batch import DaskBackend, InProcess, LocalPool, _init_worker, local_cluster  # noqa: E402
@@ -73,8 +73,7 @@ def _parse(path: str) -> int:
     pool's spawned worker runs it)."""
     import polars as pl
 
-    text = Path(path).read_bytes()[:65536].split(b"\n")
-    skip = next(i for i, line in enumerate(text) if line.startswith(b"Frame\t"))
+    skip = header_rows(path)
     return pl.read_csv(path, separator="\t", skip_rows=skip, has_header=True, truncate_ragged_lines=True).height
 
 

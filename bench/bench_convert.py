@@ -17,7 +17,7 @@ import polars as pl
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import side_by_side  # noqa: E402
+from common import header_rows, side_by_side  # noqa: E402
 
 from agbr_rerun.convert import convert_one  # noqa: E402
 from agbr_rerun.mcap_io import CHUNK_SIZE, read_mcap, write_mcap  # noqa: E402
@@ -45,7 +45,7 @@ def run(quick: bool = False) -> list[dict]:
     repeats = 3 if quick else 7  # the host steals CPU in bursts: a median of 7 alternating calls a side
     with tempfile.TemporaryDirectory() as tmp:
         tsv = write_qualisys_3d(_recording(n_frames, n_markers), Path(tmp) / "large.tsv")
-        skip = next(i for i, ln in enumerate(tsv.read_bytes()[:65536].split(b"\n")) if ln.startswith(b"Frame\t"))
+        skip = header_rows(tsv)
 
         def floor():
             return pl.read_csv(tsv, separator="\t", skip_rows=skip, has_header=True)

@@ -1,11 +1,20 @@
-"""Side-by-side timing: ours and a named peer on identical inputs, alternating, median of repeats."""
+"""Side-by-side timing: ours and a named peer on identical inputs, alternating, median of repeats; and
+where a Qualisys 3D table starts, for the peers that parse one."""
 
 from __future__ import annotations
 
 import statistics
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
+
+
+def header_rows(tsv) -> int:
+    """Lines before the column-name row (`Frame`, `Time`, ...) of a Qualisys 3D TSV: `skip_rows` for
+    `polars.read_csv` of its table, the peer's work in the conversion benches."""
+    lines = Path(tsv).read_bytes()[:65536].split(b"\n")
+    return next(i for i, line in enumerate(lines) if line.startswith(b"Frame\t"))
 
 
 def median_time(fn: Callable[[], Any], repeats: int, *, warmup: bool = True) -> float:
