@@ -13,9 +13,10 @@ Both sides are warmed the same way: the pool's spawned worker and the LocalClust
 before timing. The LocalCluster's workers run without Dask's MALLOC_TRIM_THRESHOLD_ and profiler
 (`batch.local_cluster`), so they allocate as the pool's processes do.
 
-Beside the pool row (report), the machine's ceiling for it: the peer's own work, `polars.read_csv` of
-the same 50 files, run through the same pool (2 workers) against this process alone (polars' threads):
-how far two processes scale on these cores for parsing alone, in the same run.
+Beside the pool row (report), the machine's ceilings for it, in the same run: our own work with no pool
+mechanics (two processes started as the pool's are, each converting half the files as one task, this
+process idle) against the same 1 worker; and the peer's own work, `polars.read_csv` of the same 50 files,
+through the same pool (2 workers) against this process alone (polars' threads).
 
 Reported beside them: the same 2-vs-1 ratio when every call makes its own pool (what one `agbr convert
 --workers 2` pays), the start-up of a pool and of a LocalCluster, and the per-task overhead of each
@@ -77,6 +78,28 @@ def _parse(path: str) -> int:
     return pl.read_csv(path, separator="\t", skip_rows=skip, has_header=True, truncate_ragged_lines=True).height
 
 
+def _started_as_pool_workers(n: int) -> ProcessPoolExecutor:
+    """`n` spawned processes started as a 2-worker `LocalPool` starts its own: one thread each
+    (`AGBR_THREADS` and `POLARS_MAX_THREADS`), the same initializer."""
+    return ProcessPoolExecutor(
+        n,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_init_worker,
+        initargs=(threads.worker_environ(2), os.getpid()),
+    )
+
+
+def _convert_listed(files: list[str], out: str) -> None:
+    """`convert_one(force=True)` of each of `files` into the folder `out`, one after another in this process
+    (module level: each of the ceiling row's two processes runs it on its half of the batch)."""
+    from agbr_rerun.convert import convert_one
+
+    Path(out).mkdir(exist_ok=True)
+    for f in files:
+        result = convert_one(f, Path(out) / (Path(f).stem + ".mcap"), force=True)
+        assert result.status == "converted", result.reason
+
+
 def _parse_all(backend, files: list[Path], n_rows: int) -> None:
     rows = [r for _, r in backend.map_unordered(_parse, [(str(f),) for f in files])]
     assert rows == [n_rows] * len(files), rows[:3]
@@ -104,6 +127,15 @@ def run(quick: bool = False, only: tuple[str, ...] = ROWS) -> list[dict]:
         def convert(backend=None, workers: int = 1, out: str = "out"):
             _convert_all(src, Path(tmp) / out, n_files, backend, workers)
 
+        def speedup_row(name: str, ours, peer, *, target: str, peer_name: str) -> dict:
+            """A `side_by_side` row with its speedup (peer / ours), added to `rows`."""
+            row = side_by_side(
+                name, ours, peer, target=target, params=dict(params), repeats=repeats, peer_name=peer_name
+            )
+            row["params"]["speedup"] = round(1 / row["ratio"], 2)
+            rows.append(row)
+            return row
+
         t0 = time.perf_counter()
         pool = LocalPool(2, preload=["agbr_rerun.convert"])
         assert sum(1 for _ in pool.map_unordered(os.getpid, [()] * 4)) == 4  # every worker up
@@ -118,61 +150,51 @@ def run(quick: bool = False, only: tuple[str, ...] = ROWS) -> list[dict]:
         rows: list[dict] = []
         try:
             if "pool" in only:
-                row = side_by_side(
+                row = speedup_row(
                     f"batch convert {n_files} TSV → MCAP, local pool --workers 2 vs 1 (pool kept open)",
                     lambda: convert(pool, out="pool2"),
                     lambda: convert(InProcess(), out="serial"),
                     target="ratio ≤ 0.59 (≥ 1.7× faster)",
-                    params=dict(params),
-                    repeats=repeats,
                     peer_name="convert_files(workers=1)",
                 )
-                row["params"].update(
-                    {
-                        "speedup": round(1 / row["ratio"], 2),
-                        "pool_startup_s": round(pool_startup, 3),
-                        "serial_s_per_file": round(row["peer_s"] / n_files, 4),
-                    }
-                )
-                rows.append(row)
-            if "pool" in only:
+                row["params"]["pool_startup_s"] = round(pool_startup, 3)
+                row["params"]["serial_s_per_file"] = round(row["peer_s"] / n_files, 4)
                 # diagnostic: the same pool against one worker kept to one thread as each of the pool's
                 # processes is, which separates the pool's own scaling from the second core a single
                 # conversion already uses; `threads.budget(1)` alone would leave polars' own pool two threads
-                with ProcessPoolExecutor(
-                    1,
-                    mp_context=multiprocessing.get_context("spawn"),
-                    initializer=_init_worker,  # as the pool starts its workers
-                    initargs=(threads.worker_environ(2), os.getpid()),
-                ) as solo:
-
-                    def one_thread_serial():
-                        solo.submit(_convert_all, src, Path(tmp) / "serial1", n_files, InProcess()).result()
-
-                    row = side_by_side(
+                with _started_as_pool_workers(1) as solo:
+                    speedup_row(
                         f"batch convert {n_files} TSV → MCAP, local pool --workers 2 vs 1 worker kept to one thread",
                         lambda: convert(pool, out="pool2"),
-                        one_thread_serial,
+                        lambda: solo.submit(_convert_all, src, Path(tmp) / "serial1", n_files, InProcess()).result(),
                         target="report",
-                        params=dict(params),
-                        repeats=repeats,
                         peer_name="convert_files(workers=1) in a process with AGBR_THREADS=1, POLARS_MAX_THREADS=1",
                     )
-                row["params"]["speedup"] = round(1 / row["ratio"], 2)
-                rows.append(row)
-                # the ceiling: the peer's parse alone through the same pool, against this process alone
+                # the ceiling for our own work: two processes started as the pool's are, each given half the
+                # files as one task (no per-file scheduling, this process idle), against this process alone
+                names = [str(f) for f in files]
+                with _started_as_pool_workers(2) as halves:
+
+                    def two_halves():
+                        for job in [halves.submit(_convert_listed, names[k::2], f"{tmp}/half{k}") for k in (0, 1)]:
+                            job.result()
+
+                    speedup_row(
+                        f"batch convert {n_files} TSV → MCAP, two processes given half the files each vs 1 worker",
+                        two_halves,
+                        lambda: convert(InProcess(), out="serial"),
+                        target="report (the ceiling of the pool row for this work on this machine)",
+                        peer_name="convert_files(workers=1)",
+                    )
+                # the ceiling for the peer's work: its parse alone through the same pool, against this process alone
                 frames = params["frames_per_file"]
-                row = side_by_side(
+                speedup_row(
                     f"polars.read_csv of the same {n_files} files, local pool 2 workers vs this process alone",
                     lambda: _parse_all(pool, files, frames),
                     lambda: _parse_all(InProcess(), files, frames),
                     target="report (the ceiling of the pool row on this machine)",
-                    params=dict(params),
-                    repeats=repeats,
                     peer_name="polars.read_csv, one file after another in this process (polars' own threads)",
                 )
-                row["params"]["speedup"] = round(1 / row["ratio"], 2)
-                rows.append(row)
             if "dask" in only:
                 row = side_by_side(
                     f"batch convert {n_files} TSV → MCAP, Dask LocalCluster 2 workers vs local pool 2",
@@ -193,17 +215,13 @@ def run(quick: bool = False, only: tuple[str, ...] = ROWS) -> list[dict]:
                 )
                 rows.append(row)
             if "cold" in only:
-                row = side_by_side(
+                speedup_row(
                     f"batch convert {n_files} TSV → MCAP, --workers 2 vs 1, a new pool per call",
                     lambda: convert(workers=2, out="cold2"),
                     lambda: convert(InProcess(), out="serial"),
                     target="report",
-                    params=dict(params),
-                    repeats=repeats,
                     peer_name="convert_files(workers=1)",
                 )
-                row["params"].update({"speedup": round(1 / row["ratio"], 2)})
-                rows.append(row)
         finally:
             pool.close()
             dask.close()
