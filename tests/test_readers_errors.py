@@ -340,6 +340,35 @@ def test_absurd_cell_in_a_real_file_names_its_line(tmp_path, name, cell):
     assert e.line == row + 1 and ("infinite" in e.problem or "implausible" in e.problem)
 
 
+def _edited_row(name: str, edit) -> tuple[bytes, int, dict]:
+    """A real export's head with `edit(cells, sep)` applied to the cells of a data line near its end →
+    (the text, that line's number, the read options)."""
+    data, options = _real_head(name, 30)
+    lines = data.split(b"\n")
+    row = len(lines) - 10
+    sep = b"," if name.endswith(".csv") else b"\t"
+    lines[row] = sep.join(edit(lines[row].rstrip(b"\r").split(sep), sep)) + (
+        b"\r" if lines[row].endswith(b"\r") else b""
+    )
+    return b"\n".join(lines), row + 1, options
+
+
+@pytest.mark.parametrize("name", _REAL)
+def test_a_cell_missing_from_a_real_row_names_its_line(tmp_path, name):
+    # with trailing separators (the TRC, the 6D file) the short row also ends in one, like a row whose last
+    # cell is a gap: it is still one cell short, not shifted into the next marker's columns
+    data, line, options = _edited_row(name, lambda cells, sep: cells[:3] + cells[4:])
+    e = _err(tmp_path, data, name=Path(name).name, merge_6d=False, **options)
+    assert e.line == line and "cells, expected" in e.problem
+
+
+@pytest.mark.parametrize("name", _REAL)
+def test_one_real_row_with_a_separator_more_names_its_line(tmp_path, name):
+    data, line, options = _edited_row(name, lambda cells, sep: [*cells, b""])
+    e = _err(tmp_path, data, name=Path(name).name, merge_6d=False, **options)
+    assert e.line == line and "cells, expected" in e.problem
+
+
 def test_a_short_c3d_is_said_to_be_truncated(tmp_path):
     path = tmp_path / "x.c3d"
     path.write_bytes(b"\x02\x50" + bytes(510) + b"\x00")

@@ -317,21 +317,26 @@ def _check_cells(data: bytes, first_line: int, n_cols: int, path, sep: str, allo
     eff = ends - (buf[np.maximum(ends - 1, 0)] == 13) * (ends > starts)
     length = eff - starts
     n_sep = np.diff(np.searchsorted(np.flatnonzero(buf == ord(sep)), ends), prepend=0)
-    # one extra cell is fine when it is empty: the trailing separator Qualisys writes
-    trailing = (length > 0) & (buf[np.maximum(eff - 1, 0)] == ord(sep)) & (n_sep == n_cols)
-    cells = np.where(length > 0, n_sep + 1 - trailing, 0)
+    # Rows end in one separator more than their cells need (Qualisys, OpenSim's TRC) or they do not, the
+    # same in every row of a file: the convention most rows follow. In a file of trailing separators a row
+    # one cell short also ends in a separator, so deciding row by row would read it as a gap.
+    ends_in_sep = (length > 0) & (buf[np.maximum(eff - 1, 0)] == ord(sep))
+    trailing = np.count_nonzero(ends_in_sep & (n_sep == n_cols)) > np.count_nonzero(
+        (length > 0) & (n_sep == n_cols - 1)
+    )
+    cells = np.where(length > 0, n_sep + 1 - (ends_in_sep & trailing), 0)
     bad = np.flatnonzero(cells != n_cols)
     if bad.size and allow_truncated and bad[0] == cells.size - 1 and cells[-1] < n_cols:
         cut = int(starts[-1])
         while cut > 0 and data[cut - 1] in b"\r\n":
             cut -= 1
-        data, cells, trailing, bad = data[:cut], cells[:-1], trailing[:-1], bad[:0]
+        data, cells, bad = data[:cut], cells[:-1], bad[:0]
     if bad.size:
         i = int(bad[0])
         what = "an empty line" if cells[i] == 0 else f"{cells[i]} cells"
         hint = " (truncated export?)" if i == cells.size - 1 and cells[i] < n_cols else ""
         raise MocapFormatError(path, f"row has {what}, expected {n_cols}{hint}", line=first_line + i)
-    return data, cells.size, n_cols + int(trailing.any())
+    return data, cells.size, n_cols + int(trailing)
 
 
 def marker_view(flat: np.ndarray) -> np.ndarray:
