@@ -83,3 +83,23 @@ def test_bad_vicon_files_name_the_line(tmp_path, change, problem, line):
     with pytest.raises(MocapFormatError) as err:
         read_trial(path)
     assert problem in str(err.value) and err.value.line == line, str(err.value)
+
+
+def test_a_blank_line_inside_the_real_rows_is_an_error_not_the_end_of_the_trial(tmp_path):
+    lines = real_file("real/vicon_markers.csv").read_bytes().split(b"\n")
+    path = tmp_path / "blank.csv"
+    path.write_bytes(b"\n".join(lines[:105] + [b"\r"] + lines[105:]))  # a blank line 106, between frames 100 and 101
+    with pytest.raises(MocapFormatError) as err:
+        read_trial(path)
+    assert err.value.line == 106 and "blank line inside the Trajectories rows" in err.value.problem
+
+
+def test_a_block_this_reader_does_not_know_after_the_trajectories_is_skipped_with_a_warning(tmp_path):
+    trial = make_trial(n_frames=12, bodies=False)
+    text = vicon_text(trial).rstrip("\r\n") + "\r\n\r\nForce Plates,,\r\n1000,,\r\nFrame,Sub Frame,Fx\r\n1,0,2.5\r\n"
+    path = tmp_path / "more.csv"
+    path.write_text(text, newline="")
+    with pytest.warns(UserWarning, match="Force Plates skipped"):
+        back = read_trial(path)
+    assert back.n_frames == 12 and back.source["header"]["skipped_blocks"] == ["Force Plates"]
+    assert np.array_equal(np.isnan(back.markers), np.isnan(trial.markers))

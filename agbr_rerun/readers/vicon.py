@@ -4,7 +4,9 @@ A Nexus CSV is a sequence of blocks separated by blank lines, each: its name (`D
 `Trajectories`, `Joints`, `Segments`, ...), its rate (Hz), a row of `Subject:Marker` names (one per
 x,y,z triplet), `Frame,Sub Frame,X,Y,Z,...`, a units row (`,,mm,mm,mm,...`), then one row per frame.
 Only the Trajectories block is read; every other block is skipped with a warning that names it (and
-listed in `source["header"]["skipped_blocks"]`). Gaps are empty cells (an exact (0, 0, 0) triplet too).
+listed in `source["header"]["skipped_blocks"]`), a block after Trajectories whose name this reader does
+not know too. The rows end at a blank line; rows after one are an error, not a shorter trial. Gaps are
+empty cells (an exact (0, 0, 0) triplet too).
 Frame n (from 1) is at (n − 1) / rate seconds; Sub Frame must be 0 (trajectories have no sub-frames).
 """
 
@@ -34,6 +36,7 @@ from ._table import (
 BLOCKS = ("Trajectories", "Devices", "Model Outputs", "Joints", "Segments", "Events", "Global Angle")
 _BLOCK = re.compile(rb"(?m)^(" + b"|".join(b.encode() for b in BLOCKS) + rb"),*\r?$")
 _BLANK = re.compile(rb"(?m)^,*\r?$")
+_FIRST_CELL = re.compile(rb"(?m)^[ \t]*([^,\r\n]*[^,\r\n \t])")  # the first line with a non-blank first cell
 
 
 def sniff(head: bytes) -> bool:
@@ -125,8 +128,20 @@ def read_vicon(path: str | Path, *, units: str | None = None, allow_truncated: b
         raise MocapFormatError(
             path, f"the units row says {units_row[2]!r} but units={units!r} was given", line=axis_line + 1
         )
-    ends = [m.start() for m in _BLANK.finditer(raw, pos)] + [p for _n, p in blocks if p > pos] + [len(raw)]
-    end = min(ends)
+    # the rows end at a blank line; what follows is a block (one this reader does not know is skipped
+    # too), not more rows
+    block_end = min([p for _n, p in blocks if p > pos] + [len(raw)])
+    blank = _BLANK.search(raw, pos, block_end)
+    end = block_end if blank is None else blank.start()
+    after = _FIRST_CELL.search(raw, end, block_end)
+    if after is not None:
+        if after.group(1)[:1].isdigit() or after.group(1)[:1] in b"+-.":
+            raise MocapFormatError(
+                path,
+                "a blank line inside the Trajectories rows: the rows after it belong to no block",
+                line=line_at(raw, end),
+            )
+        skipped.append(after.group(1).decode("utf-8", "replace"))
     df = parse_block(raw, pos, data_line, n_cols, path, sep=",", allow_truncated=allow_truncated, end=end)
     del raw
     n = df.height
