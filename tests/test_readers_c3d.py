@@ -3,6 +3,8 @@ each quirk: units, gaps, duplicates, model outputs, events, analog channels, the
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
@@ -296,3 +298,54 @@ def test_malformed_parameter_section_is_refused_before_ezc3d(tmp_path, good):
         read_c3d(bad)
     with pytest.raises(MocapFormatError, match="missing.c3d: cannot read file"):
         read_c3d(tmp_path / "missing.c3d")
+
+
+@needs_data
+def test_a_numeric_parameter_turned_text_is_refused_before_ezc3d(tmp_path):
+    # POINT:RATE's type byte (4, float) set to -1 (text) with its 0 dimensions kept: ezc3d dies with SIGSEGV on
+    # it, so the read runs in a child process and the test sees the exit status instead of the suite dying
+    raw = bytearray(RIC.read_bytes())
+    at = raw.index(b"RATE", 512)  # the first RATE record is POINT's: name, 2-byte offset, then the type byte
+    assert raw[at + 6] == 4 and raw[at + 7] == 0
+    raw[at + 6] = 0xFF
+    bad = tmp_path / "rate_text.c3d"
+    bad.write_bytes(bytes(raw))
+    code = (
+        "import sys\nfrom agbr_rerun.errors import MocapFormatError\nfrom agbr_rerun.readers import read_c3d\n"
+        "try:\n    read_c3d(sys.argv[1])\nexcept MocapFormatError as e:\n    print(e)\n"
+    )
+    run = subprocess.run([sys.executable, "-c", code, str(bad)], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert "rate_text.c3d: malformed C3D: parameter record at byte" in run.stdout
+    assert "POINT:RATE is text (type -1) with no dimensions" in run.stdout
+
+
+def test_event_times_that_are_not_pairs_are_refused(tmp_path):
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [100.0]
+    c["parameters"]["POINT"]["LABELS"]["value"] = ["a"]
+    c["data"]["points"] = np.ones((4, 1, 3))
+    c.add_parameter("EVENT", "TIMES", [[1.0, 2.0, 3.0]])
+    odd = tmp_path / "odd_events.c3d"
+    c.write(str(odd))
+    with pytest.raises(
+        MocapFormatError, match=r"odd_events.c3d: EVENT:TIMES holds 3 numbers, not \(minutes, seconds\)"
+    ):
+        read_c3d(odd, units="mm")
+
+
+def test_a_frame_count_that_is_not_a_number_is_refused(tmp_path):
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [100.0]
+    c["parameters"]["POINT"]["LABELS"]["value"] = ["a"]
+    c["data"]["points"] = np.ones((4, 1, 3))
+    c.add_parameter("POINT", "LONG_FRAMES", [float("nan")])
+    nan = tmp_path / "nan_frames.c3d"
+    c.write(str(nan))
+    raw = bytearray(nan.read_bytes())
+    at = raw.index(b"FRAMES", 512)  # POINT:FRAMES, int16, no dimensions: 65535 defers to POINT:LONG_FRAMES
+    assert raw[at - 2] in (6, 256 - 6) and raw[at + 8 : at + 10] == bytes([2, 0])  # name length (< 0: locked)
+    raw[at + 10 : at + 12] = b"\xff\xff"
+    nan.write_bytes(bytes(raw))
+    with pytest.raises(MocapFormatError, match="nan_frames.c3d: malformed C3D: frame count nan"):
+        read_c3d(nan, units="mm")

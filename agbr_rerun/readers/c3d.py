@@ -159,6 +159,9 @@ def _scan(path, size: int, head: bytes) -> tuple[_Layout, dict[str, tuple[int, t
             desc_at = data_at + count * abs(kind)
             if kind not in (-1, 1, 2, 4) or count < 0 or desc_at >= nxt:
                 raise MocapFormatError(path, f"{where}: parameter {name} (type {kind}) does not fit in its record")
+            if kind == -1 and ndim == 0:  # ezc3d crashes the process on one (a numeric scalar's type byte damaged)
+                full = f"{groups[gid]}:{name}" if gid in groups else name
+                raise MocapFormatError(path, f"{where}: parameter {full} is text (type -1) with no dimensions")
             records.append((gid, name, kind, struct.unpack_from(f"{ndim}B", head, body + 2), head[data_at:desc_at]))
         if desc_at >= nxt or desc_at + 1 + head[desc_at] > nxt:
             raise MocapFormatError(path, f"{where}: the description of {name} does not fit in its record")
@@ -201,6 +204,8 @@ def _scan(path, size: int, head: bytes) -> tuple[_Layout, dict[str, tuple[int, t
             frames = long_frames
         elif frames is None:
             frames = words[4] - words[3] + 1
+    if not np.isfinite(frames):
+        raise MocapFormatError(path, f"malformed C3D: frame count {frames}")
     layout = _Layout(
         first_frame=words[3],
         n_frames=int(frames),
@@ -209,7 +214,7 @@ def _scan(path, size: int, head: bytes) -> tuple[_Layout, dict[str, tuple[int, t
         data_offset=(words[8] - 1) * BLOCK,
         word=4 if scale < 0 else 2,
     )
-    if layout.n_frames < 0 or not np.isfinite(frames):
+    if layout.n_frames < 0:
         raise MocapFormatError(path, f"malformed C3D: frame count {frames}")
     if layout.data_offset < end:
         raise MocapFormatError(
@@ -256,16 +261,15 @@ def _unique(names: list[str], fallback: str) -> tuple[list[str], dict[str, str]]
     return out, renamed
 
 
-def _events(params: Any, times: np.ndarray, rate: float, header_events: dict) -> list[Event]:
+def _events(path, params: Any, times: np.ndarray, rate: float, header_events: dict) -> list[Event]:
     """EVENT group → events on the capture clock (frame 1 = 0 s, as `times`), with the nearest frame."""
     group = params.get("EVENT")
     if group is not None and "TIMES" in group:
         used = _number(group, "USED")
-        t = (
-            np.asarray(group["TIMES"]["value"], dtype=np.float64).reshape(2, -1)
-            if np.size(group["TIMES"]["value"])
-            else np.zeros((2, 0))
-        )
+        t = np.asarray(group["TIMES"]["value"], dtype=np.float64)
+        if t.size % 2:
+            raise MocapFormatError(path, f"EVENT:TIMES holds {t.size} numbers, not (minutes, seconds) pairs")
+        t = t.reshape(2, -1)
         n = t.shape[1] if used is None else min(int(used), t.shape[1])
         seconds = t[0, :n] * 60.0 + t[1, :n]
         labels, contexts = _strings(group, "LABELS"), _strings(group, "CONTEXTS")
@@ -428,7 +432,7 @@ def _trial(
         )
         if arenamed:
             renamed |= {f"analog {k}": v for k, v in arenamed.items()}
-    events = _events(params, times, rate, header.get("events", {}))
+    events = _events(path, params, times, rate, header.get("events", {}))
     info: dict[str, Any] = {
         "first_frame": layout.first_frame,
         "POINT:RATE": rate,
