@@ -70,15 +70,20 @@ def test_truncated_last_row(tmp_path, good):
     e = _err(tmp_path, cut)
     n_lines = cut.count(b"\n") + 1
     assert e.line == n_lines and "truncated" in e.problem and "expected 11" in e.problem
-    trial = read_trial(tmp_path / "bad.tsv", allow_truncated=True)
-    assert trial.n_frames == 7  # the partial row is dropped
+    with pytest.warns(UserWarning) as seen:
+        trial = read_trial(tmp_path / "bad.tsv", allow_truncated=True)
+    assert trial.n_frames == 7  # the partial row is dropped, and both facts are said
+    said = [str(w.message) for w in seen]
+    assert any(f"line {n_lines}: the last row has" in m and "dropped" in m for m in said), said
+    assert any("NO_OF_FRAMES says 8 but the file has 7 data rows" in m for m in said), said
 
 
 def test_rows_cut_at_a_line_boundary_disagree_with_no_of_frames(tmp_path, good):
     lines = _lines(good["tsv"])
     e = _err(tmp_path, b"\r\n".join(lines[:-3]) + b"\r\n")
     assert "NO_OF_FRAMES says 8" in e.problem and "6 data rows" in e.problem and e.line == 2
-    assert read_trial(tmp_path / "bad.tsv", allow_truncated=True).n_frames == 6
+    with pytest.warns(UserWarning, match="bad.tsv: NO_OF_FRAMES says 8 but the file has 6 data rows"):
+        assert read_trial(tmp_path / "bad.tsv", allow_truncated=True).n_frames == 6
 
 
 @pytest.mark.parametrize(
@@ -351,6 +356,23 @@ def _edited_row(name: str, edit) -> tuple[bytes, int, dict]:
         b"\r" if lines[row].endswith(b"\r") else b""
     )
     return b"\n".join(lines), row + 1, options
+
+
+@pytest.mark.parametrize("name", [n for n in _REAL if not n.endswith((".txt", "vicon_markers.csv"))])
+def test_a_real_export_cut_mid_row_reads_with_allow_truncated_and_says_so(tmp_path, name):
+    # the formats that announce their frame count (Vicon and the Fukuchi table do not): 30 rows announced,
+    # the text cut inside row 21, so 20 whole rows remain
+    data, options = _real_head(name, 30)
+    lines = data.split(b"\n")
+    first_row = len(lines) - 1 - 30
+    kept = b"\n".join(lines[: first_row + 20]) + b"\n" + lines[first_row + 20][:9]
+    path = tmp_path / Path(name).name
+    path.write_bytes(kept)
+    with pytest.warns(UserWarning) as seen:
+        assert read_trial(path, allow_truncated=True, merge_6d=False, **options).n_frames == 20
+    said = [str(w.message) for w in seen]
+    assert any("says 30 but the file has 20 data rows" in m for m in said), said
+    assert any(f"line {first_row + 21}: the last row has" in m and "dropped" in m for m in said), said
 
 
 @pytest.mark.parametrize("name", _REAL)

@@ -15,6 +15,7 @@ import io
 import mmap
 import os
 import stat
+import warnings
 import zlib
 from collections.abc import Sequence
 from pathlib import Path
@@ -327,6 +328,11 @@ def _check_cells(data: bytes, first_line: int, n_cols: int, path, sep: str, allo
     cells = np.where(length > 0, n_sep + 1 - (ends_in_sep & trailing), 0)
     bad = np.flatnonzero(cells != n_cols)
     if bad.size and allow_truncated and bad[0] == cells.size - 1 and cells[-1] < n_cols:
+        warnings.warn(
+            f"{path}: line {first_line + cells.size - 1}: the last row has {cells[-1]} of {n_cols} cells "
+            "(truncated export?): dropped",
+            stacklevel=4,
+        )
         cut = int(starts[-1])
         while cut > 0 and data[cut - 1] in b"\r\n":
             cut -= 1
@@ -428,6 +434,18 @@ def check_values(
     raise MocapFormatError(
         path, f"{why} {what} {v:g}{' ' + unit if unit else ''} in {label(int(c))}{beyond}", line=first_line + int(r)
     )
+
+
+def check_frame_count(path, what: str, announced: int | None, n_rows: int, line: int, allow_truncated: bool) -> None:
+    """The frame count a header announces (`what`, on `line`) against the data rows read: equal, or fewer
+    with `allow_truncated` (a warning that says so); a `MocapFormatError` otherwise."""
+    if announced is None or announced == n_rows:
+        return
+    problem = f"{what} says {announced} but the file has {n_rows} data rows"
+    if n_rows < announced and allow_truncated:
+        warnings.warn(f"{path}: {problem} (truncated export?): reading those", stacklevel=3)
+        return
+    raise MocapFormatError(path, problem + (" (truncated export?)" if n_rows < announced else ""), line=line)
 
 
 def check_increasing(path, t: np.ndarray, first_line: int, what: str = "the time column") -> None:

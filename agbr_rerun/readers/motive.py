@@ -27,6 +27,7 @@ from ..errors import MocapFormatError
 from ..trial import Trial
 from ._table import (
     MAX_COORDINATE_M,
+    check_frame_count,
     check_unique,
     check_values,
     csv_cells,
@@ -208,13 +209,8 @@ def read_motive(
     del raw
     n = df.height
     total = meta.get("Total Exported Frames")
-    if total is not None and total.isdigit() and int(total) != n and not (allow_truncated and n < int(total)):
-        raise MocapFormatError(
-            path,
-            f"Total Exported Frames says {total} but the file has {n} data rows"
-            + (" (truncated export?)" if n < int(total) else ""),
-            line=1,
-        )
+    if total is not None and total.isdigit():
+        check_frame_count(path, "Total Exported Frames", int(total), n, 1, allow_truncated)
     data = take(df, range(n_cols))  # one conversion of the whole frame; columns are sliced from it
     del df
     times, _k0 = frame_times(

@@ -22,6 +22,7 @@ from ..atomic import atomic_open
 from ..errors import MocapFormatError
 from ..trial import Trial
 from ._table import (
+    check_frame_count,
     check_names,
     header_lines,
     marker_triplets,
@@ -117,8 +118,7 @@ def read_multipod_csv_gz(path: str | Path, *, allow_truncated: bool = False) -> 
         raise MocapFormatError(path, "conditions must be a JSON object", line=8)
     df = parse_block(raw, offset, 12, 3 * n_markers, path, sep=",", allow_truncated=allow_truncated)
     n = df.height
-    if n != n_frames and not (allow_truncated and n < n_frames):
-        raise MocapFormatError(path, f"n_frames says {n_frames} but the file has {n} data rows", line=4)
+    check_frame_count(path, "n_frames", n_frames, n, 4, allow_truncated)
     data = take(df, range(3 * n_markers))
     markers = marker_triplets(
         path, data, 12, lambda c: f"column {c + 1} ({names[c // 3]!r} {'xyz'[c % 3]})", scale, zero_is_gap=False

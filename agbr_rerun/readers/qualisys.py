@@ -23,6 +23,7 @@ from ..errors import MocapFormatError
 from ..trial import Event, Trial
 from ._table import (
     MAX_COORDINATE_M,
+    check_frame_count,
     check_increasing,
     check_names,
     check_values,
@@ -245,13 +246,7 @@ def _times_rate(header, where, df, lead, n_rows, path, first_line) -> tuple[np.n
 
 def _check_frames(header, where, n_rows, path, allow_truncated) -> None:
     n = _int(header, where, "NO_OF_FRAMES", path)
-    if n is not None and n != n_rows and not (allow_truncated and n_rows < n):
-        raise MocapFormatError(
-            path,
-            f"NO_OF_FRAMES says {n} but the file has {n_rows} data rows"
-            + (" (truncated export?)" if n_rows < n else ""),
-            line=where["NO_OF_FRAMES"],
-        )
+    check_frame_count(path, "NO_OF_FRAMES", n, n_rows, where.get("NO_OF_FRAMES", 1), allow_truncated)
 
 
 def _start_time(header, where, path) -> float | None:

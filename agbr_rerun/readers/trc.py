@@ -17,6 +17,7 @@ import numpy as np
 from ..errors import MocapFormatError
 from ..trial import Trial
 from ._table import (
+    check_frame_count,
     check_unique,
     frame_times,
     header_lines,
@@ -105,13 +106,7 @@ def read_trc(path: str | Path, *, units: str | None = None, allow_truncated: boo
     df = parse_block(raw, offset, line0, n_cols, path, allow_truncated=allow_truncated)
     del raw
     n = df.height
-    if n != n_frames and not (allow_truncated and n < n_frames):
-        raise MocapFormatError(
-            path,
-            f"NumFrames says {n_frames} but the file has {n} data rows"
-            + (" (truncated export?)" if n < n_frames else ""),
-            line=3,
-        )
+    check_frame_count(path, "NumFrames", n_frames, n, 3, allow_truncated)
     times, _k0 = frame_times(path, n, rate, line0, time=take(df, [1])[:, 0], frame=take(df, [0])[:, 0])
     flat = take(df, range(2, n_cols))
     label = lambda c: f"column {c + 3} ({names[c // 3]!r} {'XYZ'[c % 3]})"  # noqa: E731
