@@ -434,3 +434,17 @@ def test_unsupported_qtm_types(tmp_path, kind):
     with pytest.raises(MocapFormatError) as err:
         read_trial(path)
     assert err.value.problem == f"QTM export of type {kind} is not supported (supported: 3D, 6D)"
+
+
+def test_a_first_frame_of_gaps_in_an_export_without_frame_and_time_columns_is_a_frame(tmp_path):
+    # stand_3D.tsv has no Frame / Time columns: a row where every marker is a gap is tabs only, and it is
+    # the first frame, not a blank line ending the header
+    lines = real_file("real/stand_3D.tsv").read_bytes().split(b"\r\n")
+    assert lines[10].startswith(b"-804.935\t123.585\t-978.146\t")  # line 11, frame 1
+    lines[10] = b"\t" * 41  # 14 markers x 3 cells
+    path = tmp_path / "gap_first_3D.tsv"
+    path.write_bytes(b"\r\n".join(lines))
+    trial = read_trial(path, merge_6d=False)
+    assert trial.n_frames == 513 and np.isnan(trial.markers[0]).all()
+    assert np.allclose(trial.markers[1, 0], np.array([-804.937, 123.658, -978.293]) / 1000, rtol=0, atol=1e-12)
+    assert trial.times[1] == 1 / 256  # line 12 is frame 2, one period after frame 1 (FREQUENCY 256)

@@ -69,8 +69,8 @@ def _is_column_row(cells: list[str]) -> bool:
 
 
 def _is_header(cells: list[str], text: str) -> bool:
-    if not text.strip():
-        return True
+    if not text.strip():  # a blank line; one of empty cells is a data row (every marker a gap, no Frame/Time)
+        return "\t" not in text
     first = cells[0].strip()
     return _is_column_row(cells) or (bool(_KEY.match(first)) and first.lower() not in _NOT_KEYS)
 
