@@ -152,6 +152,22 @@ def test_multipod_bad_header(tmp_path, good):
     assert e.line == 5 and "n_markers says 5" in e.problem
 
 
+@pytest.mark.parametrize(
+    "old,new,line,problem",
+    [
+        (b"coordinates,x,y,z", b"coordinates,z,y,x", 10, "coordinates must be x,y,z (the column order), got z,y,x"),
+        (b"_x,", b"_X,", 11, "column 1 of the column row is"),
+        (b"_z\n", b"_z,extra\n", 11, "column 10 of the column row is 'extra', expected no more columns"),
+    ],
+)
+def test_multipod_axes_and_column_row_must_match_the_markers(tmp_path, good, old, new, line, problem):
+    # the layout puts x,y,z per marker in marker_names order; a file that says otherwise is not read as if
+    text = gzip.decompress(good["gz"])
+    assert old in text
+    e = _err(tmp_path, gzip.compress(text.replace(old, new, 1)), name="bad.csv.gz")
+    assert e.line == line and problem in e.problem, e
+
+
 def _mutate(data: bytes, ops) -> bytes:
     buf = bytearray(data)
     for kind, pos, value in ops:

@@ -110,6 +110,16 @@ def read_multipod_csv_gz(path: str | Path, *, allow_truncated: bool = False) -> 
         raise MocapFormatError(path, f"duplicate or empty marker names: {dup}", line=7)
     if not (np.isfinite(rate) and rate > 0):
         raise MocapFormatError(path, f"frequency_hz must be positive, got {rate}", line=3)
+    axes = [c.strip() for c in strip_trailing_empty(meta["coordinates"])]
+    if axes != ["x", "y", "z"]:
+        raise MocapFormatError(path, f"coordinates must be x,y,z (the column order), got {','.join(axes)}", line=10)
+    columns = [c.strip() for c in strip_trailing_empty(lines[10])]
+    expected = [f"{n}_{a}" for n in names for a in "xyz"]
+    if columns != expected:
+        at = next((i for i, (c, e) in enumerate(zip(columns, expected)) if c != e), min(len(columns), len(expected)))
+        got = repr(columns[at]) if at < len(columns) else "nothing"
+        want = repr(expected[at]) if at < len(expected) else "no more columns"
+        raise MocapFormatError(path, f"column {at + 1} of the column row is {got}, expected {want}", line=11)
     try:
         conditions = json.loads(",".join(meta["conditions"]) or "{}")
     except json.JSONDecodeError as exc:
