@@ -16,6 +16,9 @@ record of each chunk; a file without that structure is `NotChunked`, for the cal
 from __future__ import annotations
 
 import functools
+import io
+import mmap
+import os
 import struct
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -186,8 +189,8 @@ class _Chunk:
 
 class ChunkedWriter:
     """An MCAP writer with the output of `mcap.writer.Writer(stream, chunk_size, compression)` (all indexes,
-    statistics, summary offsets, chunk and summary CRCs, no data-section CRC; lz4 chunks framed with
-    `LZ4_FRAME`) whose messages come in blocks.
+    statistics, summary offsets, chunk, data-section and summary CRCs: `enable_data_crcs=True`; lz4 chunks
+    framed with `LZ4_FRAME`) whose messages come in blocks.
 
     compression: "lz4", "zstd" or "none"; chunk_size: a chunk is closed once its records exceed it.
     A context manager: leaving it with an error stops the thread writing chunks before the stream is closed
@@ -210,6 +213,7 @@ class ChunkedWriter:
         self._n_messages = 0
         self._start_time = self._end_time = 0
         self._n_attachments = self._n_metadata = self._n_chunks = 0
+        self._data_crc = 0  # CRC-32 of every byte of the data section written so far, in stream order
         try:
             self._writeback: WriteBack | None = WriteBack(stream.fileno())
         except (AttributeError, OSError):  # an in-memory stream: nothing to write back
@@ -231,16 +235,21 @@ class ChunkedWriter:
         self._stop_writing()
 
     # -- records outside chunks ------------------------------------------------------------------------
+    def _write(self, data) -> None:
+        """Write `data` at the stream's end, as part of the data section (its CRC)."""
+        self._data_crc = crc32(data, self._data_crc)
+        self._stream.write(data)
+
     def _write_record(self, record) -> tuple[int, int]:
         builder = RecordBuilder()
         record.write(builder)
         data = builder.end()
         offset = self._stream.tell()
-        self._stream.write(data)
+        self._write(data)
         return offset, len(data)
 
     def start(self, profile: str = "", library: str = "") -> None:
-        self._stream.write(MCAP0_MAGIC)
+        self._write(MCAP0_MAGIC)
         self._write_record(Header(profile, library))
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
@@ -400,8 +409,8 @@ class ChunkedWriter:
             name,
             len(data),
         )
-        self._stream.write(head)
-        self._stream.write(data)
+        self._write(head)
+        self._write(data)
         chunk_length = len(head) + len(data)
         offsets, parts, at = {}, [], offset + chunk_length
         for channel_id, entries in index.items():
@@ -410,7 +419,7 @@ class ChunkedWriter:
             offsets[channel_id] = at
             at += len(parts[-1])
         for part in parts:
-            self._stream.write(part)
+            self._write(part)
         self._start_writeback()
         self._chunk_indexes.append(
             ChunkIndex(
@@ -440,7 +449,7 @@ class ChunkedWriter:
         self._drain(0)
         if self._writeback is not None:
             self._writeback.wait()  # done before the file can be closed under it (its error is the write's)
-        self._write_record(DataEnd(0))
+        self._write_record(DataEnd(self._data_crc))
         summary_start = self._stream.tell()
         builder = RecordBuilder()
         offsets = []
@@ -602,6 +611,34 @@ def _check_gaps(data: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> None:
             a += RECORD_HEAD + length
         if a != b:
             raise NotChunked("records do not tile the chunk")
+
+
+_FOOTER = struct.Struct("<BQQQI")  # opcode, length (20), summary start, summary offset start, summary CRC
+_DATA_END = struct.Struct("<BQI")  # opcode, length (4), data-section CRC
+
+
+def data_section_intact(fh: IO[bytes]) -> bool:
+    """Whether the data section (from the magic to the DataEnd record: chunks, metadata, attachments) has
+    the CRC-32 its DataEnd record states. True when it states none (0: `mcap.writer.Writer` by default,
+    and this package before it wrote one) or no DataEnd is where the footer puts it."""
+    size = fh.seek(0, os.SEEK_END)
+    if size < 2 * len(MCAP0_MAGIC) + _DATA_END.size + _FOOTER.size:
+        return True
+    fh.seek(size - len(MCAP0_MAGIC) - _FOOTER.size)
+    opcode, _length, summary_start, _offsets, _crc = _FOOTER.unpack(fh.read(_FOOTER.size))
+    end = (summary_start or size - len(MCAP0_MAGIC) - _FOOTER.size) - _DATA_END.size
+    if opcode != Opcode.FOOTER or not len(MCAP0_MAGIC) <= end <= size - _DATA_END.size:
+        return True
+    fh.seek(end)
+    opcode, length, stated = _DATA_END.unpack(fh.read(_DATA_END.size))
+    if opcode != Opcode.DATA_END or length != 4 or stated == 0:
+        return True
+    try:
+        with mmap.mmap(fh.fileno(), end, access=mmap.ACCESS_READ) as mapped:
+            return crc32(mapped) == stated
+    except (AttributeError, OSError, ValueError, io.UnsupportedOperation):  # not a mappable file: read it
+        fh.seek(0)
+        return crc32(fh.read(end)) == stated
 
 
 def read_chunks(fh: IO[bytes]) -> tuple[dict[int, Channel], dict[int, ChannelMessages]]:

@@ -38,7 +38,15 @@ from zstandard import ZstdError
 
 from .atomic import atomic_open
 from .errors import MocapFormatError
-from .mcap_chunks import ChannelMessages, ChunkedWriter, ChunkError, MessageBlock, NotChunked, read_chunks
+from .mcap_chunks import (
+    ChannelMessages,
+    ChunkedWriter,
+    ChunkError,
+    MessageBlock,
+    NotChunked,
+    data_section_intact,
+    read_chunks,
+)
 from .trial import Analog, Event, Trial
 
 MARKERS_TOPIC = "/mocap/markers"
@@ -275,6 +283,10 @@ def _jsonable(value: Any) -> str:
     return value if isinstance(value, str) else json.dumps(value, sort_keys=True)
 
 
+#: `agbr.trial` fields written only when the trial has them (the others always are)
+_OPTIONAL_FIELDS = frozenset({"start_time", "events", "analog"})
+
+
 def write_mcap(
     trial: Trial,
     path: str | Path,
@@ -283,7 +295,8 @@ def write_mcap(
     compression: str = "lz4",
     exact_copies: bool = True,
 ) -> Path:
-    """Write `trial` as MCAP (atomically). `extra_metadata` values (JSON-able) join the `agbr.trial` record.
+    """Write `trial` as MCAP (atomically). `extra_metadata` values (JSON-able) join the `agbr.trial` record;
+    its keys must not be the record's own fields (ValueError).
 
     compression: "lz4" (default: fast, ~15 % smaller than none), "zstd" (~30 % smaller, slower) or "none".
     exact_copies: attach the float64 times, body poses and analog times so the round trip is bit-exact
@@ -295,13 +308,14 @@ def write_mcap(
     for what, t in (("trial", trial.times), ("analog", analog.times if analog is not None else trial.times[:0])):
         if t.size and not (
             np.all(np.isfinite(t))
+            and float(np.abs(t).max()) * 1e9 < 2**63  # the times alone in ns (`_time_ns`), before the origin
             and origin + round(float(t.min()) * 1e9) >= 0
             and origin + round(float(t.max()) * 1e9) < 2**63
         ):
             raise MocapFormatError(
                 trial.path,
                 f"MCAP log times need finite {what} times at or after "
-                f"{'the start time' if trial.start_time is not None else '0'}",
+                f"{'the start time' if trial.start_time is not None else '0'}, within 2^63 ns (292 years)",
             )
     ns = origin + _time_ns(trial.times)
     meta = {
@@ -327,7 +341,11 @@ def write_mcap(
                 "n_samples": int(analog.values.shape[0]),
             }
         )
-    meta |= {str(k): _jsonable(v) for k, v in (extra_metadata or {}).items()}
+    extra = {str(k): _jsonable(v) for k, v in (extra_metadata or {}).items()}
+    taken = sorted(set(extra) & (set(meta) | _OPTIONAL_FIELDS))
+    if taken:
+        raise ValueError(f"extra_metadata keys {taken} are the layout's own fields of {METADATA_NAME}")
+    meta |= extra
     with atomic_open(path, "wb") as fh, ChunkedWriter(fh, compression=compression, chunk_size=CHUNK_SIZE) as writer:
         writer.start(profile="", library="agbr-rerun")
         schema = writer.register_schema(
@@ -620,6 +638,8 @@ def read_mcap(path: str | Path) -> Trial:
             fh.seek(0)
             for att in make_reader(fh).iter_attachments():
                 attachments[att.name] = att.data
+            if not data_section_intact(fh):  # the metadata and attachments have no CRC of their own
+                raise MocapFormatError(path, "corrupt MCAP: the data section does not match its CRC (DataEnd)")
     except OSError as exc:
         raise MocapFormatError(path, f"cannot read file: {exc.strerror or exc}") from exc
     except _READ_ERRORS as exc:

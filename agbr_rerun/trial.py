@@ -90,11 +90,13 @@ class Trial:
 
     @property
     def path(self) -> str | None:
-        return self.source.get("path")
+        """The file this trial was read from, which errors name: its MCAP when it came from one (the export
+        that was converted is `source["path"]`)."""
+        return self.source.get("mcap", self.source.get("path"))
 
     def validate(self) -> None:
         """Raise `MocapFormatError` when the arrays do not describe one consistent recording."""
-        path = self.source.get("path")
+        path = self.path
         n = self.times.shape[0] if self.times.ndim == 1 else -1
         if self.times.ndim != 1:
             raise MocapFormatError(path, f"times must be 1-D, got shape {self.times.shape}")

@@ -280,6 +280,14 @@ def test_times_before_the_start_are_allowed_only_with_a_start_time(tmp_path):
         write_mcap(trial, tmp_path / "bad.mcap")
 
 
+def test_times_past_2_to_the_63_ns_are_refused_even_when_the_start_time_brings_them_back(tmp_path):
+    # -1e9 s + 9.3e9 s is a valid log time, but 9.3e9 s alone is not an int64 of ns: it would wrap
+    trial = Trial(np.array([1.0e9, 9.3e9]), np.zeros((2, 1, 3)), ["m"], 1.0, start_time=-1e9)
+    with pytest.raises(MocapFormatError, match=r"within 2\^63 ns"):
+        write_mcap(trial, tmp_path / "wrap.mcap")
+    assert not (tmp_path / "wrap.mcap").exists()
+
+
 def test_analog_channel_decodes_with_the_official_reader_in_blocks(tmp_path):
     trial = _full_trial()
     path = write_mcap(trial, tmp_path / "analog.mcap")
@@ -358,7 +366,7 @@ def test_damaged_analog_blocks_or_metadata_are_typed_errors(tmp_path):
     with pytest.raises(MocapFormatError, match=r"missing_block.mcap: /mocap/analog: blocks cover samples"):
         read_mcap(cut)
     bad = tmp_path / "bad_meta.mcap"
-    write_mcap(make_trial(n_frames=20), bad, {"events": "[[1]]"})
+    _official_file(bad, make_trial(n_frames=20, bodies=False), metadata={"events": "[[1]]"})
     with pytest.raises(MocapFormatError, match="bad_meta.mcap: bad agbr.trial metadata: start_time, events"):
         read_mcap(bad)
 
@@ -407,7 +415,7 @@ def _official_and_bulk(calls, compression: str, chunk_size: int, tmp_path) -> tu
         path = tmp_path / f"{bulk}.mcap"
         with open(path, "wb") as fh:
             w = ChunkedWriter(fh, compression=compression, chunk_size=chunk_size) if bulk else None
-            w = w or Writer(fh, compression=kind, chunk_size=chunk_size)
+            w = w or Writer(fh, compression=kind, chunk_size=chunk_size, enable_data_crcs=True)
             w.start(profile="", library="test")
             for name, *args in calls:
                 if name == "block" and bulk:
@@ -473,6 +481,7 @@ def test_chunked_writer_writes_the_official_writers_bytes(tmp_path, compression)
 #: the fields that locate records in the file, which differ where compressed chunks have other sizes
 _PLACEMENT = {"chunk_start_offset", "chunk_length", "message_index_offsets", "compressed_size", "offset"}
 _PLACEMENT |= {"summary_start", "summary_offset_start", "summary_crc", "group_start", "length"}
+_PLACEMENT |= {"data_section_crc"}  # of the compressed bytes (StreamReader checks it when reading)
 
 
 def _decompressed_records(data: bytes, frame_info: bool = False) -> list[tuple]:
@@ -526,7 +535,7 @@ def _messages_of(trial: Trial):
     return sorted(out, key=lambda m: (m[1], m[0] != "/mocap/markers"))
 
 
-def _official_file(path, trial: Trial, **writer_options) -> None:
+def _official_file(path, trial: Trial, metadata: dict[str, str] | None = None, **writer_options) -> None:
     """`trial` as a recorder would write it with the official writer: one message at a time, channels
     interleaved in time order, metadata only (times from the log times, poses from the transforms)."""
     from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
@@ -554,6 +563,7 @@ def _official_file(path, trial: Trial, **writer_options) -> None:
                 "bodies": json.dumps(list(trial.bodies)),
                 "rate": repr(trial.rate),
                 "n_frames": str(trial.n_frames),
+                **(metadata or {}),
             },
         )
         w.finish()
@@ -743,3 +753,54 @@ def test_leaving_the_writer_with_an_error_stops_its_writing_before_the_stream_cl
     assert not [t for t in threading.enumerate() if t.name.startswith("agbr-mcap-write")]
     stream.close()  # as atomic_open does next: no write may follow
     assert size > 0
+
+
+@pytest.mark.parametrize("compression", ["lz4", "zstd", "none"])
+def test_damage_to_the_metadata_or_an_attachment_fails_the_data_section_crc(tmp_path, compression):
+    # the metadata and attachments carry no CRC the official reader checks; the DataEnd record's CRC of the
+    # whole data section covers them (the official StreamReader checks it too)
+    import io
+
+    from mcap.stream_reader import CRCValidationError, StreamReader
+
+    trial = make_trial(n_frames=40)
+    path = write_mcap(trial, tmp_path / "t.mcap", compression=compression)
+    good = path.read_bytes()
+    assert sum(1 for _ in StreamReader(io.BytesIO(good), validate_crcs=True).records) > 0
+    with open(path, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    (times,) = [a for a in summary.attachment_indexes if a.name == "agbr/times.f64"]
+    rate_at = good.index(repr(trial.rate).encode(), summary.metadata_indexes[0].offset)
+    for where, at in (("rate", rate_at), ("times attachment", times.offset + times.length - 5)):
+        bad = bytearray(good)
+        bad[at] ^= 0x01  # the rate's first digit; the last byte of frame 39's time
+        damaged = tmp_path / f"damaged_{where.replace(' ', '_')}.mcap"
+        damaged.write_bytes(bytes(bad))
+        with pytest.raises(MocapFormatError, match=rf"{damaged.name}: corrupt MCAP: the data section does not match"):
+            read_mcap(damaged)
+        with pytest.raises(CRCValidationError):
+            for _ in StreamReader(io.BytesIO(bytes(bad)), validate_crcs=True).records:
+                pass
+
+
+def test_a_trial_read_from_mcap_names_the_mcap_in_its_errors(tmp_path):
+    # the export it was converted from stays in source["path"]; what the user passed is the MCAP
+    trial = make_trial(n_frames=20)
+    trial.source["path"] = "/lab/walk.tsv"
+    back = read_mcap(write_mcap(trial, tmp_path / "walk.mcap"))
+    assert back.path == str(tmp_path / "walk.mcap") and back.source["path"] == "/lab/walk.tsv"
+    with pytest.raises(KeyError, match="walk.mcap"):
+        back.marker("no such marker")
+    bad = tmp_path / "rate0.mcap"
+    _official_file(bad, make_trial(n_frames=5, bodies=False), metadata={"rate": "0"})
+    with pytest.raises(MocapFormatError, match=r"rate0.mcap: .*rate must be positive"):
+        read_mcap(bad)
+
+
+@pytest.mark.parametrize("key", ["rate", "marker_names", "source", "n_frames", "start_time", "events"])
+def test_extra_metadata_cannot_replace_the_layouts_own_fields(tmp_path, key):
+    with pytest.raises(ValueError, match=rf"extra_metadata keys \['{key}'\] are the layout's own fields"):
+        write_mcap(make_trial(n_frames=20), tmp_path / "t.mcap", {key: 50})
+    assert not (tmp_path / "t.mcap").exists()
+    write_mcap(make_trial(n_frames=20), tmp_path / "t.mcap", {"lab": "A"})
+    assert read_mcap_metadata(tmp_path / "t.mcap")["lab"] == "A"
