@@ -649,3 +649,32 @@ def test_recording_id_follows_the_content(scene):
         times=trial.times, markers=moved, marker_names=trial.marker_names, rate=trial.rate, source=trial.source
     )
     assert ro.recording_id_for(other) != ro.recording_id_for(trial)
+
+
+def test_a_6d_export_read_alone_writes_its_bodies_without_markers(tmp_path):
+    # bodies and no markers (M = 0): the marker and skeleton entities are left out, the bodies written
+    from _mocap_fixtures import make_trial
+
+    from agbr_rerun import read_trial
+    from agbr_rerun.readers import write_qualisys_6d
+
+    source = make_trial(n_frames=20)
+    trial = read_trial(write_qualisys_6d(source, tmp_path / "walk_6D.tsv"))
+    assert trial.markers.shape == (20, 0, 3) and trial.bodies
+    temporal, _, _ = read_rrd(ro.write_rrd(tmp_path / "walk_6D.rrd", trial))
+    name, pose = next(iter(trial.bodies.items()))
+    body = temporal[f"/world/bodies/{name}"]
+    tracked = np.isfinite(pose[:, 0, 3])
+    tr = np.array([r[0] for r in body.column("Transform3D:translation").to_pylist()])
+    np.testing.assert_allclose(tr, pose[tracked, :3, 3], atol=1e-6)
+    assert "/world/markers" not in temporal and verify(tmp_path / "walk_6D.rrd").returncode == 0
+
+
+@pytest.mark.parametrize("bad", [np.nan, 1e10])
+def test_frame_times_rerun_cannot_index_are_an_error_not_an_empty_recording(tmp_path, bad):
+    times = np.arange(5) / 100.0
+    times[-1] = bad
+    trial = Trial(times, np.zeros((5, 2, 3)), ["a", "b"], 100.0)
+    with pytest.raises(AgbrError, match=r"finite frame times within 2\^63 ns"):
+        ro.write_rrd(tmp_path / "bad.rrd", trial)
+    assert not (tmp_path / "bad.rrd").exists()

@@ -91,7 +91,10 @@ def skeleton_edges(markers: np.ndarray, names: Sequence[str]) -> np.ndarray:
 
 
 def body_extent(markers: np.ndarray) -> float:
-    """Typical size (m) of the marker cloud: the median over frames of its largest horizontal span."""
+    """Typical size (m) of the marker cloud: the median over frames of its largest horizontal span (0.1
+    without two markers in any frame, e.g. a 6D export's bodies alone)."""
+    if markers.shape[1] < 2:
+        return 0.1
     mt = _by_marker(markers[..., :2])  # (2, M, T)
     ok = np.isfinite(mt[0]) & np.isfinite(mt[1])
     x, y = np.where(ok, mt[0], np.nan), np.where(ok, mt[1], np.nan)

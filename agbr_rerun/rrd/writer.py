@@ -104,24 +104,25 @@ def log_mocap(
     seen = ok.ravel()  # (T·M,) frame by frame
     offsets = _offsets_of_groups(seen, M)  # the seen markers of frame i are rows offsets[i]:offsets[i + 1]
     ids = np.tile(np.arange(M, dtype=np.uint16), T)
-    rec.send_columns(
-        path,
-        indexes=_index(trial.times, np.arange(T)),
-        columns=[
-            component_column(
-                rr.Points3D.descriptor_positions(), float_rows(_compress_rows(trial.markers, seen)), offsets
-            ),
-            component_column(rr.Points3D.descriptor_class_ids(), pa.array(ids[seen]), offsets),
-        ],
-    )
-    log_skeleton(
-        rec,
-        prefixed(prefix, "/world/skeleton"),
-        trial.times,
-        trial.markers,
-        skeleton_edges(trial.markers, trial.marker_names),
-        st,
-    )
+    if M:  # a 6D export read alone has bodies only
+        rec.send_columns(
+            path,
+            indexes=_index(trial.times, np.arange(T)),
+            columns=[
+                component_column(
+                    rr.Points3D.descriptor_positions(), float_rows(_compress_rows(trial.markers, seen)), offsets
+                ),
+                component_column(rr.Points3D.descriptor_class_ids(), pa.array(ids[seen]), offsets),
+            ],
+        )
+        log_skeleton(
+            rec,
+            prefixed(prefix, "/world/skeleton"),
+            trial.times,
+            trial.markers,
+            skeleton_edges(trial.markers, trial.marker_names),
+            st,
+        )
     for name, g in trial.bodies.items():
         _log_transforms(rec, prefixed(prefix, f"/world/bodies/{name}"), trial.times, g[:, :3, 3], g[:, :3, :3], st)
     if statics is None:
@@ -824,6 +825,9 @@ def write_rrd(
 ) -> Path:
     """Write one trial's annotated recording to `path` (atomically) with the embedded default blueprint (the
     layout of `recording_blueprint`, logged from its cached chunks: `blueprint.FramedBlueprint`)."""
+    if trial.times.size and not (np.all(np.isfinite(trial.times)) and np.abs(trial.times).max() * 1e9 < 2**63):
+        # Rerun's time index is int64 ns: it would drop every column of such a recording with only a warning
+        raise AgbrError(f"{trial.path or 'trial'}: a .rrd needs finite frame times within 2^63 ns (292 years)")
     preds = _as_dict(predictions)
     # the id's hash runs without the GIL (hashlib on large buffers) while the layout is framed
     rid = threads.background(recording_id_for, trial)
