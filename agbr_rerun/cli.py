@@ -65,10 +65,10 @@ def _on_terminal(con) -> bool:
 def _log_lines(con) -> Callable[[str], None]:
     """`con.log` on a terminal; off one a plain `[time] message` line, as rich's log pads to the width."""
     if _on_terminal(con):
-        return con.log
+        return lambda msg: con.log(msg, markup=False)  # messages name files, which may hold "[...]"
     import time
 
-    return lambda msg: con.print(f"{time.strftime('[%X]')} {msg}", soft_wrap=True)
+    return lambda msg: con.print(f"{time.strftime('[%X]')} {msg}", soft_wrap=True, markup=False, highlight=False)
 
 
 # --- subcommands: one block each, in pipeline order -------------------------------------------
@@ -165,6 +165,7 @@ def _add_convert(sub) -> None:
 def _run_convert(args) -> int:
     from pathlib import Path
 
+    from rich.markup import escape
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from .convert import convert_files, report_table
@@ -185,7 +186,7 @@ def _run_convert(args) -> int:
                 task,
                 completed=done,
                 total=total,
-                description=f"converting {Path(result.source).name}" if result else "converting",
+                description=f"converting {escape(Path(result.source).name)}" if result else "converting",
             )
 
         try:
@@ -498,6 +499,7 @@ def _live_stream(args):
 
 def _print_losses(rows, title: str) -> None:
     from rich.table import Table
+    from rich.text import Text
 
     table = Table(title=title)
     cols = (
@@ -508,12 +510,13 @@ def _print_losses(rows, title: str) -> None:
     for c in cols:
         table.add_column(c, justify="left" if isinstance(rows[0][c], str) else "right")
     for r in rows:
-        table.add_row(*(f"{r[c]:.3f}" if isinstance(r[c], float) else str(r[c]) for c in cols))
+        table.add_row(*(Text(f"{r[c]:.3f}" if isinstance(r[c], float) else str(r[c])) for c in cols))
     _console().print(table)
 
 
 def _run_annotate(args) -> int:
     from rich.table import Table
+    from rich.text import Text
 
     from . import load_model
     from .annotation import annotate_files
@@ -549,7 +552,7 @@ def _run_annotate(args) -> int:
         for col in ("file", "reason"):
             table.add_column(col, overflow="fold")
         for r in failed:
-            table.add_row(r.source, r.reason)
+            table.add_row(Text(r.source), Text(r.reason))
         table.caption = (
             f"{sum(r.status == 'annotated' for r in results)} annotated, "
             f"{sum(r.status == 'skipped' for r in results)} skipped, {len(failed)} failed"

@@ -282,6 +282,7 @@ def report_table(report: ConversionReport, max_rows: int = 30):
     """A rich Table: one row per file (only the failed ones, with their reason, beyond `max_rows` files)
     and the counts as caption."""
     from rich.table import Table
+    from rich.text import Text
 
     table = Table(title="agbr convert", show_lines=False)
     for col in ("status", "file", "output / reason"):
@@ -289,6 +290,9 @@ def report_table(report: ConversionReport, max_rows: int = 30):
     style = {"converted": "green", "skipped": "cyan", "failed": "red"}
     rows = report.results if len(report.results) <= max_rows else report.failed
     for r in rows:
-        table.add_row(f"[{style[r.status]}]{r.status}[/]", r.source, r.reason if r.status == "failed" else r.output)
+        # names and reasons as text, not markup: a file may be called "[b]walk.tsv"
+        table.add_row(
+            Text(r.status, style=style[r.status]), Text(r.source), Text(r.reason if r.status == "failed" else r.output)
+        )
     table.caption = f"{len(report.converted)} converted, {len(report.skipped)} skipped, {len(report.failed)} failed"
     return table

@@ -98,3 +98,20 @@ def test_log_lines_off_a_terminal_are_single_unpadded_lines(monkeypatch):
     lines = buf.getvalue().splitlines()
     assert len(lines) == 2 and lines[0].endswith(msg) and lines[1].endswith("] done")
     assert lines[0].startswith("[") and len(lines[0]) == len(msg) + 11  # "[HH:MM:SS] ", no padding
+
+
+def test_names_and_reasons_that_look_like_markup_are_printed_as_they_are(tmp_path):
+    # a file name or an error message holding "[/]" or "[bold]" made rich raise MarkupError (a traceback)
+    # or swallow the brackets
+    src = tmp_path / "in"
+    write_qualisys_3d(make_trial(n_frames=30, bodies=False), src / "[bold]walk.tsv")
+    # a marker table whose one marker name, repeated, is in its error message
+    (src / "[x]bad.csv").write_text("time,m[/]_x,m[/]_y,m[/]_z,m[/]_x,m[/]_y,m[/]_z\n0,1,2,3,1,2,3\n")
+    proc = _agbr(["convert", str(src), "-o", str(tmp_path / "o"), "--units", "m"], subprocess.PIPE)
+    out, err = proc.stdout.decode(), proc.stderr.decode()
+    assert proc.returncode == 1 and "Traceback" not in err, err
+    assert str(src / "[bold]walk.tsv") in out and str(src / "[x]bad.csv") in out and "m[/]" in out
+    assert "1 converted, 0 skipped, 1 failed" in out
+    buf = io.StringIO()
+    _log_lines(_console(file=buf, log_path=False))("reading [/]walk[b].tsv")
+    assert buf.getvalue().rstrip().endswith("reading [/]walk[b].tsv")
