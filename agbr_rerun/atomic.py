@@ -22,6 +22,7 @@ import stat
 import tempfile
 import threading
 import time
+import warnings
 from collections.abc import Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from functools import cache
@@ -250,7 +251,13 @@ def remove_leftovers(path: str | os.PathLike[str], *, stale_seconds: float = STA
 def remove_leftovers_of(paths: Iterable[str | os.PathLike[str]], *, stale_seconds: float = STALE_SECONDS) -> list[Path]:
     """`remove_leftovers` for many outputs, listing each of their folders once (a batch's outputs share a
     few folders: one listing per folder instead of one per file keeps a 10 000-file folder cheap)."""
-    stale = [tmp for tmp in _temp_files_of(paths) if writer_gone(tmp, stale_seconds=stale_seconds)]
-    for tmp in stale:
-        tmp.unlink(missing_ok=True)
-    return stale
+    removed = []
+    for tmp in _temp_files_of(paths):
+        if writer_gone(tmp, stale_seconds=stale_seconds):
+            try:
+                tmp.unlink(missing_ok=True)
+            except OSError as exc:  # a read-only folder, another user's file: left, the batch goes on
+                warnings.warn(f"{tmp}: a leftover temporary file not removed ({exc.strerror or exc})", stacklevel=2)
+                continue
+            removed.append(tmp)
+    return removed

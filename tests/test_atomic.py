@@ -154,3 +154,29 @@ def test_a_large_replaced_file_is_freed_after_the_rename(tmp_path, size):
         hold.set()
     _freer().submit(int).result()  # one thread: every free queued before this one is done
     assert sorted(p.name for p in tmp_path.iterdir()) == ["big.bin"]
+
+
+def test_a_leftover_that_cannot_be_removed_is_warned_about_and_the_write_goes_on(tmp_path):
+    # an immutable file (chattr +i: not even root may unlink it) stands for one on a read-only mount or
+    # another user's in a sticky folder: the cleanup warns instead of failing the batch
+    import shutil
+
+    from _mocap_fixtures import make_trial
+
+    from agbr_rerun.convert import convert_files
+    from agbr_rerun.readers import write_qualisys_3d
+
+    src = write_qualisys_3d(make_trial(n_frames=30, bodies=False), tmp_path / "in" / "walk.tsv")
+    out = tmp_path / "out"
+    out.mkdir()
+    stuck = out / f".walk.mcap.ab12~{socket.gethostname()}~{_dead_pid()}.tmp"
+    stuck.write_bytes(b"x")
+    if shutil.which("chattr") is None or subprocess.run(["chattr", "+i", str(stuck)]).returncode != 0:
+        pytest.skip("chattr +i is not available here (needs root and a filesystem with the attribute)")
+    try:
+        with pytest.warns(UserWarning, match=r"walk\.mcap\.ab12.*a leftover temporary file not removed"):
+            report = convert_files([src], out)
+        assert [r.status for r in report.results] == ["converted"] and (out / "walk.mcap").is_file()
+        assert stuck.exists()
+    finally:
+        subprocess.run(["chattr", "-i", str(stuck)])
