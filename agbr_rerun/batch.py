@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import functools
 import importlib
+import json
 import logging
 import multiprocessing
 import os
@@ -427,6 +428,31 @@ def local_cluster(n_workers: int, *, retries: int = 1):
         )
 
 
+#: the transports of `distributed.comm` a client can reach another process by
+_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx")
+
+
+def _is_address(address: str) -> bool:
+    """Whether `address` is SCHEME://HOST:PORT (checked here: a Client given a malformed one raises, and then
+    its half-built self takes a minute to give up while it is garbage-collected)."""
+    scheme, sep, rest = address.partition("://")
+    host, _, port = rest.rpartition(":")
+    return bool(sep) and scheme in _SCHEMES and bool(host) and port.isdigit() and 0 < int(port) < 65536
+
+
+def _check_scheduler_file(path: Path) -> None:
+    """A scheduler file is JSON with the scheduler's "address" (Dask waits a minute for one that is not)."""
+    try:
+        info = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise SchedulerError(f"{path}: no such scheduler file") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise SchedulerError(f"{path}: not a Dask scheduler file ({exc})") from None
+    address = info.get("address") if isinstance(info, dict) else None
+    if not isinstance(address, str) or not _is_address(address):
+        raise SchedulerError(f"{path}: not a Dask scheduler file (no scheduler address such as tcp://HOST:PORT in it)")
+
+
 def open_backend(
     workers: int = 1,
     *,
@@ -460,11 +486,11 @@ def open_backend(
         return DaskBackend(
             distributed.Client(cluster, set_as_default=False), retries=retries, cluster=cluster, same_cwd=True
         )
-    if scheduler is not None and "://" not in scheduler:
+    if scheduler is not None and not _is_address(scheduler):
         raise SchedulerError(f"--scheduler {scheduler}: expected local, local:N or an address such as tcp://HOST:PORT")
     where = scheduler if scheduler is not None else f"the scheduler file {scheduler_file}"
-    if scheduler_file is not None and not Path(scheduler_file).is_file():
-        raise SchedulerError(f"{scheduler_file}: no such scheduler file")
+    if scheduler_file is not None:
+        _check_scheduler_file(Path(scheduler_file))
     try:
         client = distributed.Client(
             scheduler,

@@ -200,9 +200,18 @@ def test_asking_for_dask_without_it_installed_is_a_clear_error(tmp_path):
         (["--scheduler", "local:0"], "positive whole number"),
         (["--scheduler", "somewhere:8786"], "expected local, local:N or an address"),
         (["--scheduler-file", "no/such/scheduler.json"], "no such scheduler file"),
+        # refused before a Client is made: a Client given these raises, then takes a minute to be collected
+        (["--scheduler", "foo://bar:1"], "expected local, local:N or an address"),
+        (["--scheduler", "tcp://"], "expected local, local:N or an address"),
+        (["--scheduler", "tcp://127.0.0.1:notaport"], "expected local, local:N or an address"),
+        (["--scheduler-file", "{tmp}/garbage.json"], "garbage.json: not a Dask scheduler file (Expecting value"),
+        (["--scheduler-file", "{tmp}/empty.json"], "empty.json: not a Dask scheduler file (no scheduler address"),
     ],
 )
 def test_bad_scheduler_arguments_are_named(tmp_path, capsys, args, message):
+    (tmp_path / "garbage.json").write_text("not json")
+    (tmp_path / "empty.json").write_text("{}")  # Dask waits for an address to appear in it
+    args = [a.format(tmp=tmp_path) for a in args]
     assert main(["convert", str(tmp_path), "-o", str(tmp_path / "o"), *args]) == 2  # unusable input
     assert message in capsys.readouterr().err
 
