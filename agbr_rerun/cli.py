@@ -32,6 +32,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     before, warnings.formatwarning = warnings.formatwarning, warning_line
     try:
         return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        # outputs are written under temporary names: what was not finished is not there, a rerun resumes
+        print(
+            f"agbr {args.command}: interrupted (finished outputs are kept; none is left half-written)", file=sys.stderr
+        )
+        return 130
     finally:
         warnings.formatwarning = before
 

@@ -170,3 +170,28 @@ def test_a_warning_prints_as_one_line_naming_the_file(tmp_path, backend):
     ric = src / "ric_20140515T133244_run.c3d"
     assert warned == [f"warning: {ric}: POINT:UNITS is empty; reading the positions as mm"], res.stderr
     assert "UserWarning" not in res.stderr and "return reader(" not in res.stderr, res.stderr
+
+
+def test_ctrl_c_mid_batch_prints_one_line_and_a_rerun_finishes_the_rest(tmp_path):
+    import signal
+    import time
+
+    src = tmp_path / "in"
+    for i in range(24):
+        write_qualisys_3d(make_trial(n_frames=3000, n_markers=20, seed=i, bodies=False), src / f"t{i:02d}.tsv")
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "agbr_rerun.cli", "convert", str(src), "-o", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=child_env(*CONSOLE_ENV))
+    deadline = time.monotonic() + 60
+    while not list(out.rglob("*.mcap")) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    done = sorted(out.rglob("*.mcap"))
+    if proc.returncode == 0:  # it finished before the signal reached it
+        pytest.skip("the batch ended before SIGINT arrived")
+    assert proc.returncode == 130 and "Traceback" not in err.decode(), err.decode()[-2000:]
+    assert "agbr convert: interrupted (finished outputs are kept" in err.decode()
+    assert 0 < len(done) < 24 and not [p for p in out.rglob("*") if p.name.endswith(".tmp")]
+    again = run_agbr("convert", src, "-o", out)
+    assert again.returncode == 0 and f"{24 - len(done)} converted, {len(done)} skipped, 0 failed" in again.stdout
