@@ -701,12 +701,35 @@ def _add_evaluate(sub) -> None:
     p.set_defaults(func=_run_evaluate)
 
 
+def _writable_file(path: str | None, option: str) -> None:
+    """Refuse, before a long run, an output file that cannot be written: a folder, a path through a file, a
+    folder that cannot be made or written (AgbrError)."""
+    import os
+    from pathlib import Path
+
+    from .errors import AgbrError
+
+    if path is None:
+        return
+    target = Path(path)
+    if target.is_dir():
+        raise AgbrError(f"{option} {path}: a folder, not a file")
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise AgbrError(f"{option} {path}: cannot make its folder ({exc.strerror or exc})") from None
+    if not os.access(target.parent, os.W_OK):
+        raise AgbrError(f"{option} {path}: its folder cannot be written")
+
+
 def _run_evaluate(args) -> int:
     from .errors import AgbrError
 
     err = _console(stderr=True, log_path=False)
     recordings = args.recordings or _default_recordings()
     try:
+        _writable_file(args.output, "-o")
+        _writable_file(args.markdown, "--markdown")
         backend = _evaluate_backend(args)
     except AgbrError as exc:
         return _fail("evaluate", exc)
@@ -747,6 +770,8 @@ def _run_experiments(args, recordings, err, backend) -> int:
         save_evaluation(result, args.output, markdown=args.markdown)
     except (AgbrError, ValueError) as exc:
         return _fail("evaluate", exc)
+    except OSError as exc:  # the output went away or filled the disk during the run
+        return _fail("evaluate", f"cannot write {exc.filename or args.output}: {exc.strerror or exc}")
     out = _console()
     out.width = max(out.width, 110)
     out.print(rich_table(result.summary))
@@ -780,6 +805,8 @@ def _run_replicates(args, recordings, err, backend) -> int:
                 fh.write(md + "\n")
     except AgbrError as exc:
         return _fail("evaluate", exc)
+    except OSError as exc:
+        return _fail("evaluate", f"cannot write {exc.filename or args.output}: {exc.strerror or exc}")
     print(md)
     print(f"wrote {args.output} in {summary['seconds']:.1f} s")
     return 0

@@ -195,3 +195,19 @@ def test_ctrl_c_mid_batch_prints_one_line_and_a_rerun_finishes_the_rest(tmp_path
     assert 0 < len(done) < 24 and not [p for p in out.rglob("*") if p.name.endswith(".tmp")]
     again = run_agbr("convert", src, "-o", out)
     assert again.returncode == 0 and f"{24 - len(done)} converted, {len(done)} skipped, 0 failed" in again.stdout
+
+
+def test_evaluate_refuses_outputs_it_cannot_write_before_it_runs(tmp_path, capsys):
+    from test_protocol import ROOT
+
+    (tmp_path / "a_folder").mkdir()
+    (tmp_path / "a_file").write_text("x")
+    for args, problem in (
+        (["-o", str(tmp_path / "a_folder")], "a_folder: a folder, not a file"),
+        (["-o", str(tmp_path / "a_file" / "e.json")], "e.json: cannot make its folder"),
+        (["-o", str(tmp_path / "e.json"), "--markdown", str(tmp_path / "a_file" / "x.md")], "cannot make its folder"),
+    ):
+        assert main(["evaluate", "--recordings", str(ROOT), "--quick", *args]) == 2
+        err = capsys.readouterr().err
+        assert f"agbr evaluate: error: {args[-2]} " in err and problem in err, err
+    assert not (tmp_path / "e.json").exists()  # nothing was run, nothing written

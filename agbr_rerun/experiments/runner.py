@@ -655,6 +655,39 @@ RUN_OPTIONS = (
 )
 
 
+def _names(v: Any) -> bool:
+    return isinstance(v, list) and all(isinstance(x, str) for x in v)
+
+
+def _count(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 1
+
+
+#: what each of `RUN_OPTIONS` must be, in a config file and as an override: (check, description)
+_OPTION_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "models": (_names, "a list of model names"),
+    "experiments": (_names, "a list of experiment names"),
+    "quick": (lambda v: isinstance(v, bool), "true or false"),
+    "select": (lambda v: isinstance(v, bool), "true or false"),
+    "held_out": (lambda v: isinstance(v, bool), "true or false"),
+    "variants": (lambda v: isinstance(v, dict), "an object of variant lists by family"),
+    "n_components": (lambda v: v is None or _count(v), "a whole number of mixture components ≥ 1"),
+    "seeds": (_count, "a whole number ≥ 1"),
+    "select_seeds": (_count, "a whole number ≥ 1"),
+    "protocol": (lambda v: v is None or isinstance(v, (str, Path, Protocol)), "a protocol file's path"),
+    "examples": (_names, "a list of example names"),
+}
+
+
+def _check_option(key: str, value: Any, config: str | Path | None) -> None:
+    ok, what = _OPTION_CHECKS[key]
+    if not ok(list(value) if isinstance(value, tuple) else value):
+        problem = f"{key} must be {what}, got {value!r}"
+        if config is None:
+            raise ValueError(problem)
+        raise MocapFormatError(config, problem)
+
+
 def run_options(config: str | Path | None = None, **overrides: Any) -> dict[str, Any]:
     """Keyword options for `run_experiments` from a JSON `config` file (an object with any of
     `RUN_OPTIONS`; MocapFormatError naming the file otherwise) with `overrides` on top: a None override
@@ -671,6 +704,8 @@ def run_options(config: str | Path | None = None, **overrides: Any) -> dict[str,
         unknown = sorted(set(cfg) - set(RUN_OPTIONS))
         if unknown:
             raise MocapFormatError(config, f"unknown keys {unknown}; allowed {list(RUN_OPTIONS)}")
+        for key, value in cfg.items():
+            _check_option(key, value, config)
         if "variants" in cfg:
             try:
                 parse_variants(cfg["variants"], "variants")
@@ -680,6 +715,7 @@ def run_options(config: str | Path | None = None, **overrides: Any) -> dict[str,
         if key in ("quick", "select"):
             cfg[key] = bool(value) or bool(cfg.get(key, False))
         elif value is not None:
+            _check_option(key, value, None)
             cfg[key] = value
     cfg.setdefault("examples", ["branching"])
     return cfg
