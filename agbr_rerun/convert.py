@@ -126,10 +126,15 @@ def options_fingerprint(read_options: dict | None) -> dict[str, str]:
 
 
 def is_up_to_date(
-    source: str | Path, output: str | Path, fingerprint: dict[str, str] | None = None, read_options: dict | None = None
+    source: str | Path,
+    output: str | Path,
+    fingerprint: dict[str, str] | None = None,
+    read_options: dict | None = None,
+    compression: str | None = None,
 ) -> bool:
-    """True when `output` is a complete MCAP recording this exact source (size and hashes) and layout."""
-    from .mcap_io import LAYOUT_VERSION, read_mcap_metadata
+    """True when `output` is a complete MCAP recording this exact source (size and hashes) and layout, read
+    with `read_options` and (when given) written with `compression`."""
+    from .mcap_io import LAYOUT_VERSION, read_mcap_compression, read_mcap_metadata
 
     if not Path(output).is_file():
         return False
@@ -140,24 +145,27 @@ def is_up_to_date(
     if meta.get("source_size") != str(Path(source).stat().st_size) or meta.get("layout_version") != LAYOUT_VERSION:
         return False
     fingerprint = (fingerprint or source_fingerprint(source)) | options_fingerprint(read_options)
-    return all(meta.get(k) == v for k, v in fingerprint.items()) and all(
+    same = all(meta.get(k) == v for k, v in fingerprint.items()) and all(
         key in fingerprint or key not in meta for key in ("sibling_6d_crc32", "read_options")
     )
+    return same and (compression is None or read_mcap_compression(output) == compression)
 
 
 def convert_one(source: str | Path, output: str | Path, force: bool = False, compression: str = "lz4") -> FileResult:
     """Convert one file (in this process) unless its output is up to date. Reader and file-system errors
     become a "failed" result."""
     t0 = time.perf_counter()
-    if not force and _up_to_date(source, output):
+    if not force and _up_to_date(source, output, compression=compression):
         return FileResult(str(source), str(output), "skipped", "up to date", time.perf_counter() - t0)
     remove_leftovers(output)
     return convert_task(str(source), str(output), str(source), compression)
 
 
-def _up_to_date(source: str | Path, output: str | Path, read_options: dict | None = None) -> bool:
+def _up_to_date(
+    source: str | Path, output: str | Path, read_options: dict | None = None, compression: str | None = None
+) -> bool:
     try:
-        return is_up_to_date(source, output, read_options=read_options)
+        return is_up_to_date(source, output, read_options=read_options, compression=compression)
     except OSError:  # the source is missing or unreadable: the conversion reports it
         return False
 
@@ -221,6 +229,8 @@ def convert_files(
     retries:     more runs of a file whose worker process died, for the backend made here.
     read_options: options for `read_trial` (units, merge_6d, ...), recorded in each output's metadata.
     """
+    if backend is None and workers < 1:  # before the folders are listed and the sources checksummed
+        raise AgbrError(f"--workers must be at least 1, got {workers}")
     pairs = plan(inputs, out_dir)
     report = ConversionReport()
     seen: dict[Path, Path] = {}
@@ -243,7 +253,8 @@ def convert_files(
     if not force and jobs:
         todo = []
         with ThreadPoolExecutor(min(UP_TO_DATE_THREADS, len(jobs))) as checkers:  # checksumming frees the GIL
-            for (src, out), (fresh, seconds) in zip(jobs, checkers.map(lambda j: _timed_check(*j, read_options), jobs)):
+            checks = checkers.map(lambda j: _timed_check(*j, read_options, compression), jobs)
+            for (src, out), (fresh, seconds) in zip(jobs, checks):
                 if fresh:
                     record(FileResult(str(src), str(out), "skipped", "up to date", seconds))
                 else:
@@ -273,9 +284,9 @@ def convert_files(
     return report
 
 
-def _timed_check(src: Path, out: Path, read_options: dict | None = None) -> tuple[bool, float]:
+def _timed_check(src: Path, out: Path, read_options: dict | None, compression: str) -> tuple[bool, float]:
     t0 = time.perf_counter()
-    return _up_to_date(src, out, read_options), time.perf_counter() - t0
+    return _up_to_date(src, out, read_options, compression), time.perf_counter() - t0
 
 
 def report_table(report: ConversionReport, max_rows: int = 30):

@@ -407,6 +407,20 @@ def read_mcap_metadata(path: str | Path) -> dict[str, str]:
     raise MocapFormatError(path, f"no {METADATA_NAME} metadata record: not written by agbr-rerun")
 
 
+def read_mcap_compression(path: str | Path) -> str | None:
+    """The compression of the file's chunks ("lz4", "zstd" or "none", from its chunk indexes), None when it
+    has no indexed chunks or several kinds."""
+    try:
+        with open(path, "rb") as fh:
+            summary = make_reader(fh).get_summary()
+    except OSError as exc:
+        raise MocapFormatError(path, f"cannot read file: {exc.strerror or exc}") from exc
+    except _READ_ERRORS as exc:
+        raise MocapFormatError(path, f"not a readable MCAP ({type(exc).__name__}: {exc})") from exc
+    kinds = {c.compression or "none" for c in summary.chunk_indexes} if summary is not None else set()
+    return kinds.pop() if len(kinds) == 1 else None
+
+
 _XYZ = PointCloud(
     fields=[PackedElementField(name=a, offset=8 * i, type=PackedElementField.FLOAT64) for i, a in enumerate("xyz")]
 ).fields

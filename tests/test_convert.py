@@ -184,3 +184,29 @@ def test_concurrent_runs_writing_the_same_outputs_never_break_each_other(tmp_pat
     assert _outputs(out) == {f"in/t{i}.mcap" for i in range(6)}  # and no temporary file left
     for i in range(6):
         assert read_mcap(out / "in" / f"t{i}.mcap").n_frames == 4000
+
+
+def test_an_output_written_with_another_compression_is_converted_again(tmp_path):
+    from mcap.reader import make_reader
+
+    src = write_qualisys_3d(make_trial(n_frames=40, bodies=False), tmp_path / "walk.tsv")
+    out = tmp_path / "out"
+
+    def chunk_kinds() -> set[str]:
+        with open(out / "walk.mcap", "rb") as fh:  # what the official reader's chunk indexes say
+            return {c.compression for c in make_reader(fh).get_summary().chunk_indexes}
+
+    assert [r.status for r in convert_files([src], out).results] == ["converted"] and chunk_kinds() == {"lz4"}
+    assert [r.status for r in convert_files([src], out, compression="zstd").results] == ["converted"]
+    assert chunk_kinds() == {"zstd"}
+    assert [r.status for r in convert_files([src], out, compression="zstd").results] == ["skipped"]
+    assert [r.status for r in convert_files([src], out, compression="none").results] == ["converted"]
+    assert chunk_kinds() == {""}  # MCAP's name for no compression
+
+
+@pytest.mark.parametrize("workers", ["0", "-1"])
+def test_convert_refuses_a_worker_count_below_one_before_reading_anything(tmp_path, capsys, workers):
+    src = write_qualisys_3d(make_trial(n_frames=20, bodies=False), tmp_path / "walk.tsv")
+    assert main(["convert", str(src), "-o", str(tmp_path / "out"), "--workers", workers]) == 2
+    assert f"--workers must be at least 1, got {workers}" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
