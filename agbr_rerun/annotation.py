@@ -314,6 +314,7 @@ def annotate_files(
     backend: Backend | None = None,
     resume: bool = False,
     read_options: dict | None = None,
+    model_files: Sequence[str | os.PathLike[str]] = (),
 ) -> list[AnnotatedFile]:
     """Annotate each recording file and write `<out_dir>/<name>.rrd` (one task per file on `backend`, by
     default this process); file names that repeat get their parent folder's name prefixed. A file that
@@ -323,20 +324,26 @@ def annotate_files(
              worker processes, model files only (each worker loads them once).
     live:    `live(trial)` may return a connected stream to also log into (this process only).
     on_done: called with each result as it completes (for progress).
-    resume:  skip a file whose recording exists and is newer than the file and every model file.
-    Returns one AnnotatedFile per input, in input order (with the Annotation when annotated in this process).
+    resume:  skip a file whose recording exists and is newer than the file and every model file (those
+             given as `models`, and `model_files`: the files fitted pipelines were loaded from).
+    Returns one AnnotatedFile per input file (a file named twice once), in input order (with the Annotation
+    when annotated in this process).
     """
     from .atomic import remove_leftovers_of
     from .batch import InProcess, TaskFailure
 
     out = Path(out_dir)
-    paths = [Path(p) for p in paths]
+    distinct: dict[str, Path] = {}
+    for p in map(Path, paths):
+        distinct.setdefault(os.path.realpath(p), p)  # a file named twice is annotated once
+    paths = list(distinct.values())
     names = _unique_names(paths)  # checked before any work, so a collision costs nothing
     backend = backend or InProcess()
     pairs = list(models.items()) if isinstance(models, Mapping) else [(None, m) for m in models]
     if not pairs:
         raise ModelError("annotate needs at least one model")
     files = [m for _, m in pairs if isinstance(m, (str, os.PathLike))]
+    newer_than = [*files, *model_files]
     if not backend.in_process:
         if len(files) < len(pairs):
             raise ModelError("with worker processes the models must be given as saved model files (.npz)")
@@ -352,7 +359,7 @@ def annotate_files(
 
     todo = []
     for i, (p, n) in enumerate(zip(paths, names)):
-        if resume and _newer_than_all(out / n, [p, *files]):
+        if resume and _newer_than_all(out / n, [p, *newer_than]):
             record(i, AnnotatedFile(str(p), str(out / n), "skipped", "up to date"))
         else:
             todo.append(i)

@@ -546,6 +546,7 @@ def _run_annotate(args) -> int:
                 backend=backend,
                 resume=args.resume,
                 read_options=_reader_options(args),
+                model_files=args.model,
             )
     except AgbrError as exc:
         return _fail("annotate", exc)

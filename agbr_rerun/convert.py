@@ -7,6 +7,7 @@ the batch.
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
@@ -236,12 +237,14 @@ def convert_files(
     seen: dict[Path, Path] = {}
     jobs = []
     for src, out in pairs:
+        if out in seen and os.path.realpath(src) == os.path.realpath(seen[out]):
+            continue  # the same file named twice: converted once
         if out in seen:
             report.results.append(FileResult(str(src), str(out), "failed", f"output name collides with {seen[out]}"))
         else:
             seen[out] = src
             jobs.append((src, out))
-    total = len(pairs)
+    total = len(jobs) + len(report.results)
     notify = progress or (lambda *_: None)
     notify(len(report.results), total, None)
 

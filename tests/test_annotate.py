@@ -197,3 +197,27 @@ def test_cli_fit_and_annotate(fitted, tmp_path):
         np.testing.assert_allclose(
             scalars(a[f"/residual/{model}/x"]), scalars(b[f"/residual/{model}/x"]), rtol=1e-10, atol=1e-15
         )
+
+
+@pytest.mark.filterwarnings("ignore:.*no 6D body")  # the synthetic walk's body frame comes from its markers
+def test_resume_redoes_a_recording_older_than_the_model_file_a_loaded_model_came_from(fitted, tmp_path):
+    import os
+
+    from agbr_rerun.annotation import annotate_files
+    from agbr_rerun.pipeline import load_model
+    from agbr_rerun.readers import write_qualisys_3d
+
+    walk = write_qualisys_3d(fitted["sim"].trial, tmp_path / "walk.tsv")
+    model_file = tmp_path / "geo.npz"
+    fitted["pipes"][0].save(model_file)
+    loaded = [load_model(model_file)]  # as `agbr annotate` runs in this process: models loaded once
+    out = tmp_path / "rrd"
+    # the same file named twice is annotated once
+    first = annotate_files([walk, tmp_path / "." / "walk.tsv"], loaded, out, model_files=[model_file])
+    assert [r.status for r in first] == ["annotated"]
+    again = annotate_files([walk], loaded, out, resume=True, model_files=[model_file])
+    assert [r.status for r in again] == ["skipped"]
+    later = (out / "walk.rrd").stat().st_mtime + 10
+    os.utime(model_file, (later, later))  # the model file replaced by a newer fit
+    redone = annotate_files([walk], loaded, out, resume=True, model_files=[model_file])
+    assert [r.status for r in redone] == ["annotated"]

@@ -210,3 +210,11 @@ def test_convert_refuses_a_worker_count_below_one_before_reading_anything(tmp_pa
     assert main(["convert", str(src), "-o", str(tmp_path / "out"), "--workers", workers]) == 2
     assert f"--workers must be at least 1, got {workers}" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_a_file_named_twice_is_converted_once(tmp_path, capsys):
+    src = write_qualisys_3d(make_trial(n_frames=20, bodies=False), tmp_path / "walk.tsv")
+    report = convert_files([src, tmp_path / "." / "walk.tsv"], tmp_path / "out")
+    assert [(r.status, Path(r.output).name) for r in report.results] == [("converted", "walk.mcap")]
+    assert main(["convert", str(src), str(src), "-o", str(tmp_path / "out")]) == 0
+    assert "0 converted, 1 skipped, 0 failed" in capsys.readouterr().out
