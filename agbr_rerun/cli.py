@@ -493,7 +493,14 @@ def _add_annotate(sub) -> None:
 def _live_stream(args):
     if not (args.spawn or args.connect):
         return None
+    import re
+
+    from .errors import AgbrError
     from .rrd import writer as ro
+
+    # Rerun checks the URL only when a stream connects, after a file's recording is written: check it first
+    if args.connect and not re.fullmatch(r"rerun(\+https?)?://[^\s/]+(/\S*)?", args.connect):
+        raise AgbrError(f"--connect {args.connect}: expected a viewer's URL such as rerun+http://127.0.0.1:9876/proxy")
 
     def open_stream(trial):
         rec = ro.new_recording(trial)

@@ -211,3 +211,13 @@ def test_evaluate_refuses_outputs_it_cannot_write_before_it_runs(tmp_path, capsy
         err = capsys.readouterr().err
         assert f"agbr evaluate: error: {args[-2]} " in err and problem in err, err
     assert not (tmp_path / "e.json").exists()  # nothing was run, nothing written
+
+
+@pytest.mark.parametrize("url", ["junk", "http://127.0.0.1:9876/proxy", "rerun+http://"])
+def test_annotate_refuses_a_viewer_url_rerun_cannot_connect_to_before_any_file(model, tmp_path, capsys, url):
+    # Rerun checks the URL only when it connects, after the first recording is written: every file was then
+    # reported failed while its .rrd stayed, and a later --resume skipped them
+    walk = write_qualisys_3d(simulate_bigant(steer=0.5, seconds=4, seed=1).trial, tmp_path / "walk.tsv")
+    code = main(["annotate", str(walk), "--model", str(model), "-o", str(tmp_path / "rrd"), "--connect", url])
+    assert code == 2 and f"--connect {url}: expected a viewer's URL" in capsys.readouterr().err
+    assert not list(tmp_path.rglob("*.rrd"))
