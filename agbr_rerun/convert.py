@@ -187,6 +187,11 @@ def convert_task(
         return FileResult(source_label, output, "failed", reason, time.perf_counter() - t0)
 
     try:
+        if not Path(source).is_file() and Path(source).exists():
+            return failed(
+                f"{source_label}: not a regular file (a pipe?): convert reads a source twice, to checksum it "
+                "and to parse it; save it to a file first"
+            )
         hashing = threads.background(source_fingerprint, source)  # while it is parsed (ISA-L frees the GIL)
         try:
             trial = read_trial(source, **(read_options or {}))

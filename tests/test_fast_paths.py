@@ -192,3 +192,25 @@ def test_text_is_read_where_the_filesystem_cannot_map_it(tmp_path, monkeypatch):
     monkeypatch.setattr(mmap, "mmap", refuse)
     got = _table.read_bytes(plain)
     assert type(got) is bytes and got == plain.read_bytes()
+
+
+@pytest.mark.parametrize("gzipped", [False, True])
+def test_a_real_export_is_read_through_a_pipe(tmp_path, gzipped):
+    # a pipe read twice is empty the second time: read_trial reads it once, then sniffs and parses those bytes
+    from _mocap_fixtures import real_file
+
+    from agbr_rerun import read_trial
+    from agbr_rerun.convert import convert_files
+
+    export = real_file("real/stand_3D.tsv")
+    data = gzip.compress(export.read_bytes()) if gzipped else export.read_bytes()
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    writer = threading.Thread(target=fifo.write_bytes, args=(data,))
+    writer.start()
+    trial = read_trial(fifo, merge_6d=False)
+    writer.join()
+    assert trial.n_frames == 513 and trial.marker_names[:2] == ["Hip", "Thigh"]  # NO_OF_FRAMES, MARKER_NAMES
+    np.testing.assert_allclose(trial.markers[0, 0], np.array([-804.935, 123.585, -978.146]) / 1000, atol=1e-12)
+    report = convert_files([fifo], tmp_path / "out")  # convert checksums, then parses: it refuses a pipe
+    assert report.results[0].status == "failed" and "not a regular file (a pipe?)" in report.results[0].reason

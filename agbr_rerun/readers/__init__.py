@@ -18,6 +18,7 @@ from ..errors import MocapFormatError
 from ..trial import Trial
 from . import c3d, motive, multipod, qualisys, trc, vicon
 from . import csv as _csv
+from ._table import opened, spooled
 from .c3d import read_c3d
 from .csv import read_csv, write_csv
 from .motive import read_motive
@@ -118,7 +119,7 @@ def sniff_format(path: str | Path) -> str:
     "csv", "mcap", ...); `MocapFormatError` naming the formats read (and what the file looks like, when
     that can be told) otherwise."""
     try:
-        with open(path, "rb") as fh:
+        with opened(path) as fh:
             raw = fh.read(_HEAD_BYTES)
     except OSError as exc:
         raise MocapFormatError(path, f"cannot read file: {exc.strerror or exc}") from exc
@@ -128,7 +129,7 @@ def sniff_format(path: str | Path) -> str:
     head = raw
     if head[:2] == b"\x1f\x8b":
         try:
-            with gzip.open(path, "rb") as gz:
+            with opened(path) as fh, gzip.open(fh, "rb") as gz:
                 head = gz.read(_HEAD_BYTES)
         except (EOFError, OSError, zlib.error) as exc:
             raise MocapFormatError(path, f"gzip stream cut short or corrupt ({exc})") from exc
@@ -179,11 +180,12 @@ def read_trial(
         "zero_is_gap": zero_is_gap,
         "constraint_markers": constraint_markers,
     }
-    kind = sniff_format(path)
-    if kind == "mcap":
-        from ..mcap_io import read_mcap
+    with spooled(path):  # a pipe: read once, then sniffed and parsed from memory
+        kind = sniff_format(path)
+        if kind == "mcap":
+            from ..mcap_io import read_mcap
 
-        return read_mcap(path)
-    reader = next(f.read for f in _SNIFFERS if f.kind == kind)
-    takes = _parameters(reader)
-    return reader(path, **{k: v for k, v in given.items() if k in takes})
+            return read_mcap(path)
+        reader = next(f.read for f in _SNIFFERS if f.kind == kind)
+        takes = _parameters(reader)
+        return reader(path, **{k: v for k, v in given.items() if k in takes})

@@ -8,6 +8,7 @@ fast parse has failed, by parsing halves of the block until one line is left (ab
 
 from __future__ import annotations
 
+import contextlib
 import csv as _csv
 import datetime as _dt
 import gzip
@@ -56,6 +57,40 @@ _UNIT_WORDS = {
 }
 
 
+#: the bytes of the non-regular files (pipes) being read now, by path (`spooled`)
+_SPOOLED: dict[str, bytes] = {}
+
+
+@contextlib.contextmanager
+def spooled(path: str | Path):
+    """While active, a `path` that is not a regular file (a pipe, a shell's `<(...)`) is read once, here,
+    and every look at it (the format's sniffing, then the reader) sees those bytes: a pipe read twice is
+    empty the second time. Anything else is left to be opened as usual."""
+    key = os.fspath(path)
+    try:
+        plain = stat.S_ISREG(os.stat(key).st_mode) or key in _SPOOLED
+    except OSError:
+        plain = True  # missing or unreadable: the reader says so
+    if plain:
+        yield
+        return
+    try:
+        with open(key, "rb") as fh:
+            _SPOOLED[key] = fh.read()
+    except OSError as exc:
+        raise MocapFormatError(path, f"cannot read file: {exc.strerror or exc}") from exc
+    try:
+        yield
+    finally:
+        _SPOOLED.pop(key, None)
+
+
+def opened(path: str | Path):
+    """A binary file object of `path`: its spooled bytes while `spooled`, else the file."""
+    data = _SPOOLED.get(os.fspath(path))
+    return open(path, "rb") if data is None else io.BytesIO(data)
+
+
 def read_bytes(path: str | Path) -> Text:
     """The file's text: a read-only memory map of a plain regular file (the parse reads the page cache, as
     polars does with the files it opens, instead of a copy), bytes when it is gzip (gunzipped), starts with
@@ -65,8 +100,8 @@ def read_bytes(path: str | Path) -> Text:
     as with any memory-mapped reader (polars reading a path included); docs/formats.md says what a batch
     does then."""
     try:
-        with open(path, "rb") as fh:
-            raw = _mapped(fh) or fh.read()
+        with opened(path) as fh:
+            raw = (_mapped(fh) if isinstance(fh, io.BufferedReader) else None) or fh.read()
     except OSError as exc:
         raise MocapFormatError(path, f"cannot read file: {exc.strerror or exc}") from exc
     if raw[:2] == GZIP_MAGIC:
