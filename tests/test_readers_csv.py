@@ -231,3 +231,24 @@ def test_stated_units_must_not_contradict_the_file(tmp_path):
     with pytest.raises(MocapFormatError, match="states units 'mm' but units='m'"):
         read_trial(path, units="m")
     assert read_trial(path, units="mm").markers[0, 0, 0] == 0.001
+
+
+@pytest.mark.parametrize(
+    "old,new,line,problem",
+    [
+        ("# units: m", "# units: furlong", 2, "furlong"),
+        ("# rate: 120.0", "# rate: abc", 3, "rate is not a number: 'abc'"),
+        ("# rate: 120.0", "# rate: inf", 3, "rate must be positive, got inf"),
+        ('# conditions: {"robot"', '# conditions: {robot"', 4, "conditions comment is not JSON"),
+        ('# conditions: {"robot": "bigant", "steer": 0.25}', "# conditions: [1, 2]", 4, "must be a JSON object"),
+    ],
+)
+def test_a_bad_comment_field_is_reported_at_its_own_line(tmp_path, old, new, line, problem):
+    # lines 1-4 of a written table: the writer's tag, units, rate, conditions (as the file above shows them)
+    text = write_csv(make_trial(n_frames=10, n_markers=2, bodies=False), tmp_path / "g.csv").read_text()
+    assert old in text.splitlines()[line - 1]
+    bad = tmp_path / "bad.csv"
+    bad.write_text(text.replace(old, new, 1))
+    with pytest.raises(MocapFormatError) as err:
+        read_trial(bad)
+    assert err.value.line == line and problem in err.value.problem, err.value

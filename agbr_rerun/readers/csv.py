@@ -150,10 +150,12 @@ def read_csv(
     raw = read_bytes(path)
     comments, offset = header_lines(raw, path, lambda _c, text: text.startswith("#"), sep=",")
     meta: dict[str, str] = {}
-    for cells in comments:
+    meta_line: dict[str, int] = {}  # the line of each comment field, for errors
+    for i, cells in enumerate(comments, start=1):
         key, _, value = ",".join(cells).lstrip("#").partition(":")
         if value:
             meta[key.strip().lower()] = value.strip()
+            meta_line[key.strip().lower()] = i
     hline = len(comments) + 1
     head, data_at = header_lines(
         raw, path, lambda _c, _t: True, sep="\u0000", max_lines=1, start=offset, first_line=hline
@@ -175,7 +177,7 @@ def read_csv(
     n = df.height
     flat = take(df, idx)
     try:
-        scale = stated_units(meta.get("units"), units, path, None if units else hline)
+        scale = stated_units(meta.get("units"), units, path, meta_line.get("units", None if units else hline))
     except MocapFormatError as exc:
         if "not declared" not in exc.problem:
             raise
@@ -192,9 +194,12 @@ def read_csv(
     try:
         given = float(rate if rate is not None else meta["rate"]) if (rate is not None or "rate" in meta) else None
     except ValueError:
-        raise MocapFormatError(path, f"rate is not a number: {meta.get('rate')!r}", line=1) from None
+        raise MocapFormatError(
+            path, f"rate is not a number: {meta.get('rate')!r}", line=meta_line.get("rate")
+        ) from None
     if given is not None and not (np.isfinite(given) and given > 0):
-        raise MocapFormatError(path, f"rate must be positive, got {given}")
+        line = meta_line.get("rate") if rate is None else None  # the comment's, not an argument's
+        raise MocapFormatError(path, f"rate must be positive, got {given}", line=line)
     if t_idx is not None:
         times = take(df, [t_idx])[:, 0]
         check_increasing(path, times, hline + 1)
@@ -220,7 +225,11 @@ def read_csv(
     try:
         conditions = json.loads(meta["conditions"]) if "conditions" in meta else {}
     except json.JSONDecodeError as exc:
-        raise MocapFormatError(path, f"conditions comment is not JSON ({exc.msg})") from exc
+        raise MocapFormatError(
+            path, f"conditions comment is not JSON ({exc.msg})", line=meta_line["conditions"]
+        ) from exc
+    if not isinstance(conditions, dict):
+        raise MocapFormatError(path, "conditions comment must be a JSON object", line=meta_line["conditions"])
     empty = [m for i, m in enumerate(names) if n and np.isnan(markers[:, i, 0]).all()]
     source = {
         "path": str(path),
@@ -228,9 +237,7 @@ def read_csv(
         "header": {"comments": meta, "columns": columns},
         "empty_markers": empty,
     }
-    return Trial(
-        times, markers, names, rate, conditions=conditions if isinstance(conditions, dict) else {}, source=source
-    )
+    return Trial(times, markers, names, rate, conditions=conditions, source=source)
 
 
 def write_csv(trial: Trial, path: str | Path, *, units: str = "m") -> Path:
