@@ -448,3 +448,13 @@ def test_a_first_frame_of_gaps_in_an_export_without_frame_and_time_columns_is_a_
     assert trial.n_frames == 513 and np.isnan(trial.markers[0]).all()
     assert np.allclose(trial.markers[1, 0], np.array([-804.937, 123.658, -978.293]) / 1000, rtol=0, atol=1e-12)
     assert trial.times[1] == 1 / 256  # line 12 is frame 2, one period after frame 1 (FREQUENCY 256)
+
+
+def test_a_header_only_export_without_a_column_row_is_a_trial_of_no_frames(tmp_path):
+    lines = real_file("real/stand_3D.tsv").read_bytes().split(b"\r\n")
+    assert lines[0] == b"NO_OF_FRAMES\t513" and lines[10].startswith(b"-804.935")  # 10 header lines, then data
+    head = [b"NO_OF_FRAMES\t0", *lines[1:10]]
+    path = tmp_path / "empty_3D.tsv"
+    path.write_bytes(b"\r\n".join(head) + b"\r\n")
+    trial = read_trial(path, merge_6d=False)
+    assert trial.n_frames == 0 and trial.markers.shape == (0, 14, 3) and trial.marker_names[0] == "Hip"

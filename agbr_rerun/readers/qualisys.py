@@ -159,6 +159,8 @@ def _lead_3d(raw, offset, column_row, column_line, names, first_line, path) -> l
         return lead
     cells, trailing = _first_row_cells(raw, offset)
     n = len(cells)
+    if n == 0 and not raw[offset:].strip():  # no rows at all (NO_OF_FRAMES 0): nothing to lay out
+        return []
     # without a column row, the first row's cell count tells whether Frame and Time are there; empty
     # trailing cells may be gaps, so only one trailing TAB is discounted (and only if that makes sense)
     for count in (n, n - 1) if trailing else (n,):
