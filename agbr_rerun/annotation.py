@@ -326,18 +326,22 @@ def annotate_files(
     on_done: called with each result as it completes (for progress).
     resume:  skip a file whose recording exists and is newer than the file and every model file (those
              given as `models`, and `model_files`: the files fitted pipelines were loaded from).
-    Returns one AnnotatedFile per input file (a file named twice once), in input order (with the Annotation
-    when annotated in this process).
+    Returns one AnnotatedFile per input, in input order (with the Annotation when annotated in this process);
+    a repeat of an input (the same file under the same name) is "skipped".
     """
     from .atomic import remove_leftovers_of
     from .batch import InProcess, TaskFailure
 
     out = Path(out_dir)
-    distinct: dict[str, Path] = {}
-    for p in map(Path, paths):
-        distinct.setdefault(os.path.realpath(p), p)  # a file named twice is annotated once
-    paths = list(distinct.values())
-    names = _unique_names(paths)  # checked before any work, so a collision costs nothing
+    paths = [Path(p) for p in paths]
+    # a file named twice under one name ("walk.tsv", "./walk.tsv") is annotated once; its repeats are
+    # "skipped" (links of other names to one file are separate recordings)
+    first: dict[tuple[str, str], int] = {}
+    repeats = {i: first.setdefault((os.path.realpath(p), p.name), i) for i, p in enumerate(paths)}
+    repeats = {i: k for i, k in repeats.items() if i != k}
+    kept = [i for i in range(len(paths)) if i not in repeats]
+    kept_names = dict(zip(kept, _unique_names([paths[i] for i in kept])))  # before any work: a collision is free
+    names = [kept_names[repeats.get(i, i)] for i in range(len(paths))]
     backend = backend or InProcess()
     pairs = list(models.items()) if isinstance(models, Mapping) else [(None, m) for m in models]
     if not pairs:
@@ -359,7 +363,9 @@ def annotate_files(
 
     todo = []
     for i, (p, n) in enumerate(zip(paths, names)):
-        if resume and _newer_than_all(out / n, [p, *newer_than]):
+        if i in repeats:
+            record(i, AnnotatedFile(str(p), str(out / n), "skipped", f"the same file as {paths[repeats[i]]}"))
+        elif resume and _newer_than_all(out / n, [p, *newer_than]):
             record(i, AnnotatedFile(str(p), str(out / n), "skipped", "up to date"))
         else:
             todo.append(i)
@@ -384,5 +390,5 @@ def annotate_files(
                 result = dataclasses.replace(result, source=src, output=rrd)
             record(i, result)
     finally:  # the temporary files of writers that are gone (workers that died, killed earlier runs)
-        remove_leftovers_of(out / n for n in names)
+        remove_leftovers_of(out / n for n in set(names))
     return [results[i] for i in range(len(paths))]

@@ -149,7 +149,8 @@ def is_up_to_date(
     same = all(meta.get(k) == v for k, v in fingerprint.items()) and all(
         key in fingerprint or key not in meta for key in ("sibling_6d_crc32", "read_options")
     )
-    return same and (compression is None or read_mcap_compression(output) == compression)
+    # a file of no frames has no chunks, so no compression to differ
+    return same and (compression is None or read_mcap_compression(output) in (compression, None))
 
 
 def convert_one(source: str | Path, output: str | Path, force: bool = False, compression: str = "lz4") -> FileResult:

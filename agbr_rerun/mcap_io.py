@@ -621,6 +621,15 @@ def read_mcap(path: str | Path) -> Trial:
     start time, events, analog channels). Files written before start time, events and analog were stored
     read as before (no start time, no events, no analog); files of other writers are read message by
     message (`_read_messages`)."""
+    try:
+        with open(path, "rb") as fh:
+            intact = data_section_intact(fh)  # first: the metadata and attachments have no CRC of their own
+    except OSError as exc:
+        raise MocapFormatError(path, f"cannot read file: {exc.strerror or exc}") from exc
+    except _READ_ERRORS as exc:
+        raise MocapFormatError(path, f"not a readable MCAP ({type(exc).__name__}: {exc})") from exc
+    if not intact:
+        raise MocapFormatError(path, "corrupt MCAP: the data section does not match its CRC (DataEnd)")
     meta = read_mcap_metadata(path)
     try:
         names = json.loads(meta["marker_names"])
@@ -652,8 +661,6 @@ def read_mcap(path: str | Path) -> Trial:
             fh.seek(0)
             for att in make_reader(fh).iter_attachments():
                 attachments[att.name] = att.data
-            if not data_section_intact(fh):  # the metadata and attachments have no CRC of their own
-                raise MocapFormatError(path, "corrupt MCAP: the data section does not match its CRC (DataEnd)")
     except OSError as exc:
         raise MocapFormatError(path, f"cannot read file: {exc.strerror or exc}") from exc
     except _READ_ERRORS as exc:

@@ -202,6 +202,7 @@ def test_cli_fit_and_annotate(fitted, tmp_path):
 @pytest.mark.filterwarnings("ignore:.*no 6D body")  # the synthetic walk's body frame comes from its markers
 def test_resume_redoes_a_recording_older_than_the_model_file_a_loaded_model_came_from(fitted, tmp_path):
     import os
+    from pathlib import Path
 
     from agbr_rerun.annotation import annotate_files
     from agbr_rerun.pipeline import load_model
@@ -214,7 +215,11 @@ def test_resume_redoes_a_recording_older_than_the_model_file_a_loaded_model_came
     out = tmp_path / "rrd"
     # the same file named twice is annotated once
     first = annotate_files([walk, tmp_path / "." / "walk.tsv"], loaded, out, model_files=[model_file])
-    assert [r.status for r in first] == ["annotated"]
+    assert [r.status for r in first] == ["annotated", "skipped"] and "the same file as" in first[1].reason
+    # links of other names to one file are separate recordings
+    (tmp_path / "subject2.tsv").symlink_to(walk)
+    both = annotate_files([walk, tmp_path / "subject2.tsv"], loaded, tmp_path / "links", model_files=[model_file])
+    assert [(r.status, Path(r.output).name) for r in both] == [("annotated", "walk.rrd"), ("annotated", "subject2.rrd")]
     again = annotate_files([walk], loaded, out, resume=True, model_files=[model_file])
     assert [r.status for r in again] == ["skipped"]
     later = (out / "walk.rrd").stat().st_mtime + 10

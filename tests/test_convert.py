@@ -218,3 +218,11 @@ def test_a_file_named_twice_is_converted_once(tmp_path, capsys):
     assert [(r.status, Path(r.output).name) for r in report.results] == [("converted", "walk.mcap")]
     assert main(["convert", str(src), str(src), "-o", str(tmp_path / "out")]) == 0
     assert "0 converted, 1 skipped, 0 failed" in capsys.readouterr().out
+
+
+def test_a_trial_of_no_frames_is_up_to_date_on_the_next_run(tmp_path):
+    # no frames, no chunks: no compression to compare with the one asked for
+    src = tmp_path / "empty.csv"
+    src.write_text("# units: m\n# rate: 100\ntime,a_x,a_y,a_z\n")
+    assert [r.status for r in convert_files([src], tmp_path / "out").results] == ["converted"]
+    assert [r.status for r in convert_files([src], tmp_path / "out").results] == ["skipped"]

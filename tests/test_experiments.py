@@ -249,7 +249,10 @@ def test_run_options_merge_the_config_and_reject_bad_keys(tmp_path, capsys):
         ("{", "cannot read"),
         ('{"models": 5}', "models must be a list of model names, got 5"),
         ('{"models": [5]}', "models must be a list of model names, got \\[5\\]"),
-        ('{"experiments": "bigant"}', "experiments must be a list of experiment names, got 'bigant'"),
+        (
+            '{"experiments": "bigant"}',
+            "experiments must be a list of experiment names \\(or null: all\\), got 'bigant'",
+        ),
         ('{"seeds": 0}', "seeds must be a whole number ≥ 1, got 0"),
         ('{"quick": "yes"}', "quick must be true or false"),
     ):
@@ -260,6 +263,8 @@ def test_run_options_merge_the_config_and_reject_bad_keys(tmp_path, capsys):
         err = capsys.readouterr().err
         assert "agbr evaluate: error:" in err and "cfg.json" in err
     assert not (tmp_path / "o.json").exists()
+    cfg.write_text('{"experiments": null, "n_components": null}')  # the defaults of run_experiments
+    assert run_options(cfg)["experiments"] is None
     with pytest.raises(ValueError, match="n_components must be a whole number of mixture components ≥ 1, got 0"):
         run_options(None, n_components=0)  # was run with the default K
     assert main(["evaluate", "--recordings", str(ROOT), "-K", "0", "-o", str(tmp_path / "o.json")]) == 2

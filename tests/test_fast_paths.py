@@ -214,3 +214,20 @@ def test_a_real_export_is_read_through_a_pipe(tmp_path, gzipped):
     np.testing.assert_allclose(trial.markers[0, 0], np.array([-804.935, 123.585, -978.146]) / 1000, atol=1e-12)
     report = convert_files([fifo], tmp_path / "out")  # convert checksums, then parses: it refuses a pipe
     assert report.results[0].status == "failed" and "not a regular file (a pipe?)" in report.results[0].reason
+
+
+def test_a_c3d_through_a_pipe_is_refused_as_such(tmp_path):
+    from _mocap_fixtures import real_file
+
+    from agbr_rerun import read_trial
+    from agbr_rerun.errors import MocapFormatError
+
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    writer = threading.Thread(
+        target=fifo.write_bytes, args=(real_file("gait/ric_20140515T133244_run.c3d").read_bytes(),)
+    )
+    writer.start()
+    with pytest.raises(MocapFormatError, match="fifo: a C3D file is read from a file, not a pipe"):
+        read_trial(fifo)
+    writer.join()

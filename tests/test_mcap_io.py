@@ -771,9 +771,16 @@ def test_damage_to_the_metadata_or_an_attachment_fails_the_data_section_crc(tmp_
         summary = make_reader(fh).get_summary()
     (times,) = [a for a in summary.attachment_indexes if a.name == "agbr/times.f64"]
     rate_at = good.index(repr(trial.rate).encode(), summary.metadata_indexes[0].offset)
-    for where, at in (("rate", rate_at), ("times attachment", times.offset + times.length - 5)):
+    frames_at = good.index(b"n_frames", summary.metadata_indexes[0].offset) + len("n_frames") + 4  # its value
+    assert good[frames_at : frames_at + 2] == b"40"
+    # the CRC is checked first: a changed frame count would otherwise be reported as missing messages
+    for where, at in (
+        ("rate", rate_at),
+        ("n_frames", frames_at),
+        ("times attachment", times.offset + times.length - 5),
+    ):
         bad = bytearray(good)
-        bad[at] ^= 0x01  # the rate's first digit; the last byte of frame 39's time
+        bad[at] ^= 0x01  # the rate's first digit, 40 → 50 frames, the last byte of frame 39's time
         damaged = tmp_path / f"damaged_{where.replace(' ', '_')}.mcap"
         damaged.write_bytes(bytes(bad))
         with pytest.raises(MocapFormatError, match=rf"{damaged.name}: corrupt MCAP: the data section does not match"):
@@ -804,3 +811,15 @@ def test_extra_metadata_cannot_replace_the_layouts_own_fields(tmp_path, key):
     assert not (tmp_path / "t.mcap").exists()
     write_mcap(make_trial(n_frames=20), tmp_path / "t.mcap", {"lab": "A"})
     assert read_mcap_metadata(tmp_path / "t.mcap")["lab"] == "A"
+
+
+def test_an_export_and_its_mcap_give_the_same_recording_name_and_id(tmp_path):
+    from agbr_rerun.rrd.writer import recording_id_for
+
+    tsv = write_qualisys_3d(make_trial(n_frames=20), tmp_path / "walk.tsv")
+    direct, through = (
+        read_trial(tsv, merge_6d=False),
+        read_mcap(write_mcap(read_trial(tsv, merge_6d=False), tmp_path / "walk.mcap")),
+    )
+    assert through.path.endswith("walk.mcap") and through.source["path"] == str(tsv)
+    assert recording_id_for(direct) == recording_id_for(through)

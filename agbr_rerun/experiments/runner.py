@@ -666,7 +666,7 @@ def _count(v: Any) -> bool:
 #: what each of `RUN_OPTIONS` must be, in a config file and as an override: (check, description)
 _OPTION_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "models": (_names, "a list of model names"),
-    "experiments": (_names, "a list of experiment names"),
+    "experiments": (lambda v: v is None or _names(v), "a list of experiment names (or null: all)"),
     "quick": (lambda v: isinstance(v, bool), "true or false"),
     "select": (lambda v: isinstance(v, bool), "true or false"),
     "held_out": (lambda v: isinstance(v, bool), "true or false"),

@@ -180,8 +180,10 @@ def read_trial(
         "zero_is_gap": zero_is_gap,
         "constraint_markers": constraint_markers,
     }
-    with spooled(path):  # a pipe: read once, then sniffed and parsed from memory
+    with spooled(path) as piped:  # a pipe: read once, then sniffed and parsed from memory
         kind = sniff_format(path)
+        if piped and kind in ("mcap", "c3d"):  # their readers seek in the file itself
+            raise MocapFormatError(path, f"a {kind.upper()} file is read from a file, not a pipe: save it first")
         if kind == "mcap":
             from ..mcap_io import read_mcap
 

@@ -65,14 +65,14 @@ _SPOOLED: dict[str, bytes] = {}
 def spooled(path: str | Path):
     """While active, a `path` that is not a regular file (a pipe, a shell's `<(...)`) is read once, here,
     and every look at it (the format's sniffing, then the reader) sees those bytes: a pipe read twice is
-    empty the second time. Anything else is left to be opened as usual."""
+    empty the second time. Anything else is left to be opened as usual. Yields whether it spooled."""
     key = os.fspath(path)
     try:
         plain = stat.S_ISREG(os.stat(key).st_mode) or key in _SPOOLED
     except OSError:
         plain = True  # missing or unreadable: the reader says so
     if plain:
-        yield
+        yield False
         return
     try:
         with open(key, "rb") as fh:
@@ -80,7 +80,7 @@ def spooled(path: str | Path):
     except OSError as exc:
         raise MocapFormatError(path, f"cannot read file: {exc.strerror or exc}") from exc
     try:
-        yield
+        yield True
     finally:
         _SPOOLED.pop(key, None)
 
