@@ -330,7 +330,7 @@ def _add_fit(sub) -> None:
     p.add_argument("--slope", choices=["tls", "conditional"], help="GBR/A-GBR slope estimate")
     p.add_argument("--alpha", type=float, help="A-GBR augmentation ratio α")
     p.add_argument("--beta", type=float, help="A-GBR extrapolation factor β")
-    p.add_argument("-c", type=float, dest="c", help="A-GBR minimum component size c")
+    p.add_argument("-c", type=int, dest="c", help="A-GBR minimum component size c (samples)")
     p.add_argument("--gamma", type=float, help="branch-weight tempering γ (0 classic GMR, 1 the paper)")
     p.add_argument(
         "--set",

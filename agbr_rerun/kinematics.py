@@ -245,6 +245,11 @@ def compute_kinematics(
     auto = isinstance(smooth_s, str)
     if auto and smooth_s != "auto":
         raise ModelError(f"smooth_s must be a number of seconds or 'auto', got {smooth_s!r}")
+    if trial.n_frames < polyorder + 2:  # the noise estimate takes differences of order polyorder + 1
+        raise MocapFormatError(
+            trial.path,
+            f"{trial.n_frames} frames: the kinematics need at least {polyorder + 2} (polyorder {polyorder} + 2)",
+        )
     names = body_markers or default_body_markers(trial.marker_names)
     shape_idx = [i for i, n in enumerate(trial.marker_names) if n not in names]
     if not shape_idx:

@@ -35,6 +35,33 @@ register_persistable(ShapeReducer)
 register_persistable(PhaseEstimator)
 
 
+def _whole(v, low: int) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= low
+
+
+def _real(v) -> bool:
+    return isinstance(v, (int, float, np.number)) and not isinstance(v, bool) and bool(np.isfinite(v))
+
+
+#: what each front-end option of `MotilityPipeline` must be: (check, description), checked when it is made
+_OPTION_RULES = {
+    "up": (lambda v: isinstance(v, str), "an axis name or 'auto'"),
+    "treadmill": (
+        lambda v: v is None or v == "auto" or (isinstance(v, (list, tuple)) and len(v) == 2 and _real(v[0])),
+        "None, 'auto' or [speed m/s, axis]",
+    ),
+    "max_gap": (lambda v: _whole(v, 0), "a whole number of frames ≥ 0"),
+    "smooth_s": (lambda v: _real(v) and v > 0, "a positive number of seconds"),
+    "polyorder": (lambda v: _whole(v, 0), "a whole number ≥ 0"),
+    "shape_variance": (lambda v: _real(v) and 0 < v <= 1, "a fraction in (0, 1]"),
+    "shape_dims": (lambda v: v is None or _whole(v, 1), "None or a whole number ≥ 1"),
+    "phase_signals": (lambda v: v is None or _whole(v, 1), "None or a whole number ≥ 1"),
+    "phase_order": (lambda v: _whole(v, 1), "a whole number ≥ 1"),
+    "train_every": (lambda v: _whole(v, 1), "a whole number of frames ≥ 1"),
+    "feature_scale": (lambda v: v in ("model", "eiv"), "'model' or 'eiv'"),
+}
+
+
 @dataclass
 class TrialPrediction:
     """A model applied to one trial (contract in docs/architecture.md). T frames, S strides, K components.
@@ -122,7 +149,10 @@ class MotilityPipeline:
             if model not in MODELS:
                 raise ModelError(f"unknown model {model!r}; choose from {sorted(MODELS)}")
             name = name or model
-            model = MODELS[model](**(model_params or {}))
+            try:
+                model = MODELS[model](**(model_params or {}))
+            except TypeError as exc:  # a parameter the model does not take
+                raise ModelError(f"{model}: {exc}") from None
         self.model = model
         self.name = name or type(model).__name__.lower()
         if markers is not None:
@@ -145,8 +175,10 @@ class MotilityPipeline:
         self.phase_order = phase_order
         self.train_every = train_every
         self.feature_scale = feature_scale
-        if feature_scale not in ("model", "eiv"):
-            raise ModelError(f"feature_scale must be 'model' or 'eiv', got {feature_scale!r}")
+        for option, (ok, what) in _OPTION_RULES.items():
+            value = getattr(self, option)
+            if not ok(value):
+                raise ModelError(f"{option} must be {what}, got {value!r}")
 
     def roles(self) -> MarkerRoles:
         """The marker roles in force: the choice made on the training trials once fitted, else the options."""
@@ -313,6 +345,14 @@ class MotilityPipeline:
                 f"{trial.path or 'trial'}: {kin.shape.shape[1]} shape coordinates, but model "
                 f"{self.name!r} was fitted on {expected.shape[1]} (other markers than its training trials)"
             )
+        if len(kin.times) and not kin.valid.any():  # else every prediction is NaN, with no stride to score
+            markers = dict.fromkeys(n.rsplit(".", 1)[0] for n in kin.shape_names)  # "foot_L1.x" → "foot_L1"
+            index = {n: i for i, n in enumerate(trial.marker_names)}
+            empty = [m for m in markers if m in index and not np.isfinite(trial.markers[:, index[m]]).any()]
+            raise ModelError(
+                f"{trial.path or 'trial'}: no frame has the body and every shape marker"
+                + (f"; shape markers {empty} have no data at all" if empty else "")
+            )
         return self.features_from(kin)
 
     def features_from(self, kin: Kinematics) -> TrialFeatures:
@@ -339,7 +379,7 @@ class MotilityPipeline:
         idx = np.flatnonzero(prev_ok)
         v1 = np.full((T, 3), np.nan)
         if len(idx):
-            v1[idx] = self.model.predict(f.X[idx], y_prev=k.v_body[idx - 1], phase=f.phase[idx])
+            v1[idx] = self.model.predict(f.X[idx], y_prev=k.v_body[idx - 1], phase=f.phase[idx], X_prev=f.X[idx - 1])
         starts, valid = f.stride_starts, f.stride_valid
         S = max(len(starts) - 1, 0)
         vr = np.full((T, 3), np.nan)

@@ -221,3 +221,15 @@ def test_annotate_refuses_a_viewer_url_rerun_cannot_connect_to_before_any_file(m
     code = main(["annotate", str(walk), "--model", str(model), "-o", str(tmp_path / "rrd"), "--connect", url])
     assert code == 2 and f"--connect {url}: expected a viewer's URL" in capsys.readouterr().err
     assert not list(tmp_path.rglob("*.rrd"))
+
+
+def test_fit_takes_agbr_c_as_a_whole_number_and_refuses_bad_front_end_options(tmp_path, capsys):
+    from agbr_rerun import load_model
+
+    walk = write_qualisys_3d(simulate_bigant(steer=0.5, seconds=8, seed=1).trial, tmp_path / "walk.tsv")
+    base = ["fit", str(walk), "--model", "agbr", "-K", "3", "--set", "max_iter=20", "-o", str(tmp_path / "m.npz")]
+    assert main([*base, "-c", "5"]) == 0, capsys.readouterr().err  # was "c must be an integer >= 1, got 5.0"
+    assert load_model(tmp_path / "m.npz").model.c == 5
+    code = main(["fit", str(walk), "--model", "phase", "--shape-dims", "0", "-o", str(tmp_path / "p.npz")])
+    err = capsys.readouterr().err
+    assert code == 2 and "shape_dims must be None or a whole number ≥ 1, got 0" in err and "Traceback" not in err

@@ -210,3 +210,77 @@ def test_trial_with_other_markers_names_file_and_model(fitted):
         r"'phase' was fitted on them",
     ):
         pipes["phase"].predict_trial(fewer)
+
+
+@pytest.mark.parametrize(
+    "option,value",
+    [
+        ("shape_dims", 0),
+        ("phase_signals", 0),
+        ("train_every", 0),
+        ("shape_variance", 0.0),
+        ("polyorder", -1),
+        ("treadmill", "fast"),
+        ("smooth_s", float("nan")),
+        ("max_gap", 1.5),
+        ("feature_scale", "none"),
+    ],
+)
+def test_front_end_options_are_checked_when_the_pipeline_is_made(option, value):
+    # each was an IndexError / ValueError / sklearn error deep in fit, or a CLI traceback
+    with pytest.raises(ModelError, match=rf"^{option} must be "):
+        MotilityPipeline("phase", **{option: value})
+    with pytest.raises(ModelError, match=r"^phase: .*unexpected keyword argument 'K'"):
+        MotilityPipeline("phase", model_params={"K": 3})
+
+
+def test_trials_shorter_than_the_kinematics_need_name_their_file():
+    from agbr_rerun.errors import MocapFormatError
+    from agbr_rerun.synth import simulate_bigant
+    from agbr_rerun.trial import Trial
+
+    tr = simulate_bigant(steer=0.5, seconds=8, seed=1).trial
+    p = MotilityPipeline("phase").fit([tr])
+    short = Trial(tr.times[:3], tr.markers[:3], tr.marker_names, tr.rate, {k: v[:3] for k, v in tr.bodies.items()})
+    short.source["path"] = "three_frames.tsv"
+    for call in (lambda: p.predict_trial(short), lambda: MotilityPipeline("phase").fit([short])):
+        with pytest.raises(MocapFormatError, match=r"three_frames.tsv: 3 frames: the kinematics need at least 5"):
+            call()
+
+
+@pytest.mark.filterwarnings("ignore:All-NaN slice")
+def test_a_shape_marker_with_no_data_is_an_error_not_an_all_nan_prediction():
+    from agbr_rerun.synth import simulate_bigant
+    from agbr_rerun.trial import Trial
+
+    tr = simulate_bigant(steer=0.5, seconds=8, seed=1).trial
+    p = MotilityPipeline("phase").fit([tr])
+    lost = tr.markers.copy()
+    lost[:, tr.marker_names.index("foot_L1")] = np.nan
+    t = Trial(tr.times, lost, tr.marker_names, tr.rate, tr.bodies, source={"path": "lost_L1.tsv"})
+    with pytest.raises(ModelError, match=r"lost_L1.tsv: no frame has the body .*\['foot_L1'\] have no data at all"):
+        p.predict_trial(t)
+
+
+def test_a_pipeline_whose_gbr_compares_the_previous_input_predicts():
+    # evidence="previous" needs the previous step's inputs, which the one-step prediction now passes
+    from agbr_rerun.synth import simulate_bigant
+
+    tr = simulate_bigant(steer=0.5, seconds=8, seed=1).trial
+    params = {"n_components": 3, "max_iter": 50, "random_state": 0}
+    prev = MotilityPipeline("gbr", model_params={**params, "evidence": "previous"}).fit([tr]).predict_trial(tr)
+    current = MotilityPipeline("gbr", model_params=params).fit([tr]).predict_trial(tr)
+    ok = np.isfinite(prev.v_onestep).all(axis=1)
+    assert ok.mean() > 0.9 and not np.allclose(prev.v_onestep[ok], current.v_onestep[ok])
+
+
+def test_a_refit_that_fails_leaves_the_model_unfitted_not_half_refitted():
+    from agbr_rerun.models import GBR
+
+    rng = np.random.default_rng(0)
+    X, y = rng.normal(size=(400, 2)), rng.normal(size=(400, 1))
+    m = GBR(n_components=3, max_iter=50, random_state=0).fit(X, y)
+    with pytest.raises(ModelError, match="too few"):
+        m.fit(X[:10] * 1000, y[:10])  # new scaling, then the mixture refuses: the old mixture must not stay
+    with pytest.raises(ModelError, match="is not fitted"):
+        m.predict(X[:5])

@@ -118,7 +118,10 @@ class GBR(ModelBase):
             raise ModelError(f"{type(self).__name__} is not fitted: call fit() first")
 
     def _prepare(self, X, y) -> np.ndarray:
-        """Check inputs, set layout and scaling; return scaled joint samples (N, D)."""
+        """Check inputs, set layout and scaling; return scaled joint samples (N, D). A previous fit is
+        forgotten first, so a fit that fails leaves the model unfitted, not half refitted."""
+        for learned in [k for k in vars(self) if k not in self._parameter_constraints]:
+            delattr(self, learned)
         self._validate_params()
         X, y = self._check_fit_xy(X, y)
         Z = np.hstack([y, X])
