@@ -282,6 +282,12 @@ class MotilityPipeline:
         """Fit the shape reducer and phase estimator on training kinematics."""
         if not kins:
             raise ModelError("MotilityPipeline.fit needs at least one training trial")
+        rates = sorted({float(k.rate) for k in kins})
+        if rates[-1] > rates[0] * (1 + 1e-6):  # the phase estimator's period is in frames of one rate
+            listed = ", ".join(f"{r:g}" for r in rates)
+            raise ModelError(
+                f"MotilityPipeline.fit: training trials at several frame rates ({listed} Hz); resample them"
+            )
         self.rate_ = kins[0].rate
         shapes = np.concatenate([k.shape[k.valid] for k in kins])
         self.reducer_ = ShapeReducer(self.shape_variance, self.shape_dims).fit(shapes)

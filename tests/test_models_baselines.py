@@ -86,3 +86,22 @@ def test_phase_models_reject_bad_inputs():
         PhaseModel().predict(X, phase=phi)
     with pytest.raises(ModelError, match="phase"):
         m.rollout(X[:100].reshape(1, 100, 4), y[:1])
+
+
+@pytest.mark.parametrize("cls", [PhaseModel, GeometricModel])
+def test_rollout_of_no_strides_is_empty_and_y0_must_have_a_row_per_stride(cls):
+    rng = np.random.default_rng(0)
+    X, ph = rng.normal(size=(300, 4)), rng.uniform(0, 2 * np.pi, 300)
+    m = cls().fit(X, X[:, :3], phase=ph)
+    assert m.rollout(np.empty((0, 5, 4)), np.empty((0, 3)), phase=np.empty((0, 5))).shape == (0, 5, 3)
+    with pytest.raises(ModelError, match=r"rollout: y0 has 7 rows for 1 strides"):
+        m.rollout(X[None, :5], np.zeros((7, 3)), phase=ph[None, :5])
+
+
+def test_geometric_model_without_ridge_on_a_constant_input_says_what_to_do():
+    rng = np.random.default_rng(0)
+    X, ph = rng.normal(size=(300, 4)), rng.uniform(0, 2 * np.pi, 300)
+    X[:, 3] = 1.0
+    with pytest.raises(ModelError, match=r"do not span their 4 dimensions .*use ridge > 0 \(now 0.0\)"):
+        GeometricModel(ridge=0.0).fit(X, X[:, :3], phase=ph)
+    GeometricModel().fit(X, X[:, :3], phase=ph)  # the default ridge copes

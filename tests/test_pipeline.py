@@ -284,3 +284,19 @@ def test_a_refit_that_fails_leaves_the_model_unfitted_not_half_refitted():
         m.fit(X[:10] * 1000, y[:10])  # new scaling, then the mixture refuses: the old mixture must not stay
     with pytest.raises(ModelError, match="is not fitted"):
         m.predict(X[:5])
+
+
+def test_training_trials_at_several_frame_rates_are_refused():
+    from agbr_rerun.synth import simulate_bigant
+    from agbr_rerun.trial import Trial
+
+    fast = simulate_bigant(steer=0.5, seconds=8, seed=1).trial
+    half = Trial(
+        fast.times[::2],
+        fast.markers[::2],
+        fast.marker_names,
+        fast.rate / 2,
+        {k: v[::2] for k, v in fast.bodies.items()},
+    )
+    with pytest.raises(ModelError, match=r"training trials at several frame rates \(60, 120 Hz\)"):
+        MotilityPipeline("phase").fit([fast, half])

@@ -106,8 +106,14 @@ class _PhaseBase(ModelBase):
         accepted for interface parity with GBR and ignored)."""
         X = self._check_X(X, "rollout", ndim=3)
         S, L, d = X.shape
-        as_matrix(y0, "y0", f"{type(self).__name__}.rollout", cols=self.n_outputs_)
+        y0 = as_matrix(y0, "y0", f"{type(self).__name__}.rollout", cols=self.n_outputs_)
+        if len(y0) != S:
+            raise ModelError(f"{type(self).__name__}.rollout: y0 has {len(y0)} rows for {S} strides")
         ph = as_phase(phase, (S, L), f"{type(self).__name__}.rollout")
+        if S * L == 0:  # no strides (or no steps): nothing to predict, as GBR
+            n = self.n_outputs_
+            empty = np.zeros((S, L, n))
+            return (empty, np.zeros((S, L, n, n))) if return_cov else empty
         out = self._mean_and_cov(X.reshape(S * L, d), ph.ravel(), return_cov, "rollout")
         if not return_cov:
             return out.reshape(S, L, -1)
@@ -213,9 +219,15 @@ class GeometricModel(_PhaseBase):
             xm, ym = xb.mean(axis=0), yb.mean(axis=0)
             xc = xb - xm
             G = xc.T @ xc + self.ridge * len(xb) * np.eye(d)
-            B = np.linalg.solve(G, xc.T @ (yb - ym))
+            try:
+                B = np.linalg.solve(G, xc.T @ (yb - ym))
+                self.bin_x_prec_[k] = np.linalg.inv(G / len(xb))
+            except np.linalg.LinAlgError:  # ridge 0 and an input that does not vary within the bin
+                raise ModelError(
+                    f"{type(self).__name__}.fit: the inputs of phase bin {k} do not span their {d} dimensions "
+                    f"(a constant or collinear input); use ridge > 0 (now {self.ridge})"
+                ) from None
             params[j] = np.concatenate([ym, xm, B.ravel()])
-            self.bin_x_prec_[k] = np.linalg.inv(G / len(xb))
         centres = (used + 0.5) * 2 * np.pi / self.n_bins
         w = np.sqrt(counts[used])[:, None]
         F = fourier_basis(centres, self.n_harmonics)
