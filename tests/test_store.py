@@ -133,6 +133,19 @@ def test_other_version_tampering_and_unknown_class_are_refused(tmp_path, models)
     with pytest.raises(ModelError, match="unknown class"):
         load_objects(rewrite(path, tmp_path / "u.npz", edit_header=unknown))
 
+    # with the hash recomputed (rewrite does): a header of the wrong shape, and a parameter the model refuses
+    def not_an_object(h):
+        h["objects"]["gbr"] = "x"
+
+    with pytest.raises(ModelError, match=r"o.npz: corrupt model header \(object 'gbr' is not"):
+        load_objects(rewrite(path, tmp_path / "o.npz", edit_header=not_an_object))
+
+    def text_parameter(h):
+        h["objects"]["gbr"]["meta"]["params"]["n_components"] = "3"
+
+    with pytest.raises(ModelError, match=r"k.npz: cannot rebuild 'gbr' \(GBR\): .*n_components"):
+        load_objects(rewrite(path, tmp_path / "k.npz", edit_header=text_parameter))
+
 
 def test_non_model_files_are_refused(tmp_path):
     (tmp_path / "text.npz").write_text("hello")

@@ -119,6 +119,13 @@ def load_objects(path: str | os.PathLike[str]) -> dict[str, Any]:
     arrays, header = _read(path)
     out: dict[str, Any] = {}
     for name, entry in header["objects"].items():
+        if not (
+            isinstance(entry, dict)
+            and isinstance(entry.get("arrays"), list)
+            and all(isinstance(k, str) for k in entry["arrays"])
+            and isinstance(entry.get("meta"), dict)
+        ):
+            raise ModelError(f"{path}: corrupt model header (object {name!r} is not a class, arrays and meta)")
         cls = _REGISTRY.get(entry.get("class"))
         if cls is None:
             raise ModelError(f"{path}: object {name!r} has unknown class {entry.get('class')!r}")
@@ -127,8 +134,6 @@ def load_objects(path: str | os.PathLike[str]) -> dict[str, Any]:
             raise ModelError(f"{path}: object {name!r} is missing arrays")
         try:
             out[name] = cls.from_state(state, entry["meta"])
-        except (KeyError, TypeError, ValueError) as exc:
-            if isinstance(exc, ModelError):
-                raise
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:  # ModelError included: name the file
             raise ModelError(f"{path}: cannot rebuild {name!r} ({cls.__name__}): {exc}") from exc
     return out
