@@ -105,3 +105,12 @@ def test_geometric_model_without_ridge_on_a_constant_input_says_what_to_do():
     with pytest.raises(ModelError, match=r"do not span their 4 dimensions .*use ridge > 0 \(now 0.0\)"):
         GeometricModel(ridge=0.0).fit(X, X[:, :3], phase=ph)
     GeometricModel().fit(X, X[:, :3], phase=ph)  # the default ridge copes
+
+
+@pytest.mark.parametrize("name", ["phase", "geometric", "gbr", "agbr"])
+def test_a_fit_without_input_columns_is_refused(name):
+    from agbr_rerun.models import MODELS
+
+    X = np.random.default_rng(0).normal(size=(300, 3))
+    with pytest.raises(ModelError, match=r"fit: X and y need a column each, got shapes \(300, 0\) and \(300, 3\)"):
+        MODELS[name]().fit(X[:, :0], X, phase=np.zeros(300))

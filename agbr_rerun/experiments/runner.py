@@ -144,7 +144,7 @@ def _make(
         params.setdefault("max_iter", QUICK["max_iter"] if quick else DEFAULT_MAX_ITER)
     try:
         return MotilityPipeline(model, model_params=params, name=model, **opts)
-    except TypeError as exc:  # an option or parameter the pipeline or model does not take
+    except (TypeError, ModelError) as exc:  # an option or parameter the pipeline or model does not take
         raise ModelError(f"variant {model}:{variant.label}: {exc}") from None
 
 

@@ -194,6 +194,8 @@ class ModelBase(BaseEstimator):
         y = as_matrix(y, "y", owner)
         if len(X) != len(y):
             raise ModelError(f"{owner}: X has {len(X)} rows but y has {len(y)}")
+        if not (X.shape[1] and y.shape[1]):
+            raise ModelError(f"{owner}: X and y need a column each, got shapes {X.shape} and {y.shape}")
         return X, y
 
     def _check_X(self, X, method: str, ndim: int = 2) -> np.ndarray:
