@@ -135,12 +135,12 @@ def is_up_to_date(
 ) -> bool:
     """True when `output` is a complete MCAP recording this exact source (size and hashes) and layout, read
     with `read_options` and (when given) written with `compression`."""
-    from .mcap_io import LAYOUT_VERSION, read_mcap_compression, read_mcap_metadata
+    from .mcap_io import LAYOUT_VERSION, read_mcap_head
 
     if not Path(output).is_file():
         return False
     try:
-        meta = read_mcap_metadata(output)
+        meta, written_with = read_mcap_head(output)
     except AgbrError:
         return False  # damaged or foreign: convert again
     if meta.get("source_size") != str(Path(source).stat().st_size) or meta.get("layout_version") != LAYOUT_VERSION:
@@ -150,7 +150,7 @@ def is_up_to_date(
         key in fingerprint or key not in meta for key in ("sibling_6d_crc32", "read_options")
     )
     # a file of no frames has no chunks, so no compression to differ
-    return same and (compression is None or read_mcap_compression(output) in (compression, None))
+    return same and (compression is None or written_with in (compression, None))
 
 
 def convert_one(source: str | Path, output: str | Path, force: bool = False, compression: str = "lz4") -> FileResult:

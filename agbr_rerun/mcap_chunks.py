@@ -16,7 +16,6 @@ record of each chunk; a file without that structure is `NotChunked`, for the cal
 from __future__ import annotations
 
 import functools
-import io
 import mmap
 import os
 import struct
@@ -636,7 +635,7 @@ def data_section_intact(fh: IO[bytes]) -> bool:
     try:
         with mmap.mmap(fh.fileno(), end, access=mmap.ACCESS_READ) as mapped:
             return crc32(mapped) == stated
-    except (AttributeError, OSError, ValueError, io.UnsupportedOperation):  # not a mappable file: read it
+    except (AttributeError, OSError, ValueError):  # not a mappable file (io.UnsupportedOperation): read it
         fh.seek(0)
         return crc32(fh.read(end)) == stated
 

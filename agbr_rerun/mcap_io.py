@@ -16,6 +16,7 @@ prefix from the official serializer, then the data, then the timestamp) and writ
 
 from __future__ import annotations
 
+import contextlib
 import json
 import struct
 from collections.abc import Callable
@@ -393,32 +394,36 @@ def write_mcap(
     return Path(path)
 
 
+@contextlib.contextmanager
+def _mcap_file(path: str | Path):
+    """`path` opened for reading; an OS or MCAP error inside the block as a `MocapFormatError` naming it."""
+    try:
+        with open(path, "rb") as fh:
+            yield fh
+    except MocapFormatError:
+        raise
+    except OSError as exc:
+        raise MocapFormatError(path, f"cannot read file: {exc.strerror or exc}") from exc
+    except _READ_ERRORS as exc:
+        raise MocapFormatError(path, f"not a readable MCAP ({type(exc).__name__}: {exc})") from exc
+
+
+def read_mcap_head(path: str | Path) -> tuple[dict[str, str], str | None]:
+    """The `agbr.trial` metadata record and the chunks' compression ("lz4", "zstd" or "none", from the chunk
+    indexes; None with no indexed chunks or several kinds), from one read of the summary section."""
+    with _mcap_file(path) as fh:
+        reader = make_reader(fh)
+        meta = next((dict(r.metadata) for r in reader.iter_metadata() if r.name == METADATA_NAME), None)
+        summary = reader.get_summary()  # read once, by iter_metadata when the file is indexed
+    if meta is None:
+        raise MocapFormatError(path, f"no {METADATA_NAME} metadata record: not written by agbr-rerun")
+    kinds = {c.compression or "none" for c in summary.chunk_indexes} if summary is not None else set()
+    return meta, (kinds.pop() if len(kinds) == 1 else None)
+
+
 def read_mcap_metadata(path: str | Path) -> dict[str, str]:
     """The `agbr.trial` metadata record only (cheap: read from the summary section when indexed)."""
-    try:
-        with open(path, "rb") as fh:
-            for record in make_reader(fh).iter_metadata():
-                if record.name == METADATA_NAME:
-                    return dict(record.metadata)
-    except OSError as exc:
-        raise MocapFormatError(path, f"cannot read file: {exc.strerror or exc}") from exc
-    except _READ_ERRORS as exc:
-        raise MocapFormatError(path, f"not a readable MCAP ({type(exc).__name__}: {exc})") from exc
-    raise MocapFormatError(path, f"no {METADATA_NAME} metadata record: not written by agbr-rerun")
-
-
-def read_mcap_compression(path: str | Path) -> str | None:
-    """The compression of the file's chunks ("lz4", "zstd" or "none", from its chunk indexes), None when it
-    has no indexed chunks or several kinds."""
-    try:
-        with open(path, "rb") as fh:
-            summary = make_reader(fh).get_summary()
-    except OSError as exc:
-        raise MocapFormatError(path, f"cannot read file: {exc.strerror or exc}") from exc
-    except _READ_ERRORS as exc:
-        raise MocapFormatError(path, f"not a readable MCAP ({type(exc).__name__}: {exc})") from exc
-    kinds = {c.compression or "none" for c in summary.chunk_indexes} if summary is not None else set()
-    return kinds.pop() if len(kinds) == 1 else None
+    return read_mcap_head(path)[0]
 
 
 _XYZ = PointCloud(
@@ -621,15 +626,9 @@ def read_mcap(path: str | Path) -> Trial:
     start time, events, analog channels). Files written before start time, events and analog were stored
     read as before (no start time, no events, no analog); files of other writers are read message by
     message (`_read_messages`)."""
-    try:
-        with open(path, "rb") as fh:
-            intact = data_section_intact(fh)  # first: the metadata and attachments have no CRC of their own
-    except OSError as exc:
-        raise MocapFormatError(path, f"cannot read file: {exc.strerror or exc}") from exc
-    except _READ_ERRORS as exc:
-        raise MocapFormatError(path, f"not a readable MCAP ({type(exc).__name__}: {exc})") from exc
-    if not intact:
-        raise MocapFormatError(path, "corrupt MCAP: the data section does not match its CRC (DataEnd)")
+    with _mcap_file(path) as fh:
+        if not data_section_intact(fh):  # first: the metadata and attachments have no CRC of their own
+            raise MocapFormatError(path, "corrupt MCAP: the data section does not match its CRC (DataEnd)")
     meta = read_mcap_metadata(path)
     try:
         names = json.loads(meta["marker_names"])
