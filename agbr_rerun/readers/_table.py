@@ -101,7 +101,7 @@ def read_bytes(path: str | Path) -> Text:
     does then."""
     try:
         with opened(path) as fh:
-            raw = (_mapped(fh) if isinstance(fh, io.BufferedReader) else None) or fh.read()
+            raw = _mapped(fh) or fh.read()
     except OSError as exc:
         raise MocapFormatError(path, f"cannot read file: {exc.strerror or exc}") from exc
     if raw[:2] == GZIP_MAGIC:
@@ -119,9 +119,12 @@ def read_bytes(path: str | Path) -> Text:
 
 
 def _mapped(fh) -> mmap.mmap | None:
-    """A read-only map of the open file, or None when it is not a non-empty regular file or its filesystem
-    cannot map it (some FUSE and network filesystems: then it is read)."""
-    info = os.fstat(fh.fileno())
+    """A read-only map of the open file, or None when it is not a non-empty regular file (or no file at all)
+    or its filesystem cannot map it (some FUSE and network filesystems: then it is read)."""
+    try:
+        info = os.fstat(fh.fileno())
+    except OSError:  # no file behind it (the bytes of a pipe, `spooled`): io.UnsupportedOperation
+        return None
     if not (stat.S_ISREG(info.st_mode) and info.st_size > 0):
         return None
     try:

@@ -204,7 +204,7 @@ def _scan(path, size: int, head: bytes) -> tuple[_Layout, dict[str, tuple[int, t
             frames = long_frames
         elif frames is None:
             frames = words[4] - words[3] + 1
-    if not np.isfinite(frames):
+    if not np.isfinite(frames) or int(frames) < 0:
         raise MocapFormatError(path, f"malformed C3D: frame count {frames}")
     layout = _Layout(
         first_frame=words[3],
@@ -214,8 +214,6 @@ def _scan(path, size: int, head: bytes) -> tuple[_Layout, dict[str, tuple[int, t
         data_offset=(words[8] - 1) * BLOCK,
         word=4 if scale < 0 else 2,
     )
-    if layout.n_frames < 0:
-        raise MocapFormatError(path, f"malformed C3D: frame count {frames}")
     if layout.data_offset < end:
         raise MocapFormatError(
             path,

@@ -154,8 +154,8 @@ def read_csv(
     for i, cells in enumerate(comments, start=1):
         key, _, value = ",".join(cells).lstrip("#").partition(":")
         if value:
-            meta[key.strip().lower()] = value.strip()
-            meta_line[key.strip().lower()] = i
+            key = key.strip().lower()
+            meta[key], meta_line[key] = value.strip(), i
     hline = len(comments) + 1
     head, data_at = header_lines(
         raw, path, lambda _c, _t: True, sep="\u0000", max_lines=1, start=offset, first_line=hline
