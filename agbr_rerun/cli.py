@@ -745,6 +745,8 @@ def _run_evaluate(args) -> int:
         if args.replicates is not None:
             return _run_replicates(args, recordings, err, backend)
         return _run_experiments(args, recordings, err, backend)
+    except OSError as exc:  # an output went away or the disk filled during the run
+        return _fail("evaluate", f"cannot write {exc.filename or args.output}: {exc.strerror or exc}")
     finally:
         if backend is not None:
             backend.close()
@@ -778,8 +780,6 @@ def _run_experiments(args, recordings, err, backend) -> int:
         save_evaluation(result, args.output, markdown=args.markdown)
     except (AgbrError, ValueError) as exc:
         return _fail("evaluate", exc)
-    except OSError as exc:  # the output went away or filled the disk during the run
-        return _fail("evaluate", f"cannot write {exc.filename or args.output}: {exc.strerror or exc}")
     out = _console()
     out.width = max(out.width, 110)
     out.print(rich_table(result.summary))
@@ -813,8 +813,6 @@ def _run_replicates(args, recordings, err, backend) -> int:
                 fh.write(md + "\n")
     except AgbrError as exc:
         return _fail("evaluate", exc)
-    except OSError as exc:
-        return _fail("evaluate", f"cannot write {exc.filename or args.output}: {exc.strerror or exc}")
     print(md)
     print(f"wrote {args.output} in {summary['seconds']:.1f} s")
     return 0
