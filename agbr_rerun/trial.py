@@ -94,6 +94,12 @@ class Trial:
         that was converted is `source["path"]`)."""
         return self.source.get("mcap", self.source.get("path"))
 
+    @property
+    def export_path(self) -> str | None:
+        """The export the trial was read from, through its MCAP if it was converted: what its recordings
+        are named and identified by, so an export and its MCAP give the same recording."""
+        return self.source.get("path")
+
     def validate(self) -> None:
         """Raise `MocapFormatError` when the arrays do not describe one consistent recording."""
         path = self.path

@@ -83,7 +83,7 @@ def summary_markdown(trial: Trial, losses: Sequence[Mapping[str, Any]], params: 
 
     src = trial.source or {}
     lines = [
-        f"# {Path(str(trial.source.get('path') or 'trial')).name}",  # the export's, as the recording's name
+        f"# {Path(str(trial.export_path or 'trial')).name}",
         "",
         "## Loss per model (this trial)",
         "",

@@ -56,17 +56,11 @@ SHAPE_MARKER_COLOR = "#ffb300"
 SKELETON_COLOR = "#a1887f"
 
 
-def _recorded_path(trial: Trial) -> str | None:
-    """The export a recording is named and identified by: the one the trial was read from, through its MCAP
-    if it was converted (so an export and its MCAP give the same recording)."""
-    return trial.source.get("path")
-
-
 def recording_id_for(trial: Trial, salt: str = "") -> str:
     """Stable recording id (UUID string) from the trial's file name, shape and marker values (BLAKE2b: ~2x
     the speed of SHA-256 here, which matters on a recording's megabytes of markers)."""
     h = hashlib.blake2b(digest_size=32)
-    h.update(Path(str(_recorded_path(trial) or "")).name.encode())
+    h.update(Path(str(trial.export_path or "")).name.encode())
     h.update(np.ascontiguousarray(trial.times).data)  # the buffers themselves: no copy
     h.update(np.ascontiguousarray(trial.markers).data)
     h.update(salt.encode())
@@ -82,7 +76,7 @@ def new_recording(trial: Trial, *, application_id: str = APP_ID, recording_id: s
     if not rec.is_enabled():
         raise AgbrError("Rerun logging is disabled (environment variable RERUN=off); unset it to write .rrd files")
     rec.set_log_time_enabled(False)
-    rec.send_recording_name(Path(str(_recorded_path(trial) or "trial")).name)
+    rec.send_recording_name(Path(str(trial.export_path or "trial")).name)
     return rec
 
 
