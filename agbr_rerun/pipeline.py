@@ -27,6 +27,7 @@ from .markers import (
     select_markers,
 )
 from .models import GBR, MODELS, RolloutResult, load_objects, register_persistable, save_objects
+from .models._common import Interval, Options
 from .phase import PhaseEstimator, stride_starts
 from .se2 import stride_batch
 from .trial import Trial
@@ -35,30 +36,31 @@ register_persistable(ShapeReducer)
 register_persistable(PhaseEstimator)
 
 
-def _whole(v, low: int) -> bool:
-    return isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= low
-
-
-def _real(v) -> bool:
-    return isinstance(v, (int, float, np.number)) and not isinstance(v, bool) and bool(np.isfinite(v))
-
+_REAL, _WHOLE_0, _WHOLE_1 = Interval(float, None, None), Interval(int, 0, None), Interval(int, 1, None)
 
 #: what each front-end option of `MotilityPipeline` must be: (check, description), checked when it is made
 _OPTION_RULES = {
     "up": (lambda v: isinstance(v, str), "an axis name or 'auto'"),
     "treadmill": (
-        lambda v: v is None or v == "auto" or (isinstance(v, (list, tuple)) and len(v) == 2 and _real(v[0])),
+        lambda v: (
+            v is None
+            or v == "auto"
+            or (isinstance(v, (list, tuple)) and len(v) == 2 and Interval(float, None, None).accepts(v[0]))
+        ),
         "None, 'auto' or [speed m/s, axis]",
     ),
-    "max_gap": (lambda v: _whole(v, 0), "a whole number of frames ≥ 0"),
-    "smooth_s": (lambda v: _real(v) and v > 0, "a positive number of seconds"),
-    "polyorder": (lambda v: _whole(v, 0), "a whole number ≥ 0"),
-    "shape_variance": (lambda v: _real(v) and 0 < v <= 1, "a fraction in (0, 1]"),
-    "shape_dims": (lambda v: v is None or _whole(v, 1), "None or a whole number ≥ 1"),
-    "phase_signals": (lambda v: v is None or _whole(v, 1), "None or a whole number ≥ 1"),
-    "phase_order": (lambda v: _whole(v, 1), "a whole number ≥ 1"),
-    "train_every": (lambda v: _whole(v, 1), "a whole number of frames ≥ 1"),
-    "feature_scale": (lambda v: v in ("model", "eiv"), "'model' or 'eiv'"),
+    "max_gap": (_WHOLE_0.accepts, "a whole number of frames ≥ 0"),
+    "smooth_s": (
+        lambda v: v == "auto" or Interval(float, 0, None, closed="neither").accepts(v),
+        "a positive number of seconds or 'auto'",
+    ),
+    "polyorder": (_WHOLE_0.accepts, "a whole number ≥ 0"),
+    "shape_variance": (Interval(float, 0, 1, closed="right").accepts, "a fraction in (0, 1]"),
+    "shape_dims": (lambda v: v is None or _WHOLE_1.accepts(v), "None or a whole number ≥ 1"),
+    "phase_signals": (lambda v: v is None or _WHOLE_1.accepts(v), "None or a whole number ≥ 1"),
+    "phase_order": (_WHOLE_1.accepts, "a whole number ≥ 1"),
+    "train_every": (_WHOLE_1.accepts, "a whole number of frames ≥ 1"),
+    "feature_scale": (Options("model", "eiv").accepts, "'model' or 'eiv'"),
 }
 
 

@@ -232,6 +232,7 @@ def test_front_end_options_are_checked_when_the_pipeline_is_made(option, value):
         MotilityPipeline("phase", **{option: value})
     with pytest.raises(ModelError, match=r"^phase: .*unexpected keyword argument 'K'"):
         MotilityPipeline("phase", model_params={"K": 3})
+    assert MotilityPipeline("phase", smooth_s="auto").smooth_s == "auto"  # compute_kinematics' own choice
 
 
 def test_trials_shorter_than_the_kinematics_need_name_their_file():
